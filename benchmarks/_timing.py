@@ -1,0 +1,39 @@
+"""Timing helpers shared by the benchmarks: best-of-repeats, medians, thread counts."""
+
+from __future__ import annotations
+
+import platform
+import time
+
+import torch
+
+
+def timeit(fn, *, number: int = 20, repeat: int = 7) -> float:
+    """Best mean time of ``number`` calls over ``repeat`` rounds, in seconds."""
+    fn()  # warm-up (caches, allocator)
+    best = float("inf")
+    for _ in range(repeat):
+        start = time.perf_counter()
+        for _ in range(number):
+            fn()
+        best = min(best, (time.perf_counter() - start) / number)
+    return best
+
+
+def header(title: str) -> None:
+    print(f"== {title}")
+    print(f"   torch {torch.__version__}, {torch.get_num_threads()} intra-op thread(s), "
+          f"{platform.processor() or platform.machine()}")
+
+
+def report(name: str, seconds: float, *, baseline: float | None = None,
+           baseline_name: str = "", target: str = "") -> None:
+    line = f"   {name:<48s} {seconds * 1e3:9.3f} ms"
+    if baseline is not None:
+        if seconds <= baseline:
+            line += f"   {baseline / seconds:8.1f}x faster than {baseline_name}"
+        else:
+            line += f"   {seconds / baseline:8.2f}x the time of {baseline_name}"
+    if target:
+        line += f"   (target {target})"
+    print(line)

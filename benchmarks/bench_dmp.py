@@ -1,0 +1,109 @@
+"""DMP closed form and via-point conditioning: speed as ratios against same-run baselines.
+
+Run: ``python benchmarks/bench_dmp.py`` (add ``--threads N``; default 1 thread, which is
+what the rollouts use and gives stable timings on a 2-core machine).
+"""
+
+from __future__ import annotations
+
+import argparse
+
+import numpy as np
+import torch
+from _timing import header, report, timeit
+
+from vptorch import DMP, DMPPolicy, ViaPoint
+from vptorch.dmp import _nbytes
+
+
+def euler_rollout(dmp: DMP, theta, y0, duration, dt):
+    """A batched torch Euler integration of Eq. (1): the per-step baseline."""
+    K1 = dmp.num_basis + 1
+    blocks = theta.unflatten(-1, (dmp.num_dofs, K1))
+    y, v = y0.expand(theta.shape[:-1] + y0.shape).clone(), torch.zeros_like(blocks[..., 0])
+    tau2 = dmp.tau**2
+    steps = int(round(duration / dt))
+    times = torch.arange(steps, dtype=theta.dtype) * dt
+    u = dmp.basis(times)  # (steps, K + 1)
+    out = []
+    for n in range(steps):
+        forcing = blocks @ u[n]  # αβ g + f(z)
+        acc = tau2 * forcing - tau2 * dmp.alpha * dmp.beta * y - dmp.tau * dmp.alpha * v
+        y, v = y + dt * v, v + dt * acc
+        if n % 10 == 0:
+            out.append(y)
+    return torch.stack(out, -2)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__)
+    parser.add_argument("--threads", type=int, default=1)
+    args = parser.parse_args()
+    torch.set_num_threads(args.threads)
+    header("DMP closed form: 150 samples x 7 DoF x 6 basis x 100 times")
+
+    dmp = DMP(7, 6)
+    times = dmp.time_grid(100)
+    theta = torch.randn(150, dmp.num_params, dtype=torch.float64) * 50
+    y0 = torch.zeros(7, dtype=torch.float64)
+    dmp.positions(theta, times, y0)  # fill the cache
+    t_pos = timeit(lambda: dmp.positions(theta, times, y0), number=200)
+    block = dmp.basis_map(times)
+    flat = theta.reshape(150 * 7, 7)
+    t_gemm = timeit(lambda: flat @ block.T, number=200)
+    t_euler = timeit(lambda: euler_rollout(dmp, theta, y0, 1.0, 1e-3), number=1, repeat=3)
+    report("bare GEMM of the same shape", t_gemm)
+    report("positions (cached grid)", t_pos, baseline=t_gemm, baseline_name="GEMM",
+           target="<= 3x the time of the GEMM")
+    report("batched torch Euler roll-out, dt = 1 ms", t_euler)
+    print(f"   closed form vs Euler: {t_euler / t_pos:.0f}x faster (target >= 50x)")
+    y_exact = dmp.positions(theta, times, y0)
+    y_euler = euler_rollout(dmp, theta, y0, 1.0 + 1e-3, 1e-3)[..., :100, :]
+    err = (y_euler - y_exact).abs().max() / y_exact.abs().max()
+    print(f"   Euler's relative error against the closed form: {err:.2e}")
+
+    def build():
+        dmp._cache.clear()
+        dmp.basis_map(times)
+
+    report("building the map for the 100-step grid", timeit(build, number=5),
+           target="<= 50 ms")
+
+    big = DMP(7, 60)
+    grid_times = big.time_grid(10_000)
+    big.basis_map(grid_times)
+    mib = sum(_nbytes(g) for g in big._cache.values()) / 2**20
+    print(f"   map for T = 10,000, D = 7, K = 60: {mib:.2f} MiB stored (target <= 10 MB)")
+
+    header("Conditioning a 2-DoF, 60-basis policy on 50 via-points")
+    dmp = DMP(2, 60)
+    prior = DMPPolicy.from_prior(dmp, goal_variance=500.0, weight_variance=1e5,
+                                 y0=torch.zeros(2, dtype=torch.float64))
+    ts = np.linspace(0.02, 1.0, 50)
+    vias = [ViaPoint(t, [np.sin(6 * t), np.cos(3 * t)], 1e-4) for t in ts]
+    t_joint = timeit(lambda: prior.condition(vias), number=50)
+
+    def one_by_one_dense():
+        cov = prior.covariance_matrix.clone()
+        mean = prior.mean.clone()
+        for via in vias:
+            M, c = dmp.linear_map(torch.tensor([via.time], dtype=torch.float64), prior.y0)
+            H = M[0]
+            gain = cov @ H.T @ torch.linalg.inv(H @ cov @ H.T + torch.diag(via.variance))
+            mean = mean + gain @ (via.position - c[0] - H @ mean)
+            cov = cov - gain @ H @ cov
+        return mean, cov
+
+    t_dense = timeit(one_by_one_dense, number=5)
+    report("one by one, dense inverses", t_dense)
+    report("joint, square-root (vptorch)", t_joint, baseline=t_dense,
+           baseline_name="one-by-one dense", target="<= 0.5 ms")
+    mean_d, cov_d = one_by_one_dense()
+    eig = torch.linalg.eigvalsh(cov_d).min().item()
+    diag = prior.condition(vias).scale_tril.diagonal().min()
+    print(f"   smallest eigenvalue of the dense one-by-one covariance: {eig:.3e}; "
+          f"vptorch's Cholesky diagonal min: {diag:.3e}")
+
+
+if __name__ == "__main__":
+    main()

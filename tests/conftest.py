@@ -1,0 +1,57 @@
+import numpy as np
+import pytest
+import torch
+from scipy.integrate import solve_ivp
+
+torch.set_default_dtype(torch.float64)
+
+
+def ode_solve(dmp, theta, times, y0, yd0):
+    """Integrate Eq. (1) numerically (DOP853, rtol 1e-12): the independent reference.
+
+    The forcing term is evaluated from its definition, Eqs. (3)–(4), in NumPy.
+    """
+    D, K = dmp.num_dofs, dmp.num_basis
+    th = np.asarray(theta, dtype=float).reshape(D, K + 1)
+    c = dmp.centers.numpy()
+    h = dmp.widths.numpy()
+    tau, a, b, az = dmp.tau, dmp.alpha, dmp.beta, dmp.alpha_z
+
+    def forcing(t):
+        z = np.exp(-tau * az * t)
+        logits = -0.5 * (z - c) ** 2 / h
+        phi = np.exp(logits - logits.max())  # same ratio as Eq. (3)
+        return th[:, 1:] @ (phi * z / phi.sum())
+
+    def rhs(t, x):
+        y, v = x[:D], x[D:]
+        acc = tau**2 * a * (b * (th[:, 0] - y) - v / tau) + tau**2 * forcing(t)
+        return np.concatenate([v, acc])
+
+    times = np.asarray(times, dtype=float)
+    x0 = np.concatenate([np.asarray(y0, float), np.asarray(yd0, float)])
+    sol = solve_ivp(rhs, (0.0, float(times.max())), x0, method="DOP853", rtol=1e-12,
+                    atol=1e-14, t_eval=times, max_step=1e-3 / tau)
+    states = sol.y.T
+    acc = np.stack([rhs(t, x)[D:] for t, x in zip(times, states, strict=True)])
+    return states[:, :D], states[:, D:], acc
+
+
+@pytest.fixture
+def rng():
+    return np.random.default_rng(0)
+
+
+def assert_sample_moments(samples, mean, cov, k=5.0):
+    """Sample mean and covariance within k standard errors of the stated moments.
+
+    ``samples`` (n, …, D); ``mean`` (…, D); ``cov`` (…, D, D). The standard errors are
+    sqrt(Σ_ii / n) for the mean and sqrt((Σ_ii Σ_jj + Σ_ij²) / n) for Σ_ij (Gaussian data).
+    """
+    n = samples.shape[0]
+    d = cov.diagonal(dim1=-2, dim2=-1)
+    assert torch.all((samples.mean(0) - mean).abs() <= k * (d / n).sqrt() + 1e-12)
+    centred = samples - samples.mean(0)
+    emp = torch.einsum("n...i,n...j->...ij", centred, centred) / (n - 1)
+    se = ((d.unsqueeze(-1) * d.unsqueeze(-2) + cov**2) / n).sqrt()
+    assert torch.all((emp - cov).abs() <= k * se + 1e-12)

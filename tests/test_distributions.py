@@ -1,0 +1,130 @@
+"""LinearGaussian against scipy.stats and its own sample moments."""
+
+import numpy as np
+import pytest
+import torch
+from conftest import assert_sample_moments
+from scipy import stats
+from torch.distributions import MultivariateNormal, kl_divergence
+
+from vptorch import LinearGaussian
+
+
+def random_spd(rng, P):
+    X = rng.normal(size=(P, P))
+    return X @ X.T + P * np.eye(P)
+
+
+# A registry of parameter sets every generic test runs over (torch.distributions' habit).
+EXAMPLES = [
+    dict(P=3, F=1, batch=()),
+    dict(P=4, F=3, batch=(5,)),
+    dict(P=2, F=2, batch=(2, 3)),
+]
+
+
+def make(example, rng):
+    P, F, batch = example["P"], example["F"], example["batch"]
+    A = torch.tensor(rng.normal(size=(P, F)))
+    cov = torch.tensor(random_spd(rng, P))
+    if F == 1 and not batch:
+        return LinearGaussian(A, cov, validate_args=True), A, cov, torch.ones(1)
+    context = torch.tensor(rng.normal(size=batch + (F,)))
+    context[..., -1] = 1.0
+    return LinearGaussian(A, cov, context=context, validate_args=True), A, cov, context
+
+
+@pytest.mark.parametrize("example", EXAMPLES)
+def test_shapes_and_moments(example, rng):
+    pi, A, cov, context = make(example, rng)
+    assert pi.batch_shape == example["batch"] and pi.event_shape == (example["P"],)
+    torch.testing.assert_close(pi.mean, (context @ A.T).expand(pi.batch_shape + (example["P"],)))
+    torch.testing.assert_close(pi.covariance_matrix, cov.expand(pi.batch_shape + cov.shape))
+    torch.testing.assert_close(pi.variance, torch.diagonal(cov).expand_as(pi.mean))
+
+
+@pytest.mark.parametrize("example", EXAMPLES)
+def test_log_prob_and_entropy_match_scipy(example, rng):
+    pi, A, cov, context = make(example, rng)
+    x = pi.sample((4,))
+    lp = pi.log_prob(x)
+    mean = pi.mean.expand(x.shape)
+    for index in np.ndindex(*x.shape[:-1]):
+        ref = stats.multivariate_normal(mean[index].numpy(), cov.numpy()).logpdf(x[index].numpy())
+        assert abs(lp[index].item() - ref) < 1e-10
+    ref_entropy = stats.multivariate_normal(np.zeros(example["P"]), cov.numpy()).entropy()
+    torch.testing.assert_close(pi.entropy(), torch.full(pi.batch_shape, ref_entropy))
+
+
+def test_sample_moments_with_fixed_seed(rng):
+    pi, A, cov, _ = make(EXAMPLES[0], rng)
+    generator = torch.Generator().manual_seed(3)
+    x = pi.sample((200_000,), generator=generator)
+    assert_sample_moments(x, pi.mean, cov)
+    again = pi.sample((200_000,), generator=torch.Generator().manual_seed(3))
+    assert torch.equal(x, again)
+
+
+def test_rsample_is_reparameterised():
+    A = torch.randn(3, 1, requires_grad=True)
+    L = torch.eye(3).requires_grad_()
+    eps_check = torch.autograd.gradcheck(
+        lambda a, s: LinearGaussian(a, scale_tril=s.tril() + 2 * torch.eye(3)).rsample(
+            (2,), generator=torch.Generator().manual_seed(0)),
+        (A, L),
+    )
+    assert eps_check
+
+
+def test_with_context_and_expand(rng):
+    pi, A, cov, _ = make(EXAMPLES[1], rng)
+    other = torch.tensor(rng.normal(size=(7, 3)))
+    moved = pi.with_context(other)
+    assert moved.batch_shape == (7,)
+    torch.testing.assert_close(moved.mean, other @ A.T)
+    expanded = LinearGaussian(A[:, :1], cov).expand((2, 3))
+    assert expanded.batch_shape == (2, 3) and expanded.sample().shape == (2, 3, 4)
+    torch.testing.assert_close(expanded.log_prob(torch.zeros(4)),
+                               LinearGaussian(A[:, :1], cov).log_prob(torch.zeros(4)).expand(2, 3))
+
+
+def test_kl_divergence_against_closed_form(rng):
+    P = 4
+    p = LinearGaussian(torch.tensor(rng.normal(size=(P, 1))), torch.tensor(random_spd(rng, P)))
+    q = LinearGaussian(torch.tensor(rng.normal(size=(P, 1))), torch.tensor(random_spd(rng, P)))
+    S0, S1 = p.covariance_matrix.numpy(), q.covariance_matrix.numpy()
+    m0, m1 = p.mean.numpy(), q.mean.numpy()
+    d = m1 - m0
+    ref = 0.5 * (np.trace(np.linalg.solve(S1, S0)) + d @ np.linalg.solve(S1, d) - P
+                 + np.log(np.linalg.det(S1) / np.linalg.det(S0)))
+    assert abs(kl_divergence(p, q).item() - ref) < 1e-10
+    mvn = MultivariateNormal(q.mean, q.covariance_matrix)
+    assert abs(kl_divergence(p, mvn).item() - ref) < 1e-10
+    assert abs(kl_divergence(MultivariateNormal(p.mean, p.covariance_matrix), q).item() - ref) < 1e-10
+
+
+def test_bad_parameters():
+    A = torch.zeros(3, 1)
+    with pytest.raises(ValueError, match="covariance_matrix must be positive definite"):
+        LinearGaussian(A, torch.diag(torch.tensor([1.0, -1.0, 1.0])))
+    with pytest.raises(ValueError, match="covariance_matrix must be symmetric"):
+        LinearGaussian(A, torch.eye(3) + torch.triu(torch.ones(3, 3), 1))
+    with pytest.raises(ValueError, match="covariance_matrix"):
+        LinearGaussian(A, torch.eye(4))
+    with pytest.raises(ValueError, match="covariance_matrix must be finite"):
+        LinearGaussian(A, torch.eye(3) * float("nan"))
+    with pytest.raises(ValueError, match="mean_matrix must be finite"):
+        LinearGaussian(A * float("inf"), torch.eye(3))
+    with pytest.raises(ValueError, match="mean_matrix must have shape"):
+        LinearGaussian(torch.zeros(3), torch.eye(3))
+    with pytest.raises(ValueError, match="scale_tril must have a strictly positive diagonal"):
+        LinearGaussian(A, scale_tril=torch.zeros(3, 3))
+    with pytest.raises(ValueError, match="exactly one"):
+        LinearGaussian(A)
+    with pytest.raises(ValueError, match="context"):
+        LinearGaussian(torch.zeros(3, 2), torch.eye(3))
+    with pytest.raises(ValueError, match="context"):
+        LinearGaussian(torch.zeros(3, 2), torch.eye(3), context=torch.ones(3))
+    pi = LinearGaussian(A, torch.eye(3), validate_args=True)
+    with pytest.raises(ValueError):
+        pi.log_prob(torch.zeros(2))

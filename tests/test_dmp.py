@@ -1,0 +1,133 @@
+"""The closed form against a tight-tolerance ODE solve, gradients, validation."""
+
+import math
+
+import numpy as np
+import pytest
+import torch
+from conftest import ode_solve
+
+from vptorch import DMP
+
+HYPER = [
+    dict(num_dofs=2, num_basis=6),
+    dict(num_dofs=2, num_basis=60),  # the letter task's DMP
+    dict(num_dofs=3, num_basis=10, alpha=40.0, beta=7.0, tau=1.7, duration=0.8),
+    dict(num_dofs=1, num_basis=1, alpha=10.0, alpha_z=2.0, tau=0.5, duration=3.0),
+]
+
+
+@pytest.mark.parametrize("hyper", HYPER)
+@pytest.mark.parametrize("scale", [1.0, 1e3])
+def test_closed_form_matches_ode(hyper, scale, rng):
+    dmp = DMP(**hyper)
+    theta = rng.normal(size=dmp.num_params) * scale
+    y0 = rng.normal(size=dmp.num_dofs)
+    yd0 = rng.normal(size=dmp.num_dofs) * 3
+    # Irregular times, including the start, the end and well past the phase's decay.
+    end = dmp.duration
+    times = np.array([0.0, 0.0137, 0.21 * end, 0.5 * end, 0.833 * end, end, 1.5 * end, 2.5 * end])
+    y_ref, v_ref, a_ref = ode_solve(dmp, theta, times, y0, yd0)
+    th = torch.tensor(theta)
+    t = torch.tensor(times)
+    for derivative, ref in enumerate((y_ref, v_ref, a_ref)):
+        got = dmp.trajectory(th, t, torch.tensor(y0), torch.tensor(yd0), derivative).numpy()
+        err = np.abs(got - ref).max() / np.abs(ref).max()
+        assert err <= 1e-9, (derivative, err)
+
+
+def test_linear_map_is_block_diagonal_and_affine(rng):
+    dmp = DMP(3, 5)
+    times = torch.linspace(0, 1, 7)
+    y0 = torch.tensor(rng.normal(size=3))
+    M, c = dmp.linear_map(times, y0)
+    assert M.shape == (7, 3, dmp.num_params) and c.shape == (7, 3)
+    block = dmp.basis_map(times)
+    for d in range(3):
+        cols = slice(d * 6, (d + 1) * 6)
+        torch.testing.assert_close(M[:, d, cols], block)
+        others = torch.ones(dmp.num_params, dtype=torch.bool)
+        others[cols] = False
+        assert torch.all(M[:, d, others] == 0)
+    theta = torch.tensor(rng.normal(size=(4, dmp.num_params)))
+    torch.testing.assert_close(dmp.positions(theta, times, y0),
+                               torch.einsum("tdp,np->ntd", M, theta) + c)
+
+
+def test_goal_is_reached_and_start_state_respected():
+    dmp = DMP(2, 8)
+    theta = torch.zeros(dmp.num_params)
+    theta[0], theta[9] = 1.5, -2.0  # goals; no forcing
+    y0 = torch.tensor([0.3, 0.1])
+    y = dmp.positions(theta, torch.tensor([0.0, 10.0]), y0)
+    torch.testing.assert_close(y[0], y0)
+    torch.testing.assert_close(y[1], torch.tensor([1.5, -2.0]), atol=1e-9, rtol=0)
+
+
+def test_batched_shapes_and_cache():
+    dmp = DMP(2, 4)
+    times = torch.linspace(0, 1, 11)
+    theta = torch.randn(5, 3, dmp.num_params)
+    y0 = torch.zeros(3, 2)
+    assert dmp.positions(theta, times, y0).shape == (5, 3, 11, 2)
+    dmp.positions(theta, times, y0)
+    assert len(dmp._cache) == 1  # the same grid is computed once
+    assert dmp.positions(theta.float(), times.float(), y0.float()).dtype == torch.float32
+
+
+def test_gradcheck_theta_and_start_state():
+    dmp = DMP(2, 4)
+    times = torch.tensor([0.1, 0.4, 0.9])
+    theta = torch.randn(dmp.num_params, requires_grad=True)
+    y0 = torch.randn(2, requires_grad=True)
+    yd0 = torch.randn(2, requires_grad=True)
+    for derivative in (0, 1, 2):
+        assert torch.autograd.gradcheck(
+            lambda th, a, b, k=derivative: dmp.trajectory(th, times, a, b, k),
+            (theta, y0, yd0),
+        )
+
+
+def test_defaults():
+    dmp = DMP(1, 10, duration=2.0)
+    assert dmp.beta == dmp.alpha / 4
+    assert math.isclose(float(dmp.phase(torch.tensor(2.0))), 0.01, rel_tol=1e-12)
+    assert dmp.centers[0] == 1.0 and torch.all(dmp.centers[1:] < dmp.centers[:-1])
+    assert torch.all(dmp.widths > 0)
+
+
+@pytest.mark.parametrize(
+    "kwargs, match",
+    [
+        (dict(num_dofs=0, num_basis=3), "num_dofs"),
+        (dict(num_dofs=2, num_basis=0), "num_basis"),
+        (dict(num_dofs=2, num_basis=3, alpha=-1.0), "alpha"),
+        (dict(num_dofs=2, num_basis=3, tau=float("nan")), "tau"),
+        (dict(num_dofs=2, num_basis=3, duration=0.0), "duration"),
+        (dict(num_dofs=2, num_basis=3, widths=[1.0, -1.0, 1.0]), "widths"),
+        (dict(num_dofs=2, num_basis=3, centers=[1.0, 0.5]), "centers"),
+    ],
+)
+def test_bad_hyper_parameters(kwargs, match):
+    with pytest.raises(ValueError, match=match):
+        DMP(**kwargs)
+
+
+def test_bad_inputs():
+    dmp = DMP(2, 3)
+    good = torch.zeros(dmp.num_params)
+    times = torch.linspace(0, 1, 3)
+    with pytest.raises(ValueError, match="theta"):
+        dmp.positions(torch.zeros(5), times, torch.zeros(2))
+    with pytest.raises(ValueError, match="theta"):
+        dmp.positions(good * float("nan"), times, torch.zeros(2))
+    with pytest.raises(ValueError, match="times"):
+        dmp.positions(good, torch.tensor([-0.1, 0.5]), torch.zeros(2))
+    with pytest.raises(ValueError, match="times"):
+        dmp.positions(good, torch.tensor([[0.1]]), torch.zeros(2))
+    with pytest.raises(ValueError, match="y0"):
+        dmp.positions(good, times, torch.zeros(3))
+    with pytest.raises(ValueError, match="derivative"):
+        dmp.trajectory(good, times, torch.zeros(2), derivative=3)
+    with pytest.raises(ValueError, match="times"):
+        dmp.basis_map(torch.tensor([float("inf")]))

@@ -1,0 +1,204 @@
+"""Conditioning against the dense joint Gaussian of (θ, y*) and against one-by-one updates."""
+
+import numpy as np
+import pytest
+import torch
+from conftest import assert_sample_moments
+
+from vptorch import DMP, DMPPolicy, ViaPoint, observation_model
+
+
+def random_policy(rng, dmp, F=1, context=None):
+    P = dmp.num_params
+    A = torch.tensor(rng.normal(size=(P, F)) * 5)
+    X = rng.normal(size=(P, P))
+    cov = torch.tensor(X @ X.T + np.eye(P))
+    y0 = torch.tensor(rng.normal(size=dmp.num_dofs))
+    yd0 = torch.tensor(rng.normal(size=dmp.num_dofs))
+    return DMPPolicy(dmp, A, cov, y0=y0, yd0=yd0, context=context)
+
+
+def dense_posterior(policy, via_points, context):
+    """Condition the joint Gaussian of (θ, y*) by the textbook formula, in NumPy.
+
+    The observation rows are built from ``DMP.linear_map`` (the dense map), independently of
+    the stacking in ``observation_model``.
+    """
+    dmp = policy.dmp
+    A = policy.mean_matrix.numpy()
+    S = policy.covariance_matrix.numpy()
+    if S.ndim == 3:
+        S = S[0]
+    mu = A @ context
+    rows, c, y, noise = [], [], [], []
+    for v in via_points:
+        M, off = dmp.linear_map(torch.tensor([v.time]), policy.y0, policy.yd0, v.derivative)
+        dofs = range(dmp.num_dofs) if v.dofs is None else v.dofs
+        target = v.position.numpy() if v.is_contextual else None
+        for i, d in enumerate(dofs):
+            rows.append(M[0, d].numpy())
+            c.append(off[0, d].item())
+            y.append(target[i] @ context if target is not None else v.position[i].item())
+            noise.append(v.variance[i].item())
+    H, c, y = np.array(rows), np.array(c), np.array(y)
+    joint_cov = H @ S @ H.T + np.diag(noise)  # Cov(y*), with Cov(θ, y*) = S Hᵀ
+    gain = np.linalg.solve(joint_cov, H @ S).T
+    return mu + gain @ (y - H @ mu - c), S - gain @ H @ S
+
+
+def check_against_dense(policy, via_points, context, rtol=1e-8):
+    posterior = policy.condition(via_points)
+    mean_ref, cov_ref = dense_posterior(policy, via_points, context)
+    at = posterior.with_context(torch.tensor(context))
+    np.testing.assert_allclose(at.mean.numpy(), mean_ref, rtol=rtol, atol=rtol * np.abs(mean_ref).max())
+    np.testing.assert_allclose(at.covariance_matrix.numpy(), cov_ref, rtol=rtol,
+                               atol=rtol * np.abs(cov_ref).max())
+    return posterior
+
+
+def test_fixed_via_points_match_dense(rng):
+    dmp = DMP(2, 5)
+    policy = random_policy(rng, dmp)
+    vias = [ViaPoint(0.3, [1.0, -1.0], 0.01), ViaPoint(0.8, [2.0, 0.5], [0.1, 0.02])]
+    check_against_dense(policy, vias, np.ones(1))
+
+
+def test_partial_dofs_and_velocity_via_points_match_dense(rng):
+    dmp = DMP(3, 4)
+    policy = random_policy(rng, dmp)
+    vias = [
+        ViaPoint(0.25, [0.7], 1e-3, dofs=[2]),
+        ViaPoint(0.5, [1.0, -3.0], 1e-2, dofs=[0, 2], derivative=1),
+        ViaPoint(0.9, [4.0], 1e-2, dofs=[1], derivative=2),
+        ViaPoint(1.0, [0.1, 0.2, 0.3], 1e-4),
+    ]
+    check_against_dense(policy, vias, np.ones(1))
+
+
+def test_contextual_via_point_models_match_dense_per_context(rng):
+    dmp = DMP(2, 4)
+    F = 3
+    policy = random_policy(rng, dmp, F=F, context=torch.tensor([0.5, -0.2, 1.0]))
+    B1 = rng.normal(size=(2, F))
+    B2 = rng.normal(size=(1, F))
+    vias = [ViaPoint(0.4, B1, 0.01), ViaPoint(0.7, B2, 0.05, dofs=[1]),
+            ViaPoint(0.9, [1.0, 2.0], 0.1)]
+    posterior = None
+    for context in ([0.5, -0.2, 1.0], [1.3, 0.7, 1.0], [-2.0, 0.0, 1.0]):
+        posterior = check_against_dense(policy, vias, np.array(context))
+    # The mean matrix is context-free: one posterior serves every context.
+    assert posterior.mean_matrix.shape == (dmp.num_params, F)
+
+
+def test_joint_equals_one_by_one(rng):
+    dmp = DMP(2, 8)
+    policy = random_policy(rng, dmp)
+    vias = [ViaPoint(t, rng.normal(size=2), 0.01 + t) for t in np.linspace(0.05, 1.0, 9)]
+    joint = policy.condition(vias)
+    sequential = policy
+    for v in vias:
+        sequential = sequential.condition(v)
+    torch.testing.assert_close(joint.mean, sequential.mean, rtol=1e-9, atol=1e-9)
+    torch.testing.assert_close(joint.covariance_matrix, sequential.covariance_matrix,
+                               rtol=1e-9, atol=1e-12)
+
+
+def test_via_point_is_reached_and_variance_shrinks():
+    dmp = DMP(2, 20)
+    prior = DMPPolicy.from_prior(dmp, goal_variance=500.0, weight_variance=1e5, y0=torch.zeros(2))
+    target = torch.tensor([0.8, -0.4])
+    posterior = prior.condition(ViaPoint(0.5, target, 1e-6))
+    mean, cov = posterior.trajectory_moments(torch.tensor([0.5]))
+    torch.testing.assert_close(mean[0], target, atol=1e-5, rtol=0)
+    assert torch.all(torch.linalg.eigvalsh(cov[0]) < 1e-5)
+    prior_cov = prior.trajectory_moments(torch.tensor([0.5]))[1]
+    assert torch.all(torch.diagonal(cov[0]) < torch.diagonal(prior_cov[0]))
+
+
+def test_trajectory_moments_against_samples():
+    dmp = DMP(2, 6)
+    prior = DMPPolicy.from_prior(dmp, goal_variance=1.0, weight_variance=100.0,
+                                 y0=torch.tensor([0.2, -0.1]))
+    policy = prior.condition([ViaPoint(0.5, [0.3, 0.3], 1e-3)])
+    times = torch.linspace(0, 1, 6)
+    mean, cov = policy.trajectory_moments(times)
+    samples = policy.sample_trajectories(times, (100_000,), generator=torch.Generator().manual_seed(1))
+    assert_sample_moments(samples, mean, cov)
+
+
+def test_tiny_variance_and_ten_thousand_sequential_via_points(rng):
+    dmp = DMP(2, 6)
+    policy = DMPPolicy.from_prior(dmp, goal_variance=500.0, weight_variance=1e5, y0=torch.zeros(2))
+    times = np.linspace(0.0, 1.0, 50)
+    for i in range(10_000):
+        via = ViaPoint(times[i % 50], rng.normal(size=2) * 0.1, 1e-10)
+        policy = policy.condition(via)
+    L = policy.scale_tril
+    assert torch.isfinite(L).all() and torch.isfinite(policy.mean).all()
+    assert torch.all(L.diagonal() > 0)
+    cov = policy.covariance_matrix
+    torch.testing.assert_close(cov, cov.mT, rtol=0, atol=0)
+    # Positive definite: a Cholesky factorisation of Σ_H itself succeeds.
+    assert torch.linalg.cholesky_ex(cov).info == 0
+    # The many contradicting targets at each time are averaged: the mean path sits between them.
+    mean, _ = policy.trajectory_moments(torch.tensor(times))
+    assert mean.abs().max() < 0.1
+
+
+def test_tiny_variance_joint_stays_positive_definite():
+    dmp = DMP(2, 60)
+    prior = DMPPolicy.from_prior(dmp, goal_variance=500.0, weight_variance=1e5, y0=torch.zeros(2))
+    ts = np.linspace(0.02, 1.0, 50)
+    vias = [ViaPoint(t, [np.sin(6 * t), np.cos(3 * t)], 1e-10) for t in ts]
+    posterior = prior.condition(vias)
+    assert torch.linalg.cholesky_ex(posterior.covariance_matrix).info == 0
+    mean, _ = posterior.trajectory_moments(torch.tensor(ts))
+    # Within 10 standard deviations sqrt(σ_y) = 1e-5 of every target.
+    np.testing.assert_allclose(mean.numpy(), np.stack([np.sin(6 * ts), np.cos(3 * ts)], 1), atol=1e-4)
+
+
+def test_batched_start_state_gives_batched_posterior(rng):
+    dmp = DMP(2, 3)
+    P = dmp.num_params
+    policy = DMPPolicy(dmp, torch.zeros(P, 1), torch.eye(P), y0=torch.tensor(rng.normal(size=2)))
+    posterior = policy.condition([ViaPoint(0.5, [1.0, 1.0], 0.1)])
+    assert posterior.mean.shape == (P,)
+    assert torch.allclose(posterior.mean_trajectory(torch.tensor([0.0]))[0], policy.y0)
+
+
+@pytest.mark.parametrize(
+    "kwargs, match",
+    [
+        (dict(time=-0.1, position=[1.0], variance=1.0), "time"),
+        (dict(time=float("nan"), position=[1.0], variance=1.0), "time"),
+        (dict(time=0.5, position=[1.0], variance=0.0), "variance"),
+        (dict(time=0.5, position=[1.0], variance=-1.0), "variance"),
+        (dict(time=0.5, position=[1.0], variance=float("inf")), "variance"),
+        (dict(time=0.5, position=[1.0, 2.0], variance=[1.0, 1.0, 1.0]), "variance"),
+        (dict(time=0.5, position=[float("nan")], variance=1.0), "position"),
+        (dict(time=0.5, position=[[[1.0]]], variance=1.0), "position"),
+        (dict(time=0.5, position=[1.0, 2.0], variance=1.0, dofs=[0]), "dofs"),
+        (dict(time=0.5, position=[1.0, 2.0], variance=1.0, dofs=[1, 1]), "dofs"),
+        (dict(time=0.5, position=[1.0], variance=1.0, derivative=3), "derivative"),
+    ],
+)
+def test_bad_via_points(kwargs, match):
+    with pytest.raises(ValueError, match=match):
+        ViaPoint(**kwargs)
+
+
+def test_via_points_inconsistent_with_policy():
+    dmp = DMP(2, 3)
+    prior = DMPPolicy.from_prior(dmp, goal_variance=1.0, weight_variance=1.0, y0=torch.zeros(2))
+    with pytest.raises(ValueError, match="outside the movement"):
+        prior.condition([ViaPoint(1.5, [1.0, 1.0], 0.1)])
+    with pytest.raises(ValueError, match="dofs"):
+        prior.condition([ViaPoint(0.5, [1.0], 0.1, dofs=[2])])
+    with pytest.raises(ValueError, match="D = 2"):
+        prior.condition([ViaPoint(0.5, [1.0, 1.0, 1.0], 0.1)])
+    with pytest.raises(ValueError, match="feature columns"):
+        prior.condition([ViaPoint(0.5, np.ones((2, 3)), 0.1)])
+    with pytest.raises(TypeError, match="via_points"):
+        prior.condition([])
+    with pytest.raises(TypeError, match="via_points"):
+        observation_model(dmp, [(0.5, 1.0)], torch.zeros(2))

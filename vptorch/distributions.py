@@ -1,0 +1,192 @@
+r"""Gaussian policies with a contextual linear mean: π(θ | Φ) = N(θ; A Φ, Σ).
+
+Notation: θ ∈ R^P the DMP parameters, Φ ∈ R^F the context features whose last entry is 1
+(F = 1, Φ = (1) is the non-contextual case), A ∈ R^{P×F} the mean matrix, Σ = L Lᵀ.
+The Cholesky factor L is the one canonical parameter; Σ and its precision are derived on
+demand and Σ is never inverted explicitly.
+"""
+
+from __future__ import annotations
+
+import torch
+from torch.distributions import MultivariateNormal, constraints, register_kl
+from torch.distributions.kl import _kl_multivariatenormal_multivariatenormal
+from torch.distributions.utils import _standard_normal
+
+from ._checks import as_tensor, check_finite, check_shape
+
+__all__ = ["LinearGaussian", "cholesky_factor"]
+
+
+def cholesky_factor(covariance_matrix: torch.Tensor, name: str = "covariance_matrix"):
+    """Cholesky factor of a symmetric positive-definite matrix, or a ``ValueError`` naming it."""
+    check_finite(covariance_matrix, name)
+    if not torch.allclose(covariance_matrix, covariance_matrix.mT, rtol=1e-10, atol=0.0):
+        scale = covariance_matrix.abs().amax()
+        asym = (covariance_matrix - covariance_matrix.mT).abs().amax()
+        if asym > 1e-10 * scale:
+            raise ValueError(f"{name} must be symmetric, got an asymmetry of {float(asym):.3g}")
+    factor, info = torch.linalg.cholesky_ex(covariance_matrix)
+    if bool((info != 0).any()):
+        raise ValueError(f"{name} must be positive definite (its Cholesky factorisation failed)")
+    return factor
+
+
+class LinearGaussian(MultivariateNormal):
+    r"""A Gaussian over θ whose mean is linear in context features: N(θ; A Φ, Σ).
+
+    .. math::
+
+        p(θ | Φ) = (2π)^{-P/2} |Σ|^{-1/2} \exp(-½ (θ - AΦ)ᵀ Σ^{-1} (θ - AΦ))
+
+    Parameters
+    ----------
+    mean_matrix : tensor of shape (…, P, F)
+        A. With F = 1 and no ``context`` this is an ordinary Gaussian with mean A[..., 0].
+    covariance_matrix : tensor of shape (…, P, P), optional
+        Σ, symmetric positive definite. Exactly one of this and ``scale_tril``.
+    scale_tril : tensor of shape (…, P, P), optional
+        L, lower triangular with a positive diagonal.
+    context : tensor of shape (…, F), optional
+        Φ. Defaults to (1) when F = 1; required otherwise. Its batch dimensions become the
+        distribution's batch shape.
+
+    Examples
+    --------
+    >>> A = torch.zeros(3, 2, dtype=torch.float64)
+    >>> pi = LinearGaussian(A, torch.eye(3, dtype=torch.float64), context=torch.ones(4, 2))
+    >>> pi.sample().shape
+    torch.Size([4, 3])
+    """
+
+    arg_constraints = {
+        "mean_matrix": constraints.independent(constraints.real, 2),
+        "context": constraints.real_vector,
+        "loc": constraints.real_vector,
+        "covariance_matrix": constraints.positive_definite,
+        "scale_tril": constraints.lower_cholesky,
+    }
+    support = constraints.real_vector
+    has_rsample = True
+
+    def __init__(
+        self,
+        mean_matrix,
+        covariance_matrix=None,
+        *,
+        scale_tril=None,
+        context=None,
+        validate_args=None,
+    ) -> None:
+        mean_matrix = as_tensor(mean_matrix, "mean_matrix")
+        if mean_matrix.dim() < 2:
+            raise ValueError(
+                f"mean_matrix must have shape (..., P, F), got {tuple(mean_matrix.shape)}; "
+                "for a plain mean vector mu pass mu.unsqueeze(-1)"
+            )
+        check_finite(mean_matrix, "mean_matrix")
+        P, F = mean_matrix.shape[-2:]
+        if (covariance_matrix is None) == (scale_tril is None):
+            raise ValueError("exactly one of covariance_matrix and scale_tril must be given")
+        if scale_tril is not None:
+            scale_tril = as_tensor(scale_tril, "scale_tril", dtype=mean_matrix.dtype)
+            check_shape(scale_tril, "scale_tril", [P, P])
+            check_finite(scale_tril, "scale_tril")
+            diagonal = scale_tril.diagonal(dim1=-2, dim2=-1)
+            if bool((diagonal <= 0).any()):
+                raise ValueError("scale_tril must have a strictly positive diagonal")
+            scale_tril = scale_tril.tril()
+        else:
+            covariance_matrix = as_tensor(
+                covariance_matrix, "covariance_matrix", dtype=mean_matrix.dtype
+            )
+            check_shape(covariance_matrix, "covariance_matrix", [P, P])
+            scale_tril = cholesky_factor(covariance_matrix)
+        if context is None:
+            if F != 1:
+                raise ValueError(
+                    f"context of shape (..., {F}) is required when mean_matrix has F = {F} "
+                    "feature columns"
+                )
+            context = torch.ones(1, dtype=mean_matrix.dtype, device=mean_matrix.device)
+        else:
+            context = as_tensor(context, "context", dtype=mean_matrix.dtype)
+            check_shape(context, "context", [F])
+            check_finite(context, "context")
+        self.mean_matrix = mean_matrix
+        self.context = context
+        loc = torch.matmul(mean_matrix, context.unsqueeze(-1)).squeeze(-1)  # A Φ
+        super().__init__(loc, scale_tril=scale_tril, validate_args=validate_args)
+
+    @property
+    def num_features(self) -> int:
+        """F, the number of context features."""
+        return self.mean_matrix.shape[-1]
+
+    def _shared_state(self) -> dict:
+        """Attributes a derived distribution (:meth:`with_context`, :meth:`expand`) keeps."""
+        return {}
+
+    def _new(self, mean_matrix, scale_tril, context):
+        """A distribution of the same type with other (trusted) parameters, unvalidated."""
+        new = type(self).__new__(type(self))
+        new.__dict__.update(self._shared_state())
+        new.mean_matrix = mean_matrix
+        new.context = context
+        loc = torch.matmul(mean_matrix, context.unsqueeze(-1)).squeeze(-1)
+        MultivariateNormal.__init__(new, loc, scale_tril=scale_tril, validate_args=False)
+        new._validate_args = self._validate_args
+        return new
+
+    def with_context(self, context) -> LinearGaussian:
+        """The same policy (A, Σ) evaluated at other context features Φ of shape (…, F)."""
+        context = as_tensor(context, "context", dtype=self.mean_matrix.dtype,
+                            device=self.mean_matrix.device)
+        check_shape(context, "context", [self.num_features])
+        check_finite(context, "context")
+        return self._new(self.mean_matrix, self._unbroadcasted_scale_tril, context)
+
+    def expand(self, batch_shape, _instance=None):
+        batch_shape = torch.Size(batch_shape)
+        new = self._new(
+            self.mean_matrix,
+            self._unbroadcasted_scale_tril,
+            self.context.expand(batch_shape + (self.num_features,)),
+        )
+        new.loc = self.loc.expand(batch_shape + self.event_shape)
+        super(MultivariateNormal, new).__init__(batch_shape, self.event_shape, validate_args=False)
+        new._validate_args = self._validate_args
+        return new
+
+    def rsample(self, sample_shape=torch.Size(), generator: torch.Generator | None = None):
+        """Reparameterised samples θ = AΦ + L ε of shape ``sample_shape + batch + (P,)``.
+
+        ``generator`` makes sampling reproducible without touching the global RNG.
+        """
+        shape = self._extended_shape(torch.Size(sample_shape))
+        if generator is None:
+            eps = _standard_normal(shape, dtype=self.loc.dtype, device=self.loc.device)
+        else:
+            eps = torch.randn(shape, dtype=self.loc.dtype, device=self.loc.device,
+                              generator=generator)
+        return self.loc + (self._unbroadcasted_scale_tril @ eps.unsqueeze(-1)).squeeze(-1)
+
+    def sample(self, sample_shape=torch.Size(), generator: torch.Generator | None = None):
+        """Samples without gradient; see :meth:`rsample`."""
+        with torch.no_grad():
+            return self.rsample(sample_shape, generator=generator)
+
+
+@register_kl(LinearGaussian, LinearGaussian)
+def _kl_linear_gaussian(p, q):
+    return _kl_multivariatenormal_multivariatenormal(p, q)
+
+
+@register_kl(LinearGaussian, MultivariateNormal)
+def _kl_linear_gaussian_mvn(p, q):
+    return _kl_multivariatenormal_multivariatenormal(p, q)
+
+
+@register_kl(MultivariateNormal, LinearGaussian)
+def _kl_mvn_linear_gaussian(p, q):
+    return _kl_multivariatenormal_multivariatenormal(p, q)

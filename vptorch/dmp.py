@@ -1,0 +1,380 @@
+r"""Dynamic Movement Primitives in closed form: the trajectory as an affine map of θ.
+
+Notation (Schroecker et al. 2016, Sec. 3.1 and Appendix A). One DoF with time scaling τ,
+gains α, β and phase constant α_z:
+
+.. math::
+
+    \ddot y = τ^2 α (β (g - y) - \dot y / τ) + τ^2 f_w(z)                      \quad (1)
+    z(t) = \exp(-τ α_z t)                                                     \quad (2), (9)
+    f_w(z) = \sum_i Ψ_i(z) w_i, \quad Ψ_i(z) = φ_i(z) z / \sum_j φ_j(z)         \quad (3), (10)
+    φ_i(z) = \exp(-(z - c_i)^2 / (2 h_i))                                      \quad (4)
+
+The goal g is a parameter and f is not scaled by (g - y_0), so with the state x = (y, ẏ),
+A = [[0, 1], [-τ²αβ, -τα]] and b = (0, τ²)ᵀ, variation of constants gives
+
+.. math::
+
+    x(t) = e^{A t} x_0 + \int_0^t e^{A (t - s)} b\, u(s)^T θ_j\, ds,
+    \quad u(s) = (αβ, Ψ_1(z(s)), …, Ψ_K(z(s)))                                 \quad (7), (22)
+
+so y(t) = m_t θ_j + c_t with the row m_t = (1 0) ∫ e^{A(t-s)} b u(s)ᵀ ds (Eq. 15) and
+c_t = (1 0) e^{A t} x_0 (Eq. 24). Every DoF shares the gains and the basis, so for
+θ = (θ_1, …, θ_D), θ_j = (g_j, w_j1 … w_jK), the map is M_t = I_D ⊗ m_t of shape (D, P),
+P = D (K + 1). Only the (T, K + 1) block of rows m_t is ever stored.
+
+The integral is evaluated by Gauss–Legendre quadrature on panels much shorter than the
+basis functions and the system's time constant, and panel results are chained by the exact
+transition e^{A Δ}; the error against a tight ODE solve is ~1e-12 relative (see the tests).
+"""
+
+from __future__ import annotations
+
+import math
+from collections import OrderedDict
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from ._checks import as_tensor, check_finite, check_positive, check_shape, check_times
+
+__all__ = ["DMP"]
+
+_QUADRATURE_NODES = 12
+_CACHE_BYTES = 64 * 2**20  # cached grids are evicted, oldest first, beyond this
+
+
+@dataclass(frozen=True)
+class _Grid:
+    """What one derivative needs on one time grid (float64, on one device)."""
+
+    block: torch.Tensor  # (T, K + 1): the rows m_t of Eq. (15) (or their derivative)
+    start: torch.Tensor  # (T, 2): the row of e^{A t} (or a₂ e^{A t}) applied to (y0, ẏ0)
+
+
+class DMP:
+    r"""Hyper-parameters of a D-DoF DMP and its closed-form affine map θ ↦ y(t).
+
+    Parameters
+    ----------
+    num_dofs : int
+        D, the number of degrees of freedom (one DMP each, sharing all hyper-parameters).
+    num_basis : int
+        K, the number of radial basis functions of the forcing term.
+    alpha : float
+        α of Eq. (1). Default 25.
+    beta : float, optional
+        β of Eq. (1). Default α / 4 (critically damped).
+    alpha_z : float, optional
+        α_z of Eq. (2). Default: the phase decays to 1 % at ``duration``.
+    tau : float
+        τ, the time scaling. Default 1.
+    duration : float
+        Length of the movement in seconds; via-points must lie in [0, duration].
+    centers, widths : array_like of shape (K,), optional
+        c_i and h_i of Eq. (4) (h_i is a variance in phase space). Default: centres at phases
+        of K instants evenly spread over the movement, widths from neighbouring centres.
+
+    Examples
+    --------
+    >>> dmp = DMP(num_dofs=2, num_basis=10)
+    >>> theta = torch.zeros(dmp.num_params, dtype=torch.float64)
+    >>> dmp.positions(theta, torch.linspace(0, 1, 5), y0=torch.zeros(2)).shape
+    torch.Size([5, 2])
+    """
+
+    def __init__(
+        self,
+        num_dofs: int,
+        num_basis: int,
+        *,
+        alpha: float = 25.0,
+        beta: float | None = None,
+        alpha_z: float | None = None,
+        tau: float = 1.0,
+        duration: float = 1.0,
+        centers=None,
+        widths=None,
+    ) -> None:
+        for name, value in (("num_dofs", num_dofs), ("num_basis", num_basis)):
+            if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
+                raise ValueError(f"{name} must be an integer >= 1, got {value!r}")
+        self.num_dofs = int(num_dofs)
+        self.num_basis = int(num_basis)
+        self.alpha = check_positive(alpha, "alpha")
+        self.beta = check_positive(self.alpha / 4.0 if beta is None else beta, "beta")
+        self.tau = check_positive(tau, "tau")
+        self.duration = check_positive(duration, "duration")
+        default_alpha_z = math.log(100.0) / (self.tau * self.duration)
+        self.alpha_z = check_positive(default_alpha_z if alpha_z is None else alpha_z, "alpha_z")
+
+        K = self.num_basis
+        if centers is None:
+            # Centres at phases of instants spread evenly in time, so each basis covers an
+            # equal share of the movement.
+            instants = torch.linspace(0.0, self.duration, K, dtype=torch.float64)
+            centers = torch.exp(-self.tau * self.alpha_z * instants)
+        centers = check_finite(as_tensor(centers, "centers", dtype=torch.float64), "centers")
+        if centers.shape != (K,):
+            raise ValueError(f"centers must have shape ({K},), got {tuple(centers.shape)}")
+        if widths is None:
+            if K == 1:
+                widths = torch.ones(1, dtype=torch.float64)
+            else:
+                spacing = (centers[1:] - centers[:-1]).abs()
+                widths = torch.cat([spacing, spacing[-1:]]) ** 2
+        widths = check_finite(as_tensor(widths, "widths", dtype=torch.float64), "widths")
+        if widths.shape != (K,):
+            raise ValueError(f"widths must have shape ({K},), got {tuple(widths.shape)}")
+        if bool((widths <= 0).any()):
+            raise ValueError("widths must be > 0 (variances of the basis functions in phase)")
+        self.centers = centers
+        self.widths = widths
+        self._cache: OrderedDict[tuple, _Grid] = OrderedDict()
+
+    # ------------------------------------------------------------------ properties
+    @property
+    def num_params(self) -> int:
+        """P = D (K + 1): per DoF the goal and K weights."""
+        return self.num_dofs * (self.num_basis + 1)
+
+    @property
+    def end_time(self) -> float:
+        """The movement's end in seconds (``duration``)."""
+        return self.duration
+
+    def __repr__(self) -> str:
+        return (
+            f"DMP(num_dofs={self.num_dofs}, num_basis={self.num_basis}, alpha={self.alpha}, "
+            f"beta={self.beta}, alpha_z={self.alpha_z:.6g}, tau={self.tau}, "
+            f"duration={self.duration})"
+        )
+
+    def system_matrix(self) -> torch.Tensor:
+        """A of the state equation ẋ = A x + b u, shape (2, 2), float64."""
+        t, a, b = self.tau, self.alpha, self.beta
+        return torch.tensor([[0.0, 1.0], [-t * t * a * b, -t * a]], dtype=torch.float64)
+
+    # ------------------------------------------------------------------ basis
+    def phase(self, times: torch.Tensor) -> torch.Tensor:
+        """z(t) = exp(-τ α_z t), Eq. (9). Shape of ``times``."""
+        return torch.exp(-self.tau * self.alpha_z * times)
+
+    def basis(self, times: torch.Tensor) -> torch.Tensor:
+        """Input u(t) = (αβ, Ψ_1(z(t)), …, Ψ_K(z(t))) of Eq. (10), shape (…, K + 1)."""
+        z = self.phase(times)
+        centers = self.centers.to(times)
+        widths = self.widths.to(times)
+        logits = -0.5 * (z.unsqueeze(-1) - centers) ** 2 / widths
+        # The softmax is the normalisation of Eq. (3) without 0/0 once every φ_i underflows.
+        psi = torch.softmax(logits, dim=-1) * z.unsqueeze(-1)
+        goal = torch.full_like(z, self.alpha * self.beta).unsqueeze(-1)
+        return torch.cat([goal, psi], dim=-1)
+
+    # ------------------------------------------------------------------ closed form
+    def _grid(self, times: torch.Tensor, derivative: int) -> _Grid:
+        key = (derivative, str(times.device),
+               times.detach().to("cpu", torch.float64).numpy().tobytes())
+        grid = self._cache.get(key)
+        if grid is None:
+            grid = self._build_grid(times.detach().to(torch.float64), derivative)
+            self._cache[key] = grid
+            while len(self._cache) > 1 and sum(map(_nbytes, self._cache.values())) > _CACHE_BYTES:
+                self._cache.popitem(last=False)
+        else:
+            self._cache.move_to_end(key)
+        return grid
+
+    def _panel_width(self) -> float:
+        # Panels shorter than half of both the basis spacing in time and the time constant
+        # 1 / (τα): 12 Gauss–Legendre nodes are then exact to rounding.
+        spacing = self.duration / max(self.num_basis - 1, 1)
+        return 0.5 * min(spacing, 1.0 / (self.tau * self.alpha), self.duration)
+
+    def _build_grid(self, times: torch.Tensor, derivative: int) -> _Grid:
+        device = times.device
+        A = self.system_matrix().to(device)
+        t_max = max(float(times.max()), self._panel_width())  # at least one panel
+        num_panels = max(1, math.ceil(t_max / self._panel_width()))
+        uniform = torch.linspace(0.0, t_max, num_panels + 1, dtype=torch.float64, device=device)
+        breaks, inverse = torch.unique(torch.cat([uniform, times]), return_inverse=True)
+        query_index = inverse[num_panels + 1 :]  # position of each query time among the breaks
+
+        start, end = breaks[:-1], breaks[1:]
+        nodes, weights = np.polynomial.legendre.leggauss(_QUADRATURE_NODES)
+        nodes = torch.as_tensor(nodes, dtype=torch.float64, device=device)
+        weights = torch.as_tensor(weights, dtype=torch.float64, device=device)
+        half = (0.5 * (end - start)).unsqueeze(-1)  # (N, 1)
+        s = start.unsqueeze(-1) + half * (nodes + 1.0)  # (N, Q) quadrature nodes
+        # e^{A (end - s)} b with b = (0, τ²): the impulse response of the state, Eq. (8).
+        response = torch.linalg.matrix_exp(A * (end.unsqueeze(-1) - s)[..., None, None])
+        response = response[..., :, 1] * self.tau**2  # (N, Q, 2)
+        u = self.basis(s)  # (N, Q, K + 1)
+        # Each panel's contribution ∫_panel e^{A(end-s)} b u(s)ᵀ ds, Eqs. (15)–(16).
+        panel = torch.einsum("nq,nqi,nqk->nik", half * weights, response, u)
+        step = torch.linalg.matrix_exp(A * (end - start)[:, None, None])  # (N, 2, 2)
+        states = _chain(step, panel)  # state response at each break after the first
+        states = torch.cat([torch.zeros_like(states[:1]), states])[query_index]  # x(0) = 0
+        transition = torch.linalg.matrix_exp(A * times[:, None, None])  # e^{A t}, Eq. (24)
+        if derivative < 2:
+            block, start_row = states[:, derivative, :], transition[:, derivative, :]
+        else:
+            # ÿ = a₂·x + τ² u(t): the ODE itself, with a₂ the second row of A.
+            a2 = A[1]
+            block = torch.einsum("i,tik->tk", a2, states) + self.tau**2 * self.basis(times)
+            start_row = torch.einsum("i,tij->tj", a2, transition)
+        return _Grid(block=_flush_subnormal(block), start=start_row.contiguous())
+
+    def basis_map(self, times, derivative: int = 0) -> torch.Tensor:
+        r"""The block m_t of Eq. (15): rows of M_t = I_D ⊗ m_t, shape (T, K + 1).
+
+        Parameters
+        ----------
+        times : tensor of shape (T,)
+            Times in seconds, >= 0 (times past ``duration`` are valid: the phase has decayed).
+        derivative : {0, 1, 2}
+            Position, velocity or acceleration.
+
+        Returns
+        -------
+        tensor of shape (T, K + 1), float64 unless ``times`` has another floating dtype.
+        """
+        times = check_times(times)
+        return self._grid(times, _check_derivative(derivative)).block.to(times.dtype)
+
+    def offset(self, times, y0, yd0=None, derivative: int = 0) -> torch.Tensor:
+        r"""c_t of Eq. (24): the start state's contribution, shape (…, T, D).
+
+        ``y0`` and ``yd0`` have shape (…, D); ``yd0`` defaults to rest. Differentiable in both.
+        """
+        times = check_times(times)
+        derivative = _check_derivative(derivative)
+        y0, yd0 = self._start_state(y0, yd0, times)
+        row = self._grid(times, derivative).start.to(y0.dtype)  # (T, 2)
+        return y0.unsqueeze(-2) * row[:, 0:1] + yd0.unsqueeze(-2) * row[:, 1:2]
+
+    def linear_map(self, times, y0, yd0=None, derivative: int = 0):
+        r"""The affine map y(t) = M_t θ + c_t in dense form.
+
+        Parameters
+        ----------
+        times : tensor of shape (T,)
+        y0, yd0 : tensors of shape (…, D)
+            Start position and velocity (``yd0`` defaults to zero).
+        derivative : {0, 1, 2}
+
+        Returns
+        -------
+        M : tensor of shape (T, D, P)
+            Block diagonal I_D ⊗ m_t; prefer :meth:`basis_map` (the (T, K + 1) block) or
+            :meth:`positions` on hot paths.
+        c : tensor of shape (…, T, D)
+        """
+        times = check_times(times)
+        block = self.basis_map(times, derivative)  # (T, K + 1)
+        eye = torch.eye(self.num_dofs, dtype=block.dtype, device=block.device)
+        M = torch.einsum("de,tk->tdek", eye, block).reshape(
+            block.shape[0], self.num_dofs, self.num_params
+        )
+        return M, self.offset(times, y0, yd0, derivative)
+
+    def trajectory(self, theta, times, y0, yd0=None, derivative: int = 0) -> torch.Tensor:
+        r"""y(t), ẏ(t) or ÿ(t) for parameters θ of shape (…, P): returns (…, T, D).
+
+        Exact to quadrature accuracy (no Euler roll-out); one batched matmul on a cached grid.
+        Differentiable in ``theta``, ``y0`` and ``yd0``.
+        """
+        theta = self.check_theta(theta)
+        times = check_times(times, device=theta.device)
+        grid = self._grid(times, _check_derivative(derivative))
+        y0, yd0 = self._start_state(y0, yd0, theta)
+        block = grid.block.to(theta.dtype)  # (T, K + 1)
+        start = grid.start.to(theta.dtype).mT  # (2, T)
+        blocks = theta.unflatten(-1, (self.num_dofs, self.num_basis + 1))  # (…, D, K + 1)
+        # One GEMM in the (…, D, T) layout, the start state added there, then a transposed view.
+        y = torch.matmul(blocks, block.mT)
+        offset = y0.unsqueeze(-1) * start[0] + yd0.unsqueeze(-1) * start[1]  # (…, D, T)
+        if y.requires_grad or offset.requires_grad or not _fits_into(offset.shape, y.shape):
+            y = y + offset
+        else:
+            y += offset  # in place on the fresh GEMM output: no second (…, D, T) buffer
+        return y.mT  # (…, T, D)
+
+    def positions(self, theta, times, y0, yd0=None) -> torch.Tensor:
+        """Positions y(t) of shape (…, T, D) for θ of shape (…, P); see :meth:`trajectory`."""
+        return self.trajectory(theta, times, y0, yd0, derivative=0)
+
+    def velocities(self, theta, times, y0, yd0=None) -> torch.Tensor:
+        """Velocities ẏ(t) of shape (…, T, D) for θ of shape (…, P)."""
+        return self.trajectory(theta, times, y0, yd0, derivative=1)
+
+    def accelerations(self, theta, times, y0, yd0=None) -> torch.Tensor:
+        """Accelerations ÿ(t) of shape (…, T, D) for θ of shape (…, P)."""
+        return self.trajectory(theta, times, y0, yd0, derivative=2)
+
+    # ------------------------------------------------------------------ helpers
+    def check_theta(self, theta) -> torch.Tensor:
+        """Validate θ of shape (…, P) and return it as a floating tensor."""
+        theta = as_tensor(theta, "theta")
+        check_shape(theta, "theta", [self.num_params])
+        return check_finite(theta, "theta")
+
+    def _start_state(self, y0, yd0, like: torch.Tensor):
+        y0 = as_tensor(y0, "y0", device=like.device)
+        if not y0.is_floating_point():
+            y0 = y0.to(torch.float64)
+        check_shape(y0, "y0", [self.num_dofs])
+        check_finite(y0, "y0")
+        if yd0 is None:
+            return y0.to(like.dtype), torch.zeros_like(y0, dtype=like.dtype)
+        yd0 = as_tensor(yd0, "yd0", device=like.device)
+        check_shape(yd0, "yd0", [self.num_dofs])
+        check_finite(yd0, "yd0")
+        return torch.broadcast_tensors(y0.to(like.dtype), yd0.to(like.dtype))
+
+    def time_grid(self, num_steps: int, *, dtype=torch.float64, device=None) -> torch.Tensor:
+        """``num_steps`` evenly spaced times over [0, duration], shape (num_steps,)."""
+        return torch.linspace(0.0, self.duration, int(num_steps), dtype=dtype, device=device)
+
+
+def _fits_into(shape, target) -> bool:
+    """Whether ``shape`` broadcasts to ``target`` without enlarging it (torch's rules)."""
+    return len(shape) <= len(target) and all(
+        a in (1, b) for a, b in zip(reversed(shape), reversed(target), strict=False)
+    )
+
+
+def _nbytes(grid: _Grid) -> int:
+    return sum(t.numel() * t.element_size() for t in (grid.block, grid.start))
+
+
+def _check_derivative(derivative) -> int:
+    if derivative not in (0, 1, 2):
+        raise ValueError(f"derivative must be 0, 1 or 2, got {derivative!r}")
+    return int(derivative)
+
+
+def _flush_subnormal(tensor: torch.Tensor) -> torch.Tensor:
+    # Basis functions that underflow leave subnormal numbers (~1e-318) that add nothing but
+    # make every later BLAS call on the map several times slower.
+    tiny = torch.finfo(tensor.dtype).tiny
+    return torch.where(tensor.abs() < tiny, torch.zeros_like(tensor), tensor).contiguous()
+
+
+def _chain(step: torch.Tensor, panel: torch.Tensor) -> torch.Tensor:
+    """Solve x_n = Φ_n x_{n-1} + I_n, x_0 = 0, for all n by an associative scan.
+
+    ``step`` (N, 2, 2) holds Φ_n = e^{A Δ_n}, ``panel`` (N, 2, K + 1) the inputs I_n. The pair
+    (Φ, I) composes as (Φ₂, I₂)∘(Φ₁, I₁) = (Φ₂Φ₁, Φ₂I₁ + I₂); log₂ N doubling steps replace
+    a Python loop over panels. Every Φ is a stable transition, so no term grows.
+    """
+    n = step.shape[0]
+    offset = 1
+    while offset < n:
+        earlier_step, earlier_panel = step[:-offset], panel[:-offset]
+        later_step, later_panel = step[offset:], panel[offset:]
+        panel = torch.cat([panel[:offset], later_step @ earlier_panel + later_panel])
+        step = torch.cat([step[:offset], later_step @ earlier_step])
+        offset *= 2
+    return panel

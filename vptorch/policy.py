@@ -1,0 +1,126 @@
+r"""A Gaussian policy over DMP parameters that knows its DMP and start state.
+
+π(θ | Φ) = N(θ; A Φ, Σ) over θ of a :class:`~vptorch.DMP`, started at (y0, ẏ0). Because
+y(t) = M_t θ + c_t is affine, the trajectory is Gaussian too, and via-points condition the
+policy exactly (see :mod:`vptorch.viapoints`).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import torch
+
+from ._checks import as_tensor, check_finite, check_positive, check_shape, check_times
+from .distributions import LinearGaussian
+from .viapoints import ViaPoint, condition_gaussian, observation_model
+
+__all__ = ["DMPPolicy"]
+
+
+class DMPPolicy(LinearGaussian):
+    r"""N(θ; A Φ, Σ) over the parameters of ``dmp``, with its start state.
+
+    Parameters
+    ----------
+    dmp : DMP
+    mean_matrix : tensor (…, P, F)
+    covariance_matrix : tensor (…, P, P), optional
+    y0 : tensor (D,)
+        Start position (keyword-only); ``yd0`` the start velocity (default rest).
+    scale_tril : tensor (…, P, P), optional
+    context : tensor (…, F), optional
+
+    Examples
+    --------
+    >>> dmp = DMP(2, 10)
+    >>> prior = DMPPolicy.from_prior(dmp, goal_variance=1.0, weight_variance=1e3, y0=torch.zeros(2))
+    >>> posterior = prior.condition([ViaPoint(0.5, [1.0, 2.0], 1e-4)])
+    >>> mean, cov = posterior.trajectory_moments(torch.tensor([0.5]))
+    """
+
+    def __init__(self, dmp, mean_matrix, covariance_matrix=None, *, y0, yd0=None,
+                 scale_tril=None, context=None, validate_args=None) -> None:
+        super().__init__(mean_matrix, covariance_matrix, scale_tril=scale_tril, context=context,
+                         validate_args=validate_args)
+        if self.event_shape[0] != dmp.num_params:
+            raise ValueError(
+                f"mean_matrix must have P = {dmp.num_params} rows for {dmp!r}, "
+                f"got {self.event_shape[0]}"
+            )
+        self.dmp = dmp
+        like = self.mean_matrix
+        self.y0 = check_finite(as_tensor(y0, "y0", dtype=like.dtype, device=like.device), "y0")
+        check_shape(self.y0, "y0", [dmp.num_dofs])
+        if yd0 is None:
+            yd0 = torch.zeros_like(self.y0)
+        self.yd0 = check_finite(as_tensor(yd0, "yd0", dtype=like.dtype, device=like.device), "yd0")
+        check_shape(self.yd0, "yd0", [dmp.num_dofs])
+
+    @classmethod
+    def from_prior(cls, dmp, *, goal_variance: float, weight_variance: float, y0, yd0=None,
+                   goal_mean=None, num_features: int = 1, context=None, dtype=torch.float64,
+                   device=None):
+        """The zero-mean (or goal-centred) diagonal prior the paper conditions on via-points.
+
+        Σ = diag(goal_variance for each g_j, weight_variance for each w_ji); the mean is 0 but
+        for the goals, which are ``goal_mean`` (D,) if given. The mean matrix has F columns,
+        all zero but the last (the constant feature); ``context`` (…, F) is needed if F > 1.
+        """
+        check_positive(goal_variance, "goal_variance")
+        check_positive(weight_variance, "weight_variance")
+        K1 = dmp.num_basis + 1
+        variances = torch.full((dmp.num_dofs, K1), float(weight_variance), dtype=dtype,
+                               device=device)
+        variances[:, 0] = float(goal_variance)
+        mean = torch.zeros(dmp.num_dofs, K1, dtype=dtype, device=device)
+        if goal_mean is not None:
+            mean[:, 0] = as_tensor(goal_mean, "goal_mean", dtype=dtype, device=device)
+        mean_matrix = torch.zeros(dmp.num_params, num_features, dtype=dtype, device=device)
+        mean_matrix[:, -1] = mean.reshape(-1)
+        return cls(dmp, mean_matrix, scale_tril=torch.diag(variances.reshape(-1).sqrt()),
+                   y0=y0, yd0=yd0, context=context)
+
+    def _shared_state(self) -> dict:
+        return {"dmp": self.dmp, "y0": self.y0, "yd0": self.yd0}
+
+    # ------------------------------------------------------------------ conditioning
+    def condition(self, via_points: ViaPoint | Sequence[ViaPoint]) -> DMPPolicy:
+        r"""The posterior policy given via-points, Eqs. (18)–(21) and (26)–(28).
+
+        All via-points are conditioned on jointly, which equals conditioning on them one by
+        one. Contextual via-point models B (d, F) must have the policy's F columns. Returns a
+        new policy at the same context; ``self`` is unchanged.
+        """
+        H, offset, targets, noise = observation_model(
+            self.dmp, via_points, self.y0, self.yd0, num_features=self.num_features,
+            dtype=self.mean_matrix.dtype, device=self.mean_matrix.device,
+        )
+        mean_matrix, scale_tril = condition_gaussian(
+            self.mean_matrix, self._unbroadcasted_scale_tril, H, offset, targets, noise
+        )
+        return self._new(mean_matrix, scale_tril, self.context)
+
+    # ------------------------------------------------------------------ trajectories
+    def mean_trajectory(self, times, derivative: int = 0) -> torch.Tensor:
+        """The trajectory of the mean parameters A Φ, shape (…, T, D)."""
+        return self.dmp.trajectory(self.loc, times, self.y0, self.yd0, derivative)
+
+    def trajectory_moments(self, times, derivative: int = 0):
+        r"""Mean (…, T, D) and covariance (…, T, D, D) of y(t) (or a derivative) under π.
+
+        Exact: mean M_t A Φ + c_t and covariance M_t Σ M_tᵀ.
+        """
+        times = check_times(times, dtype=self.loc.dtype, device=self.loc.device)
+        block = self.dmp.basis_map(times, derivative).to(self.loc.dtype)  # (T, K + 1)
+        L = self._unbroadcasted_scale_tril.unflatten(-2, (self.dmp.num_dofs, -1))
+        factor = torch.einsum("tk,...dkp->...tdp", block, L)  # M_t L, (…, T, D, P)
+        covariance = factor @ factor.mT
+        covariance = covariance.expand(self.batch_shape + covariance.shape[-3:])
+        return self.mean_trajectory(times, derivative), covariance
+
+    def sample_trajectories(self, times, sample_shape=torch.Size(), *, derivative: int = 0,
+                            generator: torch.Generator | None = None):
+        """Trajectories of sampled θ: shape ``sample_shape + batch + (T, D)``."""
+        theta = self.sample(sample_shape, generator=generator)
+        return self.dmp.trajectory(theta, times, self.y0, self.yd0, derivative)
