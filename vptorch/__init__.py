@@ -14,13 +14,21 @@ Tensors are float64 unless the caller passes another dtype and follow their inpu
 
 from .distributions import LinearGaussian
 from .dmp import DMP
+from .modules import LinearGaussianModule
 from .policy import DMPPolicy
+from .search import PolicySearch
+from .teachers import ScheduledTeacher, SimulatedTeacher, Teacher
 from .viapoints import ViaPoint, condition_gaussian, observation_model
 
 __all__ = [
     "DMP",
     "DMPPolicy",
     "LinearGaussian",
+    "LinearGaussianModule",
+    "PolicySearch",
+    "ScheduledTeacher",
+    "SimulatedTeacher",
+    "Teacher",
     "ViaPoint",
     "condition_gaussian",
     "observation_model",

@@ -29,7 +29,9 @@ def cholesky_factor(covariance_matrix: torch.Tensor, name: str = "covariance_mat
     factor, info = torch.linalg.cholesky_ex(covariance_matrix)
     if bool((info != 0).any()):
         raise ValueError(f"{name} must be positive definite (its Cholesky factorisation failed)")
-    return factor
+    # LAPACK returns the factor in column-major order; one layout keeps every later BLAS call
+    # (and so a resumed run) bitwise reproducible.
+    return factor.contiguous()
 
 
 class LinearGaussian(MultivariateNormal):
@@ -95,7 +97,7 @@ class LinearGaussian(MultivariateNormal):
             diagonal = scale_tril.diagonal(dim1=-2, dim2=-1)
             if bool((diagonal <= 0).any()):
                 raise ValueError("scale_tril must have a strictly positive diagonal")
-            scale_tril = scale_tril.tril()
+            scale_tril = scale_tril.tril().contiguous()
         else:
             covariance_matrix = as_tensor(
                 covariance_matrix, "covariance_matrix", dtype=mean_matrix.dtype

@@ -1,0 +1,137 @@
+"""REPS duals and updates: speed against scipy.optimize on the same dual, in the same run;
+and a matched-budget comparison of REPS against CMA-ES on the 49-dim quadratic task.
+
+Run: ``python benchmarks/bench_reps.py`` (``--threads N``, default 1).
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+
+import numpy as np
+import torch
+from _timing import header, report, timeit
+from scipy.optimize import minimize, minimize_scalar
+
+from vptorch import DMP, DMPPolicy, PolicySearch
+from vptorch.objectives import creps_weights, reps_weights, weighted_fit
+
+
+def scipy_reps(R, epsilon):
+    """The episodic dual minimised by scipy's bounded scalar search over log η."""
+    shift = R.max()
+
+    def dual(log_eta):
+        eta = math.exp(log_eta)
+        a = (R - shift) / eta
+        m = a.max()
+        return eta * epsilon + eta * (math.log(np.mean(np.exp(a - m))) + m)
+
+    span = R.max() - R.min()
+    res = minimize_scalar(dual, bounds=(math.log(span) - 20, math.log(span) + 20),
+                          method="bounded", options={"xatol": 1e-10})
+    eta = math.exp(res.x)
+    w = np.exp((R - shift) / eta)
+    return w / w.sum(), eta
+
+
+def scipy_creps(R, X, epsilon):
+    """The contextual dual minimised by scipy's L-BFGS-B with the analytic gradient."""
+    mean = X.mean(0)
+    shift = R.max()
+
+    def dual(p):
+        eta, v = p[0], p[1:]
+        a = (R - shift - X @ v) / eta
+        m = a.max()
+        w = np.exp(a - m)
+        s = w.sum()
+        w /= s
+        kl = w @ a - (math.log(s / len(R)) + m)
+        value = eta * epsilon + v @ mean + eta * (math.log(s / len(R)) + m)
+        return value, np.r_[epsilon - kl, mean - w @ X]
+
+    x0 = np.r_[R.std(), np.zeros(X.shape[1])]
+    bounds = [(1e-8, None)] + [(None, None)] * X.shape[1]
+    res = minimize(dual, x0, jac=True, method="L-BFGS-B", bounds=bounds,
+                   options={"gtol": 1e-10, "ftol": 1e-15, "maxiter": 1000})
+    return res.x
+
+
+def cma_on_quadratic(budget, seed):
+    import cma
+
+    dmp = DMP(7, 6)
+    target = np.linspace(-1, 1, dmp.num_params)
+    es = cma.CMAEvolutionStrategy(np.zeros(dmp.num_params), 1.0,
+                                  {"seed": seed + 1, "verbose": -9, "popsize": 150,
+                                   "maxfevals": budget})
+    while not es.stop():
+        xs = es.ask()
+        es.tell(xs, [float(((np.asarray(x) - target) ** 2).sum()) for x in xs])
+    return -float(((es.result.xfavorite - target) ** 2).sum())
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__)
+    parser.add_argument("--threads", type=int, default=1)
+    args = parser.parse_args()
+    torch.set_num_threads(args.threads)
+    rng = np.random.default_rng(0)
+
+    header("REPS dual, N = 150")
+    R = rng.normal(size=150) * 10
+    Rt = torch.tensor(R)
+    t_ours = timeit(lambda: reps_weights(Rt, 0.5), number=200)
+    t_scipy = timeit(lambda: scipy_reps(R, 0.5), number=20)
+    w_ours, eta_ours = reps_weights(Rt, 0.5)
+    _, eta_scipy = scipy_reps(R, 0.5)
+    report("scipy minimize_scalar on the dual", t_scipy)
+    report("reps_weights", t_ours, baseline=t_scipy, baseline_name="scipy", target="<= 0.3 ms")
+    print(f"   η: ours {eta_ours.item():.10g}, scipy {eta_scipy:.10g}")
+
+    theta = torch.tensor(rng.normal(size=(150, 49)))
+
+    def update():
+        w, _ = reps_weights(Rt, 0.5)
+        return weighted_fit(theta, w)
+
+    report("whole REPS update (dual + weighted fit, 49 dims)", timeit(update, number=200),
+           target="<= 0.5 ms")
+
+    header("Contextual REPS dual, N = 150, F = 5")
+    X = np.c_[rng.uniform(-1, 1, size=(150, 4)), np.ones(150)]
+    Rc = -10 * (X[:, 0] - 0.3) ** 2 + X[:, 1] + rng.normal(size=150)
+    Xt, Rct = torch.tensor(X), torch.tensor(Rc)
+    t_ours = timeit(lambda: creps_weights(Rct, Xt, 0.5), number=50)
+    t_scipy = timeit(lambda: scipy_creps(Rc, X, 0.5), number=10)
+    report("scipy L-BFGS-B (analytic gradient)", t_scipy)
+    report("creps_weights (Newton, analytic Hessian)", t_ours, baseline=t_scipy,
+           baseline_name="scipy", target="<= 2 ms")
+
+    header("Matched budget on the 49-dim quadratic: 30 iterations x 150 samples, 5 seeds")
+    dmp = DMP(7, 6)
+    target = torch.linspace(-1, 1, dmp.num_params, dtype=torch.float64)
+
+    def task(th):
+        return -(th - target).pow(2).sum(-1)
+
+    prior = DMPPolicy.from_prior(dmp, goal_variance=1.0, weight_variance=1.0,
+                                 y0=torch.zeros(7, dtype=torch.float64))
+    for name, kwargs in (("REPS (paper)", {}), ("REPS, KL-bounded M-step 1.0", {"kl_bound": 1.0})):
+        finals = []
+        for seed in range(5):
+            search = PolicySearch(prior, task, samples=150, epsilon=0.5, seed=seed, **kwargs)
+            search.run(30, progress=False)
+            finals.append(search.rewards[-1])
+        print(f"   {name:<34s} final reward of the mean: {np.mean(finals):9.4f} "
+              f"± {np.std(finals):.4f}")
+    finals = [cma_on_quadratic(30 * 150, seed) for seed in range(5)]
+    print(f"   {'CMA-ES (cma, popsize 150, σ0 = 1)':<34s} final reward of the mean: "
+          f"{np.mean(finals):9.4f} ± {np.std(finals):.4f}")
+    print("   (initial reward -17.01; reported, not tuned)")
+
+
+if __name__ == "__main__":
+    main()

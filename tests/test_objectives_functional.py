@@ -1,0 +1,210 @@
+"""REPS duals against brute-force scipy minimisation; the M-step against numpy least squares."""
+
+import math
+
+import numpy as np
+import pytest
+import torch
+from scipy.optimize import minimize, minimize_scalar
+
+from vptorch import LinearGaussian
+from vptorch.objectives import (
+    creps_dual,
+    creps_weights,
+    effective_sample_size,
+    kl_bounded_update,
+    kl_to_uniform,
+    reps_weights,
+    weighted_fit,
+)
+
+
+def brute_eta(rewards, epsilon):
+    """Minimise the dual (written here in NumPy) over log η with a bounded scalar search."""
+    R = np.asarray(rewards, float)
+    shift = R.max()
+
+    def dual(log_eta):
+        eta = math.exp(log_eta)
+        a = (R - shift) / eta
+        return eta * epsilon + shift + eta * (np.log(np.mean(np.exp(a - a.max()))) + a.max())
+
+    span = max(R.max() - R.min(), 1e-300)
+    res = minimize_scalar(dual, bounds=(math.log(span) - 25, math.log(span) + 25),
+                          method="bounded", options={"xatol": 1e-12})
+    return math.exp(res.x)
+
+
+def reward_sets():
+    rng = np.random.default_rng(1)
+    return {
+        "normal": rng.normal(size=150),
+        "tiny": rng.normal(size=150) * 1e-6,
+        "huge_offset": rng.normal(size=150) * 1e8 + 1e8,
+        "cauchy": rng.standard_cauchy(size=150),
+        "letters": -1e4 / (rng.integers(0, 400, size=150) + 1.0),
+        "few": np.array([0.0, 1.0, 3.0]),
+    }
+
+
+@pytest.mark.parametrize("name", list(reward_sets()))
+@pytest.mark.parametrize("epsilon", [0.1, 0.5, 1.0])
+def test_reps_matches_brute_force_and_kl_equals_epsilon(name, epsilon):
+    R = reward_sets()[name]
+    if epsilon >= math.log(len(R)):
+        pytest.skip("bound inactive")
+    weights, eta = reps_weights(torch.tensor(R), epsilon)
+    assert abs(kl_to_uniform(weights).item() - epsilon) < 1e-6
+    ref = brute_eta(R, epsilon)
+    assert abs(eta.item() - ref) / ref < 1e-5
+    ref_w = np.exp((R - R.max()) / ref)
+    np.testing.assert_allclose(weights.numpy(), ref_w / ref_w.sum(), rtol=1e-4, atol=1e-12)
+    assert abs(weights.sum().item() - 1) < 1e-12
+
+
+def test_reps_constant_and_inactive_bound():
+    w, eta = reps_weights(torch.full((10,), -3.0), 0.5)
+    assert torch.allclose(w, torch.full((10,), 0.1)) and eta.item() == 0.0
+    w, eta = reps_weights(torch.tensor([0.0, 1.0, 1.0]), 5.0)  # ε ≥ log(3/2): greedy
+    assert torch.allclose(w, torch.tensor([0.0, 0.5, 0.5])) and eta.item() == 0.0
+    w, _ = reps_weights(torch.tensor([2.0]), 0.5)
+    assert w.item() == 1.0
+
+
+@pytest.mark.parametrize("bad, match", [
+    (torch.tensor([]), "empty"),
+    (torch.tensor([1.0, float("nan")]), "finite"),
+    (torch.tensor([1.0, float("inf")]), "finite"),
+    (torch.ones(3, 2), "shape"),
+])
+def test_reps_bad_rewards(bad, match):
+    with pytest.raises(ValueError, match=match):
+        reps_weights(bad, 0.5)
+
+
+def test_bad_epsilon():
+    for eps in (0.0, -1.0, float("nan")):
+        with pytest.raises(ValueError, match="epsilon"):
+            reps_weights(torch.ones(3), eps)
+
+
+def contextual_problem(rng, N=200, extra=0):
+    s = rng.uniform(-1, 1, size=(N, 2))
+    features = np.c_[s, rng.normal(size=(N, extra)), np.ones(N)]
+    R = -10 * (s[:, 0] - 0.3) ** 2 + 3 * s[:, 1] + rng.normal(size=N)
+    return torch.tensor(R), torch.tensor(features)
+
+
+def brute_creps(R, features, epsilon):
+    """BFGS on the dual over (log η, v), with numerical gradients, in NumPy."""
+    R, X = np.asarray(R), np.asarray(features)
+    mean = X.mean(0)
+
+    def dual(p):
+        eta, v = math.exp(p[0]), p[1:]
+        a = (R - X @ v) / eta
+        return eta * epsilon + v @ mean + eta * (np.log(np.mean(np.exp(a - a.max()))) + a.max())
+
+    res = minimize(dual, np.r_[math.log(R.std()), np.zeros(X.shape[1])], method="BFGS",
+                   options={"gtol": 1e-10, "maxiter": 10_000})
+    return res.fun
+
+
+@pytest.mark.parametrize("extra", [0, 1, 12])
+def test_creps_matches_brute_force_and_meets_constraints(extra):
+    rng = np.random.default_rng(extra)
+    R, features = contextual_problem(rng, extra=extra)
+    weights, eta, v = creps_weights(R, features, 0.5)
+    assert abs(kl_to_uniform(weights).item() - 0.5) < 1e-6
+    np.testing.assert_allclose((weights @ features).numpy(), features.mean(0).numpy(), atol=1e-7)
+    ours = creps_dual(eta, v, R, features, 0.5).item()
+    assert ours <= brute_creps(R, features, 0.5) + 1e-7 * abs(ours)
+
+
+def test_creps_collinear_and_constant_features_converge():
+    rng = np.random.default_rng(3)
+    R, features = contextual_problem(rng)
+    doubled = torch.cat([features[:, :2], 2 * features[:, :2], features[:, 2:]], 1)
+    w1, eta1, _ = creps_weights(R, features, 0.5)
+    w2, eta2, _ = creps_weights(R, doubled, 0.5)
+    torch.testing.assert_close(w1, w2, rtol=1e-5, atol=1e-9)
+    assert abs(eta1.item() - eta2.item()) < 1e-5 * eta1.item()
+    w, _, _ = creps_weights(torch.ones(20), torch.ones(20, 1), 0.5)  # constant rewards
+    assert torch.allclose(w, torch.full((20,), 0.05))
+
+
+def test_creps_reduces_to_reps_without_context():
+    R = torch.tensor(np.random.default_rng(4).normal(size=100))
+    w_c, eta_c, _ = creps_weights(R, torch.ones(100, 1), 0.7)
+    w, eta = reps_weights(R, 0.7)
+    torch.testing.assert_close(w_c, w, rtol=1e-6, atol=1e-12)
+
+
+def test_weighted_fit_against_numpy_weighted_least_squares():
+    rng = np.random.default_rng(5)
+    N, P, F = 80, 6, 3
+    context = np.c_[rng.normal(size=(N, F - 1)), np.ones(N)]
+    theta = context @ rng.normal(size=(F, P)) + rng.normal(size=(N, P))
+    w = rng.uniform(size=N)
+    w /= w.sum()
+    A, S = weighted_fit(torch.tensor(theta), torch.tensor(w), torch.tensor(context))
+    sw = np.sqrt(w)[:, None]
+    coef = np.linalg.lstsq(sw * context, sw * theta, rcond=None)[0]  # (F, P)
+    np.testing.assert_allclose(A.numpy(), coef.T, rtol=1e-10, atol=1e-12)
+    resid = theta - context @ coef
+    np.testing.assert_allclose(S.numpy(), np.cov(resid.T, aweights=w, bias=True), rtol=1e-10)
+    mean, cov = weighted_fit(torch.tensor(theta), torch.tensor(w))
+    np.testing.assert_allclose(mean[:, 0].numpy(), np.average(theta, axis=0, weights=w))
+    np.testing.assert_allclose(cov.numpy(), np.cov(theta.T, aweights=w, bias=True), rtol=1e-10)
+    unbiased = weighted_fit(torch.tensor(theta), torch.tensor(w), unbiased=True)[1]
+    # NumPy's reliability-weights estimate divides by Σw - Σw²/Σw = 1 - Σw².
+    np.testing.assert_allclose(unbiased.numpy(), np.cov(theta.T, aweights=w, ddof=1), rtol=1e-10)
+
+
+def test_weighted_fit_regularisers_keep_positive_definite():
+    rng = np.random.default_rng(6)
+    theta = torch.tensor(rng.normal(size=(10, 40)))  # fewer samples than parameters
+    w = torch.ones(10)
+    _, S = weighted_fit(theta, w)
+    assert torch.linalg.cholesky_ex(S).info != 0
+    _, S = weighted_fit(theta, w, min_variance=1e-6)
+    assert torch.linalg.cholesky_ex(S).info == 0
+    _, S = weighted_fit(theta, w, shrinkage=0.5)
+    assert torch.linalg.cholesky_ex(S).info == 0
+    context = torch.cat([torch.tensor(rng.normal(size=(10, 2))), torch.ones(10, 1)], 1)
+    A0, _ = weighted_fit(theta, w, context)
+    A1, _ = weighted_fit(theta, w, context, ridge=1e6)
+    assert A1[:, :2].abs().max() < 1e-3 * A0[:, :2].abs().max()
+    torch.testing.assert_close(A1[:, -1], theta.mean(0) - (A1[:, :2] @ context[:, :2].mean(0)),
+                               rtol=1e-4, atol=1e-6)
+
+
+@pytest.mark.parametrize("bad, match", [
+    (dict(weights=-torch.ones(5)), "weights"),
+    (dict(weights=torch.zeros(5)), "weights"),
+    (dict(weights=torch.ones(4)), "weights"),
+    (dict(shrinkage=2.0), "shrinkage"),
+    (dict(ridge=-1.0), "ridge"),
+    (dict(context=torch.ones(4, 2)), "context"),
+])
+def test_weighted_fit_bad_input(bad, match):
+    kwargs = dict(weights=torch.ones(5)) | bad
+    with pytest.raises(ValueError, match=match):
+        weighted_fit(torch.zeros(5, 3), **kwargs)
+
+
+def test_ess_and_kl_to_uniform():
+    w = torch.tensor([0.5, 0.5, 0.0, 0.0])
+    assert effective_sample_size(w).item() == pytest.approx(2.0)
+    assert kl_to_uniform(w).item() == pytest.approx(math.log(2))
+
+
+def test_kl_bounded_update_meets_the_bound():
+    P = 5
+    old = LinearGaussian(torch.zeros(P, 1), torch.eye(P))
+    new_A, new_S = torch.full((P, 1), 3.0), 0.01 * torch.eye(P)
+    A, S, alpha = kl_bounded_update(old, new_A, new_S, 0.5)
+    kl = torch.distributions.kl_divergence(LinearGaussian(A, S), old).item()
+    assert 0 < alpha < 1 and abs(kl - 0.5) < 1e-6
+    A, S, alpha = kl_bounded_update(old, 0.01 + torch.zeros(P, 1), torch.eye(P), 0.5)
+    assert alpha == 1.0

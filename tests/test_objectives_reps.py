@@ -1,0 +1,136 @@
+"""REPSLoss and ContextualREPSLoss in the style of torchrl's own loss tests."""
+
+import numpy as np
+import pytest
+import torch
+from tensordict import TensorDict
+
+from vptorch import LinearGaussianModule
+from vptorch.objectives import ContextualREPSLoss, REPSLoss, creps_weights, weighted_fit
+
+
+def batch(policy, n=300, seed=0, context=None):
+    generator = torch.Generator().manual_seed(seed)
+    pi = policy(context)
+    theta = pi.sample(() if context is not None else (n,), generator=generator)
+    target = torch.linspace(-1, 1, policy.num_params, dtype=theta.dtype)
+    reward = -(theta - target).pow(2).sum(-1)
+    data = {"action": theta, "reward": reward}
+    if context is not None:
+        data["context"] = context
+    return TensorDict(data, [theta.shape[0]])
+
+
+def contexts(n, F, seed=0):
+    rng = np.random.default_rng(seed)
+    return torch.tensor(np.c_[rng.uniform(-1, 1, size=(n, F - 1)), np.ones(n)])
+
+
+def make(kind):
+    if kind == "reps":
+        policy = LinearGaussianModule(4)
+        return policy, REPSLoss(policy, epsilon=0.5), batch(policy)
+    policy = LinearGaussianModule(4, 3)
+    return policy, ContextualREPSLoss(policy, epsilon=0.5), batch(policy, context=contexts(300, 3))
+
+
+@pytest.mark.parametrize("kind", ["reps", "creps"])
+def test_outputs_and_metrics(kind):
+    _, loss, td = make(kind)
+    out = loss(td)
+    assert set(out.keys()) >= {"loss_policy", "eta", "kl", "ess", "policy_kl"}
+    # A TensorDict iterates over its batch dimension, so .keys() is needed here.
+    assert [k for k in out.keys() if k.startswith("loss_")] == ["loss_policy"]  # noqa: SIM118
+    assert abs(out["kl"].item() - 0.5) < 1e-6
+    assert out["policy_kl"].item() == pytest.approx(0.0, abs=1e-12)
+    for key in out.keys():  # noqa: SIM118
+        if key != "loss_policy":
+            assert not out[key].requires_grad
+
+
+@pytest.mark.parametrize("kind", ["reps", "creps"])
+def test_set_keys_renames_every_accepted_key(kind):
+    _, loss, td = make(kind)
+    expected = loss(td)["loss_policy"]
+    renamed = TensorDict({f"my_{k}": v for k, v in td.items()}, td.batch_size)
+    loss.set_keys(**{k: f"my_{k}" for k in loss._AcceptedKeys.__dataclass_fields__})
+    torch.testing.assert_close(loss(renamed)["loss_policy"], expected)
+    with pytest.raises(KeyError):
+        loss(td)
+    with pytest.raises(ValueError, match="not an accepted"):
+        loss.set_keys(observation="obs")
+
+
+@pytest.mark.parametrize("kind", ["reps", "creps"])
+def test_gradients_reach_only_the_policy(kind):
+    policy, loss, td = make(kind)
+    td["action"].requires_grad_(True)
+    td["reward"].requires_grad_(True)
+    loss(td)["loss_policy"].backward()
+    for name, param in policy.named_parameters():
+        assert param.grad is not None and torch.isfinite(param.grad).all(), name
+        assert param.grad.abs().sum() > 0, name
+    assert td["action"].grad is None and td["reward"].grad is None
+
+
+@pytest.mark.parametrize("kind", ["reps", "creps"])
+def test_optimising_the_loss_lands_on_weighted_fit(kind):
+    policy, loss, td = make(kind)
+    out = loss(td)
+    context = td.get("context", None)
+    if context is None:
+        from vptorch.objectives import reps_weights
+        weights, _ = reps_weights(td["reward"], 0.5)
+    else:
+        weights, _, _ = creps_weights(td["reward"], context, 0.5)
+    A, S = weighted_fit(td["action"], weights, context)
+    opt = torch.optim.LBFGS(policy.parameters(), max_iter=1000, tolerance_grad=1e-12,
+                            tolerance_change=1e-15, line_search_fn="strong_wolfe")
+
+    def closure():
+        opt.zero_grad()
+        value = loss(td)["loss_policy"]
+        value.backward()
+        return value
+
+    for _ in range(5):
+        opt.step(closure)
+    torch.testing.assert_close(policy.mean_matrix.detach(), A, rtol=1e-5, atol=1e-6)
+    torch.testing.assert_close(policy.scale_tril @ policy.scale_tril.mT, S, rtol=1e-5, atol=1e-6)
+    after = loss(td)
+    assert after["loss_policy"] < out["loss_policy"]
+    assert after["policy_kl"] > 0  # the fit moved away from the sampling policy
+
+
+def test_bad_inputs():
+    policy = LinearGaussianModule(3)
+    with pytest.raises(TypeError, match="LinearGaussianModule"):
+        REPSLoss(torch.nn.Linear(2, 2), epsilon=0.5)
+    with pytest.raises(ValueError, match="epsilon"):
+        REPSLoss(policy, epsilon=-1.0)
+    loss = REPSLoss(policy, epsilon=0.5)
+    with pytest.raises(ValueError, match="shape"):
+        loss(TensorDict({"action": torch.zeros(5, 3), "reward": torch.zeros(4)}, []))
+    with pytest.raises(ValueError, match="finite"):
+        loss(TensorDict({"action": torch.zeros(2, 3),
+                         "reward": torch.tensor([0.0, float("nan")])}, [2]))
+    closs = ContextualREPSLoss(LinearGaussianModule(3, 2), epsilon=0.5)
+    with pytest.raises(ValueError, match="context"):
+        closs(TensorDict({"action": torch.zeros(4, 3), "reward": torch.zeros(4),
+                          "context": torch.ones(4, 3)}, [4]))
+
+
+def test_module_parameterisation():
+    module = LinearGaussianModule(3, 2, mean_matrix=torch.ones(3, 2),
+                                  covariance_matrix=torch.diag(torch.tensor([1.0, 4.0, 9.0])))
+    pi = module(torch.tensor([[0.5, 1.0]]))
+    torch.testing.assert_close(pi.mean, torch.full((1, 3), 1.5))
+    torch.testing.assert_close(pi.covariance_matrix[0], torch.diag(torch.tensor([1.0, 4.0, 9.0])))
+    with torch.no_grad():
+        module.log_diag.fill_(-50.0)
+        module.tril_offdiag.normal_()
+    assert torch.linalg.cholesky_ex(module(torch.ones(2)).covariance_matrix).info == 0
+    with pytest.raises(ValueError, match="covariance_matrix"):
+        module.set(covariance_matrix=-torch.eye(3))
+    with pytest.raises(ValueError, match="mean_matrix"):
+        module.set(mean_matrix=torch.ones(3))

@@ -1,0 +1,363 @@
+r"""Episodic and contextual REPS in plain functions: duals, weights and the weighted M-step.
+
+Notation (Peters et al. 2010; Kupcsik et al. 2013; Schroecker et al. 2016, Sec. 2). N episodes
+with returns R_i, parameters θ_i and context features Φ_i (last entry 1); ε bounds the KL
+divergence of the reweighted sample distribution d from the sampling one.
+
+Episodic REPS dual and weights:
+
+.. math::
+
+    g(η) = η ε + η \log \frac1N \sum_i e^{R_i / η}, \qquad d_i ∝ e^{R_i / η}
+
+g'(η) = ε - KL(d ‖ uniform), so the optimum is where the weights' KL equals ε; that 1-D root
+is found by safeguarded Newton in log η, with log-sum-exp throughout.
+
+Contextual REPS dual (with Φ̂ the mean feature):
+
+.. math::
+
+    g(η, v) = η ε + vᵀ Φ̂ + η \log \frac1N \sum_i e^{(R_i - vᵀΦ_i) / η},
+    \qquad d_i ∝ e^{(R_i - vᵀΦ_i) / η}
+
+Its gradient is (ε - KL(d ‖ u), Φ̂ - Σ_i d_i Φ_i) and its Hessian (1/η) Cov_d([a, Φ]) with
+a_i = (R_i - vᵀΦ_i)/η, so the dual is convex and Newton's method with Levenberg–Marquardt
+damping converges; at the optimum the weighted mean feature equals Φ̂ and KL = ε.
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+
+from .._checks import as_tensor, check_finite, check_positive
+from ..distributions import LinearGaussian
+
+__all__ = [
+    "creps_dual",
+    "creps_weights",
+    "effective_sample_size",
+    "kl_bounded_update",
+    "kl_to_uniform",
+    "reps_dual",
+    "reps_weights",
+    "weighted_fit",
+]
+
+
+def _check_rewards(rewards) -> torch.Tensor:
+    rewards = as_tensor(rewards, "rewards")
+    if rewards.dim() == 2 and rewards.shape[-1] == 1:
+        rewards = rewards.squeeze(-1)
+    if rewards.dim() != 1:
+        raise ValueError(f"rewards must have shape (N,), got {tuple(rewards.shape)}")
+    if rewards.numel() == 0:
+        raise ValueError("rewards must hold at least one episode, got an empty tensor")
+    return check_finite(rewards, "rewards")
+
+
+def _check_weights(weights, n: int) -> torch.Tensor:
+    weights = as_tensor(weights, "weights")
+    if weights.shape != (n,):
+        raise ValueError(f"weights must have shape ({n},), got {tuple(weights.shape)}")
+    check_finite(weights, "weights")
+    if bool((weights < 0).any()) or not bool(weights.sum() > 0):
+        raise ValueError("weights must be non-negative with a positive sum")
+    return weights / weights.sum()
+
+
+def kl_to_uniform(weights: torch.Tensor) -> torch.Tensor:
+    """KL(d ‖ uniform) = Σ d_i log(N d_i) of normalised weights (N,): the REPS bound."""
+    n = weights.shape[-1]
+    positive = weights > 0
+    terms = torch.where(positive, weights * torch.log(weights.clamp_min(1e-300) * n),
+                        torch.zeros_like(weights))
+    return terms.sum(-1)
+
+
+def effective_sample_size(weights: torch.Tensor) -> torch.Tensor:
+    """Kish's effective sample size 1 / Σ d_i² of normalised weights (N,)."""
+    return 1.0 / (weights**2).sum(-1)
+
+
+def reps_dual(eta, rewards, epsilon):
+    """The episodic REPS dual g(η) (for checks and plots); ``eta`` scalar or batch."""
+    rewards = _check_rewards(rewards)
+    eta = as_tensor(eta, "eta", dtype=rewards.dtype).unsqueeze(-1)
+    lse = torch.logsumexp(rewards / eta, -1) - math.log(rewards.numel())
+    return eta.squeeze(-1) * (epsilon + lse)
+
+
+def reps_weights(rewards, epsilon: float, *, tol: float = 1e-10, max_iter: int = 100):
+    r"""Weights and temperature of episodic REPS.
+
+    Parameters
+    ----------
+    rewards : tensor (N,)
+        Returns of N episodes; any scale and offset.
+    epsilon : float
+        The KL bound ε > 0.
+
+    Returns
+    -------
+    weights : tensor (N,)
+        Normalised d_i ∝ exp(R_i / η); KL(d ‖ uniform) = ε to ``tol`` when the bound is active.
+    eta : tensor ()
+        The dual's minimiser η. Zero when the bound is inactive — ε ≥ log(N / #argmax), so
+        the dual decreases towards η → 0 and the weights are uniform over the best episodes —
+        which includes constant rewards (uniform weights).
+    """
+    rewards = _check_rewards(rewards)
+    epsilon = check_positive(epsilon, "epsilon")
+    n = rewards.numel()
+    shifted = rewards - rewards.max()
+    spread = float(-shifted.min())
+    best = shifted == 0
+    if spread == 0.0 or epsilon >= math.log(n / int(best.sum())) - tol:
+        weights = best.to(rewards.dtype) / best.sum()
+        return weights, rewards.new_zeros(())
+    scaled = (shifted / spread).cpu()  # in [-1, 0]: the solve is scale- and offset-free
+    log_n = math.log(n)
+
+    def kl_and_slope(x: float):
+        a = scaled * math.exp(-x)  # R / η with η = spread · e^x
+        w = torch.softmax(a, 0)
+        mean = float(w @ a)
+        kl = mean - float(torch.logsumexp(a, 0)) + log_n
+        return kl, float(w @ (a - mean) ** 2)  # dKL/dx = -Var_d(a)
+
+    lo, hi = -math.inf, math.inf  # KL(lo) > ε > KL(hi); KL falls as x grows
+    x = 0.0
+    for _ in range(max_iter):
+        kl, var = kl_and_slope(x)
+        gap = kl - epsilon
+        if abs(gap) <= tol:
+            break
+        if gap > 0:
+            lo = x
+        else:
+            hi = x
+        step = gap / max(var, 1e-300)  # Newton on KL(x) - ε
+        step = max(min(step, 2.0), -2.0)
+        x_new = x + step
+        if not lo < x_new < hi:
+            x_new = 0.5 * (lo + hi) if math.isfinite(lo) and math.isfinite(hi) else x + 2 * (
+                1.0 if gap > 0 else -1.0)
+        x = x_new
+    eta = spread * math.exp(x)
+    weights = torch.softmax(shifted / eta, 0)
+    return weights, rewards.new_tensor(eta)
+
+
+def creps_dual(eta, v, rewards, features, epsilon):
+    """The contextual REPS dual g(η, v) (for checks): scalar ``eta``, ``v`` of shape (F,)."""
+    rewards = _check_rewards(rewards)
+    features = as_tensor(features, "features", dtype=rewards.dtype)
+    v = as_tensor(v, "v", dtype=rewards.dtype)
+    eta = float(eta)
+    a = (rewards - features @ v) / eta
+    lse = torch.logsumexp(a, 0) - math.log(rewards.numel())
+    return eta * epsilon + v @ features.mean(0) + eta * lse
+
+
+def creps_weights(rewards, features, epsilon: float, *, tol: float = 1e-9,
+                  max_iter: int = 200):
+    r"""Weights, temperature and context baseline of contextual REPS.
+
+    Parameters
+    ----------
+    rewards : tensor (N,)
+    features : tensor (N, F)
+        Context features Φ_i; constant, collinear or superfluous columns are allowed.
+    epsilon : float
+
+    Returns
+    -------
+    weights : tensor (N,)
+        d_i ∝ exp((R_i - vᵀΦ_i)/η); Σ d_i Φ_i = Φ̂ and KL(d ‖ u) = ε at the optimum.
+    eta : tensor ()
+    v : tensor (F,)
+        The baseline's coefficients. Entries of constant features (the trailing 1) and of
+        collinear ones are not identified by the dual — any value gives the same weights —
+        and the minimum-norm choice is returned (0 for a constant feature).
+    """
+    rewards = _check_rewards(rewards)
+    epsilon = check_positive(epsilon, "epsilon")
+    features = check_finite(as_tensor(features, "features", dtype=rewards.dtype), "features")
+    n = rewards.numel()
+    if features.dim() != 2 or features.shape[0] != n:
+        raise ValueError(f"features must have shape ({n}, F), got {tuple(features.shape)}")
+    F = features.shape[1]
+    spread = float(rewards.std()) if n > 1 else 0.0
+    if spread == 0.0:
+        weights = rewards.new_full((n,), 1.0 / n)
+        return weights, rewards.new_zeros(()), rewards.new_zeros(F)
+    # Work on centred, scaled features and rewards: the Φ̂ term cancels against the shift
+    # inside the log-sum-exp, and the remaining problem is scale-free.
+    centred = features - features.mean(0)
+    col_scale = centred.std(0)
+    active = col_scale > 1e-12 * col_scale.max().clamp_min(1e-300)
+    X = (centred[:, active] / col_scale[active]).cpu()
+    r = ((rewards - rewards.max()) / spread).cpu()
+    k = X.shape[1]
+    log_n = math.log(n)
+
+    def evaluate(params):
+        eta, v = params[0], params[1:]
+        a = (r - X @ v) / eta
+        lse = torch.logsumexp(a, 0)
+        value = eta * (epsilon + lse - log_n)
+        w = torch.exp(a - lse)
+        return value, a, w
+
+    params = torch.zeros(k + 1, dtype=torch.float64)
+    params[0] = 1.0
+    value, a, w = evaluate(params)
+    damping = 1e-6
+    for _ in range(max_iter):
+        eta = params[0]
+        a_mean = w @ a
+        kl = float(a_mean - torch.logsumexp(a, 0) + log_n)
+        grad = torch.cat([(epsilon - kl) * torch.ones(1, dtype=torch.float64), -(w @ X)])
+        if abs(epsilon - kl) <= tol and (k == 0 or float(grad[1:].abs().max()) <= tol):
+            break
+        Z = torch.cat([(a - a_mean).unsqueeze(1), X - w @ X], 1)  # centred [a, Φ]
+        hessian = (Z.T * w) @ Z / eta
+        scale = hessian.diagonal().clamp_min(1e-12)
+        accepted = False
+        for _ in range(30):
+            system = hessian + damping * torch.diag(scale)
+            step = -torch.linalg.lstsq(system, grad.unsqueeze(1)).solution.squeeze(1)
+            if params[0] + step[0] <= 0:  # keep η > 0: shrink at most tenfold per step
+                step = step * (0.9 * float(params[0]) / float(-step[0]))
+            trial = params + step
+            trial_value, trial_a, trial_w = evaluate(trial)
+            if trial_value <= value + 1e-15 * abs(float(value)):
+                params, value, a, w = trial, trial_value, trial_a, trial_w
+                damping = max(damping / 3.0, 1e-12)
+                accepted = True
+                break
+            damping *= 4.0
+        if not accepted:
+            break
+    eta = float(params[0]) * spread
+    v = torch.zeros(F, dtype=rewards.dtype)
+    v[active.cpu()] = (params[1:] * spread / col_scale[active].cpu()).to(rewards.dtype)
+    weights = torch.softmax((rewards - features @ v.to(rewards.device)) / eta, 0)
+    return weights, rewards.new_tensor(eta), v.to(rewards.device)
+
+
+def weighted_fit(theta, weights, context=None, *, ridge: float = 0.0, shrinkage: float = 0.0,
+                 min_variance: float = 0.0, unbiased: bool = False):
+    r"""Closed-form weighted maximum likelihood: the REPS M-step.
+
+    Parameters
+    ----------
+    theta : tensor (N, P)
+        Sampled parameters.
+    weights : tensor (N,)
+        Non-negative sample weights (normalised inside).
+    context : tensor (N, F), optional
+        Context features (last column 1). Without it the mean is the weighted average (F = 1).
+    ridge : float
+        λ ≥ 0 of the weighted ridge regression A = Θᵀ D Φ (Φᵀ D Φ + λ I')^{-1}, I' sparing the
+        constant feature (locally weighted regression needs it when contexts are few).
+    shrinkage : float in [0, 1]
+        Shrinks the covariance towards its diagonal: (1 - s) Σ + s diag(Σ).
+    min_variance : float
+        Added to Σ's diagonal, so Σ stays positive definite with fewer effective samples
+        than parameters.
+    unbiased : bool
+        Divide by 1 - Σ d_i² (the reliability-weights correction) instead of 1.
+
+    Returns
+    -------
+    mean_matrix : tensor (P, F)
+    covariance_matrix : tensor (P, P)
+
+    With ``ridge = shrinkage = min_variance = 0`` and ``unbiased=False`` this is exactly the
+    minimiser of the weighted negative log-likelihood Σ d_i (-log N(θ_i; A Φ_i, Σ)).
+    """
+    theta = check_finite(as_tensor(theta, "theta"), "theta")
+    if theta.dim() != 2:
+        raise ValueError(f"theta must have shape (N, P), got {tuple(theta.shape)}")
+    n = theta.shape[0]
+    w = _check_weights(weights, n).to(theta)
+    check_positive(ridge, "ridge", allow_zero=True)
+    check_positive(min_variance, "min_variance", allow_zero=True)
+    if not 0.0 <= float(shrinkage) <= 1.0:
+        raise ValueError(f"shrinkage must be in [0, 1], got {shrinkage}")
+    if context is None:
+        mean = w @ theta
+        mean_matrix = mean.unsqueeze(-1)
+        residual = theta - mean
+    else:
+        context = check_finite(as_tensor(context, "context", dtype=theta.dtype), "context")
+        if context.dim() != 2 or context.shape[0] != n:
+            raise ValueError(f"context must have shape ({n}, F), got {tuple(context.shape)}")
+        F = context.shape[1]
+        gram = (context.T * w) @ context  # Φᵀ D Φ
+        if ridge > 0:
+            penalty = torch.full((F,), float(ridge), dtype=theta.dtype, device=theta.device)
+            penalty[-1] = 0.0
+            gram = gram + torch.diag(penalty)
+        cross = (context.T * w) @ theta  # Φᵀ D Θ, (F, P)
+        solution = torch.linalg.lstsq(gram, cross).solution  # minimum norm if Φ is collinear
+        mean_matrix = solution.T
+        residual = theta - context @ solution
+    covariance = (residual.T * w) @ residual
+    if unbiased:
+        covariance = covariance / (1.0 - (w**2).sum()).clamp_min(1e-12)
+    covariance = 0.5 * (covariance + covariance.T)
+    if shrinkage > 0:
+        covariance = (1 - shrinkage) * covariance + shrinkage * torch.diag(covariance.diagonal())
+    if min_variance > 0:
+        covariance = covariance + min_variance * torch.eye(
+            covariance.shape[0], dtype=covariance.dtype, device=covariance.device)
+    return mean_matrix, covariance
+
+
+def kl_bounded_update(old: LinearGaussian, mean_matrix, covariance_matrix, bound: float, *,
+                      context=None, iterations: int = 40):
+    r"""Move from ``old`` towards a fitted (A, Σ) only as far as KL(π_new ‖ π_old) ≤ ``bound``.
+
+    The weights of REPS meet their bound, but a Gaussian fitted to fewer effective samples
+    than parameters can move much further from the sampling policy. This M-step interpolates
+    A_α = A_old + α (A - A_old), Σ_α = (1 - α) Σ_old + α Σ (positive definite for every α)
+    and bisects for the largest α ∈ [0, 1] with mean KL over ``context`` (N, F) within the
+    bound.
+
+    Returns
+    -------
+    mean_matrix : tensor (P, F)
+    covariance_matrix : tensor (P, P)
+    alpha : float
+    """
+    check_positive(bound, "bound")
+    old_A, old_S = old.mean_matrix, old.covariance_matrix
+    if old_S.dim() > 2:
+        old_S = old_S.reshape(-1, *old_S.shape[-2:])[0]
+    reference = LinearGaussian(old_A, scale_tril=old._unbroadcasted_scale_tril, context=context)
+
+    def at(alpha: float):
+        A = old_A + alpha * (mean_matrix - old_A)
+        S = (1 - alpha) * old_S + alpha * covariance_matrix
+        return A, S
+
+    def kl(alpha: float) -> float:
+        A, S = at(alpha)
+        pi = LinearGaussian(A, S, context=context)
+        return float(torch.distributions.kl_divergence(pi, reference).mean())
+
+    if kl(1.0) <= bound:
+        return mean_matrix, covariance_matrix, 1.0
+    lo, hi = 0.0, 1.0
+    for _ in range(iterations):
+        mid = 0.5 * (lo + hi)
+        if kl(mid) <= bound:
+            lo = mid
+        else:
+            hi = mid
+    A, S = at(lo)
+    return A, S, lo

@@ -1,0 +1,203 @@
+r"""REPS and contextual REPS as torchrl loss modules.
+
+Both losses read a batch of N episodes (θ_i, R_i[, Φ_i]), solve the REPS dual for the sample
+weights d_i (:func:`~vptorch.objectives.reps_weights`, :func:`~vptorch.objectives.creps_weights`)
+and return the weighted negative log-likelihood of the trainable policy
+
+.. math::
+
+    \mathcal L(A, L) = -\sum_i d_i \log N(θ_i; A Φ_i, L Lᵀ)
+
+with d detached: minimising it is the weighted maximum-likelihood M-step, whose closed form is
+:func:`~vptorch.objectives.weighted_fit`. References: Peters, Mülling & Altun (2010), Relative
+Entropy Policy Search; Kupcsik et al. (2013), contextual REPS.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+from tensordict import TensorDict, TensorDictBase
+from tensordict.utils import NestedKey
+from torch.distributions import kl_divergence
+from torchrl.objectives import LossModule
+
+from .._checks import check_positive
+from ..distributions import LinearGaussian
+from ..modules import LinearGaussianModule
+from .functional import creps_weights, effective_sample_size, kl_to_uniform, reps_weights
+
+__all__ = ["ContextualREPSLoss", "REPSLoss"]
+
+
+class REPSLoss(LossModule):
+    r"""Episodic REPS: KL-bounded reweighting of episodes, then weighted maximum likelihood.
+
+    Args:
+        policy (LinearGaussianModule): the trainable policy N(θ; A, Σ) (F = 1).
+
+    Keyword Args:
+        epsilon (float): the KL bound ε > 0 between the reweighted and the sampling
+            distribution of episodes.
+
+    ``forward`` returns ``loss_policy`` and the detached metrics ``eta`` (the dual's
+    minimiser), ``kl`` (the weights' KL to uniform: ε when the bound is active), ``ess`` (the
+    weights' effective sample size) and ``policy_kl``: KL(π_current ‖ π_sampling), where
+    π_sampling is the policy as it was when this batch was first seen — so over the
+    optimiser steps of one M-step it tracks how far the fit has moved. Weights are computed
+    once per batch.
+
+    Examples:
+        >>> policy = LinearGaussianModule(49)
+        >>> loss = REPSLoss(policy, epsilon=0.5)
+        >>> td = TensorDict({"action": policy().sample((150,)), "reward": torch.randn(150)}, [150])
+        >>> out = loss(td)
+        >>> out["loss_policy"].backward()
+    """
+
+    @dataclass
+    class _AcceptedKeys:
+        """Tensordict keys the loss reads; rename them with :meth:`set_keys`.
+
+        Attributes:
+            action (NestedKey): the sampled DMP parameters θ, shape (N, P).
+            reward (NestedKey): the episodes' returns R, shape (N,) or (N, 1).
+        """
+
+        action: NestedKey = "action"
+        reward: NestedKey = "reward"
+
+    default_keys = _AcceptedKeys
+
+    def __init__(self, policy: LinearGaussianModule, *, epsilon: float) -> None:
+        if not isinstance(policy, LinearGaussianModule):
+            raise TypeError(
+                f"policy must be a vptorch.LinearGaussianModule, got {type(policy).__name__}"
+            )
+        super().__init__()
+        self.policy = policy
+        self.epsilon = check_positive(epsilon, "epsilon")
+        self._batch = None  # (θ, R[, Φ]) of the last batch, its weights and metrics
+        self._reference = None  # the policy's (A, L) when that batch was first seen
+
+    def _forward_value_estimator_keys(self, **kwargs) -> None:
+        pass  # no value estimator
+
+    @property
+    def in_keys(self) -> list[NestedKey]:
+        return [getattr(self.tensor_keys, name) for name in self._AcceptedKeys.__dataclass_fields__]
+
+    @property
+    def out_keys(self) -> list[str]:
+        return ["loss_policy", "eta", "kl", "ess", "policy_kl"]
+
+    def _read(self, tensordict: TensorDictBase, name: str) -> torch.Tensor:
+        key = getattr(self.tensor_keys, name)
+        value = tensordict.get(key, None)
+        if value is None:
+            raise KeyError(f"{type(self).__name__} needs the key {key!r} ({name}) in its input; "
+                           "rename keys with set_keys()")
+        return value.detach()
+
+    # ------------------------------------------------------------------ hooks
+    def _context(self, tensordict: TensorDictBase) -> torch.Tensor | None:
+        return None
+
+    def _solve(self, rewards: torch.Tensor, context: torch.Tensor | None):
+        weights, eta = reps_weights(rewards, self.epsilon)
+        return weights, {"eta": eta}
+
+    # ------------------------------------------------------------------ forward
+    def _weights(self, theta, rewards, context):
+        inputs = (theta, rewards) if context is None else (theta, rewards, context)
+        cached = self._batch
+        if cached is not None and len(cached[0]) == len(inputs) and all(
+            a.shape == b.shape and torch.equal(a, b) for a, b in zip(cached[0], inputs,
+                                                                    strict=True)
+        ):
+            return cached[1], cached[2]
+        weights, metrics = self._solve(rewards, context)
+        self._batch = (tuple(t.clone() for t in inputs), weights, metrics)
+        self._reference = (self.policy.mean_matrix.detach().clone(),
+                           self.policy.scale_tril.detach().clone())
+        return weights, metrics
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        theta = self._read(tensordict, "action")
+        rewards = self._read(tensordict, "reward")
+        if rewards.dim() == theta.dim() and rewards.shape[-1] == 1:
+            rewards = rewards.squeeze(-1)
+        if theta.dim() != 2 or rewards.shape != theta.shape[:1]:
+            raise ValueError(
+                f"{self.tensor_keys.action!r} must have shape (N, P) and "
+                f"{self.tensor_keys.reward!r} shape (N,), got {tuple(theta.shape)} and "
+                f"{tuple(rewards.shape)}"
+            )
+        context = self._context(tensordict)
+        weights, metrics = self._weights(theta, rewards, context)
+        pi = self.policy(context)
+        log_prob = pi.log_prob(theta.to(pi.loc.dtype))
+        loss = -(weights.detach().to(log_prob.dtype) * log_prob).sum()
+        reference = LinearGaussian(self._reference[0], scale_tril=self._reference[1],
+                                   context=context)
+        with torch.no_grad():
+            policy_kl = kl_divergence(pi, reference).mean()
+        out = {
+            "loss_policy": loss,
+            "kl": kl_to_uniform(weights),
+            "ess": effective_sample_size(weights),
+            "policy_kl": policy_kl,
+            **metrics,
+        }
+        return TensorDict({k: v.detach() if k != "loss_policy" else v for k, v in out.items()},
+                          batch_size=[])
+
+
+class ContextualREPSLoss(REPSLoss):
+    r"""Contextual REPS: episodes reweighted against a context baseline vᵀΦ, then weighted
+    linear regression of θ on Φ (the mean A Φ) and the weighted residual covariance.
+
+    Args:
+        policy (LinearGaussianModule): the trainable policy N(θ; A Φ, Σ) with F features.
+
+    Keyword Args:
+        epsilon (float): the KL bound ε > 0.
+
+    Besides :class:`REPSLoss`'s metrics, the output has ``v`` (F,), the baseline's
+    coefficients; ``policy_kl`` is averaged over the batch's contexts.
+    """
+
+    @property
+    def out_keys(self) -> list[str]:
+        return [*super().out_keys, "v"]
+
+    @dataclass
+    class _AcceptedKeys:
+        """Tensordict keys the loss reads; rename them with :meth:`set_keys`.
+
+        Attributes:
+            action (NestedKey): the sampled DMP parameters θ, shape (N, P).
+            reward (NestedKey): the episodes' returns R, shape (N,) or (N, 1).
+            context (NestedKey): the episodes' context features Φ, shape (N, F).
+        """
+
+        action: NestedKey = "action"
+        reward: NestedKey = "reward"
+        context: NestedKey = "context"
+
+    default_keys = _AcceptedKeys
+
+    def _context(self, tensordict: TensorDictBase) -> torch.Tensor:
+        context = self._read(tensordict, "context")
+        F = self.policy.num_features
+        if context.dim() != 2 or context.shape[-1] != F:
+            raise ValueError(
+                f"{self.tensor_keys.context!r} must have shape (N, {F}), got "
+                f"{tuple(context.shape)}"
+            )
+        return context
+
+    def _solve(self, rewards, context):
+        weights, eta, v = creps_weights(rewards, context, self.epsilon)
+        return weights, {"eta": eta, "v": v}

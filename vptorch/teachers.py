@@ -1,0 +1,102 @@
+"""Teachers: who gives via-point corrections between policy-search iterations (Algorithm 1).
+
+A teacher is anything with ``correct(policy, iteration) -> list[ViaPoint]``, called once after
+each iteration with the current policy; the corrections it returns condition that policy.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from typing import Protocol, runtime_checkable
+
+import torch
+
+from ._checks import as_tensor, check_finite, check_positive, check_times
+from .viapoints import ViaPoint
+
+__all__ = ["ScheduledTeacher", "SimulatedTeacher", "Teacher"]
+
+
+@runtime_checkable
+class Teacher(Protocol):
+    """Gives corrections after an iteration: ``correct(policy, iteration) -> list[ViaPoint]``."""
+
+    def correct(self, policy, iteration: int) -> list[ViaPoint]: ...
+
+
+class ScheduledTeacher:
+    """Gives fixed via-points after given iterations: the paper's late via-points (Figs 5–6).
+
+    Parameters
+    ----------
+    schedule : mapping of int to sequence of ViaPoint
+        ``{k: via_points}`` gives ``via_points`` after iteration k (1-based, as Algorithm 1).
+    """
+
+    def __init__(self, schedule: Mapping[int, Sequence[ViaPoint]]) -> None:
+        self.schedule = {int(k): list(v) for k, v in schedule.items()}
+        for k, vias in self.schedule.items():
+            if k < 1 or not all(isinstance(v, ViaPoint) for v in vias):
+                raise ValueError("schedule must map iterations >= 1 to lists of ViaPoint")
+
+    def correct(self, policy, iteration: int) -> list[ViaPoint]:
+        return self.schedule.get(int(iteration), [])
+
+
+class SimulatedTeacher:
+    """Stops the mean trajectory where it strays most from a reference path and corrects it.
+
+    Algorithm 1, lines 8–13, without a human: execute the mean trajectory, stop at the time
+    t* of the largest deviation from ``reference``, give the reference point there as y*,
+    condition, execute again — while the deviation exceeds ``threshold``, at most
+    ``max_corrections`` times per iteration.
+
+    Parameters
+    ----------
+    times : tensor (T,)
+        Where the teacher watches the movement.
+    reference : tensor (T, D)
+        The path the teacher has in mind, at ``times``.
+    variance : float
+        σ_y of the corrections.
+    threshold : float
+        Deviations at or below this (Euclidean, in the DMP's units) are accepted.
+    max_corrections : int
+        Per iteration.
+    every : int
+        Correct only after every ``every``-th iteration.
+    """
+
+    def __init__(self, times, reference, *, variance: float, threshold: float,
+                 max_corrections: int = 1, every: int = 1) -> None:
+        self.times = check_times(times)
+        reference = check_finite(as_tensor(reference, "reference"), "reference")
+        if reference.dim() != 2 or reference.shape[0] != self.times.shape[0]:
+            raise ValueError(f"reference must have shape ({self.times.shape[0]}, D), got "
+                             f"{tuple(reference.shape)}")
+        self.reference = reference
+        self.variance = check_positive(variance, "variance")
+        self.threshold = check_positive(threshold, "threshold", allow_zero=True)
+        self.max_corrections = int(max_corrections)
+        self.every = max(1, int(every))
+
+    def deviation(self, policy) -> torch.Tensor:
+        """Distance of the mean trajectory from the reference at each watched time, (T,)."""
+        mean = policy.mean_trajectory(self.times.to(policy.loc))
+        if mean.dim() > 2:  # a batch of contexts: watch the first one
+            mean = mean.reshape(-1, *mean.shape[-2:])[0]
+        return (mean - self.reference.to(mean)).norm(dim=-1)
+
+    def correct(self, policy, iteration: int) -> list[ViaPoint]:
+        if iteration % self.every:
+            return []
+        corrections = []
+        for _ in range(self.max_corrections):
+            deviation = self.deviation(policy)
+            worst = int(deviation.argmax())
+            if float(deviation[worst]) <= self.threshold:
+                break
+            via = ViaPoint(float(self.times[worst]), self.reference[worst], self.variance)
+            corrections.append(via)
+            policy = policy.condition([via])  # execute the corrected mean again
+        return corrections
