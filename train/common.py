@@ -1,0 +1,121 @@
+"""What every experiment script shares: options, trials with progress and resume, results JSON.
+
+Results (``--out``, see DESIGN.md)::
+
+    {"experiment": str, "config": {...},
+     "methods": {name: {"samples": [...], "rewards": [[...] per trial], ...}}}
+
+The file is rewritten after every trial; rerunning the same command skips the trials already
+in it (``--fresh`` starts over), so an interrupted experiment resumes where it stopped.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+import torch
+from tqdm.auto import tqdm
+
+
+def parser(description: str, *, out: str, trials: int, iterations: int, samples: int,
+           quick: dict) -> argparse.ArgumentParser:
+    """The options of DESIGN.md; ``quick`` holds the ``--quick`` preset's overrides."""
+    p = argparse.ArgumentParser(description=description,
+                                formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    p.add_argument("--out", default=out, help="results JSON (figures are written beside it)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the first trial")
+    p.add_argument("--trials", type=int, default=trials)
+    p.add_argument("--iterations", type=int, default=iterations)
+    p.add_argument("--samples", type=int, default=samples, help="episodes per iteration")
+    p.add_argument("--quick", action="store_true",
+                   help="a reduced, real run: " + ", ".join(f"{k}={v}" for k, v in quick.items()))
+    p.add_argument("--fresh", action="store_true", help="ignore trials already in --out")
+    p.add_argument("--no-plot", action="store_true", help="skip the figures")
+    p.set_defaults(_quick=quick)
+    return p
+
+
+def parse(p: argparse.ArgumentParser, argv=None) -> argparse.Namespace:
+    args = p.parse_args(argv)
+    if args.quick:
+        for key, value in args._quick.items():
+            if getattr(args, key) == p.get_default(key):
+                setattr(args, key, value)
+    del args._quick
+    return args
+
+
+def load_or_start(path: Path, experiment: str, config: dict, fresh: bool) -> dict:
+    """The results so far if ``path`` holds this experiment with this config, else empty."""
+    if path.exists() and not fresh:
+        with open(path) as f:
+            old = json.load(f)
+        if old.get("experiment") == experiment and old.get("config") == config:
+            return old
+        print(f"{path}: another experiment or config; starting over (old file replaced)")
+    return {"experiment": experiment, "config": config, "methods": {}}
+
+
+def save(path: Path, results: dict) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_suffix(path.suffix + ".tmp")
+    with open(tmp, "w") as f:
+        json.dump(results, f)
+    os.replace(tmp, path)
+
+
+def run_trials(results: dict, path: Path, methods: dict[str, Callable], *, trials: int,
+               iterations: int, seed: int, on_trial: Callable | None = None) -> dict:
+    """Run ``trials`` trials of every method, saving after each; skip trials already done.
+
+    ``methods[name](trial_seed)`` returns a :class:`vptorch.PolicySearch`; ``on_trial(name,
+    trial, search, entry)`` may add fields to the method's entry (e.g. figure data).
+    """
+    torch.set_num_threads(1)  # tiny problems: one thread is faster and steadier
+    todo = [(name, t) for t in range(trials) for name in methods
+            if t >= len(results["methods"].get(name, {}).get("rewards", []))]
+    bar = tqdm(total=len(todo), desc=results["experiment"], unit="trial")
+    start = time.perf_counter()
+    for name, trial in todo:
+        search = methods[name](seed + trial)
+        search.run(iterations, progress=False)
+        entry = results["methods"].setdefault(name, {"samples": search.cumulative_samples,
+                                                     "rewards": []})
+        entry["rewards"].append(search.rewards)
+        if on_trial is not None:
+            on_trial(name, trial, search, entry)
+        save(path, results)
+        bar.update(1)
+        bar.set_postfix(method=name, final=f"{search.rewards[-1]:.4g}")
+    bar.close()
+    results.setdefault("seconds", 0.0)
+    results["seconds"] += time.perf_counter() - start
+    save(path, results)
+    return results
+
+
+def summary(results: dict, *, at_samples: int | None = None) -> str:
+    """One line per method: the mean ± std over trials of the final (and a budget's) reward."""
+    import numpy as np
+
+    lines = []
+    for name, entry in results["methods"].items():
+        R = np.asarray(entry["rewards"])
+        line = (f"{name:>16}: initial {R[:, 0].mean():10.4g}   final {R[:, -1].mean():10.4g} "
+                f"± {R[:, -1].std():.3g}   ({len(R)} trials)")
+        if at_samples is not None:
+            samples = np.asarray(entry["samples"])
+            i = int(np.searchsorted(samples, at_samples, side="right") - 1)
+            line += f"   at {samples[i]} samples {R[:, i].mean():10.4g}"
+        lines.append(line)
+    return "\n".join(lines)
+
+
+def image_rows(image: torch.Tensor) -> list[str]:
+    """A boolean image as compact JSON: one string of 0/1 per row."""
+    return ["".join("1" if v else "0" for v in row) for row in image.tolist()]

@@ -1,0 +1,115 @@
+"""Letter writing, via-points vs a continuous demonstration: the paper's Figs 3–4.
+
+    python train/letters.py --quick                 # ~10 s: 5 trials, prints, writes figures
+    python train/letters.py                         # 30 trials x 13 iterations x 150 samples
+
+Methods (Sec. 4.2.1):
+- ``via_points``: prior N(0, diag(500 goals, 10⁵ weights)) conditioned on points of the word
+  at equidistant times, then REPS.
+- ``demonstration``: least-squares fit of a continuous, imperfect demonstration (smooth noise,
+  uneven speed) with variance 10³ on weights and 5 on goals, then REPS.
+"""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import numpy as np
+import torch
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+import common  # noqa: E402
+
+from vptorch import DMPPolicy, PolicySearch  # noqa: E402
+from vptorch.envs import LetterTask  # noqa: E402
+from vptorch.envs.letters import PAPER_GOAL_VARIANCE, PAPER_WEIGHT_VARIANCE  # noqa: E402
+
+
+def build_parser():
+    p = common.parser(__doc__, out="results/letters.json", trials=30, iterations=13,
+                      samples=150, quick={"trials": 5})
+    p.add_argument("--word", default="robot")
+    p.add_argument("--font", default="cursive")
+    p.add_argument("--reward", choices=["paper", "ink"], default="paper")
+    p.add_argument("--via-points", type=int, default=30, help="number of via-points")
+    p.add_argument("--via-variance", type=float, default=1.0, help="σ_y in pixels²")
+    p.add_argument("--demo-noise", type=float, default=1.5, help="demonstration noise, pixels")
+    p.add_argument("--epsilon", type=float, default=1.0)
+    p.add_argument("--min-variance", type=float, default=1e-6,
+                   help="floor on the fitted covariance's diagonal (keeps it positive definite)")
+    return p
+
+
+def initial_policies(task: LetterTask, args):
+    """The two initial policies of Sec. 4.2.1 and what they were made from."""
+    prior = DMPPolicy.from_prior(task.dmp, goal_variance=PAPER_GOAL_VARIANCE,
+                                 weight_variance=PAPER_WEIGHT_VARIANCE, y0=task.y0)
+    vias = task.via_points(args.via_points, args.via_variance)
+    times, demo = task.demonstration(seed=args.seed, noise=args.demo_noise)
+    theta = task.fit_demonstration(times, demo)
+    demonstration = DMPPolicy(task.dmp, theta[:, None],
+                              torch.diag(task.demonstration_prior_variances()), y0=task.y0)
+    return {"via_points": (prior, vias), "demonstration": (demonstration, None)}, vias, demo
+
+
+def main(argv=None) -> dict:
+    args = common.parse(build_parser(), argv)
+    config = {k: v for k, v in vars(args).items() if k not in ("out", "fresh", "no_plot")}
+    task = LetterTask(args.word, font=args.font, reward=args.reward)
+    starts, vias, demo = initial_policies(task, args)
+    out = Path(args.out)
+    results = common.load_or_start(out, "letters", config, args.fresh)
+
+    def method(name):
+        policy, via_points = starts[name]
+        return lambda seed: PolicySearch(
+            policy, task, samples=args.samples, epsilon=args.epsilon, via_points=via_points,
+            fit_options={"min_variance": args.min_variance}, seed=seed)
+
+    def on_trial(name, trial, search, entry):
+        entry.setdefault("final_iou", []).append(float(task.iou(search.policy.mean)))
+        if trial == 0:
+            policy, via_points = starts[name]
+            initial = policy.condition(via_points) if via_points else policy
+            entry["initial_path"] = initial.mean_trajectory(task.times).tolist()
+            entry["final_path"] = search.policy.mean_trajectory(task.times).tolist()
+
+    common.run_trials(results, out, {name: method(name) for name in starts},
+                      trials=args.trials, iterations=args.iterations, seed=args.seed,
+                      on_trial=on_trial)
+    results["figure"] = {
+        "target": common.image_rows(task.target),
+        "via_points": [v.position.tolist() for v in vias],
+        "demonstration": demo.tolist(),
+        "word_path": task.clean_path(task.times).tolist(),
+    }
+    common.save(out, results)
+    report(results)
+    if not args.no_plot:
+        from plot import plot_results
+
+        for path in plot_results(out):
+            print(f"figure: {path}")
+    return results
+
+
+def report(results: dict) -> None:
+    methods = results["methods"]
+    print(common.summary(results, at_samples=1000))
+    via = np.asarray(methods["via_points"]["rewards"])
+    demo = np.asarray(methods["demonstration"]["rewards"])
+    n = min(len(via), len(demo))
+    samples = methods["via_points"]["samples"]
+    wins = float(np.mean(via[:n, -1] > demo[:n, -1]))
+    print(f"via-points beat the demonstration at {samples[-1]} samples in {wins:.0%} of "
+          f"{n} trials (paired by seed)")
+    reach = np.nonzero(via.mean(0) >= demo[:, -1].mean())[0]
+    when = f"{samples[reach[0]]} samples" if len(reach) else "never"
+    print(f"via-points reach the demonstration's final mean reward after {when}")
+    for name in methods:
+        print(f"{name:>16}: final IoU with the word {np.mean(methods[name]['final_iou']):.3f}")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,165 @@
+"""Figures of the paper from results JSON files (PNG, written beside the JSON).
+
+    python train/plot.py results/letters.json [more.json ...]
+
+Dispatches on the file's ``experiment``: ``letters`` → Figs 3–4, ``letters_late`` → Figs 5–6,
+``letters_contextual`` → Fig 8.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+COLORS = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+
+
+def _target(figure: dict) -> np.ndarray:
+    return np.array([[c == "1" for c in row] for row in figure["target"]])
+
+
+def _show_word(ax, figure, title):
+    ax.imshow(_target(figure), cmap="Greys", alpha=0.35, interpolation="nearest")
+    ax.set(title=title, xticks=[], yticks=[])
+
+
+def _curves(ax, results, names=None, labels=None):
+    for i, name in enumerate(names or results["methods"]):
+        entry = results["methods"][name]
+        R = np.asarray(entry["rewards"])
+        x = np.asarray(entry["samples"])
+        mean, std = R.mean(0), R.std(0)
+        label = (labels or {}).get(name, name.replace("_", " "))
+        ax.plot(x, mean, color=COLORS[i % len(COLORS)], label=f"{label} ({len(R)} trials)")
+        ax.fill_between(x, mean - std, mean + std, color=COLORS[i % len(COLORS)], alpha=0.2)
+    ax.set(xlabel="samples", ylabel="reward of the mean policy")
+    ax.grid(alpha=0.3)
+    ax.legend()
+
+
+def plot_letters(results: dict, stem: Path) -> list[Path]:
+    figure, methods = results["figure"], results["methods"]
+    fig, axes = plt.subplots(2, 2, figsize=(12, 5.5), constrained_layout=True)
+    via = np.asarray(figure["via_points"])
+    demo = np.asarray(figure["demonstration"])
+    for row, (name, when) in enumerate((("initial_path", "initial"), ("final_path", "final"))):
+        ax = axes[row, 0]
+        _show_word(ax, figure, f"via-points: {when} mean trajectory")
+        path = np.asarray(methods["via_points"][name])
+        ax.plot(path[:, 0], path[:, 1], color=COLORS[0], lw=1.5)
+        ax.plot(via[:, 0], via[:, 1], "k*", ms=6)
+        ax = axes[row, 1]
+        _show_word(ax, figure, f"continuous demonstration: {when} mean trajectory")
+        if row == 0:
+            ax.plot(demo[:, 0], demo[:, 1], "k--", lw=0.8, label="demonstration")
+            ax.legend(loc="lower right", fontsize=8)
+        path = np.asarray(methods["demonstration"][name])
+        ax.plot(path[:, 0], path[:, 1], color=COLORS[1], lw=1.5)
+    fig3 = stem.with_name(stem.name + "_fig3.png")
+    fig.suptitle("Fig 3: mean trajectories from via-points and from a continuous demonstration "
+                 "(trial 0)")
+    fig.savefig(fig3, dpi=110)
+    plt.close(fig)
+
+    fig, ax = plt.subplots(figsize=(7, 4.5), constrained_layout=True)
+    _curves(ax, results, ["via_points", "demonstration"],
+            {"via_points": "via-points", "demonstration": "continuous demonstration"})
+    ax.set_title(f"Fig 4: letter writing, reward '{results['config'].get('reward', 'paper')}' "
+                 "(mean ± std)")
+    fig4 = stem.with_name(stem.name + "_fig4.png")
+    fig.savefig(fig4, dpi=110)
+    plt.close(fig)
+    return [fig3, fig4]
+
+
+def plot_late(results: dict, stem: Path) -> list[Path]:
+    figure, methods = results["figure"], results["methods"]
+    shown = figure.get("shown", next(n for n in methods if n.startswith("late_")))
+    entry = methods[shown]
+    fig, axes = plt.subplots(1, 2, figsize=(12, 3.2), constrained_layout=True)
+    half = np.asarray(figure["via_points_at_start"])
+    rest = np.asarray(figure["via_points_late"])
+    for ax, key, title in ((axes[0], "initial_path", "initial policy (every second via-point)"),
+                           (axes[1], "corrected_path",
+                            f"after iteration {entry['added_at_iteration']}: the rest added")):
+        _show_word(ax, figure, title)
+        path = np.asarray(entry[key])
+        ax.plot(path[:, 0], path[:, 1], color=COLORS[0], lw=1.5)
+        ax.plot(half[:, 0], half[:, 1], "k*", ms=6)
+        if key == "corrected_path":
+            ax.plot(rest[:, 0], rest[:, 1], "r*", ms=6)
+    fig5 = stem.with_name(stem.name + "_fig5.png")
+    fig.suptitle("Fig 5: late via-points (trial 0)")
+    fig.savefig(fig5, dpi=110)
+    plt.close(fig)
+
+    fig, ax = plt.subplots(figsize=(7, 4.5), constrained_layout=True)
+    names = sorted(methods, key=lambda n: methods[n].get("added_at_iteration", 0))
+    labels = {n: (f"rest after {methods[n]['added_at_iteration']} iterations"
+                  if n.startswith("late_") else "all at start") for n in names}
+    _curves(ax, results, names, labels)
+    ax.set_title("Fig 6: the rest of the via-points added after k iterations")
+    fig6 = stem.with_name(stem.name + "_fig6.png")
+    fig.savefig(fig6, dpi=110)
+    plt.close(fig)
+    return [fig5, fig6]
+
+
+def plot_contextual(results: dict, stem: Path) -> list[Path]:
+    fig, ax = plt.subplots(figsize=(7, 4.5), constrained_layout=True)
+    _curves(ax, results, ["contextual_reps", "single_context"],
+            {"contextual_reps": "contextual REPS, random rotation and scale",
+             "single_context": "REPS, one context"})
+    ax.set_title("Fig 8: contextual via-point models (mean over fresh contexts)")
+    fig8 = stem.with_name(stem.name + "_fig8.png")
+    fig.savefig(fig8, dpi=110)
+    plt.close(fig)
+    paths = [fig8]
+    figure = results.get("figure")
+    if figure and "examples" in figure:
+        examples = figure["examples"]
+        fig, axes = plt.subplots(1, len(examples), figsize=(3.2 * len(examples), 3.4),
+                                 constrained_layout=True)
+        for ax, ex in zip(np.atleast_1d(axes), examples, strict=False):
+            ax.imshow(_target({"target": ex["target"]}), cmap="Greys", alpha=0.35)
+            for key, color in (("initial_path", COLORS[1]), ("final_path", COLORS[0])):
+                path = np.asarray(ex[key])
+                ax.plot(path[:, 0], path[:, 1], color=color, lw=1.2, label=key.split("_")[0])
+            ax.set(xticks=[], yticks=[], title=ex["label"])
+        np.atleast_1d(axes)[0].legend(loc="lower left", fontsize=8)
+        extra = stem.with_name(stem.name + "_contexts.png")
+        fig.savefig(extra, dpi=110)
+        plt.close(fig)
+        paths.append(extra)
+    return paths
+
+
+PLOTS = {"letters": plot_letters, "letters_late": plot_late,
+         "letters_contextual": plot_contextual}
+
+
+def plot_results(path) -> list[Path]:
+    """Write the figures for one results file; returns the PNG paths."""
+    path = Path(path)
+    with open(path) as f:
+        results = json.load(f)
+    experiment = results.get("experiment")
+    if experiment not in PLOTS:
+        raise ValueError(f"{path}: no figures for experiment {experiment!r}; "
+                         f"known: {sorted(PLOTS)}")
+    return PLOTS[experiment](results, path.with_suffix(""))
+
+
+if __name__ == "__main__":
+    if len(sys.argv) < 2:
+        sys.exit(__doc__)
+    for arg in sys.argv[1:]:
+        for png in plot_results(arg):
+            print(png)

@@ -1,0 +1,349 @@
+r"""Letter writing (paper Sec. 4.2): a pen driven by a 2-D DMP writes a word.
+
+Coordinates are pixels of the target image: x to the right (columns), y downwards (rows).
+The target is a word from a single-stroke Hershey font (``hershey-fonts`` ships them; no
+download) rasterised with a stroke thickness; the pen's path over the movement is rasterised
+for a whole batch at once. Rewards (N = #pixels where pen and target ink overlap):
+
+- ``"paper"``: −10⁴ / (N + 1), exactly as written in the paper. It can be gamed: a pen that
+  scribbles over the whole canvas overlaps everything.
+- ``"ink"``: −10⁴ / (max(N − N_out, 0) + 1) with N_out the pen's pixels outside the target,
+  so ink off the word costs as much as ink on it earns; scribbling no longer pays.
+
+Contexts (Sec. 4.2.3): the target rotated by θ and scaled by (s_x, s_y) about the pen's start
+point, with features Φ = (s_x cos θ, s_y cos θ, s_x sin θ, s_y sin θ, 1). A point p of the
+word (relative to the start c) moves to c + R(θ) S p, which is linear in Φ:
+
+    x' = c_x + Φ₁ p_x − Φ₄ p_y,      y' = c_y + Φ₃ p_x + Φ₂ p_y
+
+so the via-point model B (2, 5) of a word point is exact. The start point is fixed, so
+every context shares the DMP's start state.
+
+The DMP. A cursive word is a fast path: "robot" swings up and down about fifteen times in
+the one-second movement. With the library's defaults (α = 25, τ = 1, phase decaying to 1 %)
+the DMP's bandwidth is 2 Hz and the weights that write the word reach 10⁷–10⁹, far outside
+the paper's prior (variance 10⁵), so conditioning cannot reach the via-points. The letter
+DMP is therefore fast and soft: τ = 24, α = 2 (β = α/4, critically damped, time constant
+1/24 s) and a phase that decays to 50 % over the movement; least-squares weights of the word
+are then ~10³ and the paper's variances work as written (measured in a grid over α, τ and
+the phase decay: the conditioned mean meets 30 via-points within 0.1 px).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from .._checks import as_tensor, check_finite, check_positive
+from ..dmp import DMP
+from ..viapoints import ViaPoint
+
+__all__ = ["LetterTask", "Rasterizer", "context_features", "word_strokes"]
+
+LETTER_ALPHA = 2.0
+LETTER_TAU = 24.0
+LETTER_PHASE_END = 0.5  # z at the end of the movement
+PAPER_GOAL_VARIANCE = 500.0
+PAPER_WEIGHT_VARIANCE = 1e5
+
+
+def word_strokes(word: str, font: str = "cursive") -> list[np.ndarray]:
+    """The strokes of ``word`` in ``font``: polylines (n_i, 2) in font units, y upwards."""
+    from HersheyFonts import HersheyFonts
+
+    if not isinstance(word, str) or not word.strip():
+        raise ValueError(f"word must be a non-empty string, got {word!r}")
+    fonts = HersheyFonts()
+    if font not in fonts.default_font_names:
+        raise ValueError(f"unknown font {font!r}; hershey-fonts has {fonts.default_font_names}")
+    fonts.load_default_font(font)
+    fonts.normalize_rendering(1.0)
+    strokes = [np.asarray(s, dtype=float) for s in fonts.strokes_for_text(word)]
+    strokes = [s for s in strokes if len(s) >= 2]
+    if not strokes:
+        raise ValueError(f"font {font!r} draws nothing for {word!r}")
+    return strokes
+
+
+class Rasterizer:
+    """Batched rasterisation of polylines with a round pen of a given thickness.
+
+    Each path is resampled so consecutive points are at most half a pixel apart; every point
+    inks the pixel it falls in (one ``scatter`` for the whole batch), and the images are then
+    dilated by a disc of diameter ``thickness`` (an OR of shifted slices, one per pixel of the
+    disc): no per-sample loop, and the target and the pen go through the same code.
+
+    Parameters
+    ----------
+    height, width : int
+        The image size in pixels.
+    thickness : float
+        The pen's diameter in pixels: a pixel is inked if its centre lies within thickness / 2
+        of the centre of a pixel the path passes through.
+    """
+
+    def __init__(self, height: int, width: int, thickness: float) -> None:
+        self.height, self.width = int(height), int(width)
+        self.thickness = check_positive(thickness, "thickness")
+        r = self.thickness / 2
+        span = math.floor(r + 1e-9)  # the disc's reach in whole pixels
+        self._span = span
+        self._disc = [(dy, dx) for dy in range(-span, span + 1) for dx in range(-span, span + 1)
+                      if dy * dy + dx * dx <= r * r + 1e-9]
+
+    def __call__(self, paths: torch.Tensor, *, max_subdivision: int = 64) -> torch.Tensor:
+        """Ink of paths (…, T, 2) (x, y in pixels): a boolean image (…, H, W)."""
+        paths = as_tensor(paths, "paths")
+        if paths.dim() < 2 or paths.shape[-1] != 2 or paths.shape[-2] < 1:
+            raise ValueError(f"paths must have shape (..., T, 2), got {tuple(paths.shape)}")
+        check_finite(paths, "paths")
+        batch = paths.shape[:-2]
+        flat = paths.reshape(-1, paths.shape[-2], 2)
+        n = flat.shape[0]
+        span = self._span
+        # Points far off the canvas ink nothing; clamping bounds the resampling work.
+        lo = torch.tensor([-span - 1.0, -span - 1.0], dtype=flat.dtype, device=flat.device)
+        hi = torch.tensor([self.width + span + 1.0, self.height + span + 1.0], dtype=flat.dtype,
+                          device=flat.device)
+        flat = torch.maximum(torch.minimum(flat, hi), lo)
+        if flat.shape[1] > 1:
+            step = flat[:, 1:] - flat[:, :-1]
+            longest = math.sqrt(2) * float(step.abs().max())  # bounds the Euclidean length
+            m = int(min(max(math.ceil(longest / 0.5), 1), max_subdivision))
+            frac = torch.arange(m, dtype=flat.dtype, device=flat.device) / m
+            pieces = flat[:, :-1, None] + frac[:, None] * step[:, :, None]
+            flat = torch.cat([pieces.reshape(n, -1, 2), flat[:, -1:]], 1)
+        # Pixel of every point on a canvas padded by the pen's reach, so ink just off the
+        # border still reaches the border pixels; index H'·W' collects points off the canvas.
+        H, W = self.height + 2 * span, self.width + 2 * span
+        col = torch.round(flat[..., 0]).long() + span
+        row = torch.round(flat[..., 1]).long() + span
+        inside = (col >= 0) & (col < W) & (row >= 0) & (row < H)
+        index = torch.where(inside, row * W + col, H * W)
+        hits = torch.zeros(n, H * W + 1, dtype=torch.uint8, device=flat.device)
+        hits.scatter_(1, index, torch.ones(1, 1, dtype=torch.uint8,
+                                           device=flat.device).expand_as(index))
+        hits = hits[:, :-1].reshape(n, H, W).bool()
+        h, w = self.height, self.width
+        ink = torch.zeros(n, h, w, dtype=torch.bool, device=flat.device)
+        for dy, dx in self._disc:
+            ink |= hits[:, span + dy : span + dy + h, span + dx : span + dx + w]
+        return ink.reshape(*batch, h, w)
+
+
+def context_features(rotation, scale_x, scale_y) -> torch.Tensor:
+    """Φ = (s_x cos θ, s_y cos θ, s_x sin θ, s_y sin θ, 1), shape (…, 5); θ in radians."""
+    rotation, scale_x, scale_y = torch.broadcast_tensors(
+        *(as_tensor(v, name) for v, name in ((rotation, "rotation"), (scale_x, "scale_x"),
+                                             (scale_y, "scale_y"))))
+    c, s = torch.cos(rotation), torch.sin(rotation)
+    return torch.stack([scale_x * c, scale_y * c, scale_x * s, scale_y * s,
+                        torch.ones_like(c)], -1)
+
+
+@dataclass(frozen=True)
+class _Layout:
+    scale: float  # pixels per font unit
+    origin: tuple[float, float]  # pixel position of font (0, y_max)
+    y_max: float
+
+
+class LetterTask:
+    r"""Write a word with a 2-D DMP; rewards from the overlap with the target image.
+
+    Parameters
+    ----------
+    word : str
+        Default ``"robot"`` (7 connected strokes in the cursive font).
+    font : str
+        A Hershey font name (``hershey-fonts``), default ``"cursive"``.
+    letter_height : float
+        Pixels per font unit (a lower-case letter is about a quarter of that).
+    thickness : float
+        Stroke thickness in pixels, of the target and of the pen.
+    margin : float
+        Pixels around the word; for the contextual task choose it large enough to hold the
+        rotated, scaled word (``contextual=True`` does).
+    num_basis : int
+        Weights per DoF (paper: 60).
+    num_steps : int
+        Points of the pen's path over the movement.
+    reward : {"paper", "ink"}
+    contextual : bool
+        Lay out a canvas that holds every rotation in [−45°, 45°] and scale in [0.6, 1.4].
+    """
+
+    def __init__(self, word: str = "robot", *, font: str = "cursive", letter_height: float = 40.0,
+                 thickness: float = 3.0, margin: float = 6.0, num_basis: int = 60,
+                 num_steps: int = 300, reward: str = "paper", contextual: bool = False) -> None:
+        if reward not in ("paper", "ink"):
+            raise ValueError(f"reward must be 'paper' or 'ink', got {reward!r}")
+        self.word, self.font, self.reward = word, font, reward
+        self.strokes = word_strokes(word, font)
+        scale = check_positive(letter_height, "letter_height")
+        points = np.concatenate(self.strokes)
+        lo, hi = points.min(0), points.max(0)
+        if contextual:
+            # The word pivots about its start: the canvas must hold all rotations / scales.
+            start = self.strokes[0][0]
+            reach = 1.4 * np.sqrt(((points - start) ** 2).sum(1)).max() * scale
+            margin = max(margin, 0.0)
+            size = int(math.ceil(2 * (reach + margin)))
+            width = height = size
+            origin = (size / 2 - (start[0] - lo[0]) * scale, size / 2 - (hi[1] - start[1]) * scale)
+        else:
+            width = int(math.ceil((hi[0] - lo[0]) * scale + 2 * margin))
+            height = int(math.ceil((hi[1] - lo[1]) * scale + 2 * margin))
+            origin = (margin, margin)
+        self._layout = _Layout(scale, (origin[0] - lo[0] * scale, origin[1]), float(hi[1]))
+        self.height, self.width = height, width
+        self.rasterizer = Rasterizer(height, width, thickness)
+        self.dmp = DMP(2, num_basis, alpha=LETTER_ALPHA, tau=LETTER_TAU,
+                       alpha_z=math.log(1 / LETTER_PHASE_END) / LETTER_TAU)
+        self.times = self.dmp.time_grid(num_steps)
+        self._pixel_strokes = [self.to_pixels(s) for s in self.strokes]
+        self.path = torch.cat(self._pixel_strokes)  # the strokes joined into one pen path
+        self.y0 = self.path[0].clone()
+        self.target = self.render_target()
+
+    # ------------------------------------------------------------------ geometry
+    def to_pixels(self, points) -> torch.Tensor:
+        """Font units (y up) to pixels (y down), shape (…, 2)."""
+        points = torch.as_tensor(np.asarray(points), dtype=torch.float64)
+        L = self._layout
+        x = L.origin[0] + points[..., 0] * L.scale
+        y = L.origin[1] + (L.y_max - points[..., 1]) * L.scale
+        return torch.stack([x, y], -1)
+
+    def transform(self, points: torch.Tensor, context: torch.Tensor | None) -> torch.Tensor:
+        """Move word points (…, 2) to the context Φ (…, 5) about the start: linear in Φ."""
+        if context is None:
+            return points
+        rel = points - self.y0
+        x = self.y0[0] + context[..., 0:1] * rel[..., 0] - context[..., 3:4] * rel[..., 1]
+        y = self.y0[1] + context[..., 2:3] * rel[..., 0] + context[..., 1:2] * rel[..., 1]
+        return torch.stack([x, y], -1)
+
+    def render_target(self, context: torch.Tensor | None = None) -> torch.Tensor:
+        """The target image (H, W), or a batch (N, H, W) for contexts Φ (N, 5)."""
+        images = None
+        for stroke in self._pixel_strokes:  # strokes separately: no ink between them
+            if context is not None:
+                stroke = self.transform(stroke, context.unsqueeze(-2))
+            ink = self.rasterizer(stroke)
+            images = ink if images is None else images | ink
+        return images
+
+    # ------------------------------------------------------------------ the teacher
+    def clean_path(self, times) -> torch.Tensor:
+        """The joined word path at constant speed along its length over [0, duration], (T, 2)."""
+        times = torch.as_tensor(times, dtype=torch.float64)
+        seg = (self.path[1:] - self.path[:-1]).norm(dim=-1)
+        arc = torch.cat([torch.zeros(1, dtype=torch.float64), seg.cumsum(0)])
+        s = (times / self.dmp.duration).clamp(0, 1) * arc[-1]
+        i = torch.searchsorted(arc, s, right=True).clamp(1, len(arc) - 1)
+        frac = ((s - arc[i - 1]) / (arc[i] - arc[i - 1]).clamp_min(1e-12)).unsqueeze(-1)
+        return self.path[i - 1] + frac * (self.path[i] - self.path[i - 1])
+
+    def via_points(self, count: int, variance: float = 1.0, *, every: int = 1,
+                   offset: int = 0) -> list[ViaPoint]:
+        """``count`` points of the clean path at equidistant times (the paper's heuristic).
+
+        ``every``/``offset`` select a subset (e.g. ``every=2`` for half of them).
+        """
+        if int(count) < 1:
+            raise ValueError(f"count must be >= 1, got {count}")
+        times = torch.linspace(0, self.dmp.duration, int(count) + 1, dtype=torch.float64)[1:]
+        points = self.clean_path(times)
+        return [ViaPoint(float(t), p, variance) for t, p in
+                list(zip(times, points, strict=True))[offset::every]]
+
+    def via_point_models(self, count: int, variance: float = 1.0) -> list[ViaPoint]:
+        """Contextual via-points y* = B Φ with the exact linear models B (2, 5) of the path."""
+        times = torch.linspace(0, self.dmp.duration, int(count) + 1, dtype=torch.float64)[1:]
+        rel = self.clean_path(times) - self.y0
+        vias = []
+        for t, (px, py) in zip(times, rel.tolist(), strict=True):
+            B = torch.tensor([[px, 0.0, 0.0, -py, float(self.y0[0])],
+                              [0.0, py, px, 0.0, float(self.y0[1])]], dtype=torch.float64)
+            vias.append(ViaPoint(float(t), B, variance))
+        return vias
+
+    def demonstration(self, *, seed: int = 0, noise: float = 1.5, smoothness: float = 0.08,
+                      speed_variation: float = 0.3) -> tuple[torch.Tensor, torch.Tensor]:
+        """A continuous demonstration as a person would record it: (times (T,), path (T, 2)).
+
+        The clean path with smooth spatial noise (std ``noise`` pixels, correlated over
+        ``smoothness`` of the movement) and uneven speed (a smooth random time warp with
+        relative speed changes of ``speed_variation``). Seeded.
+        """
+        rng = np.random.default_rng(seed)
+        T = len(self.times)
+        u = np.linspace(0, 1, T)
+
+        def smooth(n_dims):
+            raw = rng.normal(size=(T, n_dims))
+            kernel = np.exp(-0.5 * ((u[:, None] - u[None, :]) / smoothness) ** 2)
+            out = kernel @ raw
+            return out / out.std(0)
+
+        speed = np.exp(speed_variation * smooth(1)[:, 0])
+        progress = np.concatenate([[0.0], np.cumsum(0.5 * (speed[1:] + speed[:-1]))])
+        progress /= progress[-1]
+        path = self.clean_path(torch.tensor(progress) * self.dmp.duration)
+        path = path + torch.tensor(noise * smooth(2))
+        return self.times.clone(), path
+
+    def fit_demonstration(self, times, path, *, ridge: float = 1e-6) -> torch.Tensor:
+        """Least-squares θ (P,) whose trajectory follows ``path`` (T, 2) at ``times``."""
+        block = self.dmp.basis_map(times)  # (T, K + 1), the same for both DoFs
+        target = torch.as_tensor(path, dtype=torch.float64) - self.dmp.offset(times, self.y0)
+        gram = block.T @ block + ridge * torch.eye(block.shape[1], dtype=torch.float64)
+        theta = torch.linalg.solve(gram, block.T @ target)  # (K + 1, 2)
+        return theta.T.reshape(-1)
+
+    def demonstration_prior_variances(self) -> torch.Tensor:
+        """The paper's variances around a demonstration: 10³ on weights, 5 on goals, (P,)."""
+        v = torch.full((2, self.dmp.num_basis + 1), 1e3, dtype=torch.float64)
+        v[:, 0] = 5.0
+        return v.reshape(-1)
+
+    # ------------------------------------------------------------------ rewards
+    def pen_paths(self, theta) -> torch.Tensor:
+        """The pen's path (…, T, 2) for parameters θ (…, P)."""
+        return self.dmp.positions(theta, self.times, self.y0)
+
+    def ink(self, theta) -> torch.Tensor:
+        """The pen's ink (…, H, W) for parameters θ (…, P)."""
+        return self.rasterizer(self.pen_paths(theta))
+
+    def overlap(self, theta, context=None):
+        """(pixels on the target, pixels off it), each (…,), for θ (…, P)."""
+        ink = self.ink(theta)
+        target = self.target if context is None else self.render_target(context)
+        on = (ink & target).sum((-1, -2))
+        return on, ink.sum((-1, -2)) - on
+
+    def rewards_from_overlap(self, on, off) -> torch.Tensor:
+        n = on if self.reward == "paper" else (on - off).clamp_min(0)
+        return -1e4 / (n.to(torch.float64) + 1.0)
+
+    def __call__(self, theta, context=None) -> torch.Tensor:
+        """Rewards (N,) of parameters θ (N, P), at contexts Φ (N, 5) if given."""
+        on, off = self.overlap(theta, context)
+        return self.rewards_from_overlap(on, off)
+
+    def iou(self, theta, context=None) -> torch.Tensor:
+        """Intersection over union of pen and target ink, (…,): a reward-free quality score."""
+        on, off = self.overlap(theta, context)
+        target = self.target if context is None else self.render_target(context)
+        return on / (target.sum((-1, -2)) + off).to(torch.float64)
+
+    def sample_contexts(self, n: int, generator: torch.Generator | None = None) -> torch.Tensor:
+        """Φ (n, 5) for rotations U[−45°, 45°] and scales U[0.6, 1.4]² (Sec. 4.2.3)."""
+        u = torch.rand(n, 3, generator=generator, dtype=torch.float64)
+        rotation = (u[:, 0] * 2 - 1) * math.pi / 4
+        return context_features(rotation, 0.6 + 0.8 * u[:, 1], 0.6 + 0.8 * u[:, 2])
