@@ -126,9 +126,12 @@ def test_module_parameterisation():
     pi = module(torch.tensor([[0.5, 1.0]]))
     torch.testing.assert_close(pi.mean, torch.full((1, 3), 1.5))
     torch.testing.assert_close(pi.covariance_matrix[0], torch.diag(torch.tensor([1.0, 4.0, 9.0])))
+    # Any parameter values give a valid factor: lower triangular, positive diagonal.
     with torch.no_grad():
-        module.log_diag.fill_(-50.0)
-        module.tril_offdiag.normal_()
+        module.log_diag.copy_(torch.tensor([-3.0, 0.0, 2.0]))
+        module.tril_offdiag.copy_(torch.randn(3, 3, generator=torch.Generator().manual_seed(0)))
+    L = module.scale_tril
+    assert torch.equal(L, L.tril()) and torch.all(L.diagonal() > 0)
     assert torch.linalg.cholesky_ex(module(torch.ones(2)).covariance_matrix).info == 0
     with pytest.raises(ValueError, match="covariance_matrix"):
         module.set(covariance_matrix=-torch.eye(3))

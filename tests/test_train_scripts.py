@@ -1,8 +1,11 @@
 """Smoke runs of every script in train/ with a tiny budget."""
 
 import importlib.util
+import json
 import sys
 from pathlib import Path
+
+import pytest
 
 TRAIN = Path(__file__).resolve().parents[1] / "train"
 
@@ -20,3 +23,51 @@ def test_demo_writes_a_figure(tmp_path):
     summary = load("demo").main(["--out", str(out), "--samples", "3"])
     assert out.stat().st_size > 10_000
     assert max(summary["posterior"]["distance"]) < 0.05 < min(summary["prior"]["distance"][:3])
+
+
+TINY = ["--trials", "2", "--iterations", "2", "--samples", "30"]
+
+
+def check_results(path, experiment, methods):
+    results = json.loads(path.read_text())
+    assert results["experiment"] == experiment
+    assert set(methods) <= set(results["methods"])
+    for name in methods:
+        entry = results["methods"][name]
+        assert entry["samples"] == [0, 30, 60]
+        assert len(entry["rewards"]) == 2 and all(len(r) == 3 for r in entry["rewards"])
+    return results
+
+
+def test_letters_script_runs_plots_and_resumes(tmp_path):
+    out = tmp_path / "letters.json"
+    module = load("letters")
+    module.main(["--out", str(out), *TINY])
+    results = check_results(out, "letters", ["via_points", "demonstration"])
+    assert (tmp_path / "letters_fig3.png").exists() and (tmp_path / "letters_fig4.png").exists()
+    seconds = results["seconds"]
+    again = module.main(["--out", str(out), *TINY, "--no-plot"])  # nothing left to run
+    assert again["methods"] == results["methods"]
+    assert again["seconds"] - seconds < 1.0
+
+
+def test_letters_late_script(tmp_path):
+    out = tmp_path / "late.json"
+    load("letters_late").main(["--out", str(out), *TINY, "--late", "1"])
+    results = check_results(out, "letters_late", ["all_at_start", "half_only", "late_1"])
+    assert results["methods"]["late_1"]["added_at_iteration"] == 1
+    assert (tmp_path / "late_fig6.png").exists()
+
+
+def test_letters_contextual_script(tmp_path):
+    out = tmp_path / "ctx.json"
+    load("letters_contextual").main(["--out", str(out), *TINY, "--evaluation-contexts", "4"])
+    check_results(out, "letters_contextual", ["contextual_reps", "single_context"])
+    assert (tmp_path / "ctx_fig8.png").exists()
+
+
+def test_plot_rejects_unknown_experiments(tmp_path):
+    path = tmp_path / "x.json"
+    path.write_text(json.dumps({"experiment": "nope", "methods": {}}))
+    with pytest.raises(ValueError, match="nope"):
+        load("plot").plot_results(path)

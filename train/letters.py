@@ -36,6 +36,8 @@ def build_parser():
     p.add_argument("--via-variance", type=float, default=1.0, help="σ_y in pixels²")
     p.add_argument("--demo-noise", type=float, default=1.5, help="demonstration noise, pixels")
     p.add_argument("--epsilon", type=float, default=1.0)
+    p.add_argument("--kl-bound", type=float, default=None,
+                   help="bound KL(π_new ‖ π_old) of the M-step (off: the paper's REPS)")
     p.add_argument("--min-variance", type=float, default=1e-6,
                    help="floor on the fitted covariance's diagonal (keeps it positive definite)")
     return p
@@ -65,7 +67,8 @@ def main(argv=None) -> dict:
         policy, via_points = starts[name]
         return lambda seed: PolicySearch(
             policy, task, samples=args.samples, epsilon=args.epsilon, via_points=via_points,
-            fit_options={"min_variance": args.min_variance}, seed=seed)
+            fit_options={"min_variance": args.min_variance},
+            kl_bound=args.kl_bound, seed=seed)
 
     def on_trial(name, trial, search, entry):
         entry.setdefault("final_iou", []).append(float(task.iou(search.policy.mean)))

@@ -64,6 +64,10 @@ class PolicySearch:
         contextual (C-REPS, features = Φ).
     evaluation_contexts : int
         Fresh contexts over which the mean policy's reward is averaged each iteration.
+    baseline_features : callable, optional
+        ``baseline_features(Φ) -> ψ (N, F')``: the features of C-REPS's value baseline vᵀψ,
+        which need not be the policy's (default ψ = Φ). Richer features (e.g. quadratic)
+        remove context effects on the reward that are not linear in Φ.
     kl_bound : float, optional
         If given, the M-step moves only as far as KL(π_new ‖ π_old) ≤ kl_bound (see
         :func:`~vptorch.objectives.kl_bounded_update`). Off by default: the paper's REPS.
@@ -76,6 +80,7 @@ class PolicySearch:
     def __init__(self, policy: DMPPolicy, task: Callable, *, samples: int, epsilon: float,
                  via_points: Sequence[ViaPoint] | None = None, teacher=None,
                  contexts: Callable | None = None, evaluation_contexts: int = 16,
+                 baseline_features: Callable | None = None,
                  kl_bound: float | None = None, fit_options: dict | None = None,
                  seed: int = 0) -> None:
         if not isinstance(policy, DMPPolicy):
@@ -92,6 +97,7 @@ class PolicySearch:
         self.teacher = teacher
         self.contexts = contexts
         self.evaluation_contexts = int(evaluation_contexts)
+        self.baseline_features = baseline_features
         self.kl_bound = None if kl_bound is None else check_positive(kl_bound, "kl_bound")
         self.fit_options = dict(fit_options or {})
         self.seed = int(seed)
@@ -140,7 +146,9 @@ class PolicySearch:
         if context is None:
             weights, eta = reps_weights(rewards, self.epsilon)
         else:
-            weights, eta, _ = creps_weights(rewards, context, self.epsilon)
+            features = context if self.baseline_features is None else self.baseline_features(
+                context)
+            weights, eta, _ = creps_weights(rewards, features, self.epsilon)
         mean_matrix, covariance = weighted_fit(theta, weights, context, **self.fit_options)
         alpha = 1.0
         if self.kl_bound is not None:

@@ -187,13 +187,24 @@ class LetterTask:
         points = np.concatenate(self.strokes)
         lo, hi = points.min(0), points.max(0)
         if contextual:
-            # The word pivots about its start: the canvas must hold all rotations / scales.
+            # The word pivots about its start: the canvas holds its bounding box over the
+            # extreme rotations and scales (the box of a linear image of the word is spanned
+            # by the images at the extreme parameters).
             start = self.strokes[0][0]
-            reach = 1.4 * np.sqrt(((points - start) ** 2).sum(1)).max() * scale
-            margin = max(margin, 0.0)
-            size = int(math.ceil(2 * (reach + margin)))
-            width = height = size
-            origin = (size / 2 - (start[0] - lo[0]) * scale, size / 2 - (hi[1] - start[1]) * scale)
+            rel = (points - start) * [1.0, -1.0] * scale  # pixels, y down
+            boxes = []
+            for degrees in (-45.0, -22.5, 0.0, 22.5, 45.0):
+                c, s_ = math.cos(math.radians(degrees)), math.sin(math.radians(degrees))
+                for sx in (0.6, 1.4):
+                    for sy in (0.6, 1.4):
+                        x = sx * c * rel[:, 0] - sy * s_ * rel[:, 1]
+                        y = sx * s_ * rel[:, 0] + sy * c * rel[:, 1]
+                        boxes.append((x.min(), y.min(), x.max(), y.max()))
+            boxes = np.array(boxes)
+            x0, y0 = boxes[:, 0].min() - margin, boxes[:, 1].min() - margin
+            width = int(math.ceil(boxes[:, 2].max() + margin - x0))
+            height = int(math.ceil(boxes[:, 3].max() + margin - y0))
+            origin = (-x0 - (start[0] - lo[0]) * scale, -y0 - (hi[1] - start[1]) * scale)
         else:
             width = int(math.ceil((hi[0] - lo[0]) * scale + 2 * margin))
             height = int(math.ceil((hi[1] - lo[1]) * scale + 2 * margin))
@@ -219,12 +230,13 @@ class LetterTask:
         return torch.stack([x, y], -1)
 
     def transform(self, points: torch.Tensor, context: torch.Tensor | None) -> torch.Tensor:
-        """Move word points (…, 2) to the context Φ (…, 5) about the start: linear in Φ."""
+        """Move word points (T, 2) to contexts Φ (…, 5) about the start: (…, T, 2)."""
         if context is None:
             return points
         rel = points - self.y0
-        x = self.y0[0] + context[..., 0:1] * rel[..., 0] - context[..., 3:4] * rel[..., 1]
-        y = self.y0[1] + context[..., 2:3] * rel[..., 0] + context[..., 1:2] * rel[..., 1]
+        phi = context.unsqueeze(-2)  # (…, 1, 5) against the T points
+        x = self.y0[0] + phi[..., 0] * rel[..., 0] - phi[..., 3] * rel[..., 1]
+        y = self.y0[1] + phi[..., 2] * rel[..., 0] + phi[..., 1] * rel[..., 1]
         return torch.stack([x, y], -1)
 
     def render_target(self, context: torch.Tensor | None = None) -> torch.Tensor:
@@ -232,7 +244,7 @@ class LetterTask:
         images = None
         for stroke in self._pixel_strokes:  # strokes separately: no ink between them
             if context is not None:
-                stroke = self.transform(stroke, context.unsqueeze(-2))
+                stroke = self.transform(stroke, context)
             ink = self.rasterizer(stroke)
             images = ink if images is None else images | ink
         return images
@@ -298,11 +310,20 @@ class LetterTask:
         return self.times.clone(), path
 
     def fit_demonstration(self, times, path, *, ridge: float = 1e-6) -> torch.Tensor:
-        """Least-squares θ (P,) whose trajectory follows ``path`` (T, 2) at ``times``."""
+        """Least-squares θ (P,) whose trajectory follows ``path`` (T, 2) at ``times``.
+
+        ``ridge`` penalises ‖θ‖²: the map is ill-conditioned (cond ~ 6·10⁷ for 300 steps), so
+        without it a noisy demonstration is fitted with wildly oscillating weights; 10⁻⁶
+        moves an exact DMP path by ~0.06 px.
+        """
         block = self.dmp.basis_map(times)  # (T, K + 1), the same for both DoFs
         target = torch.as_tensor(path, dtype=torch.float64) - self.dmp.offset(times, self.y0)
-        gram = block.T @ block + ridge * torch.eye(block.shape[1], dtype=torch.float64)
-        theta = torch.linalg.solve(gram, block.T @ target)  # (K + 1, 2)
+        # Ridge as extra rows, solved by QR: the normal equations would square the map's
+        # condition number.
+        K1 = block.shape[1]
+        design = torch.cat([block, math.sqrt(ridge) * torch.eye(K1, dtype=torch.float64)])
+        rhs = torch.cat([target, torch.zeros(K1, 2, dtype=torch.float64)])
+        theta = torch.linalg.lstsq(design, rhs).solution  # (K + 1, 2)
         return theta.T.reshape(-1)
 
     def demonstration_prior_variances(self) -> torch.Tensor:

@@ -1,0 +1,171 @@
+"""The letter task: rasteriser against PIL, rewards, via-point models, the teacher, errors."""
+
+import math
+
+import numpy as np
+import pytest
+import torch
+from PIL import Image, ImageDraw
+
+from vptorch.envs import LetterTask, Rasterizer, context_features, word_strokes
+
+
+@pytest.fixture(scope="module")
+def task():
+    return LetterTask()
+
+
+def pil_line(points, height, width, thickness):
+    """PIL's rasterisation of a polyline with round joints: the independent reference."""
+    image = Image.new("1", (width, height), 0)
+    draw = ImageDraw.Draw(image)
+    pts = [tuple(p) for p in points]
+    draw.line(pts, fill=1, width=int(thickness), joint="curve")
+    r = thickness / 2
+    for x, y in (pts[0], pts[-1]):  # round caps, as a round pen leaves
+        draw.ellipse((x - r, y - r, x + r, y + r), fill=1)
+    return torch.tensor(np.array(image), dtype=torch.bool)
+
+
+@pytest.mark.parametrize("points", [
+    [(5.0, 10.0), (40.0, 10.0)],
+    [(5.0, 5.0), (40.0, 30.0)],
+    [(5.0, 30.0), (20.0, 5.0), (35.0, 30.0), (45.0, 12.0)],
+])
+@pytest.mark.parametrize("thickness", [3.0, 5.0])
+def test_rasteriser_matches_pil(points, thickness):
+    H, W = 36, 50
+    ours = Rasterizer(H, W, thickness)(torch.tensor(points))
+    ref = pil_line(points, H, W, thickness)
+    # Sub-pixel conventions differ at the stroke's edges: counts within 20 %, IoU > 0.7.
+    assert abs(int(ours.sum()) - int(ref.sum())) <= 0.2 * int(ref.sum())
+    iou = (ours & ref).sum() / (ours | ref).sum()
+    assert iou > 0.7
+
+
+def test_rasteriser_is_batched_and_clips():
+    r = Rasterizer(20, 30, 3.0)
+    paths = torch.tensor([[[2.0, 2.0], [25.0, 15.0]], [[-50.0, 5.0], [100.0, 5.0]]])
+    images = r(paths)
+    assert images.shape == (2, 20, 30)
+    for i in range(2):
+        assert torch.equal(images[i], r(paths[i]))
+    assert images[1, 4:7].all() and not images[1, :3].any()  # a row across, clipped
+    assert not r(torch.tensor([[500.0, 500.0], [600.0, 600.0]])).any()
+    with pytest.raises(ValueError, match="finite"):
+        r(torch.tensor([[0.0, float("nan")], [1.0, 1.0]]))
+    with pytest.raises(ValueError, match="shape"):
+        r(torch.zeros(4, 3))
+
+
+def test_target_is_the_word_with_thickness(task):
+    assert task.target.shape == (task.height, task.width)
+    strokes = word_strokes("robot", "cursive")
+    assert len(strokes) == 7
+    # Pixels ≈ length × thickness: the strokes' length in pixels times 3 px, within 25 %.
+    length = sum(float((task.to_pixels(s)[1:] - task.to_pixels(s)[:-1]).norm(dim=-1).sum())
+                 for s in strokes)
+    assert abs(int(task.target.sum()) - 3 * length) < 0.25 * 3 * length
+
+
+def test_rewards_on_hand_made_counts(task):
+    on, off = torch.tensor([0, 9, 100]), torch.tensor([5, 4, 200])
+    torch.testing.assert_close(task.rewards_from_overlap(on, off),
+                               torch.tensor([-1e4, -1e3, -1e4 / 101]))
+    ink = LetterTask(reward="ink")
+    torch.testing.assert_close(ink.rewards_from_overlap(on, off),
+                               torch.tensor([-1e4, -1e4 / 6, -1e4]))
+
+
+def test_scribbling_games_the_paper_reward_but_not_the_ink_reward(task):
+    # A pen sweeping the whole canvas row by row.
+    rows = torch.arange(0, task.height, 2.0)
+    sweep = torch.stack([torch.tensor([[0.0, y], [task.width - 1.0, y]]) for y in rows]).reshape(-1, 2)
+    ink = task.rasterizer(sweep)
+    on = (ink & task.target).sum()
+    off = ink.sum() - on
+    assert on == task.target.sum()  # every target pixel is covered
+    paper, honest = LetterTask(reward="paper"), LetterTask(reward="ink")
+    word = task.rasterizer(task.clean_path(task.times))
+    w_on = (word & task.target).sum()
+    w_off = word.sum() - w_on
+    assert paper.rewards_from_overlap(on, off) > paper.rewards_from_overlap(w_on, w_off)
+    assert honest.rewards_from_overlap(on, off) < honest.rewards_from_overlap(w_on, w_off)
+
+
+def test_via_point_models_are_exact_for_transformed_targets(task):
+    generator = torch.Generator().manual_seed(0)
+    contexts = task.sample_contexts(5, generator)
+    models = task.via_point_models(12)
+    clean = task.clean_path(torch.tensor([v.time for v in models]))
+    for phi in contexts:
+        predicted = torch.stack([v.position @ phi for v in models])
+        torch.testing.assert_close(predicted, task.transform(clean, phi), rtol=0, atol=1e-12)
+    # The transform is a rotation-and-scale about the start: check one by hand.
+    phi = context_features(math.pi / 2, 2.0, 1.0)
+    p = task.y0 + torch.tensor([1.0, 0.0])
+    torch.testing.assert_close(task.transform(p[None], phi)[0], task.y0 + torch.tensor([0.0, 2.0]))
+
+
+def test_contexts_lie_in_the_papers_ranges(task):
+    phi = task.sample_contexts(1000, torch.Generator().manual_seed(1))
+    rotation = torch.atan2(phi[:, 2], phi[:, 0])
+    sx, sy = phi[:, [0, 2]].norm(dim=1), phi[:, [1, 3]].norm(dim=1)
+    assert rotation.abs().max() <= math.pi / 4 + 1e-12
+    assert sx.min() >= 0.6 - 1e-12 and sx.max() <= 1.4 + 1e-12 and sy.min() >= 0.6 - 1e-12
+    assert torch.all(phi[:, 4] == 1)
+
+
+def test_contextual_canvas_holds_every_context():
+    task = LetterTask(contextual=True)
+    for degrees in (-45, 45):
+        for sx, sy in ((1.4, 1.4), (0.6, 1.4), (1.4, 0.6)):
+            phi = context_features(math.radians(degrees), sx, sy)
+            path = task.transform(task.path, phi)
+            assert path[:, 0].min() >= 0 and path[:, 0].max() <= task.width - 1
+            assert path[:, 1].min() >= 0 and path[:, 1].max() <= task.height - 1
+
+
+def test_demonstration_is_seeded_and_fit_recovers_dmp_paths(task):
+    t1, d1 = task.demonstration(seed=3)
+    _, d2 = task.demonstration(seed=3)
+    _, d3 = task.demonstration(seed=4)
+    assert torch.equal(d1, d2) and not torch.equal(d1, d3)
+    # Spatially the word with noise of std 1.5 px per axis (so ~1.9 px in 2-D) ...
+    dense = task.clean_path(torch.linspace(0, 1, 5000))
+    spatial = torch.cdist(d1, dense).min(dim=1).values
+    assert 0.5 < spatial.mean() < 4.0
+    # ... and at uneven speed: at equal times it is further from the clean path.
+    assert (d1 - task.clean_path(t1)).norm(dim=-1).mean() > 2 * spatial.mean()
+    theta = torch.randn(task.dmp.num_params, generator=torch.Generator().manual_seed(0)) * 100
+    path = task.dmp.positions(theta, task.times, task.y0)
+    fitted = task.fit_demonstration(task.times, path, ridge=0.0)  # a DMP path is recovered
+    torch.testing.assert_close(task.dmp.positions(fitted, task.times, task.y0), path,
+                               atol=1e-9, rtol=0)
+
+
+def test_mean_of_via_point_policy_writes_the_word(task):
+    from vptorch import DMPPolicy
+
+    prior = DMPPolicy.from_prior(task.dmp, goal_variance=500.0, weight_variance=1e5, y0=task.y0)
+    policy = prior.condition(task.via_points(30, 1.0))
+    assert task.iou(policy.mean) > 0.6
+    assert task.iou(prior.mean) < 0.2
+
+
+@pytest.mark.parametrize("kwargs, error, match", [
+    (dict(word=""), ValueError, "word"),
+    (dict(font="nosuchfont"), ValueError, "unknown font"),
+    (dict(reward="pixels"), ValueError, "reward"),
+    (dict(thickness=0.0), ValueError, "thickness"),
+])
+def test_bad_configuration(kwargs, error, match):
+    with pytest.raises(error, match=match):
+        LetterTask(**kwargs)
+
+
+def test_bad_parameters(task):
+    with pytest.raises(ValueError, match="theta"):
+        task(torch.full((2, task.dmp.num_params), float("nan")))
+    with pytest.raises(ValueError, match="theta"):
+        task(torch.zeros(2, 5))

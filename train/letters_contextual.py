@@ -1,0 +1,128 @@
+"""Letter writing across rotations and scales with contextual via-point models: Fig 8.
+
+    python train/letters_contextual.py --quick
+    python train/letters_contextual.py              # 10 trials
+
+Methods (Sec. 4.2.3):
+- ``contextual_reps``: a linear-Gaussian policy θ ~ N(A Φ, Σ) over features
+  Φ = (s_x cos θ, s_y cos θ, s_x sin θ, s_y sin θ, 1), conditioned on linear via-point models
+  y* = B Φ (exact for this transform), then contextual REPS with a fresh context per episode
+  (rotation in [−45°, 45°], scales in [0.6, 1.4]); its reward is averaged over fresh contexts.
+- ``single_context``: the same word, untransformed, via-points and plain REPS.
+
+C-REPS's value baseline uses the features and their pairwise products by default
+(``--baseline linear`` for Φ alone): the reward depends on the context non-linearly (a word
+scaled by s has ~s more pixels to hit, and s = |(Φ₁, Φ₃)| is not linear in Φ), and a linear
+baseline leaves that in the weights, which then favour easy contexts over good parameters.
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+from pathlib import Path
+
+import torch
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+import common  # noqa: E402
+
+from vptorch import DMPPolicy, PolicySearch  # noqa: E402
+from vptorch.envs import LetterTask  # noqa: E402
+from vptorch.envs.letters import (  # noqa: E402
+    PAPER_GOAL_VARIANCE,
+    PAPER_WEIGHT_VARIANCE,
+    context_features,
+)
+
+
+def build_parser():
+    p = common.parser(__doc__, out="results/letters_contextual.json", trials=10, iterations=13,
+                      samples=150, quick={"trials": 2})
+    p.add_argument("--word", default="robot")
+    p.add_argument("--reward", choices=["paper", "ink"], default="paper")
+    p.add_argument("--via-points", type=int, default=30)
+    p.add_argument("--via-variance", type=float, default=1.0)
+    p.add_argument("--epsilon", type=float, default=1.0)
+    p.add_argument("--kl-bound", type=float, default=None)
+    p.add_argument("--ridge", type=float, default=1e-6,
+                   help="ridge of the weighted regression on the context features")
+    p.add_argument("--min-variance", type=float, default=1e-6)
+    p.add_argument("--evaluation-contexts", type=int, default=16)
+    p.add_argument("--baseline", choices=["quadratic", "linear"], default="quadratic",
+                   help="features of C-REPS's value baseline")
+    return p
+
+
+def quadratic_features(phi: torch.Tensor) -> torch.Tensor:
+    """(Φ₁…Φ₄, all products Φ_i Φ_j, 1): the value baseline's features, (N, 15)."""
+    i, j = torch.triu_indices(4, 4)
+    return torch.cat([phi[:, :4], phi[:, i] * phi[:, j], phi[:, 4:]], 1)
+
+
+def main(argv=None) -> dict:
+    args = common.parse(build_parser(), argv)
+    config = {k: v for k, v in vars(args).items() if k not in ("out", "fresh", "no_plot")}
+    task = LetterTask(args.word, reward=args.reward, contextual=True)
+    identity = context_features(0.0, 1.0, 1.0)
+    contextual_prior = DMPPolicy.from_prior(
+        task.dmp, goal_variance=PAPER_GOAL_VARIANCE, weight_variance=PAPER_WEIGHT_VARIANCE,
+        y0=task.y0, num_features=5, context=identity)
+    prior = DMPPolicy.from_prior(task.dmp, goal_variance=PAPER_GOAL_VARIANCE,
+                                 weight_variance=PAPER_WEIGHT_VARIANCE, y0=task.y0)
+    models = task.via_point_models(args.via_points, args.via_variance)
+    fixed = task.via_points(args.via_points, args.via_variance)
+    fit = {"min_variance": args.min_variance}
+
+    methods = {
+        "contextual_reps": lambda seed: PolicySearch(
+            contextual_prior, task, samples=args.samples, epsilon=args.epsilon,
+            via_points=models, contexts=task.sample_contexts,
+            evaluation_contexts=args.evaluation_contexts, kl_bound=args.kl_bound,
+            baseline_features=quadratic_features if args.baseline == "quadratic" else None,
+            fit_options=fit | {"ridge": args.ridge}, seed=seed),
+        "single_context": lambda seed: PolicySearch(
+            prior, task, samples=args.samples, epsilon=args.epsilon, via_points=fixed,
+            kl_bound=args.kl_bound, fit_options=fit, seed=seed),
+    }
+    out = Path(args.out)
+    results = common.load_or_start(out, "letters_contextual", config, args.fresh)
+    examples = [("-40°, s = (0.7, 1.3)", -40, 0.7, 1.3), ("0°, s = (1, 1)", 0, 1.0, 1.0),
+                ("+30°, s = (1.4, 0.6)", 30, 1.4, 0.6)]
+
+    def on_trial(name, trial, search, entry):
+        if name != "contextual_reps" or trial != 0:
+            return
+        initial = contextual_prior.condition(models)
+        shown = []
+        for label, degrees, sx, sy in examples:
+            phi = context_features(math.radians(degrees), sx, sy)
+            shown.append({
+                "label": label,
+                "target": common.image_rows(task.render_target(phi[None])[0]),
+                "initial_path": initial.with_context(phi).mean_trajectory(task.times).tolist(),
+                "final_path": search.policy.with_context(phi).mean_trajectory(task.times).tolist(),
+            })
+        results["figure"] = {"examples": shown}
+
+    common.run_trials(results, out, methods, trials=args.trials, iterations=args.iterations,
+                      seed=args.seed, on_trial=on_trial)
+    print(common.summary(results))
+    ctx = torch.tensor(results["methods"]["contextual_reps"]["rewards"]).mean(0)
+    single = torch.tensor(results["methods"]["single_context"]["rewards"]).mean(0)
+    improvement = 1 - float(ctx[-1] / ctx[0])
+    gap = float(ctx[-1] / single[-1]) - 1
+    results["goals"] = {"improvement": improvement, "gap_to_single_context": gap}
+    common.save(out, results)
+    print(f"contextual REPS improves its initial mean reward by {improvement:.0%}; its final "
+          f"reward is {gap:+.0%} of the single-context curve's")
+    if not args.no_plot:
+        from plot import plot_results
+
+        for path in plot_results(out):
+            print(f"figure: {path}")
+    return results
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,116 @@
+"""Letter writing with late via-points: the paper's Figs 5–6 (Sec. 4.2.2).
+
+    python train/letters_late.py --quick
+    python train/letters_late.py                    # 30 trials
+
+Every second via-point is given from the start; a scheduled teacher gives the rest after k
+iterations (methods ``late_<k>``, with ``"added_at_iteration": k``). ``all_at_start`` gets
+every via-point at once; ``half_only`` never gets the rest (the counterfactual each jump is
+measured against).
+"""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+import common  # noqa: E402
+
+from vptorch import DMPPolicy, PolicySearch, ScheduledTeacher  # noqa: E402
+from vptorch.envs import LetterTask  # noqa: E402
+from vptorch.envs.letters import PAPER_GOAL_VARIANCE, PAPER_WEIGHT_VARIANCE  # noqa: E402
+
+
+def build_parser():
+    p = common.parser(__doc__, out="results/letters_late.json", trials=30, iterations=13,
+                      samples=150, quick={"trials": 4})
+    p.add_argument("--late", type=int, nargs="+", default=[1, 3, 6, 9],
+                   help="iterations after which the rest of the via-points arrive")
+    p.add_argument("--word", default="robot")
+    p.add_argument("--reward", choices=["paper", "ink"], default="paper")
+    p.add_argument("--via-points", type=int, default=30)
+    p.add_argument("--via-variance", type=float, default=1.0)
+    p.add_argument("--epsilon", type=float, default=1.0)
+    p.add_argument("--kl-bound", type=float, default=None,
+                   help="bound KL(π_new ‖ π_old) of the M-step (off: the paper's REPS)")
+    p.add_argument("--min-variance", type=float, default=1e-6)
+    return p
+
+
+def main(argv=None) -> dict:
+    args = common.parse(build_parser(), argv)
+    config = {k: v for k, v in vars(args).items() if k not in ("out", "fresh", "no_plot")}
+    task = LetterTask(args.word, reward=args.reward)
+    prior = DMPPolicy.from_prior(task.dmp, goal_variance=PAPER_GOAL_VARIANCE,
+                                 weight_variance=PAPER_WEIGHT_VARIANCE, y0=task.y0)
+    vias = task.via_points(args.via_points, args.via_variance)
+    half, rest = vias[0::2], vias[1::2]
+    late = sorted(k for k in args.late if 1 <= k <= args.iterations)
+
+    def search(start, teacher, seed):
+        return PolicySearch(prior, task, samples=args.samples, epsilon=args.epsilon,
+                            via_points=start, teacher=teacher,
+                            fit_options={"min_variance": args.min_variance},
+            kl_bound=args.kl_bound, seed=seed)
+
+    methods = {"all_at_start": lambda seed: search(vias, None, seed),
+               "half_only": lambda seed: search(half, None, seed)}
+    for k in late:
+        methods[f"late_{k}"] = lambda seed, k=k: search(half, ScheduledTeacher({k: rest}), seed)
+
+    out = Path(args.out)
+    results = common.load_or_start(out, "letters_late", config, args.fresh)
+
+    def on_trial(name, trial, run, entry):
+        if not name.startswith("late_"):
+            return
+        k = int(name.split("_")[1])
+        entry["added_at_iteration"] = k
+        if trial == 0:  # Fig 5: the policy before and right after the correction
+            again = search(half, ScheduledTeacher({k: rest}), args.seed)
+            entry["initial_path"] = again.policy.mean_trajectory(task.times).tolist()
+            again.run(k, progress=False)
+            entry["corrected_path"] = again.policy.mean_trajectory(task.times).tolist()
+
+    common.run_trials(results, out, methods, trials=args.trials, iterations=args.iterations,
+                      seed=args.seed, on_trial=on_trial)
+    results["figure"] = {
+        "target": common.image_rows(task.target),
+        "via_points_at_start": [v.position.tolist() for v in half],
+        "via_points_late": [v.position.tolist() for v in rest],
+        "shown": f"late_{late[len(late) // 2]}" if late else None,
+    }
+    results["gains"] = gains(results)
+    common.save(out, results)
+    print(common.summary(results))
+    for name, gain in results["gains"].items():
+        print(f"{name:>16}: gain when the rest arrives {gain['jump']:+.3f} "
+              f"(vs half_only at that iteration {gain['over_half_only']:+.3f})")
+    if not args.no_plot:
+        from plot import plot_results
+
+        for path in plot_results(out):
+            print(f"figure: {path}")
+    return results
+
+
+def gains(results: dict) -> dict:
+    """Per late variant: the mean jump R_k − R_{k−1}, and R_k minus half_only's R_k."""
+    methods = results["methods"]
+    base = np.asarray(methods["half_only"]["rewards"]).mean(0)
+    out = {}
+    for name, entry in methods.items():
+        if not name.startswith("late_"):
+            continue
+        k = entry["added_at_iteration"]
+        R = np.asarray(entry["rewards"]).mean(0)
+        out[name] = {"added_at_iteration": k, "jump": float(R[k] - R[k - 1]),
+                     "over_half_only": float(R[k] - base[k])}
+    return out
+
+
+if __name__ == "__main__":
+    main()
