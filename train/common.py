@@ -70,11 +70,14 @@ def save(path: Path, results: dict) -> None:
 
 
 def run_trials(results: dict, path: Path, methods: dict[str, Callable], *, trials: int,
-               iterations: int, seed: int, on_trial: Callable | None = None) -> dict:
+               iterations: int, seed: int, on_trial: Callable | None = None,
+               checkpoints: bool = False) -> dict:
     """Run ``trials`` trials of every method, saving after each; skip trials already done.
 
     ``methods[name](trial_seed)`` returns a :class:`vptorch.PolicySearch`; ``on_trial(name,
-    trial, search, entry)`` may add fields to the method's entry (e.g. figure data).
+    trial, search, entry)`` may add fields to the method's entry (e.g. figure data). With
+    ``checkpoints``, each trial also checkpoints after every iteration (beside ``path``), so
+    even a trial interrupted half-way resumes where it stopped.
     """
     torch.set_num_threads(1)  # tiny problems: one thread is faster and steadier
     todo = [(name, t) for t in range(trials) for name in methods
@@ -83,13 +86,18 @@ def run_trials(results: dict, path: Path, methods: dict[str, Callable], *, trial
     start = time.perf_counter()
     for name, trial in todo:
         search = methods[name](seed + trial)
-        search.run(iterations, progress=False)
+        checkpoint = None
+        if checkpoints:
+            checkpoint = path.with_name(f"{path.stem}.{name}.{trial}.ckpt.pt")
+        search.run(iterations, progress=False, checkpoint=checkpoint)
         entry = results["methods"].setdefault(name, {"samples": search.cumulative_samples,
                                                      "rewards": []})
         entry["rewards"].append(search.rewards)
         if on_trial is not None:
             on_trial(name, trial, search, entry)
         save(path, results)
+        if checkpoint is not None:
+            checkpoint.unlink(missing_ok=True)
         bar.update(1)
         bar.set_postfix(method=name, final=f"{search.rewards[-1]:.4g}")
     bar.close()
@@ -97,6 +105,16 @@ def run_trials(results: dict, path: Path, methods: dict[str, Callable], *, trial
     results["seconds"] += time.perf_counter() - start
     save(path, results)
     return results
+
+
+def write_figures(out: Path, args) -> None:
+    """Draw the results file's figures beside it (unless ``--no-plot``) and name them."""
+    if args.no_plot:
+        return
+    from plot import plot_results
+
+    for path in plot_results(out):
+        print(f"figure: {path}")
 
 
 def summary(results: dict, *, at_samples: int | None = None) -> str:

@@ -89,11 +89,7 @@ def main(argv=None) -> dict:
     }
     common.save(out, results)
     report(results)
-    if not args.no_plot:
-        from plot import plot_results
-
-        for path in plot_results(out):
-            print(f"figure: {path}")
+    common.write_figures(out, args)
     return results
 
 

@@ -116,11 +116,7 @@ def main(argv=None) -> dict:
     common.save(out, results)
     print(f"contextual REPS improves its initial mean reward by {improvement:.0%}; its final "
           f"reward is {gap:+.0%} of the single-context curve's")
-    if not args.no_plot:
-        from plot import plot_results
-
-        for path in plot_results(out):
-            print(f"figure: {path}")
+    common.write_figures(out, args)
     return results
 
 

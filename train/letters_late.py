@@ -89,11 +89,7 @@ def main(argv=None) -> dict:
     for name, gain in results["gains"].items():
         print(f"{name:>16}: gain when the rest arrives {gain['jump']:+.3f} "
               f"(vs half_only at that iteration {gain['over_half_only']:+.3f})")
-    if not args.no_plot:
-        from plot import plot_results
-
-        for path in plot_results(out):
-            print(f"figure: {path}")
+    common.write_figures(out, args)
     return results
 
 

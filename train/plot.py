@@ -2,8 +2,8 @@
 
     python train/plot.py results/letters.json [more.json ...]
 
-Dispatches on the file's ``experiment``: ``letters`` → Figs 3–4, ``letters_late`` → Figs 5–6,
-``letters_contextual`` → Fig 8.
+Dispatches on the file's ``experiment``: ``insertion`` → Fig 2 and a 3-D view of the scene,
+``letters`` → Figs 3–4, ``letters_late`` → Figs 5–6, ``letters_contextual`` → Fig 8.
 """
 
 from __future__ import annotations
@@ -102,8 +102,9 @@ def plot_late(results: dict, stem: Path) -> list[Path]:
 
     fig, ax = plt.subplots(figsize=(7, 4.5), constrained_layout=True)
     names = sorted(methods, key=lambda n: methods[n].get("added_at_iteration", 0))
-    labels = {n: (f"rest after {methods[n]['added_at_iteration']} iterations"
-                  if n.startswith("late_") else "all at start") for n in names}
+    labels = {n: f"rest after {methods[n]['added_at_iteration']} iterations"
+              for n in names if n.startswith("late_")}
+    labels |= {"all_at_start": "all at start", "half_only": "half only, never the rest"}
     _curves(ax, results, names, labels)
     ax.set_title("Fig 6: the rest of the via-points added after k iterations")
     fig6 = stem.with_name(stem.name + "_fig6.png")
@@ -141,7 +142,54 @@ def plot_contextual(results: dict, stem: Path) -> list[Path]:
     return paths
 
 
-PLOTS = {"letters": plot_letters, "letters_late": plot_late,
+def _box_edges(ax, box):
+    cx, cy = box["center"]
+    hx, hy, hz = box["half_size"]
+    h, top = box["hole"], 2 * hz
+    xs, ys = (cx - hx, cx + hx), (cy - hy, cy + hy)
+    for z in (0.0, top):
+        ax.plot([xs[0], xs[1], xs[1], xs[0], xs[0]], [ys[0], ys[0], ys[1], ys[1], ys[0]], z,
+                color="0.4", lw=0.8)
+    for x in xs:
+        for y in ys:
+            ax.plot([x, x], [y, y], [0, top], color="0.4", lw=0.8)
+    ax.plot([cx - h, cx + h, cx + h, cx - h, cx - h], [cy - h, cy - h, cy + h, cy + h, cy - h],
+            top, color="k", lw=1.2)
+
+
+def plot_insertion(results: dict, stem: Path) -> list[Path]:
+    fig, ax = plt.subplots(figsize=(7, 4.5), constrained_layout=True)
+    _curves(ax, results, ["via_points", "no_via_points"],
+            {"via_points": "with the via-point", "no_via_points": "without"})
+    ax.set_yscale("symlog", linthresh=10)  # the paper's axis: linear in [-10, 10], log outside
+    ax.set(ylabel="reward of the mean policy [−cm²]")
+    ax.set_title("Fig 2: peg insertion (mean ± std over trials)")
+    fig2 = stem.with_name(stem.name + "_fig2.png")
+    fig.savefig(fig2, dpi=110)
+    plt.close(fig)
+
+    scene = results["scene"]
+    fig = plt.figure(figsize=(7, 6), constrained_layout=True)
+    ax = fig.add_subplot(projection="3d")
+    _box_edges(ax, scene["box"])
+    gx, gy, gz = scene["goal"]
+    ax.scatter([gx], [gy], [gz], color="r", s=30, label="goal")
+    for i, name in enumerate(("via_points", "no_via_points")):
+        path = np.asarray(results["methods"][name].get("tip_path", []))
+        if len(path):
+            ax.plot(path[:, 0], path[:, 1], path[:, 2], color=COLORS[i], lw=1.5,
+                    label=f"{name.replace('_', ' ')}: final tip path (trial 0)")
+    ax.scatter([0], [0], [0], color="k", marker="^", s=40, label="arm base")
+    ax.set(xlabel="x [m]", ylabel="y [m]", zlabel="z [m]", title="arm base, box and tip paths")
+    ax.legend(loc="upper left", fontsize=8)
+    ax.set_box_aspect((1, 1, 0.8))
+    scene_png = stem.with_name(stem.name + "_scene.png")
+    fig.savefig(scene_png, dpi=110)
+    plt.close(fig)
+    return [fig2, scene_png]
+
+
+PLOTS = {"insertion": plot_insertion, "letters": plot_letters, "letters_late": plot_late,
          "letters_contextual": plot_contextual}
 
 

@@ -1,0 +1,39 @@
+"""The torchrl adapter, checked with torchrl's own check_env_specs on the real tasks."""
+
+import torch
+from torchrl.envs.utils import check_env_specs
+
+from vptorch import LinearGaussianModule
+from vptorch.envs import LetterTask
+from vptorch.envs.episodic import EpisodicEnv
+from vptorch.envs.insertion import InsertionTask
+from vptorch.objectives import REPSLoss
+
+
+def test_insertion_env_specs_and_rewards():
+    task = InsertionTask(duration=0.3)
+    env = EpisodicEnv(task, task.num_params, batch_size=(4,))
+    check_env_specs(env)
+    theta = torch.zeros(4, task.num_params, dtype=torch.float64)
+    theta.view(4, 7, -1)[:, :, 0] = task.y0
+    env.reset()
+    out = env.step(env.reset().set("action", theta))
+    torch.testing.assert_close(out["next", "reward"][:, 0], task(theta))
+    assert out["next", "done"].all()
+
+
+def test_contextual_letters_env_feeds_the_reps_loss():
+    task = LetterTask(contextual=True, num_steps=100)
+    env = EpisodicEnv(task, task.dmp.num_params, contexts=task.sample_contexts, num_features=5,
+                      batch_size=(6,))
+    env.set_seed(0)
+    check_env_specs(env)
+    policy = LinearGaussianModule(task.dmp.num_params, covariance_matrix=torch.eye(
+        task.dmp.num_params) * 100)
+    td = env.reset()
+    td["action"] = policy().sample((6,))
+    out = env.step(td)
+    assert out["next", "reward"].shape == (6, 1) and torch.isfinite(out["next", "reward"]).all()
+    loss = REPSLoss(policy, epsilon=0.5)
+    loss.set_keys(reward=("next", "reward"))
+    assert torch.isfinite(loss(out)["loss_policy"])

@@ -1,0 +1,78 @@
+"""The insertion task over real MuJoCo roll-outs (no mocks)."""
+
+import numpy as np
+import pytest
+import torch
+
+from vptorch.envs.insertion import REST, InsertionTask
+
+
+@pytest.fixture(scope="module")
+def task():
+    return InsertionTask(duration=0.6)
+
+
+def holding(task, q):
+    """θ whose DMPs go to (and stay at) joint angles q: goals q, no forcing."""
+    theta = torch.zeros(1, task.num_params, dtype=torch.float64)
+    theta.view(1, 7, -1)[:, :, 0] = torch.as_tensor(q, dtype=torch.float64)
+    return theta
+
+
+def test_reward_of_a_still_arm_is_its_forward_kinematics(task):
+    rest = torch.tensor(REST, dtype=torch.float64)
+    reward = task(holding(task, rest))
+    p, _ = task.kinematics.forward(rest)
+    expected = -(100 * (p - task.goal).norm()) ** 2  # cm²
+    assert abs(reward.item() - expected.item()) < 1e-3 * abs(expected.item())
+
+
+def test_the_lid_stops_a_path_through_it(task):
+    # Peg down, 12 cm above the lid beside the hole; aimed 4 cm into the lid.
+    down = torch.tensor([[1.0, 0, 0], [0, -1.0, 0], [0, 0, -1.0]], dtype=torch.float64)
+    target = task.goal + torch.tensor([0.08, 0.0, task.box.lid - 0.04], dtype=torch.float64)
+    guess = torch.tensor([0.0, 0.5, 0.0, -1.2, 0.0, 0.9, 0.0], dtype=torch.float64)
+    q_above, ok, _ = task.kinematics.inverse(target + torch.tensor([0, 0, 0.16]), down, q0=guess)
+    assert ok
+    q, ok, _ = task.kinematics.inverse(target, down, q0=q_above)
+    assert ok
+    pressing = InsertionTask(duration=1.0, start=q_above)
+    theta = holding(pressing, q)
+    free = pressing.kinematics.forward(pressing.joint_targets(theta)[0])[0]
+    assert free[:, 2].min() < pressing.box.top - 0.035  # without the box it would go through
+    tip, _ = pressing.rollout(theta)
+    assert tip[0, :, 2].min() > pressing.box.top - 0.005  # stopped on the lid (≤ 5 mm)
+    assert tip[0, -1, 2] < pressing.box.top + 0.005  # and resting on it
+
+
+def test_rollouts_are_deterministic_and_thread_count_free(task):
+    g = torch.Generator().manual_seed(0)
+    theta = holding(task, REST).repeat(6, 1) + torch.randn(6, task.num_params, generator=g,
+                                                            dtype=torch.float64) * 0.3
+    r1 = task(theta)
+    r2 = task(theta)
+    single = InsertionTask(duration=0.6, threads=1)(theta)
+    assert torch.equal(r1, r2) and torch.equal(r1, single)
+
+
+def test_joint_targets_respect_the_limits(task):
+    theta = torch.full((2, task.num_params), 50.0, dtype=torch.float64)
+    q = task.joint_targets(theta)
+    assert torch.all(q <= task.upper) and torch.all(q >= task.lower)
+
+
+def test_bad_theta(task):
+    with pytest.raises(ValueError, match="theta"):
+        task(torch.zeros(3, 10, dtype=torch.float64))
+    with pytest.raises(ValueError, match="theta"):
+        task(torch.full((1, task.num_params), np.nan))
+    with pytest.raises(ValueError, match="theta"):
+        task(torch.zeros(task.num_params, dtype=torch.float64))
+
+
+def test_via_point_configuration_is_above_the_hole(task):
+    q = task.hole_via_point_configuration(0.05)
+    p, R = task.kinematics.forward(q)
+    torch.testing.assert_close(p[:2], task.goal[:2], atol=1e-5, rtol=0)
+    assert abs(p[2].item() - (task.box.top + 0.05)) < 1e-5
+    assert R[2, 2].item() < -0.999  # the peg points down

@@ -1,0 +1,84 @@
+"""Kinematics from the URDF: pytorch-kinematics against MuJoCo, finite differences, IK."""
+
+import mujoco
+import numpy as np
+import pytest
+import torch
+
+from vptorch.kinematics import ArmKinematics, model_path
+
+
+@pytest.fixture(scope="module")
+def kin():
+    return ArmKinematics()
+
+
+@pytest.fixture(scope="module")
+def mj():
+    model = mujoco.MjSpec.from_file(str(model_path("arm7.urdf"))).compile()
+    return model, mujoco.MjData(model)
+
+
+def random_q(kin, n, seed=0):
+    g = torch.Generator().manual_seed(seed)
+    return kin.lower + (kin.upper - kin.lower) * torch.rand(n, 7, generator=g, dtype=torch.float64)
+
+
+def test_forward_kinematics_equals_mujoco(kin, mj):
+    model, data = mj
+    tip = model.body("peg_tip").id
+    q = random_q(kin, 20)
+    p, R = kin.forward(q)
+    for i in range(len(q)):
+        data.qpos[:] = q[i].numpy()
+        mujoco.mj_kinematics(model, data)
+        # Offsets are parsed in float32 by pytorch-kinematics: ~1e-8 m, so 1e-6 m here.
+        np.testing.assert_allclose(p[i].numpy(), data.xpos[tip], atol=1e-6)
+        np.testing.assert_allclose(R[i].numpy(), data.xmat[tip].reshape(3, 3), atol=1e-6)
+
+
+def test_jacobian_against_finite_differences(kin):
+    q = random_q(kin, 3, seed=1)
+    J = kin.jacobian(q)
+    h = 1e-6
+    for j in range(7):
+        dq = torch.zeros(7, dtype=torch.float64)
+        dq[j] = h
+        p_plus, R_plus = kin.forward(q + dq)
+        p_minus, R_minus = kin.forward(q - dq)
+        torch.testing.assert_close(J[:, :3, j], (p_plus - p_minus) / (2 * h), atol=1e-6, rtol=0)
+        # Angular rows: ω with skew(ω) = Ṙ Rᵀ.
+        _, R = kin.forward(q)
+        W = ((R_plus - R_minus) / (2 * h)) @ R.mT
+        omega = torch.stack([W[:, 2, 1], W[:, 0, 2], W[:, 1, 0]], -1)
+        torch.testing.assert_close(J[:, 3:, j], omega, atol=1e-6, rtol=0)
+
+
+def test_ik_reaches_reachable_poses_and_reports_unreachable(kin):
+    q_true = random_q(kin, 6, seed=2) * 0.6  # well inside the limits
+    p, R = kin.forward(q_true)
+    q, ok, error = kin.inverse(p, R, q0=q_true + 0.2)
+    assert ok.all() and (error < 1e-5).all()
+    p2, R2 = kin.forward(q)
+    torch.testing.assert_close(p2, p, atol=1e-5, rtol=0)
+    torch.testing.assert_close(R2, R, atol=1e-4, rtol=0)
+    assert torch.all(q >= kin.lower) and torch.all(q <= kin.upper)
+    q, ok, error = kin.inverse(torch.tensor([2.5, 0.0, 0.5]))  # beyond the arm's reach
+    assert not ok.any() and error.item() > 1.0
+
+
+def test_ik_handles_a_180_degree_rotation_error(kin):
+    q0 = torch.tensor([0.0, 0.5, 0.0, -1.2, 0.0, 0.9, 0.0], dtype=torch.float64)
+    p, R = kin.forward(q0)
+    flip = torch.diag(torch.tensor([-1.0, -1.0, 1.0], dtype=torch.float64))  # 180° about z
+    q, ok, _ = kin.inverse(p, R @ flip, q0=q0)
+    assert ok
+
+
+def test_bad_inputs(kin):
+    with pytest.raises(ValueError, match="q"):
+        kin.forward(torch.zeros(6))
+    with pytest.raises(ValueError, match="q"):
+        kin.forward(torch.full((7,), float("nan")))
+    with pytest.raises(ValueError, match="position"):
+        kin.inverse(torch.zeros(2))

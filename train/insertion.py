@@ -1,0 +1,84 @@
+"""Peg insertion with a 7-DoF arm over MuJoCo roll-outs: the paper's Fig 2 (Sec. 4.1).
+
+    python train/insertion.py --quick           # 3 trials x 10 iterations, ~1 minute
+    python train/insertion.py                   # the paper's 20 trials x 30 x 150
+
+Methods: ``via_points`` (a zero-mean prior conditioned on one joint-space via-point: the
+peg pointing down just above the hole, as a teacher would move the robot, turned into joint
+angles by IK) and ``no_via_points`` (the same prior, REPS only). Each method's entry also has
+``final_distance``: per trial, the minimum peg-tip-to-goal distance (m) of the final mean.
+"""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+import common  # noqa: E402
+
+from vptorch import DMPPolicy, PolicySearch, ViaPoint  # noqa: E402
+from vptorch.envs.insertion import InsertionTask  # noqa: E402
+
+
+def build_parser():
+    p = common.parser(__doc__, out="results/insertion.json", trials=20, iterations=30,
+                      samples=150, quick={"trials": 3, "iterations": 10})
+    p.add_argument("--goal-variance", type=float, default=0.5, help="prior, rad²")
+    p.add_argument("--weight-variance", type=float, default=100.0, help="prior")
+    p.add_argument("--via-time", type=float, default=0.7, help="t* of the via-point, s")
+    p.add_argument("--via-height", type=float, default=0.03,
+                   help="the tip's height above the lid at the via-point, m")
+    p.add_argument("--via-variance", type=float, default=1e-3, help="σ_y, rad²")
+    p.add_argument("--epsilon", type=float, default=0.5)
+    p.add_argument("--kl-bound", type=float, default=None)
+    p.add_argument("--min-variance", type=float, default=1e-8)
+    p.add_argument("--threads", type=int, default=2, help="MuJoCo roll-out threads")
+    return p
+
+
+def main(argv=None) -> dict:
+    args = common.parse(build_parser(), argv)
+    config = {k: v for k, v in vars(args).items()
+              if k not in ("out", "fresh", "no_plot", "threads")}
+    task = InsertionTask(threads=args.threads)
+    prior = DMPPolicy.from_prior(task.dmp, goal_variance=args.goal_variance,
+                                 weight_variance=args.weight_variance, y0=task.y0)
+    via = [ViaPoint(args.via_time, task.hole_via_point_configuration(args.via_height),
+                    args.via_variance)]
+
+    def method(via_points):
+        return lambda seed: PolicySearch(
+            prior, task, samples=args.samples, epsilon=args.epsilon, via_points=via_points,
+            kl_bound=args.kl_bound, fit_options={"min_variance": args.min_variance}, seed=seed)
+
+    def on_trial(name, trial, search, entry):
+        tip, _ = task.rollout(search.policy.mean[None])
+        entry.setdefault("final_distance", []).append(float(task.distance(tip)[0]))
+        if trial == 0:
+            entry["tip_path"] = tip[0, ::5].tolist()
+
+    out = Path(args.out)
+    results = common.load_or_start(out, "insertion", config, args.fresh)
+    common.run_trials(results, out, {"via_points": method(via), "no_via_points": method(None)},
+                      trials=args.trials, iterations=args.iterations, seed=args.seed,
+                      on_trial=on_trial, checkpoints=True)
+    results["scene"] = {"box": {"center": task.box.center, "half_size": task.box.half_size,
+                                "wall": task.box.wall, "lid": task.box.lid,
+                                "hole": task.box.hole},
+                        "goal": task.goal.tolist(), "via_height": args.via_height}
+    common.save(out, results)
+    print(common.summary(results))
+    for name, entry in results["methods"].items():
+        d = np.asarray(entry["final_distance"])
+        print(f"{name:>16}: {int((d <= 0.02).sum())} / {len(d)} trials end within 2 cm of the "
+              f"goal (median {100 * np.median(d):.2f} cm)")
+    print(f"time: {results['seconds']:.0f} s for {len(results['methods'])} methods")
+    common.write_figures(out, args)
+    return results
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,81 @@
+r"""A torchrl ``EnvBase`` around any vptorch task: one step is one whole episode.
+
+Episodic policy search draws θ once per episode; in torchrl terms the environment takes θ as
+its action, runs the episode (a batch of MuJoCo roll-outs, or a batch of pen paths) and
+returns the reward with ``done = True``. The observation is the episode's context Φ (a
+constant ``1`` for non-contextual tasks), drawn at reset. A torchrl user can then drive the
+task with its own collectors and feed the batches to :class:`~vptorch.objectives.REPSLoss`.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import torch
+from tensordict import TensorDict, TensorDictBase
+from torchrl.data import Categorical, Composite, Unbounded
+from torchrl.envs import EnvBase
+
+__all__ = ["EpisodicEnv"]
+
+
+class EpisodicEnv(EnvBase):
+    """torchrl environment of one-step episodes: ``action`` θ (P,) → ``reward`` (1,).
+
+    Parameters
+    ----------
+    task : callable
+        ``task(theta (N, P)) -> rewards (N,)``, or ``task(theta, context)`` if ``contexts``.
+    num_params : int
+        P.
+    contexts : callable, optional
+        ``contexts(n, generator) -> Φ (n, F)``: drawn at every reset, observed as
+        ``"context"``.
+    batch_size : tuple
+        Parallel episodes per step (the task evaluates them in one batch).
+    """
+
+    def __init__(self, task: Callable, num_params: int, *, contexts: Callable | None = None,
+                 num_features: int = 1, batch_size=(), dtype=torch.float64) -> None:
+        super().__init__(batch_size=torch.Size(batch_size))
+        self.task, self.contexts = task, contexts
+        self.num_params, self.num_features, self._dtype = int(num_params), int(num_features), dtype
+        self._generator = torch.Generator()
+        shape = self.batch_size
+        self.observation_spec = Composite(
+            context=Unbounded(shape=(*shape, self.num_features), dtype=dtype), shape=shape)
+        self.action_spec = Unbounded(shape=(*shape, self.num_params), dtype=dtype)
+        self.reward_spec = Unbounded(shape=(*shape, 1), dtype=dtype)
+        self.done_spec = Composite(
+            done=Categorical(2, shape=(*shape, 1), dtype=torch.bool),
+            terminated=Categorical(2, shape=(*shape, 1), dtype=torch.bool),
+            truncated=Categorical(2, shape=(*shape, 1), dtype=torch.bool), shape=shape)
+
+    def _draw_context(self) -> torch.Tensor:
+        n = max(1, self.batch_size.numel())
+        if self.contexts is None:
+            phi = torch.ones(n, self.num_features, dtype=self._dtype)
+        else:
+            phi = torch.as_tensor(self.contexts(n, self._generator), dtype=self._dtype)
+        return phi.reshape(*self.batch_size, self.num_features)
+
+    def _reset(self, tensordict: TensorDictBase | None = None, **kwargs) -> TensorDictBase:
+        self._context = self._draw_context()
+        done = torch.zeros(*self.batch_size, 1, dtype=torch.bool)
+        return TensorDict({"context": self._context, "done": done, "terminated": done.clone(),
+                           "truncated": done.clone()}, batch_size=self.batch_size)
+
+    def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
+        theta = tensordict.get("action").to(self._dtype).reshape(-1, self.num_params)
+        if self.contexts is None:
+            rewards = self.task(theta)
+        else:
+            rewards = self.task(theta, self._context.reshape(-1, self.num_features))
+        rewards = torch.as_tensor(rewards, dtype=self._dtype).reshape(*self.batch_size, 1)
+        done = torch.ones(*self.batch_size, 1, dtype=torch.bool)
+        return TensorDict({"context": self._context, "reward": rewards, "done": done,
+                           "terminated": done.clone(), "truncated": torch.zeros_like(done)},
+                          batch_size=self.batch_size)
+
+    def _set_seed(self, seed: int | None) -> None:
+        self._generator.manual_seed(0 if seed is None else int(seed))

@@ -1,0 +1,217 @@
+r"""Peg insertion with a 7-DoF arm in MuJoCo (paper Sec. 4.1).
+
+The arm (``models/arm7.urdf``, loaded by MuJoCo through ``MjSpec`` — the same file the
+kinematics reads) holds a peg and must put its tip into the hole in the lid of a closed box it
+knows nothing about. The scene is added in code: a floor, a box of four walls and a lid made of
+four strips around a square hole, a goal site at the bottom of the hole, joint position servos
+that track the DMP's joint trajectory, gravity compensation of the arm, and a sensor of the
+peg tip's position.
+
+θ ∈ R⁴⁹: 7 DMPs (one per joint, in radians) × (goal + 6 weights). A roll-out clamps the DMP's
+joint targets to the joint limits (the servos never ask for more; MuJoCo also enforces the
+limits), simulates the whole batch with ``mujoco.rollout`` on all threads, and the reward is
+
+    R(θ) = −min_t ‖p_tip(t) − p_goal‖²   in cm²
+
+The box is solid (contacts only, no explicit penalty): the straight way down to the goal hits
+the lid, so policy search without help converges to the tip pressed on the lid or the walls
+(rewards of about −10 … −300 cm²), as the paper reports. A roll-out that diverges (non-finite
+state or joint speeds beyond 100 rad/s) gets ``diverged_reward`` and a logged warning.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+
+import mujoco
+import mujoco.rollout
+import numpy as np
+import torch
+
+from ..dmp import DMP
+from ..kinematics import ArmKinematics, model_path
+
+__all__ = ["BoxGeometry", "InsertionTask"]
+
+log = logging.getLogger(__name__)
+
+REST = (-1.3, 0.35, 0.0, -1.3, 0.0, 0.6, 0.0)  # folded, turned away from the box
+KP = (600.0, 600.0, 400.0, 400.0, 150.0, 80.0, 40.0)  # servo gains, N m / rad
+
+
+@dataclass(frozen=True)
+class BoxGeometry:
+    """The closed box: centre (x, y) on the floor, outer half sizes, wall and lid thickness, and
+    the half width of the square hole in the lid's centre (metres)."""
+
+    center: tuple[float, float] = (0.55, 0.0)
+    half_size: tuple[float, float, float] = (0.16, 0.16, 0.15)
+    wall: float = 0.04
+    lid: float = 0.06
+    hole: float = 0.025
+
+    @property
+    def top(self) -> float:
+        return 2 * self.half_size[2]
+
+    @property
+    def goal(self) -> tuple[float, float, float]:
+        """The bottom of the hole: the lid's underside at its centre."""
+        return (self.center[0], self.center[1], self.top - self.lid)
+
+
+def build_model(box: BoxGeometry = BoxGeometry(), *, timestep: float = 0.002) -> mujoco.MjModel:
+    """The arm from its URDF plus the floor, the box, the goal, servos and sensors."""
+    spec = mujoco.MjSpec.from_file(str(model_path("arm7.urdf")))
+    spec.option.timestep = timestep
+    spec.option.integrator = mujoco.mjtIntegrator.mjINT_IMPLICITFAST
+    world = spec.worldbody
+    world.add_geom(name="floor", type=mujoco.mjtGeom.mjGEOM_PLANE, size=[2, 2, 0.1])
+    cx, cy = box.center
+    hx, hy, hz = box.half_size
+    w, lid, hole = box.wall, box.lid, box.hole
+    stiff = {"solref": [0.002, 1.0], "solimp": [0.99, 0.999, 0.001, 0.5, 2.0]}
+    walls = [  # (centre, half size)
+        ((cx + hx - w / 2, cy, hz), (w / 2, hy, hz)),
+        ((cx - hx + w / 2, cy, hz), (w / 2, hy, hz)),
+        ((cx, cy + hy - w / 2, hz), (hx - w, w / 2, hz)),
+        ((cx, cy - hy + w / 2, hz), (hx - w, w / 2, hz)),
+    ]
+    top = box.top - lid / 2
+    strip_x = (hx - hole) / 2  # lid strips left and right of the hole run the full depth
+    strip_y = (hy - hole) / 2
+    lids = [
+        ((cx + hole + strip_x, cy, top), (strip_x, hy, lid / 2)),
+        ((cx - hole - strip_x, cy, top), (strip_x, hy, lid / 2)),
+        ((cx, cy + hole + strip_y, top), (hole, strip_y, lid / 2)),
+        ((cx, cy - hole - strip_y, top), (hole, strip_y, lid / 2)),
+    ]
+    for i, (pos, size) in enumerate(walls + lids):
+        world.add_geom(name=f"box{i}", type=mujoco.mjtGeom.mjGEOM_BOX, pos=list(pos),
+                       size=list(size), rgba=[0.7, 0.5, 0.3, 1], **stiff)
+    world.add_site(name="goal", pos=list(box.goal), size=[0.01, 0.01, 0.01])
+    spec.body("peg_tip").add_site(name="tip", size=[0.005, 0.005, 0.005])
+    for body in spec.bodies:
+        if body.name.startswith("link") or body.name == "peg":
+            body.gravcomp = 1.0  # ideal gravity compensation: the servos track the DMP
+    for j, kp in zip(range(1, 8), KP, strict=True):
+        joint = spec.joint(f"a{j}")
+        act = spec.add_actuator(name=f"servo{j}", target=f"a{j}",
+                                trntype=mujoco.mjtTrn.mjTRN_JOINT)
+        act.set_to_position(kp=kp, kv=2 * np.sqrt(kp) * 0.5)
+        act.ctrlrange = list(joint.range)
+        act.ctrllimited = True
+    spec.add_sensor(name="tip_pos", type=mujoco.mjtSensor.mjSENS_FRAMEPOS,
+                    objtype=mujoco.mjtObj.mjOBJ_SITE, objname="tip")
+    return spec.compile()
+
+
+class InsertionTask:
+    r"""Rewards of DMP parameters for the insertion task, by batched MuJoCo roll-outs.
+
+    Parameters
+    ----------
+    box : BoxGeometry
+    duration : float
+        Of the movement, seconds (the roll-out lasts as long).
+    timestep : float
+        Physics step, seconds (500 steps for the default 1 s).
+    threads : int
+        MuJoCo roll-out threads (one MjData each, reused across calls).
+    num_basis : int
+        Weights per joint DMP (paper: 6).
+    diverged_reward : float
+        Reward (cm²) of a roll-out that diverges.
+    start : sequence of 7 floats, optional
+        The arm's start (and the DMPs' y0), default the folded rest pose ``REST``.
+
+    Examples
+    --------
+    >>> task = InsertionTask()
+    >>> rewards = task(torch.zeros(4, 49, dtype=torch.float64))   # (4,), in −cm²
+    """
+
+    def __init__(self, box: BoxGeometry = BoxGeometry(), *, duration: float = 1.0,
+                 timestep: float = 0.002, threads: int = 2, num_basis: int = 6,
+                 diverged_reward: float = -1e5, start=None) -> None:
+        self.box = box
+        self.model = build_model(box, timestep=timestep)
+        self.threads = int(threads)
+        self._data = [mujoco.MjData(self.model) for _ in range(max(1, self.threads))]
+        self._pool = mujoco.rollout.Rollout(nthread=self.threads if self.threads > 1 else 0)
+        self.num_steps = int(round(duration / timestep))
+        self.dmp = DMP(7, num_basis, duration=duration)
+        self.times = torch.arange(1, self.num_steps + 1, dtype=torch.float64) * timestep
+        self.y0 = torch.as_tensor(REST if start is None else start, dtype=torch.float64).clone()
+        if self.y0.shape != (7,) or not bool(torch.isfinite(self.y0).all()):
+            raise ValueError(f"start must be 7 finite joint angles, got {start!r}")
+        self.kinematics = ArmKinematics()
+        self.goal = torch.tensor(box.goal, dtype=torch.float64)
+        self.diverged_reward = float(diverged_reward)
+        self.lower = torch.as_tensor(self.model.jnt_range[:, 0], dtype=torch.float64)
+        self.upper = torch.as_tensor(self.model.jnt_range[:, 1], dtype=torch.float64)
+        data = self._data[0]
+        mujoco.mj_resetData(self.model, data)
+        data.qpos[:] = self.y0.numpy()
+        mujoco.mj_forward(self.model, data)
+        size = mujoco.mj_stateSize(self.model, mujoco.mjtState.mjSTATE_FULLPHYSICS)
+        self._initial_state = np.empty(size)
+        mujoco.mj_getState(self.model, data, self._initial_state,
+                           mujoco.mjtState.mjSTATE_FULLPHYSICS)
+        self._qvel = slice(1 + self.model.nq, 1 + self.model.nq + self.model.nv)
+
+    @property
+    def num_params(self) -> int:
+        return self.dmp.num_params
+
+    def joint_targets(self, theta) -> torch.Tensor:
+        """The servos' targets (N, steps, 7): DMP positions clamped to the joint limits."""
+        q = self.dmp.positions(theta, self.times, self.y0)
+        return torch.minimum(torch.maximum(q, self.lower), self.upper)
+
+    def rollout(self, theta):
+        """Simulate θ (N, 49): tip positions (N, steps, 3) and a divergence flag (N,)."""
+        theta = self.dmp.check_theta(theta)
+        if theta.dim() != 2:
+            raise ValueError(f"theta must have shape (N, {self.num_params}), got "
+                             f"{tuple(theta.shape)}")
+        control = self.joint_targets(theta).detach().cpu().numpy()
+        n = control.shape[0]
+        state, sensors = self._pool.rollout(
+            self.model, self._data, np.tile(self._initial_state, (n, 1)), control)
+        qvel = state[..., self._qvel]
+        diverged = ~np.isfinite(state).all(axis=(1, 2)) | (np.abs(np.nan_to_num(
+            qvel, nan=np.inf)) > 100.0).any(axis=(1, 2))
+        tip = torch.as_tensor(np.nan_to_num(sensors[..., :3]), dtype=torch.float64)
+        return tip, torch.as_tensor(diverged)
+
+    def __call__(self, theta, context=None) -> torch.Tensor:
+        """Rewards (N,): −min over the episode of the squared tip-to-goal distance, in cm²."""
+        tip, diverged = self.rollout(theta)
+        distance = self.distance(tip)
+        rewards = -(100.0 * distance) ** 2
+        if bool(diverged.any()):
+            log.warning("%d of %d roll-outs diverged; they get reward %g", int(diverged.sum()),
+                        len(diverged), self.diverged_reward)
+            rewards = torch.where(diverged, torch.full_like(rewards, self.diverged_reward),
+                                  rewards)
+        return rewards
+
+    def distance(self, tip: torch.Tensor) -> torch.Tensor:
+        """Minimum tip-to-goal distance (N,) in metres over paths (N, steps, 3)."""
+        return (tip - self.goal).norm(dim=-1).min(dim=-1).values
+
+    def hole_via_point_configuration(self, height: float = 0.1) -> torch.Tensor:
+        """Joint angles (7,) with the peg pointing down, its tip ``height`` above the hole.
+
+        What a teacher gives by moving the robot there (Fig 1b); found by IK.
+        """
+        target = self.goal + torch.tensor([0.0, 0.0, self.box.lid + height],
+                                          dtype=torch.float64)
+        down = torch.tensor([[1.0, 0, 0], [0, -1.0, 0], [0, 0, -1.0]], dtype=torch.float64)
+        guess = torch.tensor([0.0, 0.5, 0.0, -1.2, 0.0, 0.9, 0.0], dtype=torch.float64)
+        q, ok, error = self.kinematics.inverse(target, down, q0=guess)
+        if not bool(ok):
+            raise RuntimeError(f"IK did not reach the via-point above the hole ({error:.3g} m)")
+        return q
