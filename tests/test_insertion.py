@@ -76,3 +76,13 @@ def test_via_point_configuration_is_above_the_hole(task):
     torch.testing.assert_close(p[:2], task.goal[:2], atol=1e-5, rtol=0)
     assert abs(p[2].item() - (task.box.top + 0.05)) < 1e-5
     assert R[2, 2].item() < -0.999  # the peg points down
+
+
+def test_a_diverging_simulation_is_a_penalised_sample_not_a_nan(caplog):
+    # A 0.1 s physics step makes the stiff servos unstable: MuJoCo's accelerations blow up.
+    unstable = InsertionTask(duration=1.0, timestep=0.1, diverged_reward=-1e5)
+    theta = holding(unstable, [2.0, -1.5, 2.0, 1.5, 2.0, -1.5, 2.0]).repeat(2, 1)
+    with caplog.at_level("WARNING", logger="vptorch.envs.insertion"):
+        rewards = unstable(theta)
+    assert torch.isfinite(rewards).all() and torch.all(rewards == -1e5)
+    assert "diverged" in caplog.text
