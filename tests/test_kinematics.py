@@ -82,3 +82,21 @@ def test_bad_inputs(kin):
         kin.forward(torch.full((7,), float("nan")))
     with pytest.raises(ValueError, match="position"):
         kin.inverse(torch.zeros(2))
+
+
+def test_tip_moments_match_monte_carlo_for_a_narrow_policy(kin):
+    from vptorch import DMP, DMPPolicy
+
+    dmp = DMP(7, 3)
+    rest = torch.tensor([0.0, 0.5, 0.0, -1.2, 0.0, 0.9, 0.0], dtype=torch.float64)
+    policy = DMPPolicy.from_prior(dmp, goal_variance=1e-4, weight_variance=1e-2, y0=rest,
+                                  goal_mean=rest + 0.3)
+    times = torch.tensor([0.3, 0.7, 1.0], dtype=torch.float64)
+    mean, cov = kin.tip_moments(policy, times)
+    q = policy.sample_trajectories(times, (20_000,), generator=torch.Generator().manual_seed(0))
+    p, _ = kin.forward(q)  # (n, T, 3)
+    # First-order propagation: exact up to curvature terms ~ σ_q², here ~1e-4 of σ_p.
+    std = cov.diagonal(dim1=-2, dim2=-1).sqrt()
+    assert torch.all((p.mean(0) - mean).abs() < 0.05 * std.max() + 5 * std / 20_000**0.5)
+    emp = torch.einsum("nti,ntj->tij", p - p.mean(0), p - p.mean(0)) / (len(p) - 1)
+    torch.testing.assert_close(emp, cov, rtol=0.05, atol=0.05 * float(cov.abs().max()))

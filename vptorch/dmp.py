@@ -139,11 +139,6 @@ class DMP:
         """P = D (K + 1): per DoF the goal and K weights."""
         return self.num_dofs * (self.num_basis + 1)
 
-    @property
-    def end_time(self) -> float:
-        """The movement's end in seconds (``duration``)."""
-        return self.duration
-
     def __repr__(self) -> str:
         return (
             f"DMP(num_dofs={self.num_dofs}, num_basis={self.num_basis}, alpha={self.alpha}, "
