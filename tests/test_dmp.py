@@ -131,3 +131,17 @@ def test_bad_inputs():
         dmp.trajectory(good, times, torch.zeros(2), derivative=3)
     with pytest.raises(ValueError, match="times"):
         dmp.basis_map(torch.tensor([float("inf")]))
+
+
+def test_recent_grid_is_recognised_only_while_unchanged():
+    dmp = DMP(1, 3)
+    times = torch.linspace(0, 1, 5)
+    theta = torch.randn(dmp.num_params)
+    first = dmp.positions(theta, times, torch.zeros(1))
+    times.mul_(0.5)  # modified in place: the version counter changes, the grid must too
+    second = dmp.positions(theta, times, torch.zeros(1))
+    fresh = DMP(1, 3).positions(theta, times.clone(), torch.zeros(1))
+    torch.testing.assert_close(second, fresh, rtol=0, atol=0)
+    assert not torch.equal(first, second)
+    with pytest.raises(ValueError, match="times"):
+        dmp.positions(theta, torch.tensor([-1.0]), torch.zeros(1))

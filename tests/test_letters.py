@@ -107,6 +107,16 @@ def test_via_point_models_are_exact_for_transformed_targets(task):
     torch.testing.assert_close(task.transform(p[None], phi)[0], task.y0 + torch.tensor([0.0, 2.0]))
 
 
+def test_least_squares_via_point_models_recover_the_exact_ones(task):
+    fitted = task.fit_via_point_models(12, generator=torch.Generator().manual_seed(2))
+    exact = task.via_point_models(12)
+    for f, e in zip(fitted, exact, strict=True):
+        assert f.time == e.time
+        torch.testing.assert_close(f.position, e.position, rtol=0, atol=1e-9)
+    with pytest.raises(ValueError, match="demonstrations"):
+        task.fit_via_point_models(5, demonstrations=3)
+
+
 def test_contexts_lie_in_the_papers_ranges(task):
     phi = task.sample_contexts(1000, torch.Generator().manual_seed(1))
     rotation = torch.atan2(phi[:, 2], phi[:, 0])

@@ -28,7 +28,7 @@ def build_parser():
                       samples=150, quick={"trials": 3, "iterations": 10})
     p.add_argument("--goal-variance", type=float, default=0.5, help="prior, rad²")
     p.add_argument("--weight-variance", type=float, default=100.0, help="prior")
-    p.add_argument("--via-time", type=float, default=0.7, help="t* of the via-point, s")
+    p.add_argument("--via-time", type=float, default=0.5, help="t* of the via-point, s")
     p.add_argument("--via-height", type=float, default=0.03,
                    help="the tip's height above the lid at the via-point, m")
     p.add_argument("--via-variance", type=float, default=1e-3, help="σ_y, rad²")

@@ -6,7 +6,8 @@
 Methods (Sec. 4.2.3):
 - ``contextual_reps``: a linear-Gaussian policy θ ~ N(A Φ, Σ) over features
   Φ = (s_x cos θ, s_y cos θ, s_x sin θ, s_y sin θ, 1), conditioned on linear via-point models
-  y* = B Φ (exact for this transform), then contextual REPS with a fresh context per episode
+  y* = B Φ fitted by least squares from via-points shown on 20 random contexts (exact here,
+  since the transform is linear in Φ), then contextual REPS with a fresh context per episode
   (rotation in [−45°, 45°], scales in [0.6, 1.4]); its reward is averaged over fresh contexts.
 - ``single_context``: the same word, untransformed, via-points and plain REPS.
 
@@ -70,7 +71,9 @@ def main(argv=None) -> dict:
         y0=task.y0, num_features=5, context=identity)
     prior = DMPPolicy.from_prior(task.dmp, goal_variance=PAPER_GOAL_VARIANCE,
                                  weight_variance=PAPER_WEIGHT_VARIANCE, y0=task.y0)
-    models = task.via_point_models(args.via_points, args.via_variance)
+    # The teacher shows the via-points on 20 random contexts; B is regressed from them.
+    models = task.fit_via_point_models(args.via_points, args.via_variance,
+                                       generator=torch.Generator().manual_seed(args.seed))
     fixed = task.via_points(args.via_points, args.via_variance)
     fit = {"min_variance": args.min_variance}
 

@@ -31,6 +31,7 @@ transition e^{A Δ}; the error against a tight ODE solve is ~1e-12 relative (see
 from __future__ import annotations
 
 import math
+import weakref
 from collections import OrderedDict
 from dataclasses import dataclass
 
@@ -47,10 +48,21 @@ _CACHE_BYTES = 64 * 2**20  # cached grids are evicted, oldest first, beyond this
 
 @dataclass(frozen=True)
 class _Grid:
-    """What one derivative needs on one time grid (float64, on one device)."""
+    """What one derivative needs on one time grid (float64, on one device).
 
-    block: torch.Tensor  # (T, K + 1): the rows m_t of Eq. (15) (or their derivative)
-    start: torch.Tensor  # (T, 2): the row of e^{A t} (or a₂ e^{A t}) applied to (y0, ẏ0)
+    ``affine`` (T, K + 3) = [m_t, e_t]: the rows m_t of Eq. (15) (or their derivative) and the
+    row e_t of e^{A t} (or a₂ e^{A t}) that maps (y0, ẏ0), so y_j(t) = [θ_j, y0_j, ẏ0_j] · row.
+    """
+
+    affine: torch.Tensor
+
+    @property
+    def block(self) -> torch.Tensor:
+        return self.affine[:, :-2]  # (T, K + 1)
+
+    @property
+    def start(self) -> torch.Tensor:
+        return self.affine[:, -2:]  # (T, 2)
 
 
 class DMP:
@@ -132,6 +144,7 @@ class DMP:
         self.centers = centers
         self.widths = widths
         self._cache: OrderedDict[tuple, _Grid] = OrderedDict()
+        self._recent = None  # (weakref to times, its version, (derivative, device), grid)
 
     # ------------------------------------------------------------------ properties
     @property
@@ -168,6 +181,24 @@ class DMP:
         return torch.cat([goal, psi], dim=-1)
 
     # ------------------------------------------------------------------ closed form
+    def _recent_grid(self, times, derivative: int, device) -> _Grid | None:
+        """The grid of the last call if ``times`` is that very tensor, unmodified since.
+
+        Hot loops pass the same time grid every call; recognising it by identity and torch's
+        version counter skips re-validating and re-hashing it (~15 µs of a ~100 µs call).
+        """
+        recent = self._recent
+        if recent is None or not isinstance(times, torch.Tensor):
+            return None
+        ref, version, key, grid = recent
+        if ref() is times and times._version == version and key == (derivative, device):
+            return grid
+        return None
+
+    def _remember(self, times, derivative: int, device, grid: _Grid) -> None:
+        if isinstance(times, torch.Tensor):
+            self._recent = (weakref.ref(times), times._version, (derivative, device), grid)
+
     def _grid(self, times: torch.Tensor, derivative: int) -> _Grid:
         key = (derivative, str(times.device),
                times.detach().to("cpu", torch.float64).numpy().tobytes())
@@ -219,7 +250,7 @@ class DMP:
             a2 = A[1]
             block = torch.einsum("i,tik->tk", a2, states) + self.tau**2 * self.basis(times)
             start_row = torch.einsum("i,tij->tj", a2, transition)
-        return _Grid(block=_flush_subnormal(block), start=start_row.contiguous())
+        return _Grid(affine=torch.cat([_flush_subnormal(block), start_row], -1).contiguous())
 
     def basis_map(self, times, derivative: int = 0) -> torch.Tensor:
         r"""The block m_t of Eq. (15): rows of M_t = I_D ⊗ m_t, shape (T, K + 1).
@@ -236,7 +267,8 @@ class DMP:
         tensor of shape (T, K + 1), float64 unless ``times`` has another floating dtype.
         """
         times = check_times(times)
-        return self._grid(times, _check_derivative(derivative)).block.to(times.dtype)
+        block = self._grid(times, _check_derivative(derivative)).block
+        return block.to(times.dtype).contiguous()
 
     def offset(self, times, y0, yd0=None, derivative: int = 0) -> torch.Tensor:
         r"""c_t of Eq. (24): the start state's contribution, shape (…, T, D).
@@ -281,19 +313,21 @@ class DMP:
         Differentiable in ``theta``, ``y0`` and ``yd0``.
         """
         theta = self.check_theta(theta)
-        times = check_times(times, device=theta.device)
-        grid = self._grid(times, _check_derivative(derivative))
+        derivative = _check_derivative(derivative)
+        grid = self._recent_grid(times, derivative, theta.device)
+        if grid is None:
+            times_checked = check_times(times, device=theta.device)
+            grid = self._grid(times_checked, derivative)
+            self._remember(times, derivative, theta.device, grid)
         y0, yd0 = self._start_state(y0, yd0, theta)
-        block = grid.block.to(theta.dtype)  # (T, K + 1)
-        start = grid.start.to(theta.dtype).mT  # (2, T)
         blocks = theta.unflatten(-1, (self.num_dofs, self.num_basis + 1))  # (…, D, K + 1)
-        # One GEMM in the (…, D, T) layout, the start state added there, then a transposed view.
-        y = torch.matmul(blocks, block.mT)
-        offset = y0.unsqueeze(-1) * start[0] + yd0.unsqueeze(-1) * start[1]  # (…, D, T)
-        if y.requires_grad or offset.requires_grad or not _fits_into(offset.shape, y.shape):
-            y = y + offset
-        else:
-            y += offset  # in place on the fresh GEMM output: no second (…, D, T) buffer
+        starts = torch.stack([y0, yd0], -1)  # (…, D, 2)
+        batch = _batch_shape(blocks.shape[:-2], starts.shape[:-2])
+        # y_j(t) = m_t θ_j + c_t (y0_j, ẏ0_j): the start state rides along as two more
+        # columns, so one GEMM does it all (a separate broadcast add costs as much again).
+        augmented = torch.cat([blocks.expand(*batch, *blocks.shape[-2:]),
+                               starts.expand(*batch, *starts.shape[-2:])], -1)
+        y = torch.matmul(augmented, grid.affine.to(theta.dtype).mT)  # (…, D, T)
         return y.mT  # (…, T, D)
 
     def positions(self, theta, times, y0, yd0=None) -> torch.Tensor:
@@ -333,15 +367,15 @@ class DMP:
         return torch.linspace(0.0, self.duration, int(num_steps), dtype=dtype, device=device)
 
 
-def _fits_into(shape, target) -> bool:
-    """Whether ``shape`` broadcasts to ``target`` without enlarging it (torch's rules)."""
-    return len(shape) <= len(target) and all(
-        a in (1, b) for a, b in zip(reversed(shape), reversed(target), strict=False)
-    )
+def _batch_shape(a: torch.Size, b: torch.Size) -> torch.Size:
+    # torch.broadcast_shapes costs ~10 µs; the hot path almost always has b = () or a = b.
+    if a == b or not b:
+        return a
+    return b if not a else torch.broadcast_shapes(a, b)
 
 
 def _nbytes(grid: _Grid) -> int:
-    return sum(t.numel() * t.element_size() for t in (grid.block, grid.start))
+    return grid.affine.numel() * grid.affine.element_size()
 
 
 def _check_derivative(derivative) -> int:

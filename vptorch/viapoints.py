@@ -181,8 +181,8 @@ def observation_model(dmp, via_points: Sequence[ViaPoint], y0, yd0=None, *, num_
         targets = torch.cat([v.target_model(num_features).to(torch.float64) for v in via_points])
     else:  # fixed points: B = (0 … 0 y*) without a matrix per via-point
         targets = torch.zeros(R, num_features, dtype=torch.float64)
-        targets[:, -1] = torch.cat([v.position.to(torch.float64) for v in via_points])
-    noise = torch.cat([v.variance.to(torch.float64) for v in via_points])
+        targets[:, -1] = torch.cat([v.position for v in via_points]).to(torch.float64)
+    noise = torch.cat([v.variance for v in via_points]).to(torch.float64)
     return (H.reshape(R, D * width).to(dtype), offset.to(dtype),
             targets.to(dtype=dtype, device=device), noise.to(dtype=dtype, device=device))
 
@@ -224,3 +224,4 @@ def condition_gaussian(mean_matrix: torch.Tensor, scale_tril: torch.Tensor, H: t
     gain_input = G.mT @ (inv_std.unsqueeze(-1) * residual)  # Gᵀ S^{-1/2} (…), (…, P, F)
     correction = torch.linalg.solve_triangular(lower.mT, gain_input, upper=True)
     return mean_matrix + posterior_tril @ correction, posterior_tril.contiguous()
+

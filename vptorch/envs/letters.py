@@ -284,6 +284,25 @@ class LetterTask:
             vias.append(ViaPoint(float(t), B, variance))
         return vias
 
+    def fit_via_point_models(self, count: int, variance: float = 1.0, *, demonstrations: int = 20,
+                             generator: torch.Generator | None = None) -> list[ViaPoint]:
+        """Via-point models B (2, 5) learned by least squares from transformed targets.
+
+        What a teacher without the formula does (Sec. 3): demonstrate the via-points on
+        ``demonstrations`` random rotations and scales of the word, then regress y* on Φ
+        per via-point. The transform is linear in Φ, so the fit recovers the exact models
+        of :meth:`via_point_models` up to rounding.
+        """
+        if int(demonstrations) < 5:
+            raise ValueError(f"demonstrations must be >= 5 (F = 5 features), got {demonstrations}")
+        times = torch.linspace(0, self.dmp.duration, int(count) + 1, dtype=torch.float64)[1:]
+        contexts = self.sample_contexts(int(demonstrations), generator)  # (M, 5)
+        shown = self.transform(self.clean_path(times), contexts)  # (M, count, 2)
+        # One least-squares problem per via-point: y*_m = B Φ_m for the M demonstrations.
+        models = torch.linalg.lstsq(contexts, shown.reshape(len(contexts), -1)).solution
+        models = models.reshape(5, int(count), 2).permute(1, 2, 0)  # (count, 2, 5)
+        return [ViaPoint(float(t), B, variance) for t, B in zip(times, models, strict=True)]
+
     def demonstration(self, *, seed: int = 0, noise: float = 1.5, smoothness: float = 0.08,
                       speed_variation: float = 0.3) -> tuple[torch.Tensor, torch.Tensor]:
         """A continuous demonstration as a person would record it: (times (T,), path (T, 2)).
