@@ -13,10 +13,12 @@ limits), simulates the whole batch with ``mujoco.rollout`` on all threads, and t
 
     R(θ) = −min_t ‖p_tip(t) − p_goal‖²   in cm²
 
-The box is solid (contacts only, no explicit penalty): the straight way down to the goal hits
-the lid, so policy search without help converges to the tip pressed on the lid or the walls
-(rewards of about −10 … −300 cm²), as the paper reports. A roll-out that diverges (non-finite
-state or joint speeds beyond 100 rad/s) gets ``diverged_reward`` and a logged warning.
+The box is solid (contacts only, no explicit penalty) and the goal lies at the bottom of a
+6 cm shaft under a 5 cm hole: the peg only gets there straight down, so policy search
+without help stalls on the lid around the hole, as the paper reports (in
+``train/insertion.py``'s reference run, 0 of 20 trials within 2 cm, median 4.8 cm).
+A roll-out that diverges (non-finite state or joint speeds beyond 100 rad/s) gets
+``diverged_reward`` and a logged warning.
 """
 
 from __future__ import annotations
