@@ -51,7 +51,7 @@ def main() -> None:
            baseline_name="the loop", target=">= 1.9x faster than the loop")
     print(f"   task overhead on top of bare rollout: {100 * (t_task / t_bare - 1):.1f} % "
           "(target <= 10 %)")
-    ours = task.rollout(theta)[0].numpy()
+    ours = task.rollout(theta).tip.numpy()
     ref = python_loop(task, control[:5])
     print(f"   tip paths, rollout vs mj_step loop: max |difference| "
           f"{np.abs(ours[:5] - ref).max():.2e} m")

@@ -40,9 +40,13 @@ def test_the_lid_stops_a_path_through_it(task):
     theta = holding(pressing, q)
     free = pressing.kinematics.forward(pressing.joint_targets(theta)[0])[0]
     assert free[:, 2].min() < pressing.box.top - 0.035  # without the box it would go through
-    tip, _ = pressing.rollout(theta)
+    out = pressing.rollout(theta)
+    tip = out.tip
     assert tip[0, :, 2].min() > pressing.box.top - 0.005  # stopped on the lid (≤ 5 mm)
     assert tip[0, -1, 2] < pressing.box.top + 0.005  # and resting on it
+    # The contact sensor agrees: no contact while above the lid, contact once resting on it.
+    above = tip[0, :, 2] > pressing.box.top + 0.02
+    assert not out.contact[0, above].any() and out.contact[0, -50:].all()
 
 
 def test_rollouts_are_deterministic_and_thread_count_free(task):
@@ -86,3 +90,19 @@ def test_a_diverging_simulation_is_a_penalised_sample_not_a_nan(caplog):
         rewards = unstable(theta)
     assert torch.isfinite(rewards).all() and torch.all(rewards == -1e5)
     assert "diverged" in caplog.text
+
+
+def test_seeded_policy_search_on_the_task_reproduces_exactly(task):
+    from vptorch import DMPPolicy, PolicySearch, ViaPoint
+
+    prior = DMPPolicy.from_prior(task.dmp, goal_variance=0.5, weight_variance=100.0, y0=task.y0)
+    via = [ViaPoint(0.3, task.hole_via_point_configuration(0.05), 1e-3)]
+
+    def run(seed):
+        search = PolicySearch(prior, task, samples=60, epsilon=0.5, via_points=via, seed=seed,
+                              fit_options={"min_variance": 1e-8})
+        search.run(2, progress=False)
+        return search.history
+
+    assert run(3) == run(3)
+    assert run(3) != run(4)

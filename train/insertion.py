@@ -55,7 +55,7 @@ def main(argv=None) -> dict:
             kl_bound=args.kl_bound, fit_options={"min_variance": args.min_variance}, seed=seed)
 
     def on_trial(name, trial, search, entry):
-        tip, _ = task.rollout(search.policy.mean[None])
+        tip = task.rollout(search.policy.mean[None]).tip
         entry.setdefault("final_distance", []).append(float(task.distance(tip)[0]))
         if trial == 0:
             entry["tip_path"] = tip[0, ::5].tolist()

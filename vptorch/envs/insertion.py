@@ -4,8 +4,9 @@ The arm (``models/arm7.urdf``, loaded by MuJoCo through ``MjSpec`` — the same 
 kinematics reads) holds a peg and must put its tip into the hole in the lid of a closed box it
 knows nothing about. The scene is added in code: a floor, a box of four walls and a lid made of
 four strips around a square hole, a goal site at the bottom of the hole, joint position servos
-that track the DMP's joint trajectory, gravity compensation of the arm, and a sensor of the
-peg tip's position.
+that track the DMP's joint trajectory, gravity compensation of the arm, and sensors of the
+peg tip's position and of contact between the arm and the box (read per step for free from
+the roll-out's sensordata).
 
 θ ∈ R⁴⁹: 7 DMPs (one per joint, in radians) × (goal + 6 weights). A roll-out clamps the DMP's
 joint targets to the joint limits (the servos never ask for more; MuJoCo also enforces the
@@ -16,7 +17,7 @@ limits), simulates the whole batch with ``mujoco.rollout`` on all threads, and t
 The box is solid (contacts only, no explicit penalty) and the goal lies at the bottom of a
 6 cm shaft under a 5 cm hole: the peg only gets there straight down, so policy search
 without help stalls on the lid around the hole, as the paper reports (in
-``train/insertion.py``'s reference run, 0 of 20 trials within 2 cm, median 4.8 cm).
+``train/insertion.py``'s reference run, 0 of 20 trials within 2 cm, median 4.9 cm).
 A roll-out that diverges (non-finite state or joint speeds beyond 100 rad/s) gets
 ``diverged_reward`` and a logged warning.
 """
@@ -25,6 +26,7 @@ from __future__ import annotations
 
 import logging
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import mujoco
 import mujoco.rollout
@@ -34,7 +36,7 @@ import torch
 from ..dmp import DMP
 from ..kinematics import ArmKinematics, model_path
 
-__all__ = ["BoxGeometry", "InsertionTask"]
+__all__ = ["BoxGeometry", "InsertionTask", "Rollout", "build_model"]
 
 log = logging.getLogger(__name__)
 
@@ -89,9 +91,10 @@ def build_model(box: BoxGeometry = BoxGeometry(), *, timestep: float = 0.002) ->
         ((cx, cy + hole + strip_y, top), (hole, strip_y, lid / 2)),
         ((cx, cy - hole - strip_y, top), (hole, strip_y, lid / 2)),
     ]
+    box_body = world.add_body(name="box")  # static: no joint
     for i, (pos, size) in enumerate(walls + lids):
-        world.add_geom(name=f"box{i}", type=mujoco.mjtGeom.mjGEOM_BOX, pos=list(pos),
-                       size=list(size), rgba=[0.7, 0.5, 0.3, 1], **stiff)
+        box_body.add_geom(name=f"box{i}", type=mujoco.mjtGeom.mjGEOM_BOX, pos=list(pos),
+                          size=list(size), rgba=[0.7, 0.5, 0.3, 1], **stiff)
     world.add_site(name="goal", pos=list(box.goal), size=[0.01, 0.01, 0.01])
     spec.body("peg_tip").add_site(name="tip", size=[0.005, 0.005, 0.005])
     for body in spec.bodies:
@@ -106,7 +109,24 @@ def build_model(box: BoxGeometry = BoxGeometry(), *, timestep: float = 0.002) ->
         act.ctrllimited = True
     spec.add_sensor(name="tip_pos", type=mujoco.mjtSensor.mjSENS_FRAMEPOS,
                     objtype=mujoco.mjtObj.mjOBJ_SITE, objname="tip")
+    # Contact between the arm (the subtree of its base) and the box: (found, min distance),
+    # as <contact subtree1="base" body2="box" data="found dist" reduce="mindist" num="1"/>.
+    found_and_dist = (1 << int(mujoco.mjtConDataField.mjCONDATA_FOUND)) | (
+        1 << int(mujoco.mjtConDataField.mjCONDATA_DIST))
+    spec.add_sensor(name="arm_box_contact", type=mujoco.mjtSensor.mjSENS_CONTACT,
+                    objtype=mujoco.mjtObj.mjOBJ_XBODY, objname="base",
+                    reftype=mujoco.mjtObj.mjOBJ_BODY, refname="box",
+                    intprm=[found_and_dist, 1, 1])  # reduce = mindist, one contact
     return spec.compile()
+
+
+class Rollout(NamedTuple):
+    """What a batch of roll-outs returns: tip (N, steps, 3) in metres, diverged (N,), and
+    contact (N, steps): whether the arm or peg touches the box at each step."""
+
+    tip: torch.Tensor
+    diverged: torch.Tensor
+    contact: torch.Tensor
 
 
 class InsertionTask:
@@ -172,8 +192,8 @@ class InsertionTask:
         q = self.dmp.positions(theta, self.times, self.y0)
         return torch.minimum(torch.maximum(q, self.lower), self.upper)
 
-    def rollout(self, theta):
-        """Simulate θ (N, 49): tip positions (N, steps, 3) and a divergence flag (N,)."""
+    def rollout(self, theta) -> Rollout:
+        """Simulate θ (N, 49): tip positions, divergence flags and box contacts."""
         theta = self.dmp.check_theta(theta)
         if theta.dim() != 2:
             raise ValueError(f"theta must have shape (N, {self.num_params}), got "
@@ -185,12 +205,14 @@ class InsertionTask:
         qvel = state[..., self._qvel]
         diverged = ~np.isfinite(state).all(axis=(1, 2)) | (np.abs(np.nan_to_num(
             qvel, nan=np.inf)) > 100.0).any(axis=(1, 2))
-        tip = torch.as_tensor(np.nan_to_num(sensors[..., :3]), dtype=torch.float64)
-        return tip, torch.as_tensor(diverged)
+        sensors = np.nan_to_num(sensors)
+        tip = torch.as_tensor(sensors[..., :3], dtype=torch.float64)
+        contact = torch.as_tensor(sensors[..., 3] > 0)
+        return Rollout(tip, torch.as_tensor(diverged), contact)
 
     def __call__(self, theta, context=None) -> torch.Tensor:
         """Rewards (N,): −min over the episode of the squared tip-to-goal distance, in cm²."""
-        tip, diverged = self.rollout(theta)
+        tip, diverged, _ = self.rollout(theta)
         distance = self.distance(tip)
         rewards = -(100.0 * distance) ** 2
         if bool(diverged.any()):
