@@ -185,7 +185,7 @@ class DMP:
         """The grid of the last call if ``times`` is that very tensor, unmodified since.
 
         Hot loops pass the same time grid every call; recognising it by identity and torch's
-        version counter skips re-validating and re-hashing it (~15 µs of a ~100 µs call).
+        version counter skips validating and hashing it again on every call.
         """
         recent = self._recent
         if recent is None or not isinstance(times, torch.Tensor):
@@ -368,7 +368,8 @@ class DMP:
 
 
 def _batch_shape(a: torch.Size, b: torch.Size) -> torch.Size:
-    # torch.broadcast_shapes costs ~10 µs; the hot path almost always has b = () or a = b.
+    # torch.broadcast_shapes costs several µs (7.6 µs measured here), a large share of a
+    # ~90 µs call; the hot path almost always has b = () or a = b.
     if a == b or not b:
         return a
     return b if not a else torch.broadcast_shapes(a, b)
