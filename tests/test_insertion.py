@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 import torch
 
-from vptorch.envs.insertion import REST, InsertionTask
+from vptorch.envs.insertion import PEG_DOWN, REST, InsertionTask
 
 
 @pytest.fixture(scope="module")
@@ -29,7 +29,7 @@ def test_reward_of_a_still_arm_is_its_forward_kinematics(task):
 
 def test_the_lid_stops_a_path_through_it(task):
     # Peg down, 12 cm above the lid beside the hole; aimed 4 cm into the lid.
-    down = torch.tensor([[1.0, 0, 0], [0, -1.0, 0], [0, 0, -1.0]], dtype=torch.float64)
+    down = torch.tensor(PEG_DOWN, dtype=torch.float64)
     target = task.goal + torch.tensor([0.08, 0.0, task.box.lid - 0.04], dtype=torch.float64)
     guess = torch.tensor([0.0, 0.5, 0.0, -1.2, 0.0, 0.9, 0.0], dtype=torch.float64)
     q_above, ok, _ = task.kinematics.inverse(target + torch.tensor([0, 0, 0.16]), down, q0=guess)

@@ -179,3 +179,10 @@ def test_bad_parameters(task):
         task(torch.full((2, task.dmp.num_params), float("nan")))
     with pytest.raises(ValueError, match="theta"):
         task(torch.zeros(2, 5))
+
+
+def test_every_via_point_builder_rejects_a_bad_count(task):
+    for build in (task.via_points, task.via_point_models, task.fit_via_point_models):
+        with pytest.raises(ValueError, match="count"):
+            build(0)
+    torch.testing.assert_close(task.via_point_times(4), torch.tensor([0.25, 0.5, 0.75, 1.0]))

@@ -155,8 +155,7 @@ class PolicySearch:
             mean_matrix, covariance, alpha = kl_bounded_update(
                 old, mean_matrix, covariance, self.kl_bound, context=context)
         try:
-            new = DMPPolicy(old.dmp, mean_matrix, covariance, y0=old.y0, yd0=old.yd0,
-                            context=old.context if old.num_features > 1 else None)
+            new = _refit(old, mean_matrix, covariance_matrix=covariance)
         except ValueError as err:
             raise ValueError(
                 f"iteration {self.iteration + 1}: the weighted fit's covariance is not positive "
@@ -238,9 +237,7 @@ class PolicySearch:
         if mean_matrix.shape != like.shape:
             raise ValueError(f"checkpoint's mean_matrix has shape {tuple(mean_matrix.shape)}, "
                              f"the policy {tuple(like.shape)}")
-        self.policy = DMPPolicy(old.dmp, mean_matrix, scale_tril=state["scale_tril"].to(like),
-                                y0=old.y0, yd0=old.yd0,
-                                context=old.context if old.num_features > 1 else None)
+        self.policy = _refit(old, mean_matrix, scale_tril=state["scale_tril"].to(like))
         self.generator.set_state(state["generator"])
         self.iteration = int(state["iteration"])
         self.history = json.loads(state["history"])
@@ -262,3 +259,9 @@ class PolicySearch:
     def cumulative_samples(self) -> list[int]:
         """Episodes sampled up to each entry of :attr:`rewards`."""
         return [entry["samples"] for entry in self.history]
+
+
+def _refit(old: DMPPolicy, mean_matrix, *, covariance_matrix=None, scale_tril=None) -> DMPPolicy:
+    """A validated policy with new (A, Σ) and ``old``'s DMP, start state and context."""
+    return DMPPolicy(old.dmp, mean_matrix, covariance_matrix, scale_tril=scale_tril, y0=old.y0,
+                     yd0=old.yd0, context=old.context if old.num_features > 1 else None)

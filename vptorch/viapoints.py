@@ -224,4 +224,3 @@ def condition_gaussian(mean_matrix: torch.Tensor, scale_tril: torch.Tensor, H: t
     gain_input = G.mT @ (inv_std.unsqueeze(-1) * residual)  # Gᵀ S^{-1/2} (…), (…, P, F)
     correction = torch.linalg.solve_triangular(lower.mT, gain_input, upper=True)
     return mean_matrix + posterior_tril @ correction, posterior_tril.contiguous()
-

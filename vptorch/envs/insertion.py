@@ -41,6 +41,7 @@ __all__ = ["BoxGeometry", "InsertionTask", "Rollout", "build_model"]
 log = logging.getLogger(__name__)
 
 REST = (-1.3, 0.35, 0.0, -1.3, 0.0, 0.6, 0.0)  # folded, turned away from the box
+PEG_DOWN = ((1.0, 0.0, 0.0), (0.0, -1.0, 0.0), (0.0, 0.0, -1.0))  # tool z-axis pointing down
 KP = (600.0, 600.0, 400.0, 400.0, 150.0, 80.0, 40.0)  # servo gains, N m / rad
 
 
@@ -233,7 +234,7 @@ class InsertionTask:
         """
         target = self.goal + torch.tensor([0.0, 0.0, self.box.lid + height],
                                           dtype=torch.float64)
-        down = torch.tensor([[1.0, 0, 0], [0, -1.0, 0], [0, 0, -1.0]], dtype=torch.float64)
+        down = torch.tensor(PEG_DOWN, dtype=torch.float64)
         guess = torch.tensor([0.0, 0.5, 0.0, -1.2, 0.0, 0.9, 0.0], dtype=torch.float64)
         q, ok, error = self.kinematics.inverse(target, down, q0=guess)
         if not bool(ok):

@@ -260,22 +260,26 @@ class LetterTask:
         frac = ((s - arc[i - 1]) / (arc[i] - arc[i - 1]).clamp_min(1e-12)).unsqueeze(-1)
         return self.path[i - 1] + frac * (self.path[i] - self.path[i - 1])
 
+    def via_point_times(self, count: int) -> torch.Tensor:
+        """``count`` equidistant times over the movement, ending at its end, (count,)."""
+        if int(count) < 1:
+            raise ValueError(f"count must be >= 1, got {count}")
+        return torch.linspace(0, self.dmp.duration, int(count) + 1, dtype=torch.float64)[1:]
+
     def via_points(self, count: int, variance: float = 1.0, *, every: int = 1,
                    offset: int = 0) -> list[ViaPoint]:
         """``count`` points of the clean path at equidistant times (the paper's heuristic).
 
         ``every``/``offset`` select a subset (e.g. ``every=2`` for half of them).
         """
-        if int(count) < 1:
-            raise ValueError(f"count must be >= 1, got {count}")
-        times = torch.linspace(0, self.dmp.duration, int(count) + 1, dtype=torch.float64)[1:]
+        times = self.via_point_times(count)
         points = self.clean_path(times)
         return [ViaPoint(float(t), p, variance) for t, p in
                 list(zip(times, points, strict=True))[offset::every]]
 
     def via_point_models(self, count: int, variance: float = 1.0) -> list[ViaPoint]:
         """Contextual via-points y* = B Φ with the exact linear models B (2, 5) of the path."""
-        times = torch.linspace(0, self.dmp.duration, int(count) + 1, dtype=torch.float64)[1:]
+        times = self.via_point_times(count)
         rel = self.clean_path(times) - self.y0
         vias = []
         for t, (px, py) in zip(times, rel.tolist(), strict=True):
@@ -295,7 +299,7 @@ class LetterTask:
         """
         if int(demonstrations) < 5:
             raise ValueError(f"demonstrations must be >= 5 (F = 5 features), got {demonstrations}")
-        times = torch.linspace(0, self.dmp.duration, int(count) + 1, dtype=torch.float64)[1:]
+        times = self.via_point_times(count)
         contexts = self.sample_contexts(int(demonstrations), generator)  # (M, 5)
         shown = self.transform(self.clean_path(times), contexts)  # (M, count, 2)
         # One least-squares problem per via-point: y*_m = B Φ_m for the M demonstrations.
