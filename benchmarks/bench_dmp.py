@@ -98,6 +98,14 @@ def main() -> None:
     report("one by one, dense inverses", t_dense)
     report("joint, square-root (vptorch)", t_joint, baseline=t_dense,
            baseline_name="one-by-one dense", target="<= 0.5 ms")
+    # After policy search the DoFs are correlated: no per-DoF split, one 122-dim update.
+    rng = np.random.default_rng(0)
+    X = torch.tensor(rng.normal(size=(dmp.num_params, dmp.num_params)), dtype=torch.float64)
+    correlated = DMPPolicy(dmp, prior.mean_matrix, prior.covariance_matrix + X @ X.T,
+                           y0=prior.y0)
+    t_correlated = timeit(lambda: correlated.condition(vias), number=50)
+    report("joint, correlated DoFs (no per-DoF split)", t_correlated, baseline=t_dense,
+           baseline_name="one-by-one dense")
     mean_d, cov_d = one_by_one_dense()
     eig = torch.linalg.eigvalsh(cov_d).min().item()
     diag = prior.condition(vias).scale_tril.diagonal().min()

@@ -90,6 +90,83 @@ def test_contextual_via_point_models_match_dense_per_context(rng):
     assert posterior.mean_matrix.shape == (dmp.num_params, F)
 
 
+def independent_dofs_policy(rng, dmp, F=1, context=None, batch=()):
+    """A prior with random covariances per DoF and none between DoFs (block diagonal)."""
+    W = dmp.num_basis + 1
+    blocks = []
+    for _ in range(dmp.num_dofs):
+        X = rng.normal(size=(W, W))
+        blocks.append(torch.tensor(X @ X.T + np.eye(W)))
+    A = torch.tensor(rng.normal(size=batch + (dmp.num_params, F)) * 5)
+    y0 = torch.tensor(rng.normal(size=dmp.num_dofs))
+    yd0 = torch.tensor(rng.normal(size=dmp.num_dofs))
+    return DMPPolicy(dmp, A, torch.block_diag(*blocks), y0=y0, yd0=yd0, context=context)
+
+
+def test_independent_dofs_split_matches_dense(rng):
+    """All-DoF via-points on a block-diagonal prior take the per-DoF route: same posterior."""
+    dmp = DMP(3, 5)
+    policy = independent_dofs_policy(rng, dmp)
+    assert policy._dofs_independent and not random_policy(rng, dmp)._dofs_independent
+    vias = [ViaPoint(0.2, rng.normal(size=3), 1e-3), ViaPoint(0.6, rng.normal(size=3), 1e-6),
+            ViaPoint(0.6, rng.normal(size=3), [0.1, 0.2, 0.3], derivative=1),
+            ViaPoint(0.9, rng.normal(size=3), 1e-2, derivative=2)]
+    posterior = check_against_dense(policy, vias, np.ones(1))
+    assert posterior._dofs_independent  # the posterior is block diagonal again
+    W = dmp.num_basis + 1
+    assert torch.count_nonzero(posterior.scale_tril[W:, :W]) == 0
+
+
+def test_independent_dofs_split_with_contexts_and_batches(rng):
+    dmp = DMP(2, 4)
+    F = 3
+    policy = independent_dofs_policy(rng, dmp, F=F, context=torch.tensor([0.5, -0.2, 1.0]))
+    vias = [ViaPoint(0.4, rng.normal(size=(2, F)), 0.01), ViaPoint(0.9, [1.0, 2.0], 0.1)]
+    for context in ([0.5, -0.2, 1.0], [1.3, 0.7, 1.0]):
+        check_against_dense(policy, vias, np.array(context))
+    # A batch of prior means: each batch member is conditioned as on its own.
+    batched = independent_dofs_policy(rng, dmp, batch=(3,))
+    posterior = batched.condition(vias[1:])
+    for b in range(3):
+        single = DMPPolicy(dmp, batched.mean_matrix[b], batched.covariance_matrix[b],
+                           y0=batched.y0, yd0=batched.yd0).condition(vias[1:])
+        torch.testing.assert_close(posterior.mean[b], single.mean, rtol=1e-12, atol=1e-12)
+        torch.testing.assert_close(posterior.scale_tril[b], single.scale_tril,
+                                   rtol=1e-12, atol=1e-12)
+
+
+def test_conditioning_gradcheck(rng):
+    """Gradients of the posterior reach the via-point targets, the prior mean and its factor,
+    on the per-DoF route and on the joint one."""
+    dmp = DMP(2, 3)
+    P, W = dmp.num_params, dmp.num_basis + 1
+    y0 = torch.tensor(rng.normal(size=2))
+
+    def posterior(target, mean_matrix, factor):
+        L = factor.tril() + 2 * torch.eye(P)
+        policy = DMPPolicy(dmp, mean_matrix, scale_tril=L, y0=y0)
+        vias = [ViaPoint(0.3, target, 1e-2), ViaPoint(0.7, target.flip(0) * 2, 1e-3)]
+        out = policy.condition(vias)
+        return out.mean, out.scale_tril
+
+    target = torch.tensor(rng.normal(size=2), requires_grad=True)
+    mean_matrix = torch.tensor(rng.normal(size=(P, 1)), requires_grad=True)
+    block = torch.tensor(rng.normal(size=(P, P)) * 0.3)
+    block[W:, :W] = 0.0
+    # A constant block-diagonal prior takes the per-DoF route.
+    assert torch.autograd.gradcheck(lambda t, a: posterior(t, a, block), (target, mean_matrix))
+    prior = DMPPolicy(dmp, mean_matrix.detach(), scale_tril=block.tril() + 2 * torch.eye(P), y0=y0)
+    variance = torch.tensor([0.05, 0.2], requires_grad=True)
+    assert torch.autograd.gradcheck(
+        lambda v: prior.condition([ViaPoint(0.4, [1.0, 2.0], v), ViaPoint(0.8, [0.5, -1.0], 0.1)]).mean,
+        (variance,),
+    )
+    # Differentiating in L: the joint update, so that the zero blocks get their gradient too.
+    for factor in (block, torch.tensor(rng.normal(size=(P, P)) * 0.3)):
+        factor = factor.clone().requires_grad_(True)
+        assert torch.autograd.gradcheck(posterior, (target, mean_matrix, factor))
+
+
 def test_joint_equals_one_by_one(rng):
     dmp = DMP(2, 8)
     policy = random_policy(rng, dmp)

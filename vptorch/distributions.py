@@ -136,7 +136,16 @@ class LinearGaussian(MultivariateNormal):
         new.mean_matrix = mean_matrix
         new.context = context
         loc = torch.matmul(mean_matrix, context.unsqueeze(-1)).squeeze(-1)
-        MultivariateNormal.__init__(new, loc, scale_tril=scale_tril, validate_args=False)
+        # What MultivariateNormal.__init__ does for a trusted scale_tril, without its checks
+        # and broadcasts: a third of the cost of DMPPolicy.condition's bookkeeping.
+        batch = loc.shape[:-1]
+        if scale_tril.shape[:-2] != batch:
+            batch = torch.broadcast_shapes(batch, scale_tril.shape[:-2])
+            loc = loc.expand(batch + loc.shape[-1:])
+        new.loc = loc
+        new.scale_tril = scale_tril.expand(batch + scale_tril.shape[-2:])
+        new._unbroadcasted_scale_tril = scale_tril
+        new._batch_shape, new._event_shape = batch, loc.shape[-1:]
         new._validate_args = self._validate_args
         return new
 

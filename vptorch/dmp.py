@@ -200,8 +200,11 @@ class DMP:
             self._recent = (weakref.ref(times), times._version, (derivative, device), grid)
 
     def _grid(self, times: torch.Tensor, derivative: int) -> _Grid:
-        key = (derivative, str(times.device),
-               times.detach().to("cpu", torch.float64).numpy().tobytes())
+        if times.dtype == torch.float64 and times.device.type == "cpu":
+            data = times.detach().numpy()  # no copy on the common path
+        else:
+            data = times.detach().to("cpu", torch.float64).numpy()
+        key = (derivative, str(times.device), data.tobytes())
         grid = self._cache.get(key)
         if grid is None:
             grid = self._build_grid(times.detach().to(torch.float64), derivative)

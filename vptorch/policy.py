@@ -10,10 +10,11 @@ from __future__ import annotations
 from collections.abc import Sequence
 
 import torch
+from torch.distributions.utils import lazy_property
 
 from ._checks import as_tensor, check_finite, check_positive, check_shape, check_times
 from .distributions import LinearGaussian
-from .viapoints import ViaPoint, condition_gaussian, observation_model
+from .viapoints import ViaPoint, _condition_dmp, dofs_independent
 
 __all__ = ["DMPPolicy"]
 
@@ -92,14 +93,20 @@ class DMPPolicy(LinearGaussian):
         one. Contextual via-point models B (d, F) must have the policy's F columns. Returns a
         new policy at the same context; ``self`` is unchanged.
         """
-        H, offset, targets, noise = observation_model(
-            self.dmp, via_points, self.y0, self.yd0, num_features=self.num_features,
-            dtype=self.mean_matrix.dtype, device=self.mean_matrix.device,
+        mean_matrix, scale_tril, block_diagonal = _condition_dmp(
+            self.dmp, self.mean_matrix, self._unbroadcasted_scale_tril, via_points, self.y0,
+            self.yd0, dofs_independent=self._dofs_independent,
         )
-        mean_matrix, scale_tril = condition_gaussian(
-            self.mean_matrix, self._unbroadcasted_scale_tril, H, offset, targets, noise
-        )
-        return self._new(mean_matrix, scale_tril, self.context)
+        posterior = self._new(mean_matrix, scale_tril, self.context)
+        if block_diagonal:
+            posterior._dofs_independent = True
+        return posterior
+
+    @lazy_property
+    def _dofs_independent(self) -> bool:
+        """Whether Σ has no correlation between DoFs (block diagonal), as the paper's priors."""
+        return dofs_independent(self._unbroadcasted_scale_tril, self.dmp.num_dofs,
+                                self.dmp.num_basis + 1)
 
     # ------------------------------------------------------------------ trajectories
     def mean_trajectory(self, times, derivative: int = 0) -> torch.Tensor:

@@ -14,9 +14,16 @@ Implementation, square-root information form: with Σ = L Lᵀ and G = S^{-1/2} 
 Σ_H = L (I + GᵀG)^{-1} Lᵀ. A QL factorisation [I; G] = Q L_q gives I + GᵀG = L_qᵀ L_q, so
 L_H = L L_q^{-1} is the posterior's Cholesky factor directly (lower triangular, positive
 diagonal, Σ_H = L_H L_Hᵀ positive definite by construction) and
-A_H = A + L_H L_q^{-ᵀ} Gᵀ S^{-1/2} (B - c e_Fᵀ - H A). Only triangular solves and one QR; no
-matrix is inverted, and nothing squares the condition number, which is what keeps tiny σ_y
-and thousands of via-points finite and positive definite.
+A_H = A + L_H L_q^{-ᵀ} Gᵀ S^{-1/2} (B - c e_Fᵀ - H A). The whitened innovation rides along as
+F extra columns of the same QR (a square-root information filter), so the mean costs one
+matrix product more. Only triangular solves and one QR; no matrix is inverted, and nothing
+squares the condition number, which is what keeps tiny σ_y and thousands of via-points finite
+and positive definite.
+
+When every via-point observes all DoFs and the prior has no correlation between DoFs (the
+paper's priors), H = I_D ⊗ M and L are block diagonal, and the update splits into D
+independent (K + 1)-dimensional ones: the same posterior, at about two thirds of the time
+of the joint update for the benchmark's 2-DoF, 60-basis policy (``benchmarks/bench_dmp.py``).
 
 Conditioning on several via-points at once equals conditioning on them one by one (the
 likelihoods multiply). Contradicting via-points (two targets at one time and DoF) are not an
@@ -27,7 +34,9 @@ gave; give such corrections a larger σ_y.
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Sequence
+from typing import NamedTuple
 
 import torch
 
@@ -133,58 +142,160 @@ def observation_model(dmp, via_points: Sequence[ViaPoint], y0, yd0=None, *, num_
     noise : tensor (R,)
         σ_y of each row.
     """
+    like = torch.empty(0, dtype=dtype, device=device)
+    y0, yd0 = dmp._start_state(y0, yd0, like)
+    stack = _stack(dmp, via_points, y0, yd0, num_features, like)
+    return _dense(dmp, stack), stack.offset, stack.targets, stack.noise
+
+
+def _condition_dmp(dmp, mean_matrix: torch.Tensor, scale_tril: torch.Tensor,
+                   via_points: Sequence[ViaPoint], y0: torch.Tensor, yd0: torch.Tensor, *,
+                   dofs_independent: bool):
+    r"""Posterior (A_H, L_H) of the DMP parameters' N(A Φ, L Lᵀ): :meth:`DMPPolicy.condition`.
+
+    When every via-point observes all DoFs and the prior has no correlation between DoFs
+    (``dofs_independent``, as the paper's priors), H = I_D ⊗ M and Σ are both block diagonal
+    and the posterior is D independent (K + 1)-dimensional updates: the joint update's result
+    at a fraction of its cost. ``y0`` and ``yd0`` (…, D) are the policy's, already validated.
+    The third value says whether the posterior is block diagonal too.
+    """
+    stack = _stack(dmp, via_points, y0, yd0, mean_matrix.shape[-1], mean_matrix)
+    D, W = dmp.num_dofs, dmp.num_basis + 1
+    # A gradient with respect to L must reach the zero blocks between DoFs too: joint update.
+    needs_joint = torch.is_grad_enabled() and scale_tril.requires_grad
+    if stack.dofs is not None or not dofs_independent or D == 1 or needs_joint:
+        mean, tril = condition_gaussian(mean_matrix, scale_tril, _dense(dmp, stack),
+                                        stack.offset, stack.targets, stack.noise)
+        return mean, tril, False
+    # Rows are ordered (via-point, DoF): DoF j sees the rows m_{t*} of all n via-points.
+    n = stack.affine.shape[0]
+    blocks = scale_tril.unflatten(-2, (D, W)).unflatten(-1, (D, W)).diagonal(0, -4, -2)
+    mean, tril = condition_gaussian(
+        mean_matrix.unflatten(-2, (D, W)),  # (…, D, W, F)
+        blocks.movedim(-1, -3),  # (…, D, W, W)
+        stack.affine[:, :W],  # (n, W), shared by all DoFs
+        stack.offset.unflatten(-1, (n, D)).mT,  # (…, D, n)
+        stack.targets.unflatten(0, (n, D)).transpose(0, 1),  # (D, n, F)
+        stack.noise.unflatten(0, (n, D)).mT,  # (D, n)
+    )
+    return mean.flatten(-3, -2), _block_diagonal(tril), True
+
+
+def dofs_independent(scale_tril: torch.Tensor, D: int, W: int) -> bool:
+    """Whether L (…, D W, D W) is block diagonal: no prior correlation between DoFs."""
+    # L is lower triangular: only the blocks left of each diagonal block can be non-zero.
+    return not any(bool(scale_tril[..., j * W : (j + 1) * W, : j * W].any())
+                             for j in range(1, D))
+
+
+def _block_diagonal(blocks: torch.Tensor) -> torch.Tensor:
+    """(…, D, W, W) blocks → the (…, D W, D W) block-diagonal matrix."""
+    D, W = blocks.shape[-3], blocks.shape[-1]
+    if blocks.dim() == 3:
+        return torch.block_diag(*blocks)
+    out = blocks.new_zeros(blocks.shape[:-3] + (D * W, D * W))
+    out.unflatten(-2, (D, W)).unflatten(-1, (D, W)).diagonal(0, -4, -2).copy_(
+        blocks.movedim(-3, -1)
+    )
+    return out
+
+
+class _Stack(NamedTuple):
+    affine: torch.Tensor  # (n, K + 3): [m_{t*}, e_{t*}] of each via-point
+    dofs: torch.Tensor | None  # (R,) via-point and DoF of each row; None: all DoFs of all
+    via_index: torch.Tensor | None  # via-points, rows ordered (via-point, DoF), R = n D
+    offset: torch.Tensor  # (…, R): c_{t*}
+    targets: torch.Tensor  # (R, F): rows of B
+    noise: torch.Tensor  # (R,): σ_y
+
+
+def _dense(dmp, stack: _Stack) -> torch.Tensor:
+    """H (R, P) with rows e_jᵀ ⊗ m_{t*} (Eq. 17)."""
+    D, W = dmp.num_dofs, dmp.num_basis + 1
+    rows = stack.affine[:, :W]
+    if stack.dofs is None:  # all DoFs of every via-point: H = M ⊗ I_D, row-interleaved
+        eye = torch.eye(D, dtype=rows.dtype, device=rows.device)
+        return (rows[:, None, None, :] * eye[:, :, None]).reshape(-1, D * W)
+    one_hot = torch.eye(D, dtype=rows.dtype, device=rows.device)[stack.dofs]  # (R, D)
+    return (one_hot.unsqueeze(-1) * rows[stack.via_index].unsqueeze(-2)).reshape(-1, D * W)
+
+
+def _stack(dmp, via_points, y0, yd0, num_features: int, like: torch.Tensor) -> _Stack:
+    """Validate via-points against the DMP and stack their rows (Eqs. 17, 24, 26).
+
+    ``y0`` and ``yd0`` (…, D) are validated tensors; results have the dtype and device of
+    ``like``.
+    """
     if isinstance(via_points, ViaPoint):
         via_points = [via_points]
     via_points = list(via_points)
-    if not via_points or not all(isinstance(v, ViaPoint) for v in via_points):
+    if not via_points:
         raise TypeError("via_points must be a non-empty sequence of ViaPoint")
     D, width = dmp.num_dofs, dmp.num_basis + 1
-    rows, dofs_all, times_all = [], [], []
+    dtype, device = like.dtype, like.device
+    limit = dmp.duration * (1 + 1e-12)
+    every_dof, contextual, times, derivatives = True, False, [], []
     for i, via in enumerate(via_points):
-        if via.time > dmp.duration * (1 + 1e-12):
+        if not isinstance(via, ViaPoint):
+            raise TypeError(f"via_points must be a sequence of ViaPoint, item {i} is "
+                            f"{type(via).__name__}")
+        if via.time > limit:
             raise ValueError(
                 f"via_points[{i}].time = {via.time} is outside the movement [0, {dmp.duration}]"
             )
-        dofs = list(range(D)) if via.dofs is None else via.dofs
-        if len(dofs) != via.position.shape[0]:
-            raise ValueError(
-                f"via_points[{i}] observes {via.position.shape[0]} DoFs but dofs is not given "
-                f"and the DMP has D = {D}"
-            )
-        if max(dofs) >= D:
-            raise ValueError(f"via_points[{i}].dofs = {dofs} must be < D = {D}")
-        rows += [(i, via.derivative)] * len(dofs)
-        dofs_all += dofs
-        times_all.append(via.time)
+        if via.dofs is None:
+            if via.position.shape[0] != D:
+                raise ValueError(
+                    f"via_points[{i}] observes {via.position.shape[0]} DoFs but dofs is not "
+                    f"given and the DMP has D = {D}"
+                )
+        else:
+            every_dof = False
+            if max(via.dofs) >= D:
+                raise ValueError(f"via_points[{i}].dofs = {via.dofs} must be < D = {D}")
+        contextual |= via.position.dim() == 2
+        times.append(via.time)
+        derivatives.append(via.derivative)
 
-    times = torch.tensor(times_all, dtype=torch.float64, device=device)
-    R = len(rows)
-    block = torch.empty(R, width, dtype=torch.float64, device=device)
-    via_index = torch.tensor([r[0] for r in rows], device=device)
-    dof_index = torch.tensor(dofs_all, device=device)
-    derivatives = torch.tensor([r[1] for r in rows], device=device)
-    parts = []
-    for k in sorted({r[1] for r in rows}):
-        select = (derivatives == k).nonzero().squeeze(-1)
-        # One map per derivative over the distinct via-point times: cached by the DMP.
-        unique_times, where = torch.unique(times[via_index[select]], return_inverse=True)
-        block[select] = dmp.basis_map(unique_times, derivative=k)[where]
-        c = dmp.offset(unique_times, y0, yd0, derivative=k)  # (…, T_k, D)
-        parts.append((select, c[..., where, dof_index[select]]))
-    batch = torch.broadcast_shapes(*(c.shape[:-1] for _, c in parts))
-    offset = parts[0][1].new_zeros(batch + (R,))
-    for select, c in parts:
-        offset[..., select] = c
-    H = block.new_zeros(R, D, width)
-    H[torch.arange(R, device=device), dof_index] = block
-    if any(v.is_contextual for v in via_points):
-        targets = torch.cat([v.target_model(num_features).to(torch.float64) for v in via_points])
+    if len(set(derivatives)) == 1:
+        affine = _affine_rows(dmp, times, derivatives[0], device)
+    else:
+        affine = torch.empty(len(times), width + 2, dtype=torch.float64, device=device)
+        for k in set(derivatives):
+            select = [i for i, d in enumerate(derivatives) if d == k]
+            affine[select] = _affine_rows(dmp, [times[i] for i in select], k, device)
+    affine = affine.to(dtype)
+    start = affine[:, width:]  # (n, 2): e_{t*}
+    if every_dof:
+        via_index = dofs = None
+        # Eq. (24): c_{t*} = e_{t*} · (y0_j, ẏ0_j), (…, n, D) flattened to rows (i, j).
+        offset = (y0.unsqueeze(-2) * start[:, :1] + yd0.unsqueeze(-2) * start[:, 1:]).flatten(-2)
+    else:
+        sizes = torch.tensor([v.position.shape[0] for v in via_points], device=device)
+        via_index = torch.arange(len(times), device=device).repeat_interleave(sizes)
+        dofs = torch.tensor([j for v in via_points for j in (v.dofs or range(D))],
+                            device=device)
+        rows = start[via_index]
+        offset = y0[..., dofs] * rows[:, 0] + yd0[..., dofs] * rows[:, 1]
+    if contextual:
+        targets = torch.cat([v.target_model(num_features) for v in via_points])
     else:  # fixed points: B = (0 … 0 y*) without a matrix per via-point
-        targets = torch.zeros(R, num_features, dtype=torch.float64)
-        targets[:, -1] = torch.cat([v.position for v in via_points]).to(torch.float64)
-    noise = torch.cat([v.variance for v in via_points]).to(torch.float64)
-    return (H.reshape(R, D * width).to(dtype), offset.to(dtype),
-            targets.to(dtype=dtype, device=device), noise.to(dtype=dtype, device=device))
+        targets = torch.cat([v.position for v in via_points]).unsqueeze(-1)
+        if num_features > 1:
+            targets = torch.nn.functional.pad(targets, (num_features - 1, 0))
+    noise = torch.cat([v.variance for v in via_points])
+    return _Stack(affine, dofs, via_index, offset, targets.to(dtype=dtype, device=device),
+                  noise.to(dtype=dtype, device=device))
+
+
+def _affine_rows(dmp, times: list[float], derivative: int, device) -> torch.Tensor:
+    """[m_t, e_t] (n, K + 3) at via-point times (validated by ViaPoint), from the DMP's cache."""
+    grid_times = torch.tensor(times, dtype=torch.float64, device=device)
+    if all(a < b for a, b in zip(times, times[1:], strict=False)):
+        return dmp._grid(grid_times, derivative).affine  # already the distinct times, in order
+    # One map over the distinct times; a repeated set of via-points hits the DMP's cache.
+    unique_times, where = torch.unique(grid_times, return_inverse=True)
+    return dmp._grid(unique_times, derivative).affine[where]
 
 
 def condition_gaussian(mean_matrix: torch.Tensor, scale_tril: torch.Tensor, H: torch.Tensor,
@@ -208,19 +319,55 @@ def condition_gaussian(mean_matrix: torch.Tensor, scale_tril: torch.Tensor, H: t
         Cholesky factor of Σ_H, Eq. (20).
     """
     P = scale_tril.shape[-1]
-    inv_std = noise.rsqrt()
-    G = inv_std.unsqueeze(-1) * (H @ scale_tril)  # S^{-1/2} H L, (…, R, P)
-    eye = torch.eye(P, dtype=G.dtype, device=G.device).expand(G.shape[:-2] + (P, P))
-    stacked = torch.cat([eye, G], dim=-2)  # [I; G], (…, P + R, P)
-    # QL from QR of the column-reversed matrix: [I; G] J = Q U  ⇒  [I; G] = (Q J)(J U J).
-    upper = torch.linalg.qr(stacked.flip(-1), mode="r").R
-    upper = upper * upper.diagonal(dim1=-2, dim2=-1).sign().unsqueeze(-1)  # positive diagonal
-    lower = upper.flip(-2, -1)  # L_q with I + GᵀG = L_qᵀ L_q
-    # Eq. (20) in square-root form: L_H = L L_q^{-1}.
-    posterior_tril = torch.linalg.solve_triangular(lower, scale_tril, upper=False, left=False)
-    # Eqs. (26)–(28): innovation of the via-point models, (B − c e_Fᵀ) − H A, whitened.
-    offset_model = torch.nn.functional.pad(offset.unsqueeze(-1), (targets.shape[-1] - 1, 0))
-    residual = targets - offset_model - H @ mean_matrix
-    gain_input = G.mT @ (inv_std.unsqueeze(-1) * residual)  # Gᵀ S^{-1/2} (…), (…, P, F)
-    correction = torch.linalg.solve_triangular(lower.mT, gain_input, upper=True)
-    return mean_matrix + posterior_tril @ correction, posterior_tril.contiguous()
+    inv_std = noise.rsqrt().unsqueeze(-1)
+    # Work in reversed parameter order (J the reversal), so that the QR's upper factor turns
+    # into a lower one: with G J = S^{-1/2} H L J, QR [I; G J] = Q U gives
+    # I + GᵀG = (J U J)ᵀ (J U J), and J U J is lower triangular.
+    flipped = scale_tril.flip(-1)  # L J
+    # Eqs. (26)–(28): the innovation (B − c e_Fᵀ) − H A of the via-point models rides along
+    # as F more columns, [G J, w] with w = S^{-1/2} (innovation).
+    F = targets.shape[-1]
+    offset_model = offset.unsqueeze(-1)
+    if F > 1:
+        offset_model = torch.nn.functional.pad(offset_model, (F - 1, 0))
+    innovation = targets - offset_model  # (…, R, F)
+    shapes = (flipped.shape[:-2], mean_matrix.shape[:-2], innovation.shape[:-2], H.shape[:-2])
+    right = [flipped, -mean_matrix]
+    if len(set(shapes)) > 1:  # batched policies or start states: broadcast before stacking
+        batch = torch.broadcast_shapes(*shapes)
+        right = [x.expand(batch + x.shape[-2:]) for x in right]
+    lower_rows = H @ torch.cat(right, -1)  # [H L J, −H A], (…, R, P + F)
+    lower_rows[..., P:] += innovation
+    lower_rows *= inv_std
+    top = _identity(P, P + F, H.dtype, H.device).expand(lower_rows.shape[:-2] + (P, P + F))
+    # The R factor of [I, 0; G J, w] is [U, z; 0, ·] with Uᵀ z = (G J)ᵀ w.
+    packed = _r_factor(torch.cat([top, lower_rows], -2))
+    U, z = packed[..., :P, :P], packed[..., :P, P:]
+    sign = U.diagonal(dim1=-2, dim2=-1).sign().unsqueeze(-2)  # makes L_H's diagonal positive
+    X = torch.linalg.solve_triangular(U, flipped, upper=True, left=False)  # L J U^{-1}
+    # Eq. (20) in square-root form: L_H = L J U^{-1} D_s J (D_s = diag(sign), D_s² = I).
+    posterior_tril = (X * sign).flip(-1)
+    # Eq. (21): A_H = A + Σ_H Hᵀ S^{-1} (innovation) = A + L J (UᵀU)^{-1} (G J)ᵀ w = A + X z.
+    return mean_matrix + X @ z, posterior_tril
+
+
+@functools.lru_cache(maxsize=16)
+def _identity(rows: int, columns: int, dtype: torch.dtype, device: torch.device) -> torch.Tensor:
+    """[I 0] (rows, columns), built once per shape: only ever read (``cat`` copies it)."""
+    return torch.eye(rows, columns, dtype=dtype, device=device)
+
+
+def _r_factor(stacked: torch.Tensor) -> torch.Tensor:
+    """The R of a QR of ``stacked`` (…, m, n), in the upper triangle of the result's top rows.
+
+    geqrf skips forming Q (about a fifth faster here) but has no derivative; when gradients
+    are needed, the reduced QR (differentiable for m >= n) gives the same R.
+    """
+    if not (torch.is_grad_enabled() and stacked.requires_grad):
+        # The triangular solves read only the upper triangle: the Householder vectors below
+        # the diagonal are never copied out.
+        return torch.geqrf(stacked)[0]
+    m, n = stacked.shape[-2:]
+    if m < n:  # zero rows change no R and make the matrix tall
+        stacked = torch.nn.functional.pad(stacked, (0, 0, 0, n - m))
+    return torch.linalg.qr(stacked, mode="reduced").R
