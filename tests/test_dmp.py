@@ -145,3 +145,45 @@ def test_recent_grid_is_recognised_only_while_unchanged():
     assert not torch.equal(first, second)
     with pytest.raises(ValueError, match="times"):
         dmp.positions(theta, torch.tensor([-1.0]), torch.zeros(1))
+
+
+def test_recent_start_state_is_recognised_only_while_unchanged():
+    dmp = DMP(2, 3)
+    times = torch.linspace(0, 1, 5)
+    theta = torch.randn(dmp.num_params)
+    y0, yd0 = torch.zeros(2), torch.ones(2)
+    dmp.positions(theta, times, y0)
+    y0.add_(1.0)  # in place: must not reuse the remembered start state
+    reference = DMP(2, 3)
+    torch.testing.assert_close(dmp.positions(theta, times, y0),
+                               reference.positions(theta, times, y0.clone()), rtol=0, atol=0)
+    with_velocity = dmp.positions(theta, times, y0, yd0)
+    torch.testing.assert_close(with_velocity,
+                               reference.positions(theta, times, y0.clone(), yd0.clone()),
+                               rtol=0, atol=0)
+    at_rest = dmp.positions(theta, times, y0)  # yd0 dropped again: back to rest
+    torch.testing.assert_close(at_rest, reference.positions(theta, times, y0.clone()),
+                               rtol=0, atol=0)
+    with pytest.raises(ValueError, match="y0"):
+        dmp.positions(theta, times, torch.tensor([float("nan"), 0.0]))
+
+
+def test_dmp_pickles_after_use():
+    import pickle
+
+    dmp = DMP(2, 3)
+    times, theta, y0 = torch.linspace(0, 1, 5), torch.randn(8), torch.zeros(2)
+    expected = dmp.positions(theta, times, y0)
+    clone = pickle.loads(pickle.dumps(dmp))
+    torch.testing.assert_close(clone.positions(theta, times, y0), expected, rtol=0, atol=0)
+
+
+def test_finite_check_is_exact_when_the_sum_overflows():
+    dmp = DMP(1, 3)
+    huge = torch.full((dmp.num_params,), 1e308)  # finite, but the entries' sum is Inf
+    assert dmp.check_theta(huge) is huge
+    for bad in (float("inf"), float("-inf"), float("nan")):
+        theta = huge.clone()
+        theta[2] = bad
+        with pytest.raises(ValueError, match="theta must be finite"):
+            dmp.check_theta(theta)

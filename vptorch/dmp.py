@@ -145,6 +145,7 @@ class DMP:
         self.widths = widths
         self._cache: OrderedDict[tuple, _Grid] = OrderedDict()
         self._recent = None  # (weakref to times, its version, (derivative, device), grid)
+        self._recent_start = None  # ((dtype, device), y0's mark, ẏ0's mark, (…, D, 2))
 
     # ------------------------------------------------------------------ properties
     @property
@@ -179,6 +180,10 @@ class DMP:
         psi = torch.softmax(logits, dim=-1) * z.unsqueeze(-1)
         goal = torch.full_like(z, self.alpha * self.beta).unsqueeze(-1)
         return torch.cat([goal, psi], dim=-1)
+
+    def __getstate__(self) -> dict:
+        # The identity caches hold weak references, which do not pickle; they refill.
+        return {**self.__dict__, "_recent": None, "_recent_start": None}
 
     # ------------------------------------------------------------------ closed form
     def _recent_grid(self, times, derivative: int, device) -> _Grid | None:
@@ -322,9 +327,8 @@ class DMP:
             times_checked = check_times(times, device=theta.device)
             grid = self._grid(times_checked, derivative)
             self._remember(times, derivative, theta.device, grid)
-        y0, yd0 = self._start_state(y0, yd0, theta)
+        starts = self._start_columns(y0, yd0, theta)  # (…, D, 2)
         blocks = theta.unflatten(-1, (self.num_dofs, self.num_basis + 1))  # (…, D, K + 1)
-        starts = torch.stack([y0, yd0], -1)  # (…, D, 2)
         batch = _batch_shape(blocks.shape[:-2], starts.shape[:-2])
         # y_j(t) = m_t θ_j + c_t (y0_j, ẏ0_j): the start state rides along as two more
         # columns, so one GEMM does it all (a separate broadcast add costs as much again).
@@ -352,6 +356,25 @@ class DMP:
         check_shape(theta, "theta", [self.num_params])
         return check_finite(theta, "theta")
 
+    def _start_columns(self, y0, yd0, like: torch.Tensor) -> torch.Tensor:
+        """(y0, ẏ0) stacked as (…, D, 2), validated; remembered for the very same tensors.
+
+        Hot loops pass one start state every call; as with the time grid, identity and
+        torch's version counter tell that it is unchanged (a fifth of a ``positions`` call).
+        """
+        key = (like.dtype, like.device)
+        recent = self._recent_start
+        if recent is not None and recent[0] == key and _same(recent[1], y0) and (
+            _same(recent[2], yd0) if yd0 is not None else recent[2] is None
+        ):
+            return recent[3]
+        starts = torch.stack(self._start_state(y0, yd0, like), -1)
+        cacheable = [x for x in (y0, yd0) if x is not None]
+        if all(isinstance(x, torch.Tensor) and not x.requires_grad for x in cacheable):
+            mark = lambda x: None if x is None else (weakref.ref(x), x._version)  # noqa: E731
+            self._recent_start = (key, mark(y0), mark(yd0), starts)
+        return starts
+
     def _start_state(self, y0, yd0, like: torch.Tensor):
         y0 = as_tensor(y0, "y0", device=like.device)
         if not y0.is_floating_point():
@@ -368,6 +391,11 @@ class DMP:
     def time_grid(self, num_steps: int, *, dtype=torch.float64, device=None) -> torch.Tensor:
         """``num_steps`` evenly spaced times over [0, duration], shape (num_steps,)."""
         return torch.linspace(0.0, self.duration, int(num_steps), dtype=dtype, device=device)
+
+
+def _same(mark, value) -> bool:
+    """Whether ``value`` is the tensor ``mark`` = (weakref, version) recorded, unmodified."""
+    return mark is not None and mark[0]() is value and value._version == mark[1]
 
 
 def _batch_shape(a: torch.Size, b: torch.Size) -> torch.Size:

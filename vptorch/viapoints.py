@@ -143,8 +143,7 @@ def observation_model(dmp, via_points: Sequence[ViaPoint], y0, yd0=None, *, num_
         σ_y of each row.
     """
     like = torch.empty(0, dtype=dtype, device=device)
-    y0, yd0 = dmp._start_state(y0, yd0, like)
-    stack = _stack(dmp, via_points, y0, yd0, num_features, like)
+    stack = _stack(dmp, via_points, dmp._start_columns(y0, yd0, like), num_features, like)
     return _dense(dmp, stack), stack.offset, stack.targets, stack.noise
 
 
@@ -159,7 +158,8 @@ def _condition_dmp(dmp, mean_matrix: torch.Tensor, scale_tril: torch.Tensor,
     at a fraction of its cost. ``y0`` and ``yd0`` (…, D) are the policy's, already validated.
     The third value says whether the posterior is block diagonal too.
     """
-    stack = _stack(dmp, via_points, y0, yd0, mean_matrix.shape[-1], mean_matrix)
+    starts = dmp._start_columns(y0, yd0, mean_matrix)
+    stack = _stack(dmp, via_points, starts, mean_matrix.shape[-1], mean_matrix)
     D, W = dmp.num_dofs, dmp.num_basis + 1
     # A gradient with respect to L must reach the zero blocks between DoFs too: joint update.
     needs_joint = torch.is_grad_enabled() and scale_tril.requires_grad
@@ -220,11 +220,12 @@ def _dense(dmp, stack: _Stack) -> torch.Tensor:
     return (one_hot.unsqueeze(-1) * rows[stack.via_index].unsqueeze(-2)).reshape(-1, D * W)
 
 
-def _stack(dmp, via_points, y0, yd0, num_features: int, like: torch.Tensor) -> _Stack:
+def _stack(dmp, via_points, starts: torch.Tensor, num_features: int,
+           like: torch.Tensor) -> _Stack:
     """Validate via-points against the DMP and stack their rows (Eqs. 17, 24, 26).
 
-    ``y0`` and ``yd0`` (…, D) are validated tensors; results have the dtype and device of
-    ``like``.
+    ``starts`` (…, D, 2) is the validated start state (y0, ẏ0); results have the dtype and
+    device of ``like``.
     """
     if isinstance(via_points, ViaPoint):
         via_points = [via_points]
@@ -269,14 +270,13 @@ def _stack(dmp, via_points, y0, yd0, num_features: int, like: torch.Tensor) -> _
     if every_dof:
         via_index = dofs = None
         # Eq. (24): c_{t*} = e_{t*} · (y0_j, ẏ0_j), (…, n, D) flattened to rows (i, j).
-        offset = (y0.unsqueeze(-2) * start[:, :1] + yd0.unsqueeze(-2) * start[:, 1:]).flatten(-2)
+        offset = (start @ starts.mT).flatten(-2)
     else:
         sizes = torch.tensor([v.position.shape[0] for v in via_points], device=device)
         via_index = torch.arange(len(times), device=device).repeat_interleave(sizes)
         dofs = torch.tensor([j for v in via_points for j in (v.dofs or range(D))],
                             device=device)
-        rows = start[via_index]
-        offset = y0[..., dofs] * rows[:, 0] + yd0[..., dofs] * rows[:, 1]
+        offset = (starts[..., dofs, :] * start[via_index]).sum(-1)
     if contextual:
         targets = torch.cat([v.target_model(num_features) for v in via_points])
     else:  # fixed points: B = (0 … 0 y*) without a matrix per via-point
@@ -331,7 +331,7 @@ def condition_gaussian(mean_matrix: torch.Tensor, scale_tril: torch.Tensor, H: t
     if F > 1:
         offset_model = torch.nn.functional.pad(offset_model, (F - 1, 0))
     innovation = targets - offset_model  # (…, R, F)
-    shapes = (flipped.shape[:-2], mean_matrix.shape[:-2], innovation.shape[:-2], H.shape[:-2])
+    shapes = (flipped.shape[:-2], mean_matrix.shape[:-2], innovation.shape[:-2])
     right = [flipped, -mean_matrix]
     if len(set(shapes)) > 1:  # batched policies or start states: broadcast before stacking
         batch = torch.broadcast_shapes(*shapes)
