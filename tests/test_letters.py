@@ -58,6 +58,36 @@ def test_rasteriser_is_batched_and_clips():
         r(torch.zeros(4, 3))
 
 
+@pytest.mark.parametrize("thickness", [1.0, 2.0, 3.0, 4.5, 7.3])
+def test_rasteriser_dilates_by_exactly_the_disc(thickness):
+    """The row-wise dilation equals OR-ing the hit pixels shifted by every offset of the disc."""
+    r = Rasterizer(40, 60, thickness)
+    span = int(thickness / 2)
+    g = torch.Generator().manual_seed(0)
+    inner = torch.tensor([60.0 - 2 * span - 2, 40.0 - 2 * span - 2])
+    paths = torch.rand(20, 50, 2, generator=g, dtype=torch.float64) * inner + span + 1
+    hits = Rasterizer(40, 60, 1.0)(paths)  # a pen of one pixel: the pixels the paths touch
+    padded = torch.nn.functional.pad(hits, (span, span, span, span))
+    expected = torch.zeros_like(hits)
+    for dy in range(-span, span + 1):
+        for dx in range(-span, span + 1):
+            if dy * dy + dx * dx <= thickness**2 / 4 + 1e-9:
+                expected |= padded[:, span + dy : span + dy + 40, span + dx : span + dx + 60]
+    assert torch.equal(r(paths), expected)
+
+
+def test_resampled_points_are_at_most_half_a_pixel_apart():
+    g = torch.Generator().manual_seed(1)
+    paths = torch.cumsum(torch.randn(5, 40, 2, generator=g, dtype=torch.float64) * 3, 1)
+    points, owner = Rasterizer._resample(paths, 64)
+    assert torch.equal(owner[:-5].unique_consecutive(), torch.arange(5))
+    for i in range(5):
+        along = points[:-5][owner[:-5] == i]
+        along = torch.cat([along, paths[i, -1:]])  # the end point closes each path
+        assert float((along[1:] - along[:-1]).norm(dim=-1).max()) <= 0.5 + 1e-12
+        torch.testing.assert_close(along[0], paths[i, 0], rtol=0, atol=0)
+
+
 def test_target_is_the_word_with_thickness(task):
     assert task.target.shape == (task.height, task.width)
     strokes = word_strokes("robot", "cursive")

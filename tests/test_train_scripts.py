@@ -71,3 +71,17 @@ def test_plot_rejects_unknown_experiments(tmp_path):
     path.write_text(json.dumps({"experiment": "nope", "methods": {}}))
     with pytest.raises(ValueError, match="nope"):
         load("plot").plot_results(path)
+
+
+def test_insertion_script_runs_a_method_subset_then_the_rest(tmp_path):
+    out = tmp_path / "ins.json"
+    module = load("insertion")
+    module.main(["--out", str(out), *TINY, "--methods", "via_points", "--no-plot"])
+    results = check_results(out, "insertion", ["via_points"])
+    assert set(results["methods"]) == {"via_points"}
+    first = results["methods"]["via_points"]
+    assert len(first["final_distance"]) == 2 and all(d > 0 for d in first["final_distance"])
+    both = module.main(["--out", str(out), *TINY])  # resumes: only no_via_points runs
+    assert both["methods"]["via_points"]["rewards"] == first["rewards"]
+    check_results(out, "insertion", ["via_points", "no_via_points"])
+    assert (tmp_path / "ins_fig2.png").exists()

@@ -23,6 +23,9 @@ from vptorch import DMPPolicy, PolicySearch, ViaPoint  # noqa: E402
 from vptorch.envs.insertion import InsertionTask  # noqa: E402
 
 
+METHODS = ("via_points", "no_via_points")
+
+
 def build_parser():
     p = common.parser(__doc__, out="results/insertion.json", trials=20, iterations=30,
                       samples=150, quick={"trials": 3, "iterations": 10})
@@ -36,13 +39,15 @@ def build_parser():
     p.add_argument("--kl-bound", type=float, default=None)
     p.add_argument("--min-variance", type=float, default=1e-8)
     p.add_argument("--threads", type=int, default=2, help="MuJoCo roll-out threads")
+    p.add_argument("--methods", nargs="+", choices=METHODS, default=list(METHODS),
+                   help="which methods to run")
     return p
 
 
 def main(argv=None) -> dict:
     args = common.parse(build_parser(), argv)
     config = {k: v for k, v in vars(args).items()
-              if k not in ("out", "fresh", "no_plot", "threads")}
+              if k not in ("out", "fresh", "no_plot", "threads", "methods")}
     task = InsertionTask(threads=args.threads)
     prior = DMPPolicy.from_prior(task.dmp, goal_variance=args.goal_variance,
                                  weight_variance=args.weight_variance, y0=task.y0)
@@ -62,7 +67,8 @@ def main(argv=None) -> dict:
 
     out = Path(args.out)
     results = common.load_or_start(out, "insertion", config, args.fresh)
-    common.run_trials(results, out, {"via_points": method(via), "no_via_points": method(None)},
+    methods = {"via_points": method(via), "no_via_points": method(None)}
+    common.run_trials(results, out, {name: methods[name] for name in args.methods},
                       trials=args.trials, iterations=args.iterations, seed=args.seed,
                       on_trial=on_trial, checkpoints=True)
     results["scene"] = {"box": {"center": task.box.center, "half_size": task.box.half_size,

@@ -93,6 +93,9 @@ class Rasterizer:
         self._span = span
         self._disc = [(dy, dx) for dy in range(-span, span + 1) for dx in range(-span, span + 1)
                       if dy * dy + dx * dx <= r * r + 1e-9]
+        # The disc's row at offset dy spans dx ∈ [−a, a]: {dy: a}.
+        self._row_reach = {dy: max(abs(dx) for d, dx in self._disc if d == dy)
+                           for dy in sorted({d for d, _ in self._disc})}
 
     def __call__(self, paths: torch.Tensor, *, max_subdivision: int = 64) -> torch.Tensor:
         """Ink of paths (…, T, 2) (x, y in pixels): a boolean image (…, H, W)."""
@@ -109,29 +112,54 @@ class Rasterizer:
         hi = torch.tensor([self.width + span + 1.0, self.height + span + 1.0], dtype=flat.dtype,
                           device=flat.device)
         flat = torch.maximum(torch.minimum(flat, hi), lo)
-        if flat.shape[1] > 1:
-            step = flat[:, 1:] - flat[:, :-1]
-            longest = math.sqrt(2) * float(step.abs().max())  # bounds the Euclidean length
-            m = int(min(max(math.ceil(longest / 0.5), 1), max_subdivision))
-            frac = torch.arange(m, dtype=flat.dtype, device=flat.device) / m
-            pieces = flat[:, :-1, None] + frac[:, None] * step[:, :, None]
-            flat = torch.cat([pieces.reshape(n, -1, 2), flat[:, -1:]], 1)
-        # Pixel of every point on a canvas padded by the pen's reach, so ink just off the
-        # border still reaches the border pixels; index H'·W' collects points off the canvas.
-        H, W = self.height + 2 * span, self.width + 2 * span
-        col = torch.round(flat[..., 0]).long() + span
-        row = torch.round(flat[..., 1]).long() + span
-        inside = (col >= 0) & (col < W) & (row >= 0) & (row < H)
-        index = torch.where(inside, row * W + col, H * W)
-        hits = torch.zeros(n, H * W + 1, dtype=torch.uint8, device=flat.device)
-        hits.scatter_(1, index, torch.ones(1, 1, dtype=torch.uint8,
-                                           device=flat.device).expand_as(index))
-        hits = hits[:, :-1].reshape(n, H, W).bool()
+        points, owner = self._resample(flat, max_subdivision)
+        # Pixel of every point on a canvas padded by the pen's reach plus the clamping margin,
+        # so every clamped point lands on it and ink just off the border still reaches the
+        # border pixels; no bounds test is needed.
+        pad = span + 1
+        H, W = self.height + 2 * pad + 1, self.width + 2 * pad + 1
+        pixel = torch.round(points).long() + pad  # (N, 2): column, row
+        index = (owner * H + pixel[:, 1]) * W + pixel[:, 0]
+        hits = torch.zeros(n * H * W, dtype=torch.bool, device=flat.device)
+        hits[index] = True
+        hits = hits.reshape(n, H, W)[:, 1:, 1:]  # the canvas padded by exactly span
         h, w = self.height, self.width
-        ink = torch.zeros(n, h, w, dtype=torch.bool, device=flat.device)
-        for dy, dx in self._disc:
-            ink |= hits[:, span + dy : span + dy + h, span + dx : span + dx + w]
+        # The disc is a stack of centred rows: dilate along x by each row's half-width
+        # (growing one pixel at a time), then OR the rows in at their y offsets.
+        across = {0: hits[:, :, span : span + w]}
+        for a in range(1, max(self._row_reach.values()) + 1):
+            across[a] = (across[a - 1] | hits[:, :, span - a : span - a + w]
+                         | hits[:, :, span + a : span + a + w])
+        ink = None
+        for dy, a in self._row_reach.items():
+            row = across[a][:, span + dy : span + dy + h]
+            ink = row.clone() if ink is None else ink.bitwise_or_(row)
         return ink.reshape(*batch, h, w)
+
+    @staticmethod
+    def _resample(flat: torch.Tensor, max_subdivision: int):
+        """Points (N, 2) along paths (n, T, 2), at most half a pixel apart, and their path (N,).
+
+        Each segment gets just the points it needs (ceil(√2 · its longest coordinate step
+        / 0.5), at most ``max_subdivision``), so the work follows the paths' total length
+        rather than n T times the longest step of the batch.
+        """
+        n, T = flat.shape[:2]
+        if T == 1:
+            return flat.reshape(n, 2), torch.arange(n, device=flat.device)
+        starts = flat[:, :-1].reshape(-1, 2)
+        step = (flat[:, 1:] - flat[:, :-1]).reshape(-1, 2)
+        counts = torch.ceil(step.abs().amax(-1) * (2 * math.sqrt(2))).clamp_(1, max_subdivision)
+        first = torch.cumsum(counts, 0) - counts  # index of each segment's first point
+        owner = torch.arange(n, dtype=flat.dtype, device=flat.device).repeat_interleave(T - 1)
+        # One gather of every per-segment quantity (exact in float64: all small integers).
+        table = torch.cat([starts, step, torch.stack([first, counts, owner], -1)], -1)
+        rows = table[torch.repeat_interleave(counts.long())]  # (N, 7)
+        index = torch.arange(rows.shape[0], dtype=flat.dtype, device=flat.device)
+        frac = ((index - rows[:, 4]) / rows[:, 5]).unsqueeze(-1)  # k / count, k = 0 … count − 1
+        points = torch.cat([rows[:, 0:2] + frac * rows[:, 2:4], flat[:, -1]])
+        owner = torch.cat([rows[:, 6].long(), torch.arange(n, device=flat.device)])
+        return points, owner
 
 
 def context_features(rotation, scale_x, scale_y) -> torch.Tensor:
