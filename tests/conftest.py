@@ -1,4 +1,8 @@
-import numpy as np
+import os
+
+os.environ.setdefault("MUJOCO_GL", "egl")  # offscreen rendering, before mujoco loads
+
+import numpy as np  # noqa: E402
 import pytest
 import torch
 from scipy.integrate import solve_ivp

@@ -106,3 +106,29 @@ def test_seeded_policy_search_on_the_task_reproduces_exactly(task):
 
     assert run(3) == run(3)
     assert run(3) != run(4)
+
+
+def test_joint_paths_are_the_simulated_configurations(task):
+    rest = torch.tensor(REST, dtype=torch.float64)
+    q = task.joint_paths(holding(task, rest))
+    assert q.shape == (1, task.num_steps, 7)
+    torch.testing.assert_close(q[0, -1], rest, rtol=0, atol=1e-3)  # servos hold the pose
+    # The tip sensor agrees with the forward kinematics of the simulated joints.
+    tip = task.rollout(holding(task, rest)).tip[0, -1]
+    torch.testing.assert_close(task.kinematics.forward(q[0, -1])[0], tip, rtol=0, atol=1e-6)
+
+
+def test_offscreen_rendering_draws_the_scene_and_the_paths(task):
+    from vptorch.envs import render_scene
+
+    path = np.stack([np.linspace(0.2, 0.6, 20), np.zeros(20), np.full(20, 0.5)], 1)
+    image = render_scene(task.model, REST, [path], colors=[(1, 0, 0, 1)], width=160, height=120,
+                         path_width=0.01)
+    assert image.shape == (120, 160, 3) and image.dtype == np.uint8
+    without = render_scene(task.model, REST, width=160, height=120)
+    def red(im):
+        return int(((im[..., 0].astype(int) - im[..., 1:].max(-1)) > 100).sum())
+
+    assert red(image) > 20 and red(without) == 0
+    with pytest.raises(ValueError, match="qpos"):
+        render_scene(task.model, np.zeros(3))

@@ -84,4 +84,4 @@ def test_insertion_script_runs_a_method_subset_then_the_rest(tmp_path):
     both = module.main(["--out", str(out), *TINY])  # resumes: only no_via_points runs
     assert both["methods"]["via_points"]["rewards"] == first["rewards"]
     check_results(out, "insertion", ["via_points", "no_via_points"])
-    assert (tmp_path / "ins_fig2.png").exists()
+    assert (tmp_path / "ins_fig2.png").exists() and (tmp_path / "ins_render.png").exists()

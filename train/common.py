@@ -18,8 +18,12 @@ import time
 from collections.abc import Callable
 from pathlib import Path
 
-import torch
-from tqdm.auto import tqdm
+# MuJoCo picks its OpenGL platform when it is imported: offscreen (EGL) unless told otherwise,
+# so the figures can use MuJoCo's renderer on a headless machine.
+os.environ.setdefault("MUJOCO_GL", "egl")
+
+import torch  # noqa: E402
+from tqdm.auto import tqdm  # noqa: E402
 
 
 def parser(description: str, *, out: str, trials: int, iterations: int, samples: int,

@@ -22,7 +22,6 @@ import common  # noqa: E402
 from vptorch import DMPPolicy, PolicySearch, ViaPoint  # noqa: E402
 from vptorch.envs.insertion import InsertionTask  # noqa: E402
 
-
 METHODS = ("via_points", "no_via_points")
 
 
@@ -60,10 +59,13 @@ def main(argv=None) -> dict:
             kl_bound=args.kl_bound, fit_options={"min_variance": args.min_variance}, seed=seed)
 
     def on_trial(name, trial, search, entry):
-        tip = task.rollout(search.policy.mean[None]).tip
+        mean = search.policy.mean[None]
+        tip = task.rollout(mean).tip
         entry.setdefault("final_distance", []).append(float(task.distance(tip)[0]))
         if trial == 0:
             entry["tip_path"] = tip[0, ::5].tolist()
+            closest = int((tip[0] - task.goal).norm(dim=-1).argmin())
+            entry["arm_pose"] = task.joint_paths(mean)[0, closest].tolist()  # for the picture
 
     out = Path(args.out)
     results = common.load_or_start(out, "insertion", config, args.fresh)

@@ -2,15 +2,20 @@
 
     python train/plot.py results/letters.json [more.json ...]
 
-Dispatches on the file's ``experiment``: ``insertion`` → Fig 2 and a 3-D view of the scene,
-``letters`` → Figs 3–4, ``letters_late`` → Figs 5–6, ``letters_contextual`` → Fig 8.
+Dispatches on the file's ``experiment``: ``insertion`` → Fig 2, a 3-D view of the scene and
+a MuJoCo rendering of the arm at its closest approach with the final tip paths (skipped with a
+message where no OpenGL platform exists); ``letters`` → Figs 3–4, ``letters_late`` → Figs 5–6,
+``letters_contextual`` → Fig 8.
 """
 
 from __future__ import annotations
 
 import json
+import os
 import sys
 from pathlib import Path
+
+os.environ.setdefault("MUJOCO_GL", "egl")  # headless offscreen rendering; before mujoco loads
 
 import matplotlib
 
@@ -186,7 +191,41 @@ def plot_insertion(results: dict, stem: Path) -> list[Path]:
     scene_png = stem.with_name(stem.name + "_scene.png")
     fig.savefig(scene_png, dpi=110)
     plt.close(fig)
-    return [fig2, scene_png]
+    written = [fig2, scene_png]
+    render_png = _render_insertion(results, stem)
+    if render_png is not None:
+        written.append(render_png)
+    return written
+
+
+def _render_insertion(results: dict, stem: Path) -> Path | None:
+    """The arm (via-point method, trial 0) at its closest approach, and both final tip paths."""
+    pose = results["methods"].get("via_points", {}).get("arm_pose")
+    if pose is None:
+        return None
+    from vptorch.envs import BoxGeometry, render_scene
+    from vptorch.envs.insertion import build_model
+
+    box = results["scene"]["box"]
+    model = build_model(BoxGeometry(center=tuple(box["center"]), half_size=tuple(box["half_size"]),
+                                    wall=box["wall"], lid=box["lid"], hole=box["hole"]))
+    methods = results["methods"]
+    names = [n for n in ("via_points", "no_via_points") if "tip_path" in methods.get(n, {})]
+    paths = [methods[n]["tip_path"] for n in names]
+    colors = [matplotlib.colors.to_rgba(COLORS[i]) for i in range(len(names))]
+    try:
+        image = render_scene(model, pose, paths, colors=colors, width=640, height=480)
+    except RuntimeError as err:
+        print(f"no MuJoCo rendering: {err}", file=sys.stderr)
+        return None
+    fig, ax = plt.subplots(figsize=(6.4, 5.0), constrained_layout=True)
+    ax.imshow(image)
+    ax.set(xticks=[], yticks=[], title="arm at its closest approach (with the via-point, "
+           "trial 0)\nfinal tip paths: blue with the via-point, orange without")
+    out = stem.with_name(stem.name + "_render.png")
+    fig.savefig(out, dpi=100)
+    plt.close(fig)
+    return out
 
 
 PLOTS = {"insertion": plot_insertion, "letters": plot_letters, "letters_late": plot_late,

@@ -1,9 +1,10 @@
 """Tasks: letter writing (:mod:`.letters`), peg insertion in MuJoCo (:mod:`.insertion`), and a
-torchrl adapter for either (:mod:`.episodic`)."""
+torchrl adapter for either (:mod:`.episodic`), and offscreen pictures (:mod:`.render`)."""
 
 from .episodic import EpisodicEnv
 from .insertion import BoxGeometry, InsertionTask
 from .letters import LetterTask, Rasterizer, context_features, word_strokes
+from .render import render_scene
 
 __all__ = [
     "BoxGeometry",
@@ -12,5 +13,6 @@ __all__ = [
     "LetterTask",
     "Rasterizer",
     "context_features",
+    "render_scene",
     "word_strokes",
 ]

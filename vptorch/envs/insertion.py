@@ -193,16 +193,25 @@ class InsertionTask:
         q = self.dmp.positions(theta, self.times, self.y0)
         return torch.minimum(torch.maximum(q, self.lower), self.upper)
 
-    def rollout(self, theta) -> Rollout:
-        """Simulate θ (N, 49): tip positions, divergence flags and box contacts."""
+    def _simulate(self, theta):
+        """(state (N, steps, S), sensordata (N, steps, 4)) of θ (N, 49) from ``mujoco.rollout``."""
         theta = self.dmp.check_theta(theta)
         if theta.dim() != 2:
             raise ValueError(f"theta must have shape (N, {self.num_params}), got "
                              f"{tuple(theta.shape)}")
         control = self.joint_targets(theta).detach().cpu().numpy()
         n = control.shape[0]
-        state, sensors = self._pool.rollout(
+        return self._pool.rollout(
             self.model, self._data, np.tile(self._initial_state, (n, 1)), control)
+
+    def joint_paths(self, theta) -> torch.Tensor:
+        """The simulated joint angles (N, steps, 7) of θ (N, 49): where the arm really went."""
+        state, _ = self._simulate(theta)
+        return torch.as_tensor(state[..., 1 : 1 + self.model.nq], dtype=torch.float64)
+
+    def rollout(self, theta) -> Rollout:
+        """Simulate θ (N, 49): tip positions, divergence flags and box contacts."""
+        state, sensors = self._simulate(theta)
         qvel = state[..., self._qvel]
         diverged = ~np.isfinite(state).all(axis=(1, 2)) | (np.abs(np.nan_to_num(
             qvel, nan=np.inf)) > 100.0).any(axis=(1, 2))

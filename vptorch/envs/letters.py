@@ -71,10 +71,11 @@ def word_strokes(word: str, font: str = "cursive") -> list[np.ndarray]:
 class Rasterizer:
     """Batched rasterisation of polylines with a round pen of a given thickness.
 
-    Each path is resampled so consecutive points are at most half a pixel apart; every point
-    inks the pixel it falls in (one ``scatter`` for the whole batch), and the images are then
-    dilated by a disc of diameter ``thickness`` (an OR of shifted slices, one per pixel of the
-    disc): no per-sample loop, and the target and the pen go through the same code.
+    Each path is resampled so consecutive points are at most half a pixel apart (each segment
+    gets the points its length needs); every point inks the pixel it falls in (one indexed
+    write for the whole batch), and the images are then dilated by a disc of diameter
+    ``thickness``, row by row (an OR of shifted slices along x, then along y): no per-sample
+    loop, and the target and the pen go through the same code.
 
     Parameters
     ----------
