@@ -59,3 +59,19 @@ def assert_sample_moments(samples, mean, cov, k=5.0):
     emp = torch.einsum("n...i,n...j->...ij", centred, centred) / (n - 1)
     se = ((d.unsqueeze(-1) * d.unsqueeze(-2) + cov**2) / n).sqrt()
     assert torch.all((emp - cov).abs() <= k * se + 1e-12)
+
+
+def offscreen_rendering():
+    """Whether MuJoCo can render offscreen here (an EGL or OSMesa platform exists)."""
+    import mujoco
+
+    model = mujoco.MjModel.from_xml_string("<mujoco><worldbody/></mujoco>")
+    try:
+        mujoco.Renderer(model, 8, 8).close()
+    except Exception:  # mujoco raises several kinds when no OpenGL platform loads
+        return False
+    return True
+
+
+needs_rendering = pytest.mark.skipif(not offscreen_rendering(),
+                                     reason="no OpenGL platform for MuJoCo's offscreen renderer")

@@ -3,6 +3,7 @@
 import numpy as np
 import pytest
 import torch
+from conftest import needs_rendering
 
 from vptorch.envs.insertion import PEG_DOWN, REST, InsertionTask
 
@@ -118,6 +119,7 @@ def test_joint_paths_are_the_simulated_configurations(task):
     torch.testing.assert_close(task.kinematics.forward(q[0, -1])[0], tip, rtol=0, atol=1e-6)
 
 
+@needs_rendering
 def test_offscreen_rendering_draws_the_scene_and_the_paths(task):
     from vptorch.envs import render_scene
 

@@ -6,6 +6,7 @@ import sys
 from pathlib import Path
 
 import pytest
+from conftest import offscreen_rendering
 
 TRAIN = Path(__file__).resolve().parents[1] / "train"
 
@@ -76,7 +77,7 @@ def test_plot_rejects_unknown_experiments(tmp_path):
 def test_insertion_script_runs_a_method_subset_then_the_rest(tmp_path):
     out = tmp_path / "ins.json"
     module = load("insertion")
-    module.main(["--out", str(out), *TINY, "--methods", "via_points", "--no-plot"])
+    module.main(["--out", str(out), *TINY, "--methods", "via_points"])
     results = check_results(out, "insertion", ["via_points"])
     assert set(results["methods"]) == {"via_points"}
     first = results["methods"]["via_points"]
@@ -84,4 +85,5 @@ def test_insertion_script_runs_a_method_subset_then_the_rest(tmp_path):
     both = module.main(["--out", str(out), *TINY])  # resumes: only no_via_points runs
     assert both["methods"]["via_points"]["rewards"] == first["rewards"]
     check_results(out, "insertion", ["via_points", "no_via_points"])
-    assert (tmp_path / "ins_fig2.png").exists() and (tmp_path / "ins_render.png").exists()
+    assert (tmp_path / "ins_fig2.png").exists()
+    assert (tmp_path / "ins_render.png").exists() == offscreen_rendering()

@@ -37,7 +37,9 @@ def _show_word(ax, figure, title):
 
 def _curves(ax, results, names=None, labels=None):
     for i, name in enumerate(names or results["methods"]):
-        entry = results["methods"][name]
+        entry = results["methods"].get(name)
+        if entry is None:  # a run of some methods only (e.g. --methods)
+            continue
         R = np.asarray(entry["rewards"])
         x = np.asarray(entry["samples"])
         mean, std = R.mean(0), R.std(0)
@@ -180,7 +182,7 @@ def plot_insertion(results: dict, stem: Path) -> list[Path]:
     gx, gy, gz = scene["goal"]
     ax.scatter([gx], [gy], [gz], color="r", s=30, label="goal")
     for i, name in enumerate(("via_points", "no_via_points")):
-        path = np.asarray(results["methods"][name].get("tip_path", []))
+        path = np.asarray(results["methods"].get(name, {}).get("tip_path", []))
         if len(path):
             ax.plot(path[:, 0], path[:, 1], path[:, 2], color=COLORS[i], lw=1.5,
                     label=f"{name.replace('_', ' ')}: final tip path (trial 0)")
