@@ -8,6 +8,8 @@ Run: ``python benchmarks/bench_insertion.py``
 
 from __future__ import annotations
 
+from concurrent.futures import ThreadPoolExecutor
+
 import mujoco
 import mujoco.rollout
 import numpy as np
@@ -30,6 +32,15 @@ def python_loop(task: InsertionTask, control: np.ndarray) -> np.ndarray:
     return out
 
 
+def threaded_loop(task: InsertionTask, control: np.ndarray, threads: int = 2) -> np.ndarray:
+    """The same loop over ``threads`` Python threads, each with its share of the roll-outs and
+    its own MjData (how much they overlap under the GIL is what this measures)."""
+    chunks = np.array_split(np.arange(control.shape[0]), threads)
+    with ThreadPoolExecutor(threads) as pool:
+        parts = list(pool.map(lambda idx: python_loop(task, control[idx]), chunks))
+    return np.concatenate(parts)
+
+
 def main() -> None:
     torch.set_num_threads(1)
     header("Insertion: 150 roll-outs x 500 steps (1 s at dt = 2 ms)")
@@ -45,10 +56,15 @@ def main() -> None:
     t_bare = timeit(lambda: pool.rollout(task.model, data, state0, control), number=3, repeat=5)
     t_task = timeit(lambda: task(theta), number=3, repeat=5)
     t_loop = timeit(lambda: python_loop(task, control), number=1, repeat=2)
+    t_loop2 = timeit(lambda: threaded_loop(task, control), number=1, repeat=2)
     report("Python mj_step loop (1 thread)", t_loop)
+    report("Python mj_step loop on 2 threads", t_loop2, baseline=t_loop,
+           baseline_name="1 thread")
     report("bare mujoco.rollout, 2 threads", t_bare, baseline=t_loop, baseline_name="the loop")
     report("InsertionTask(theta) -> rewards, 2 threads", t_task, baseline=t_loop,
            baseline_name="the loop", target=">= 1.9x faster than the loop")
+    report("the same against the loop on 2 threads", t_task, baseline=t_loop2,
+           baseline_name="the 2-thread loop")
     print(f"   task overhead on top of bare rollout: {100 * (t_task / t_bare - 1):.1f} % "
           "(target <= 10 %)")
     ours = task.rollout(theta).tip.numpy()
