@@ -279,3 +279,24 @@ def test_via_points_inconsistent_with_policy():
         prior.condition([])
     with pytest.raises(TypeError, match="via_points"):
         observation_model(dmp, [(0.5, 1.0)], torch.zeros(2))
+
+
+def test_gradcheck_with_fewer_observed_rows_than_context_features(rng):
+    """One contextual via-point on one DoF (R = 1 < F = 5) is differentiable too, and the
+    differentiable route gives the same posterior as the fast one."""
+    dmp = DMP(2, 3)
+    P, F = dmp.num_params, 5
+    context = torch.tensor(np.append(rng.uniform(size=F - 1), 1.0))
+    A = torch.tensor(rng.normal(size=(P, F)), requires_grad=True)
+    B = torch.tensor(rng.normal(size=(1, F)))
+
+    def posterior(A):
+        policy = DMPPolicy(dmp, A, 2 * torch.eye(P), y0=torch.zeros(2), context=context)
+        out = policy.condition([ViaPoint(0.5, B, 0.1, dofs=[1])])
+        return out.mean, out.scale_tril
+
+    assert torch.autograd.gradcheck(posterior, (A,))
+    with torch.no_grad():
+        fast = posterior(A)
+    for a, b in zip(fast, posterior(A), strict=True):
+        torch.testing.assert_close(a, b.detach(), rtol=1e-12, atol=1e-12)

@@ -341,8 +341,7 @@ def condition_gaussian(mean_matrix: torch.Tensor, scale_tril: torch.Tensor, H: t
     lower_rows *= inv_std
     top = _identity(P, P + F, H.dtype, H.device).expand(lower_rows.shape[:-2] + (P, P + F))
     # The R factor of [I, 0; G J, w] is [U, z; 0, ·] with Uᵀ z = (G J)ᵀ w.
-    packed = _r_factor(torch.cat([top, lower_rows], -2))
-    U, z = packed[..., :P, :P], packed[..., :P, P:]
+    U, z = _r_factor(torch.cat([top, lower_rows], -2), P)
     sign = U.diagonal(dim1=-2, dim2=-1).sign().unsqueeze(-2)  # makes L_H's diagonal positive
     X = torch.linalg.solve_triangular(U, flipped, upper=True, left=False)  # L J U^{-1}
     # Eq. (20) in square-root form: L_H = L J U^{-1} D_s J (D_s = diag(sign), D_s² = I).
@@ -357,17 +356,18 @@ def _identity(rows: int, columns: int, dtype: torch.dtype, device: torch.device)
     return torch.eye(rows, columns, dtype=dtype, device=device)
 
 
-def _r_factor(stacked: torch.Tensor) -> torch.Tensor:
-    """The R of a QR of ``stacked`` (…, m, n), in the upper triangle of the result's top rows.
+def _r_factor(stacked: torch.Tensor, P: int):
+    """(U, z) of the R factor [U, z; 0, ·] of ``stacked`` = [I, 0; G J, w], (…, P + R, P + F).
 
-    geqrf skips forming Q (about a fifth faster here) but has no derivative; when gradients
-    are needed, the reduced QR (differentiable for m >= n) gives the same R.
+    geqrf skips forming Q (about a fifth faster here), and leaves U in the upper triangle of
+    the first P rows, which is all the triangular solves read; but it has no derivative.
+    When gradients are needed, U comes from the reduced QR of the first P columns (full
+    column rank thanks to I, so its derivative exists even when R < F) and z from Uᵀ z = (G J)ᵀ w.
     """
     if not (torch.is_grad_enabled() and stacked.requires_grad):
-        # The triangular solves read only the upper triangle: the Householder vectors below
-        # the diagonal are never copied out.
-        return torch.geqrf(stacked)[0]
-    m, n = stacked.shape[-2:]
-    if m < n:  # zero rows change no R and make the matrix tall
-        stacked = torch.nn.functional.pad(stacked, (0, 0, 0, n - m))
-    return torch.linalg.qr(stacked, mode="reduced").R
+        packed = torch.geqrf(stacked)[0]
+        return packed[..., :P, :P], packed[..., :P, P:]
+    U = torch.linalg.qr(stacked[..., :P], mode="reduced").R
+    lower = stacked[..., P:, :]  # [G J, w]
+    rhs = lower[..., :P].mT @ lower[..., P:]
+    return U, torch.linalg.solve_triangular(U.mT, rhs, upper=False)
