@@ -184,8 +184,8 @@ def _condition_dmp(dmp, mean_matrix: torch.Tensor, scale_tril: torch.Tensor,
 def dofs_independent(scale_tril: torch.Tensor, D: int, W: int) -> bool:
     """Whether L (…, D W, D W) is block diagonal: no prior correlation between DoFs."""
     # L is lower triangular: only the blocks left of each diagonal block can be non-zero.
-    return not any(bool(scale_tril[..., j * W : (j + 1) * W, : j * W].any())
-                             for j in range(1, D))
+    blocks_left = (scale_tril[..., j * W : (j + 1) * W, : j * W] for j in range(1, D))
+    return not any(bool(block.any()) for block in blocks_left)
 
 
 def _block_diagonal(blocks: torch.Tensor) -> torch.Tensor:
@@ -201,9 +201,16 @@ def _block_diagonal(blocks: torch.Tensor) -> torch.Tensor:
 
 
 class _Stack(NamedTuple):
+    """The observed rows of a list of via-points.
+
+    ``dofs`` and ``via_index`` (R,) name the DoF and the via-point of each row; both are
+    ``None`` when every via-point observes all D DoFs, and the rows are then (via-point,
+    DoF) in order, R = n D.
+    """
+
     affine: torch.Tensor  # (n, K + 3): [m_{t*}, e_{t*}] of each via-point
-    dofs: torch.Tensor | None  # (R,) via-point and DoF of each row; None: all DoFs of all
-    via_index: torch.Tensor | None  # via-points, rows ordered (via-point, DoF), R = n D
+    dofs: torch.Tensor | None
+    via_index: torch.Tensor | None
     offset: torch.Tensor  # (…, R): c_{t*}
     targets: torch.Tensor  # (R, F): rows of B
     noise: torch.Tensor  # (R,): σ_y
