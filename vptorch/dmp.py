@@ -144,7 +144,7 @@ class DMP:
         self.centers = centers
         self.widths = widths
         self._cache: OrderedDict[tuple, _Grid] = OrderedDict()
-        self._recent = None  # (weakref to times, its version, (derivative, device), grid)
+        self._recent = None  # (times' mark, (derivative, device), grid)
         self._recent_start = None  # ((dtype, device), y0's mark, ẏ0's mark, (…, D, 2))
 
     # ------------------------------------------------------------------ properties
@@ -193,16 +193,13 @@ class DMP:
         version counter skips validating and hashing it again on every call.
         """
         recent = self._recent
-        if recent is None or not isinstance(times, torch.Tensor):
-            return None
-        ref, version, key, grid = recent
-        if ref() is times and times._version == version and key == (derivative, device):
-            return grid
+        if recent is not None and recent[1] == (derivative, device) and _same(recent[0], times):
+            return recent[2]
         return None
 
     def _remember(self, times, derivative: int, device, grid: _Grid) -> None:
         if isinstance(times, torch.Tensor):
-            self._recent = (weakref.ref(times), times._version, (derivative, device), grid)
+            self._recent = (_mark(times), (derivative, device), grid)
 
     def _grid(self, times: torch.Tensor, derivative: int) -> _Grid:
         if times.dtype == torch.float64 and times.device.type == "cpu":
@@ -369,10 +366,9 @@ class DMP:
         ):
             return recent[3]
         starts = torch.stack(self._start_state(y0, yd0, like), -1)
-        cacheable = [x for x in (y0, yd0) if x is not None]
-        if all(isinstance(x, torch.Tensor) and not x.requires_grad for x in cacheable):
-            mark = lambda x: None if x is None else (weakref.ref(x), x._version)  # noqa: E731
-            self._recent_start = (key, mark(y0), mark(yd0), starts)
+        given = [x for x in (y0, yd0) if x is not None]
+        if all(isinstance(x, torch.Tensor) and not x.requires_grad for x in given):
+            self._recent_start = (key, _mark(y0), None if yd0 is None else _mark(yd0), starts)
         return starts
 
     def _start_state(self, y0, yd0, like: torch.Tensor):
@@ -393,8 +389,13 @@ class DMP:
         return torch.linspace(0.0, self.duration, int(num_steps), dtype=dtype, device=device)
 
 
+def _mark(tensor: torch.Tensor):
+    """(weak reference, version): recognises this very tensor later, unless modified since."""
+    return weakref.ref(tensor), tensor._version
+
+
 def _same(mark, value) -> bool:
-    """Whether ``value`` is the tensor ``mark`` = (weakref, version) recorded, unmodified."""
+    """Whether ``value`` is the tensor ``mark`` = :func:`_mark` recorded, unmodified."""
     return mark is not None and mark[0]() is value and value._version == mark[1]
 
 

@@ -169,10 +169,9 @@ def _condition_dmp(dmp, mean_matrix: torch.Tensor, scale_tril: torch.Tensor,
         return mean, tril, False
     # Rows are ordered (via-point, DoF): DoF j sees the rows m_{t*} of all n via-points.
     n = stack.affine.shape[0]
-    blocks = scale_tril.unflatten(-2, (D, W)).unflatten(-1, (D, W)).diagonal(0, -4, -2)
     mean, tril = condition_gaussian(
         mean_matrix.unflatten(-2, (D, W)),  # (…, D, W, F)
-        blocks.movedim(-1, -3),  # (…, D, W, W)
+        _diagonal_blocks(scale_tril, D, W),  # (…, D, W, W)
         stack.affine[:, :W],  # (n, W), shared by all DoFs
         stack.offset.unflatten(-1, (n, D)).mT,  # (…, D, n)
         stack.targets.unflatten(0, (n, D)).transpose(0, 1),  # (D, n, F)
@@ -188,15 +187,18 @@ def dofs_independent(scale_tril: torch.Tensor, D: int, W: int) -> bool:
     return not any(bool(block.any()) for block in blocks_left)
 
 
+def _diagonal_blocks(matrix: torch.Tensor, D: int, W: int) -> torch.Tensor:
+    """The D diagonal (W, W) blocks of ``matrix`` (…, D W, D W), as a view (…, D, W, W)."""
+    return matrix.unflatten(-2, (D, W)).unflatten(-1, (D, W)).diagonal(0, -4, -2).movedim(-1, -3)
+
+
 def _block_diagonal(blocks: torch.Tensor) -> torch.Tensor:
     """(…, D, W, W) blocks → the (…, D W, D W) block-diagonal matrix."""
     D, W = blocks.shape[-3], blocks.shape[-1]
     if blocks.dim() == 3:
         return torch.block_diag(*blocks)
     out = blocks.new_zeros(blocks.shape[:-3] + (D * W, D * W))
-    out.unflatten(-2, (D, W)).unflatten(-1, (D, W)).diagonal(0, -4, -2).copy_(
-        blocks.movedim(-3, -1)
-    )
+    _diagonal_blocks(out, D, W).copy_(blocks)
     return out
 
 
@@ -261,7 +263,7 @@ def _stack(dmp, via_points, starts: torch.Tensor, num_features: int,
             every_dof = False
             if max(via.dofs) >= D:
                 raise ValueError(f"via_points[{i}].dofs = {via.dofs} must be < D = {D}")
-        contextual |= via.position.dim() == 2
+        contextual |= via.is_contextual
         times.append(via.time)
         derivatives.append(via.derivative)
 

@@ -127,10 +127,10 @@ class Rasterizer:
         h, w = self.height, self.width
         # The disc is a stack of centred rows: dilate along x by each row's half-width
         # (growing one pixel at a time), then OR the rows in at their y offsets.
-        across = {0: hits[:, :, span : span + w]}
+        across = [hits[:, :, span : span + w]]  # across[a]: dilated by a pixels along x
         for a in range(1, max(self._row_reach.values()) + 1):
-            across[a] = (across[a - 1] | hits[:, :, span - a : span - a + w]
-                         | hits[:, :, span + a : span + a + w])
+            across.append(across[a - 1] | hits[:, :, span - a : span - a + w]
+                          | hits[:, :, span + a : span + a + w])
         ink = None
         for dy, a in self._row_reach.items():
             row = across[a][:, span + dy : span + dy + h]
