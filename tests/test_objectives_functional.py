@@ -161,6 +161,28 @@ def test_weighted_fit_against_numpy_weighted_least_squares():
     np.testing.assert_allclose(unbiased.numpy(), np.cov(theta.T, aweights=w, ddof=1), rtol=1e-10)
 
 
+def test_weighted_fit_unbiased_with_context():
+    rng = np.random.default_rng(11)
+    n, F = 12, 3
+    context = np.concatenate([rng.normal(size=(n, F - 1)), np.ones((n, 1))], 1)
+    # Equal weights: the textbook OLS noise estimate RSS / (N - F).
+    theta = rng.normal(size=(n, 2))
+    S = weighted_fit(torch.tensor(theta), torch.ones(n), torch.tensor(context), unbiased=True)[1]
+    resid = theta - context @ np.linalg.lstsq(context, theta, rcond=None)[0]
+    np.testing.assert_allclose(S.numpy(), resid.T @ resid / (n - F), rtol=1e-10)
+    # Unequal weights: the estimate's mean over many noise draws is the noise variance.
+    w = torch.tensor(rng.uniform(0.05, 1.0, size=n))
+    draws = 4000
+    noise = rng.normal(size=(draws, n)) * 1.5
+    estimates = [float(weighted_fit(torch.tensor(e[:, None]), w, torch.tensor(context),
+                                    unbiased=True)[1]) for e in noise]
+    biased = [float(weighted_fit(torch.tensor(e[:, None]), w, torch.tensor(context))[1])
+              for e in noise[:500]]
+    stderr = np.std(estimates) / np.sqrt(draws)
+    assert abs(np.mean(estimates) - 2.25) < 4 * stderr
+    assert np.mean(biased) < 2.25 * 0.9  # the plain weighted scatter is biased low
+
+
 def test_weighted_fit_regularisers_keep_positive_definite():
     rng = np.random.default_rng(6)
     theta = torch.tensor(rng.normal(size=(10, 40)))  # fewer samples than parameters

@@ -29,13 +29,14 @@ def test_demo_writes_a_figure(tmp_path):
 TINY = ["--trials", "2", "--iterations", "2", "--samples", "30"]
 
 
-def check_results(path, experiment, methods):
+def check_results(path, experiment, methods, samples=30):
     results = json.loads(path.read_text())
     assert results["experiment"] == experiment
     assert set(methods) <= set(results["methods"])
     for name in methods:
         entry = results["methods"][name]
-        assert entry["samples"] == [0, 30, 60]
+        per_iteration = samples[name] if isinstance(samples, dict) else samples
+        assert entry["samples"] == [0, per_iteration, 2 * per_iteration]
         assert len(entry["rewards"]) == 2 and all(len(r) == 3 for r in entry["rewards"])
     return results
 
@@ -62,8 +63,11 @@ def test_letters_late_script(tmp_path):
 
 def test_letters_contextual_script(tmp_path):
     out = tmp_path / "ctx.json"
-    load("letters_contextual").main(["--out", str(out), *TINY, "--evaluation-contexts", "4"])
-    check_results(out, "letters_contextual", ["contextual_reps", "single_context"])
+    load("letters_contextual").main(["--out", str(out), *TINY, "--evaluation-contexts", "4",
+                                     "--contextual-samples", "60"])
+    results = check_results(out, "letters_contextual", ["contextual_reps", "single_context"],
+                            samples={"contextual_reps": 60, "single_context": 30})
+    assert results["goals"]["episodes"] == {"contextual_reps": 120, "single_context": 60}
     assert (tmp_path / "ctx_fig8.png").exists()
 
 

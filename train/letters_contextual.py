@@ -11,6 +11,10 @@ Methods (Sec. 4.2.3):
   (rotation in [−45°, 45°], scales in [0.6, 1.4]); its reward is averaged over fresh contexts.
 - ``single_context``: the same word, untransformed, via-points and plain REPS.
 
+C-REPS fits a mean matrix A of F = 5 columns from the same episodes that fit single-context
+REPS's one column, so at equal episodes its step is noisier; ``--contextual-samples`` gives
+it more episodes per iteration (the plot's x-axis counts them).
+
 C-REPS's value baseline uses the features and their pairwise products by default
 (``--baseline linear`` for Φ alone): the reward depends on the context non-linearly (a word
 scaled by s has ~s more pixels to hit, and s = |(Φ₁, Φ₃)| is not linear in Φ), and a linear
@@ -49,7 +53,10 @@ def build_parser():
     p.add_argument("--ridge", type=float, default=1e-6,
                    help="ridge of the weighted regression on the context features")
     p.add_argument("--min-variance", type=float, default=1e-6)
-    p.add_argument("--evaluation-contexts", type=int, default=16)
+    p.add_argument("--contextual-samples", type=int, default=None,
+                   help="episodes per iteration of contextual REPS (default: --samples)")
+    p.add_argument("--evaluation-contexts", type=int, default=64,
+                   help="fresh contexts over which the mean policy's reward is averaged")
     p.add_argument("--baseline", choices=["quadratic", "linear"], default="quadratic",
                    help="features of C-REPS's value baseline")
     return p
@@ -79,7 +86,8 @@ def main(argv=None) -> dict:
 
     methods = {
         "contextual_reps": lambda seed: PolicySearch(
-            contextual_prior, task, samples=args.samples, epsilon=args.epsilon,
+            contextual_prior, task, samples=args.contextual_samples or args.samples,
+            epsilon=args.epsilon,
             via_points=models, contexts=task.sample_contexts,
             evaluation_contexts=args.evaluation_contexts, kl_bound=args.kl_bound,
             baseline_features=quadratic_features if args.baseline == "quadratic" else None,
@@ -115,10 +123,13 @@ def main(argv=None) -> dict:
     single = torch.tensor(results["methods"]["single_context"]["rewards"]).mean(0)
     improvement = 1 - float(ctx[-1] / ctx[0])
     gap = float(ctx[-1] / single[-1]) - 1
-    results["goals"] = {"improvement": improvement, "gap_to_single_context": gap}
+    episodes = {name: entry["samples"][-1] for name, entry in results["methods"].items()}
+    results["goals"] = {"improvement": improvement, "gap_to_single_context": gap,
+                        "episodes": episodes}
     common.save(out, results)
     print(f"contextual REPS improves its initial mean reward by {improvement:.0%}; its final "
-          f"reward is {gap:+.0%} of the single-context curve's")
+          f"reward is {gap:+.0%} of the single-context curve's (episodes: "
+          f"{episodes['contextual_reps']} contextual, {episodes['single_context']} single)")
     common.write_figures(out, args)
     return results
 

@@ -269,7 +269,11 @@ def weighted_fit(theta, weights, context=None, *, ridge: float = 0.0, shrinkage:
         Added to Σ's diagonal, so Σ stays positive definite with fewer effective samples
         than parameters.
     unbiased : bool
-        Divide by 1 - Σ d_i² (the reliability-weights correction) instead of 1.
+        Divide the residuals' weighted scatter by its expectation factor instead of 1:
+        1 - tr(G⁻¹ Φᵀ D² Φ) with G = Φᵀ D Φ, which is 1 - Σ d_i² (the reliability-weights
+        correction) without context. A regression on F features leaves residuals smaller
+        than the noise by about F / ESS, so without it a contextual fit shrinks Σ faster
+        than an episodic one.
 
     Returns
     -------
@@ -292,6 +296,7 @@ def weighted_fit(theta, weights, context=None, *, ridge: float = 0.0, shrinkage:
         mean = w @ theta
         mean_matrix = mean.unsqueeze(-1)
         residual = theta - mean
+        leverage = (w**2).sum()
     else:
         context = check_finite(as_tensor(context, "context", dtype=theta.dtype), "context")
         if context.dim() != 2 or context.shape[0] != n:
@@ -306,9 +311,12 @@ def weighted_fit(theta, weights, context=None, *, ridge: float = 0.0, shrinkage:
         solution = torch.linalg.lstsq(gram, cross).solution  # minimum norm if Φ is collinear
         mean_matrix = solution.T
         residual = theta - context @ solution
+        if unbiased:  # E[Σ d_i r_i r_iᵀ] = (1 - tr(G⁻¹ Φᵀ D² Φ)) Σ for r = (I - H) ε
+            leverage = torch.trace(torch.linalg.lstsq(gram, (context.T * w**2) @ context)
+                                   .solution)
     covariance = (residual.T * w) @ residual
     if unbiased:
-        covariance = covariance / (1.0 - (w**2).sum()).clamp_min(1e-12)
+        covariance = covariance / (1.0 - leverage).clamp_min(1e-12)
     covariance = 0.5 * (covariance + covariance.T)
     if shrinkage > 0:
         covariance = (1 - shrinkage) * covariance + shrinkage * torch.diag(covariance.diagonal())
