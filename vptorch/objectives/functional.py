@@ -271,9 +271,9 @@ def weighted_fit(theta, weights, context=None, *, ridge: float = 0.0, shrinkage:
     unbiased : bool
         Divide the residuals' weighted scatter by its expectation factor instead of 1:
         1 - tr(G⁻¹ Φᵀ D² Φ) with G = Φᵀ D Φ, which is 1 - Σ d_i² (the reliability-weights
-        correction) without context. A regression on F features leaves residuals smaller
-        than the noise by about F / ESS, so without it a contextual fit shrinks Σ faster
-        than an episodic one.
+        correction) without context; exact for ``ridge = 0``. A regression on F features
+        leaves residuals smaller than the noise by about F / ESS, so without it a contextual
+        fit shrinks Σ faster than an episodic one.
 
     Returns
     -------
