@@ -163,9 +163,8 @@ class PolicySearch:
                 f"{float(effective_sample_size(weights)):.1f}, {theta.shape[-1]} parameters); "
                 "pass fit_options={'min_variance': ...} or {'shrinkage': ...}, or more samples"
             ) from err
-        reference = old if context is None else old.with_context(context)
         moved = new if context is None else new.with_context(context)
-        policy_kl = float(torch.distributions.kl_divergence(moved, reference).mean())
+        policy_kl = float(torch.distributions.kl_divergence(moved, sampler).mean())
         self.iteration += 1
         corrections = []
         if self.teacher is not None:

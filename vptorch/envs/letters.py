@@ -395,8 +395,13 @@ class LetterTask:
 
     def overlap(self, theta, context=None):
         """(pixels on the target, pixels off it), each (…,), for θ (…, P)."""
+        return self._overlap(theta, self._target(context))
+
+    def _target(self, context) -> torch.Tensor:
+        return self.target if context is None else self.render_target(context)
+
+    def _overlap(self, theta, target: torch.Tensor):
         ink = self.ink(theta)
-        target = self.target if context is None else self.render_target(context)
         on = (ink & target).sum((-1, -2))
         return on, ink.sum((-1, -2)) - on
 
@@ -411,8 +416,8 @@ class LetterTask:
 
     def iou(self, theta, context=None) -> torch.Tensor:
         """Intersection over union of pen and target ink, (…,): a reward-free quality score."""
-        on, off = self.overlap(theta, context)
-        target = self.target if context is None else self.render_target(context)
+        target = self._target(context)  # rendered once for both counts
+        on, off = self._overlap(theta, target)
         return on / (target.sum((-1, -2)) + off).to(torch.float64)
 
     def sample_contexts(self, n: int, generator: torch.Generator | None = None) -> torch.Tensor:
