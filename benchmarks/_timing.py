@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import argparse
 import platform
 import time
 
@@ -18,6 +19,15 @@ def timeit(fn, *, number: int = 20, repeat: int = 7) -> float:
             fn()
         best = min(best, (time.perf_counter() - start) / number)
     return best
+
+
+def set_threads(description: str) -> int:
+    """Parse the benchmarks' one option, ``--threads N`` (default 1), and use N threads."""
+    parser = argparse.ArgumentParser(description=description)
+    parser.add_argument("--threads", type=int, default=1)
+    threads = parser.parse_args().threads
+    torch.set_num_threads(threads)
+    return threads
 
 
 def header(title: str) -> None:

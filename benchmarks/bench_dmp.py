@@ -6,11 +6,9 @@ what the rollouts use and gives stable timings on a 2-core machine).
 
 from __future__ import annotations
 
-import argparse
-
 import numpy as np
 import torch
-from _timing import header, report, timeit
+from _timing import header, report, set_threads, timeit
 
 from vptorch import DMP, DMPPolicy, ViaPoint
 from vptorch.dmp import _nbytes
@@ -36,10 +34,7 @@ def euler_rollout(dmp: DMP, theta, y0, duration, dt):
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__)
-    parser.add_argument("--threads", type=int, default=1)
-    args = parser.parse_args()
-    torch.set_num_threads(args.threads)
+    set_threads(__doc__)
     header("DMP closed form: 150 samples x 7 DoF x 6 basis x 100 times")
 
     dmp = DMP(7, 6)

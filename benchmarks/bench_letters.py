@@ -5,11 +5,9 @@ Run: ``python benchmarks/bench_letters.py`` (``--threads N``, default 1).
 
 from __future__ import annotations
 
-import argparse
-
 import numpy as np
 import torch
-from _timing import header, report, timeit
+from _timing import header, report, set_threads, timeit
 from PIL import Image, ImageDraw
 
 from vptorch import DMPPolicy
@@ -29,10 +27,7 @@ def pil_rewards(task: LetterTask, paths: np.ndarray, target: np.ndarray) -> np.n
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__)
-    parser.add_argument("--threads", type=int, default=1)
-    args = parser.parse_args()
-    torch.set_num_threads(args.threads)
+    set_threads(__doc__)
     header("Letter rewards: 150 samples x 300 steps, default canvas")
     task = LetterTask()
     prior = DMPPolicy.from_prior(task.dmp, goal_variance=500.0, weight_variance=1e5, y0=task.y0)

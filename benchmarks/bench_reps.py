@@ -6,12 +6,11 @@ Run: ``python benchmarks/bench_reps.py`` (``--threads N``, default 1).
 
 from __future__ import annotations
 
-import argparse
 import math
 
 import numpy as np
 import torch
-from _timing import header, report, timeit
+from _timing import header, report, set_threads, timeit
 from scipy.optimize import minimize, minimize_scalar
 
 from vptorch import DMP, DMPPolicy, PolicySearch
@@ -74,10 +73,7 @@ def cma_on_quadratic(budget, seed):
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__)
-    parser.add_argument("--threads", type=int, default=1)
-    args = parser.parse_args()
-    torch.set_num_threads(args.threads)
+    set_threads(__doc__)
     rng = np.random.default_rng(0)
 
     header("REPS dual, N = 150")

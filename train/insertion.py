@@ -11,6 +11,7 @@ angles by IK) and ``no_via_points`` (the same prior, REPS only). Each method's e
 
 from __future__ import annotations
 
+import dataclasses
 import sys
 from pathlib import Path
 
@@ -73,10 +74,8 @@ def main(argv=None) -> dict:
     common.run_trials(results, out, {name: methods[name] for name in args.methods},
                       trials=args.trials, iterations=args.iterations, seed=args.seed,
                       on_trial=on_trial, checkpoints=True)
-    results["scene"] = {"box": {"center": task.box.center, "half_size": task.box.half_size,
-                                "wall": task.box.wall, "lid": task.box.lid,
-                                "hole": task.box.hole},
-                        "goal": task.goal.tolist(), "via_height": args.via_height}
+    results["scene"] = {"box": dataclasses.asdict(task.box), "goal": task.goal.tolist(),
+                        "via_height": args.via_height}
     common.save(out, results)
     print(common.summary(results))
     for name, entry in results["methods"].items():

@@ -54,7 +54,7 @@ def main(argv=None) -> dict:
         return PolicySearch(prior, task, samples=args.samples, epsilon=args.epsilon,
                             via_points=start, teacher=teacher,
                             fit_options={"min_variance": args.min_variance},
-            kl_bound=args.kl_bound, seed=seed)
+                            kl_bound=args.kl_bound, seed=seed)
 
     methods = {"all_at_start": lambda seed: search(vias, None, seed),
                "half_only": lambda seed: search(half, None, seed)}

@@ -208,9 +208,9 @@ def _render_insertion(results: dict, stem: Path) -> Path | None:
     from vptorch.envs import BoxGeometry, render_scene
     from vptorch.envs.insertion import build_model
 
-    box = results["scene"]["box"]
-    model = build_model(BoxGeometry(center=tuple(box["center"]), half_size=tuple(box["half_size"]),
-                                    wall=box["wall"], lid=box["lid"], hole=box["hole"]))
+    box = {k: tuple(v) if isinstance(v, list) else v  # JSON turned the tuples into lists
+           for k, v in results["scene"]["box"].items()}
+    model = build_model(BoxGeometry(**box))
     methods = results["methods"]
     names = [n for n in ("via_points", "no_via_points") if "tip_path" in methods.get(n, {})]
     paths = [methods[n]["tip_path"] for n in names]
