@@ -115,7 +115,10 @@ def main() -> None:
 
     prior = DMPPolicy.from_prior(dmp, goal_variance=1.0, weight_variance=1.0,
                                  y0=torch.zeros(7, dtype=torch.float64))
-    for name, kwargs in (("REPS (paper)", {}), ("REPS, KL-bounded M-step 1.0", {"kl_bound": 1.0})):
+    variants = (("REPS (paper)", {}), ("REPS, KL-bounded M-step 1.0", {"kl_bound": 1.0}),
+                ("REPS, decoupled bounds 1.0 / 0.5", {"kl_bound": 1.0,
+                                                       "covariance_kl_bound": 0.5}))
+    for name, kwargs in variants:
         finals = []
         for seed in range(5):
             search = PolicySearch(prior, task, samples=150, epsilon=0.5, seed=seed, **kwargs)

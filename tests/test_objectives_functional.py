@@ -11,6 +11,7 @@ from vptorch import LinearGaussian
 from vptorch.objectives import (
     creps_dual,
     creps_weights,
+    decoupled_kl_update,
     effective_sample_size,
     kl_bounded_update,
     kl_to_uniform,
@@ -230,3 +231,90 @@ def test_kl_bounded_update_meets_the_bound():
     assert 0 < alpha < 1 and abs(kl - 0.5) < 1e-6
     A, S, alpha = kl_bounded_update(old, 0.01 + torch.zeros(P, 1), torch.eye(P), 0.5)
     assert alpha == 1.0
+
+
+def random_gaussian(rng, P, F=1):
+    A = torch.tensor(rng.normal(size=(P, F)))
+    B = torch.tensor(rng.normal(size=(P, P)))
+    return A, B @ B.T / P + 0.1 * torch.eye(P, dtype=torch.float64)
+
+
+@pytest.mark.parametrize("F", [1, 3])
+def test_decoupled_kl_update_splits_the_kl_and_meets_each_bound(F):
+    rng = np.random.default_rng(7)
+    P, N = 6, 40
+    A0, S0 = random_gaussian(rng, P, F)
+    A1, S1 = random_gaussian(rng, P, F)
+    context = None if F == 1 else torch.cat(
+        [torch.tensor(rng.normal(size=(N, F - 1))), torch.ones(N, 1, dtype=torch.float64)], 1)
+    old = LinearGaussian(A0, S0, context=context)
+    A, S, alpha, beta = decoupled_kl_update(old, A1, S1, 0.3, 0.2, context=context)
+    assert 0 < alpha < 1 and 0 < beta < 1
+    torch.testing.assert_close(A, A0 + alpha * (A1 - A0))
+    torch.testing.assert_close(S, (1 - beta) * S0 + beta * S1)
+    # Second derivation: each part from torch's KL of Gaussians, varying one at a time.
+    kl_mean = torch.distributions.kl_divergence(
+        LinearGaussian(A, S0, context=context), old).mean().item()
+    kl_cov = torch.distributions.kl_divergence(
+        LinearGaussian(A0, S, context=context), old).mean().item()
+    assert kl_mean == pytest.approx(0.3, rel=1e-9)
+    assert kl_cov == pytest.approx(0.2, rel=1e-9)
+    # The parts add up to the whole KL (exact, with the old covariance in the mean's part).
+    whole = torch.distributions.kl_divergence(LinearGaussian(A, S, context=context), old)
+    assert whole.mean().item() == pytest.approx(kl_mean + kl_cov, rel=1e-9)
+    # β is the largest step within the bound: a brute-force scan of KL_Σ agrees.
+    grid = np.linspace(0, 1, 2001)
+    kls = np.array([torch.distributions.kl_divergence(
+        LinearGaussian(A0, (1 - b) * S0 + b * S1, context=context), old).mean().item()
+        for b in grid])
+    assert beta == pytest.approx(grid[kls <= 0.2].max(), abs=1e-3)
+
+
+def test_decoupled_kl_update_takes_whole_steps_within_the_bounds_and_checks_input():
+    rng = np.random.default_rng(8)
+    A0, S0 = random_gaussian(rng, 4)
+    old = LinearGaussian(A0, S0)
+    _, _, alpha, beta = decoupled_kl_update(old, A0 + 1e-3, S0 * 1.01, 1.0, 1.0)
+    assert (alpha, beta) == (1.0, 1.0)
+    _, _, alpha, beta = decoupled_kl_update(old, A0 + 100.0, S0 * 1e-3, None, 0.5)
+    assert alpha == 1.0 and 0 < beta < 1  # the mean unbounded, the covariance still bounded
+    with pytest.raises(ValueError, match="covariance_bound"):
+        decoupled_kl_update(old, A0, S0, 1.0, 0.0)
+    with pytest.raises(ValueError, match="covariance_matrix"):
+        decoupled_kl_update(old, A0, torch.eye(3, dtype=torch.float64), 1.0, 1.0)
+    with pytest.raises(ValueError, match="mean_matrix"):
+        decoupled_kl_update(old, A0 * float("nan"), S0, 1.0, 1.0)
+
+
+def test_weighted_fit_slope_prior_is_least_squares_with_pseudo_episodes():
+    rng = np.random.default_rng(9)
+    N, P, F, m = 60, 4, 3, 25.0
+    theta = torch.tensor(rng.normal(size=(N, P)))
+    context = torch.cat([torch.tensor(rng.uniform(-1, 1, size=(N, F - 1))),
+                         torch.ones(N, 1, dtype=torch.float64)], 1)
+    w = torch.tensor(rng.uniform(0.1, 1, size=N))
+    w = w / w.sum()
+    prior = torch.tensor(rng.normal(size=(P, F)))
+    A, S = weighted_fit(theta, w, context, prior_mean_matrix=prior, prior_episodes=m)
+    # Second derivation: NumPy least squares on the weighted rows stacked with pseudo-rows
+    # U = chol(Λ)ᵀ (Λ = (m/N) C) on the context columns, whose targets B₀'s slopes fit exactly.
+    X, Y = context.numpy(), theta.numpy()
+    centred = X[:, :-1] - X[:, :-1].mean(0)
+    U = np.linalg.cholesky((m / N) * centred.T @ centred / N).T
+    rows = np.vstack([np.sqrt(w.numpy())[:, None] * X, np.c_[U, np.zeros((F - 1, 1))]])
+    targets = np.vstack([np.sqrt(w.numpy())[:, None] * Y, U @ prior.numpy()[:, :-1].T])
+    expected = np.linalg.lstsq(rows, targets, rcond=None)[0].T
+    np.testing.assert_allclose(A.numpy(), expected, atol=1e-12)
+    residual = Y - X @ expected.T
+    np.testing.assert_allclose(S.numpy(), (residual.T * w.numpy()) @ residual, atol=1e-12)
+    # Limits: no prior is the plain fit; an overwhelming one keeps the prior's slopes.
+    plain, _ = weighted_fit(theta, w, context)
+    torch.testing.assert_close(weighted_fit(theta, w, context, prior_mean_matrix=prior)[0], plain)
+    strong, _ = weighted_fit(theta, w, context, prior_mean_matrix=prior, prior_episodes=1e12)
+    torch.testing.assert_close(strong[:, :-1], prior[:, :-1], atol=1e-8, rtol=0)
+    with pytest.raises(ValueError, match="prior_mean_matrix"):
+        weighted_fit(theta, w, context, prior_episodes=m)
+    with pytest.raises(ValueError, match="prior_mean_matrix must have shape"):
+        weighted_fit(theta, w, context, prior_mean_matrix=prior[:, :2], prior_episodes=m)
+    with pytest.raises(ValueError, match="prior_episodes"):
+        weighted_fit(theta, w, context, prior_mean_matrix=prior, prior_episodes=-1.0)

@@ -43,6 +43,22 @@ def test_kl_bounded_m_step_limits_the_policy_step_and_helps():
     assert bounded.rewards[-1] > plain.rewards[-1]
 
 
+def test_decoupled_bounds_keep_each_part_and_beat_the_single_bound():
+    joint = PolicySearch(prior7(), quadratic, samples=150, epsilon=0.5, kl_bound=1.0, seed=0)
+    decoupled = PolicySearch(prior7(), quadratic, samples=150, epsilon=0.5, kl_bound=1.0,
+                             covariance_kl_bound=0.5, seed=0)
+    joint.run(20, progress=False)
+    decoupled.run(20, progress=False)
+    # The total KL is at most the sum of the parts' bounds; the covariance's bound binds.
+    assert max(e["policy_kl"] for e in decoupled.history[1:]) <= 1.5 + 1e-6
+    assert any(e["alpha_covariance"] < 1 for e in decoupled.history[1:])
+    assert all(e["alpha"] == e["alpha_covariance"] for e in joint.history[1:])
+    # The single bound is spent on shrinking Σ; apart, the mean travels (measured: -3.3 → -0.9).
+    assert decoupled.rewards[-1] > joint.rewards[-1] / 2  # at least halves the error
+    with pytest.raises(ValueError, match="covariance_kl_bound"):
+        PolicySearch(prior7(), quadratic, samples=10, epsilon=0.5, covariance_kl_bound=-1.0)
+
+
 def contextual_sphere():
     """bolero's contextual sphere: the optimum θ*(s) = W (s, 1) is linear in the context."""
     rng = np.random.default_rng(0)
@@ -70,6 +86,25 @@ def test_contextual_reps_learns_a_linear_policy():
     assert search.rewards[-1] > 0.2 * search.rewards[0]
     error = (search.policy.mean_matrix - W).abs().max()
     assert error < 0.5 * W.abs().max()
+
+
+def test_slope_prior_holds_the_context_columns_at_the_sampling_policy():
+    W, task, contexts = contextual_sphere()
+    dmp = DMP(2, 2)
+    prior = DMPPolicy(dmp, torch.tensor(np.random.default_rng(3).normal(size=(6, 3))),
+                      torch.eye(6, dtype=torch.float64), y0=torch.zeros(2),
+                      context=torch.tensor([0.0, 0.0, 1.0]))
+
+    def search(episodes):
+        s = PolicySearch(prior, task, samples=100, epsilon=0.5, contexts=contexts, seed=0,
+                         fit_options={"prior_episodes": episodes})
+        s.step()
+        return s.policy.mean_matrix
+
+    held, free = search(1e12), search(0.0)
+    torch.testing.assert_close(held[:, :-1], prior.mean_matrix[:, :-1], atol=1e-8, rtol=0)
+    assert (free[:, :-1] - prior.mean_matrix[:, :-1]).abs().max() > 0.1
+    assert (held[:, -1] - prior.mean_matrix[:, -1]).abs().max() > 0.1  # the constant moves
 
 
 def path_task(dmp, times, reference):

@@ -64,7 +64,8 @@ def test_letters_late_script(tmp_path):
 def test_letters_contextual_script(tmp_path):
     out = tmp_path / "ctx.json"
     load("letters_contextual").main(["--out", str(out), *TINY, "--evaluation-contexts", "4",
-                                     "--contextual-samples", "60"])
+                                     "--contextual-samples", "60", "--kl-bound", "4",
+                                     "--covariance-kl-bound", "1", "--slope-prior", "300"])
     results = check_results(out, "letters_contextual", ["contextual_reps", "single_context"],
                             samples={"contextual_reps": 60, "single_context": 30})
     assert results["goals"]["episodes"] == {"contextual_reps": 120, "single_context": 60}

@@ -44,6 +44,30 @@ def parser(description: str, *, out: str, trials: int, iterations: int, samples:
     return p
 
 
+def add_kl_bounds(p: argparse.ArgumentParser) -> None:
+    """``--kl-bound`` and ``--covariance-kl-bound``: the M-step's optional trust regions."""
+    p.add_argument("--kl-bound", type=float, default=None,
+                   help="bound KL(π_new ‖ π_old) of the M-step (off: the paper's REPS); with "
+                        "--covariance-kl-bound, only the mean's part of it")
+    p.add_argument("--covariance-kl-bound", type=float, default=None,
+                   help="a separate bound on the covariance's part of the KL (decoupled)")
+
+
+def add_letter_options(p: argparse.ArgumentParser) -> None:
+    """What the letter-writing scripts share: the word, reward, via-points, ε and KL bounds."""
+    p.add_argument("--word", default="robot")
+    p.add_argument("--reward", choices=["paper", "ink"], default="paper")
+    p.add_argument("--via-points", type=int, default=30, help="number of via-points")
+    p.add_argument("--via-variance", type=float, default=1.0, help="σ_y in pixels²")
+    p.add_argument("--epsilon", type=float, default=1.0, help="REPS's KL bound on the weights")
+    add_kl_bounds(p)
+
+
+def kl_bounds(args: argparse.Namespace) -> dict:
+    """The :class:`vptorch.PolicySearch` keywords of :func:`add_kl_bounds`'s options."""
+    return {"kl_bound": args.kl_bound, "covariance_kl_bound": args.covariance_kl_bound}
+
+
 def parse(p: argparse.ArgumentParser, argv=None) -> argparse.Namespace:
     args = p.parse_args(argv)
     if args.quick:

@@ -36,7 +36,7 @@ def build_parser():
                    help="the tip's height above the lid at the via-point, m")
     p.add_argument("--via-variance", type=float, default=1e-3, help="σ_y, rad²")
     p.add_argument("--epsilon", type=float, default=0.5)
-    p.add_argument("--kl-bound", type=float, default=None)
+    common.add_kl_bounds(p)
     p.add_argument("--min-variance", type=float, default=1e-8)
     p.add_argument("--threads", type=int, default=2, help="MuJoCo roll-out threads")
     p.add_argument("--methods", nargs="+", choices=METHODS, default=list(METHODS),
@@ -57,7 +57,7 @@ def main(argv=None) -> dict:
     def method(via_points):
         return lambda seed: PolicySearch(
             prior, task, samples=args.samples, epsilon=args.epsilon, via_points=via_points,
-            kl_bound=args.kl_bound, fit_options={"min_variance": args.min_variance}, seed=seed)
+            **common.kl_bounds(args), fit_options={"min_variance": args.min_variance}, seed=seed)
 
     def on_trial(name, trial, search, entry):
         mean = search.policy.mean[None]

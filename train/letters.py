@@ -29,15 +29,9 @@ from vptorch.envs.letters import PAPER_GOAL_VARIANCE, PAPER_WEIGHT_VARIANCE  # n
 def build_parser():
     p = common.parser(__doc__, out="results/letters.json", trials=30, iterations=13,
                       samples=150, quick={"trials": 5})
-    p.add_argument("--word", default="robot")
+    common.add_letter_options(p)
     p.add_argument("--font", default="cursive")
-    p.add_argument("--reward", choices=["paper", "ink"], default="paper")
-    p.add_argument("--via-points", type=int, default=30, help="number of via-points")
-    p.add_argument("--via-variance", type=float, default=1.0, help="σ_y in pixels²")
     p.add_argument("--demo-noise", type=float, default=1.5, help="demonstration noise, pixels")
-    p.add_argument("--epsilon", type=float, default=1.0)
-    p.add_argument("--kl-bound", type=float, default=None,
-                   help="bound KL(π_new ‖ π_old) of the M-step (off: the paper's REPS)")
     p.add_argument("--min-variance", type=float, default=1e-6,
                    help="floor on the fitted covariance's diagonal (keeps it positive definite)")
     return p
@@ -68,7 +62,7 @@ def main(argv=None) -> dict:
         return lambda seed: PolicySearch(
             policy, task, samples=args.samples, epsilon=args.epsilon, via_points=via_points,
             fit_options={"min_variance": args.min_variance},
-            kl_bound=args.kl_bound, seed=seed)
+            **common.kl_bounds(args), seed=seed)
 
     def on_trial(name, trial, search, entry):
         entry.setdefault("final_iou", []).append(float(task.iou(search.policy.mean)))

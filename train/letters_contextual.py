@@ -1,7 +1,9 @@
 """Letter writing across rotations and scales with contextual via-point models: Fig 8.
 
     python train/letters_contextual.py --quick
-    python train/letters_contextual.py              # 10 trials
+    python train/letters_contextual.py              # 10 trials, the paper's settings
+    python train/letters_contextual.py --via-points 15 --kl-bound 4 --iterations 40 \
+        --covariance-kl-bound 1 --slope-prior 300   # within 10 % at equal episodes
 
 Methods (Sec. 4.2.3):
 - ``contextual_reps``: a linear-Gaussian policy θ ~ N(A Φ, Σ) over features
@@ -12,8 +14,11 @@ Methods (Sec. 4.2.3):
 - ``single_context``: the same word, untransformed, via-points and plain REPS.
 
 C-REPS fits a mean matrix A of F = 5 columns from the same episodes that fit single-context
-REPS's one column, so at equal episodes its step is noisier; ``--contextual-samples`` gives
-it more episodes per iteration (the plot's x-axis counts them).
+REPS's one column, so at equal episodes its step is noisier. ``--slope-prior`` damps that
+noise with a prior on A's context columns at the sampling policy's; it pays only when
+``--covariance-kl-bound`` keeps Σ from collapsing first (README, "The contextual goal").
+``--contextual-samples`` gives C-REPS more episodes per iteration instead (the plot's x-axis
+counts them).
 
 C-REPS's value baseline uses the features and their pairwise products by default
 (``--baseline linear`` for Φ alone): the reward depends on the context non-linearly (a word
@@ -44,14 +49,12 @@ from vptorch.envs.letters import (  # noqa: E402
 def build_parser():
     p = common.parser(__doc__, out="results/letters_contextual.json", trials=10, iterations=13,
                       samples=150, quick={"trials": 2})
-    p.add_argument("--word", default="robot")
-    p.add_argument("--reward", choices=["paper", "ink"], default="paper")
-    p.add_argument("--via-points", type=int, default=30)
-    p.add_argument("--via-variance", type=float, default=1.0)
-    p.add_argument("--epsilon", type=float, default=1.0)
-    p.add_argument("--kl-bound", type=float, default=None)
+    common.add_letter_options(p)
     p.add_argument("--ridge", type=float, default=1e-6,
                    help="ridge of the weighted regression on the context features")
+    p.add_argument("--slope-prior", type=float, default=0.0,
+                   help="C-REPS: pseudo-episodes of a prior on A's context columns at the "
+                        "sampling policy's (weighted_fit's prior_episodes; 0: none)")
     p.add_argument("--min-variance", type=float, default=1e-6)
     p.add_argument("--contextual-samples", type=int, default=None,
                    help="episodes per iteration of contextual REPS (default: --samples)")
@@ -89,12 +92,13 @@ def main(argv=None) -> dict:
             contextual_prior, task, samples=args.contextual_samples or args.samples,
             epsilon=args.epsilon,
             via_points=models, contexts=task.sample_contexts,
-            evaluation_contexts=args.evaluation_contexts, kl_bound=args.kl_bound,
+            evaluation_contexts=args.evaluation_contexts, **common.kl_bounds(args),
             baseline_features=quadratic_features if args.baseline == "quadratic" else None,
-            fit_options=fit | {"ridge": args.ridge}, seed=seed),
+            fit_options=fit | {"ridge": args.ridge, "prior_episodes": args.slope_prior},
+            seed=seed),
         "single_context": lambda seed: PolicySearch(
             prior, task, samples=args.samples, epsilon=args.epsilon, via_points=fixed,
-            kl_bound=args.kl_bound, fit_options=fit, seed=seed),
+            **common.kl_bounds(args), fit_options=fit, seed=seed),
     }
     out = Path(args.out)
     results = common.load_or_start(out, "letters_contextual", config, args.fresh)

@@ -29,13 +29,7 @@ def build_parser():
                       samples=150, quick={"trials": 4})
     p.add_argument("--late", type=int, nargs="+", default=[1, 3, 6, 9],
                    help="iterations after which the rest of the via-points arrive")
-    p.add_argument("--word", default="robot")
-    p.add_argument("--reward", choices=["paper", "ink"], default="paper")
-    p.add_argument("--via-points", type=int, default=30)
-    p.add_argument("--via-variance", type=float, default=1.0)
-    p.add_argument("--epsilon", type=float, default=1.0)
-    p.add_argument("--kl-bound", type=float, default=None,
-                   help="bound KL(π_new ‖ π_old) of the M-step (off: the paper's REPS)")
+    common.add_letter_options(p)
     p.add_argument("--min-variance", type=float, default=1e-6)
     return p
 
@@ -54,7 +48,7 @@ def main(argv=None) -> dict:
         return PolicySearch(prior, task, samples=args.samples, epsilon=args.epsilon,
                             via_points=start, teacher=teacher,
                             fit_options={"min_variance": args.min_variance},
-                            kl_bound=args.kl_bound, seed=seed)
+                            **common.kl_bounds(args), seed=seed)
 
     methods = {"all_at_start": lambda seed: search(vias, None, seed),
                "half_only": lambda seed: search(half, None, seed)}

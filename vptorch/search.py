@@ -26,6 +26,7 @@ from tqdm.auto import tqdm
 from ._checks import check_positive
 from .objectives.functional import (
     creps_weights,
+    decoupled_kl_update,
     effective_sample_size,
     kl_bounded_update,
     kl_to_uniform,
@@ -71,9 +72,16 @@ class PolicySearch:
     kl_bound : float, optional
         If given, the M-step moves only as far as KL(π_new ‖ π_old) ≤ kl_bound (see
         :func:`~vptorch.objectives.kl_bounded_update`). Off by default: the paper's REPS.
+    covariance_kl_bound : float, optional
+        If given, the mean and the covariance get separate bounds
+        (:func:`~vptorch.objectives.decoupled_kl_update`): ``kl_bound`` then bounds the
+        mean's part of the KL (``None``: unbounded) and ``covariance_kl_bound`` the
+        covariance's, so Σ shrinks at its own pace however far the mean moves.
     fit_options : dict, optional
         Passed to :func:`~vptorch.objectives.weighted_fit` (``ridge``, ``shrinkage``,
-        ``min_variance``, ``unbiased``).
+        ``min_variance``, ``unbiased``, ``prior_episodes``). ``prior_episodes`` centres
+        its prior on the sampling policy's A: C-REPS's context columns then move only as far
+        as that many pseudo-episodes let them.
     seed : int
     """
 
@@ -81,8 +89,8 @@ class PolicySearch:
                  via_points: Sequence[ViaPoint] | None = None, teacher=None,
                  contexts: Callable | None = None, evaluation_contexts: int = 16,
                  baseline_features: Callable | None = None,
-                 kl_bound: float | None = None, fit_options: dict | None = None,
-                 seed: int = 0) -> None:
+                 kl_bound: float | None = None, covariance_kl_bound: float | None = None,
+                 fit_options: dict | None = None, seed: int = 0) -> None:
         if not isinstance(policy, DMPPolicy):
             raise TypeError(f"policy must be a DMPPolicy, got {type(policy).__name__}")
         if int(samples) < 2:
@@ -99,6 +107,8 @@ class PolicySearch:
         self.evaluation_contexts = int(evaluation_contexts)
         self.baseline_features = baseline_features
         self.kl_bound = None if kl_bound is None else check_positive(kl_bound, "kl_bound")
+        self.covariance_kl_bound = None if covariance_kl_bound is None else check_positive(
+            covariance_kl_bound, "covariance_kl_bound")
         self.fit_options = dict(fit_options or {})
         self.seed = int(seed)
         self.generator = torch.Generator(device=policy.loc.device).manual_seed(self.seed)
@@ -149,11 +159,19 @@ class PolicySearch:
             features = context if self.baseline_features is None else self.baseline_features(
                 context)
             weights, eta, _ = creps_weights(rewards, features, self.epsilon)
-        mean_matrix, covariance = weighted_fit(theta, weights, context, **self.fit_options)
-        alpha = 1.0
-        if self.kl_bound is not None:
+        options = self.fit_options
+        if options.get("prior_episodes") and options.get("prior_mean_matrix") is None:
+            options = options | {"prior_mean_matrix": old.mean_matrix}
+        mean_matrix, covariance = weighted_fit(theta, weights, context, **options)
+        alpha = beta = 1.0
+        if self.covariance_kl_bound is not None:
+            mean_matrix, covariance, alpha, beta = decoupled_kl_update(
+                old, mean_matrix, covariance, self.kl_bound, self.covariance_kl_bound,
+                context=context)
+        elif self.kl_bound is not None:
             mean_matrix, covariance, alpha = kl_bounded_update(
                 old, mean_matrix, covariance, self.kl_bound, context=context)
+            beta = alpha
         try:
             new = _refit(old, mean_matrix, covariance_matrix=covariance)
         except ValueError as err:
@@ -184,6 +202,7 @@ class PolicySearch:
             "ess": float(effective_sample_size(weights)),
             "entropy": float(new.entropy().reshape(-1)[0]),
             "alpha": alpha,
+            "alpha_covariance": beta,
             "corrections": len(corrections),
         }
         self.history.append(entry)

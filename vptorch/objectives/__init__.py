@@ -3,6 +3,7 @@
 from .functional import (
     creps_dual,
     creps_weights,
+    decoupled_kl_update,
     effective_sample_size,
     kl_bounded_update,
     kl_to_uniform,
@@ -17,6 +18,7 @@ __all__ = [
     "REPSLoss",
     "creps_dual",
     "creps_weights",
+    "decoupled_kl_update",
     "effective_sample_size",
     "kl_bounded_update",
     "kl_to_uniform",

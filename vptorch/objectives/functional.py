@@ -37,6 +37,7 @@ from ..distributions import LinearGaussian
 __all__ = [
     "creps_dual",
     "creps_weights",
+    "decoupled_kl_update",
     "effective_sample_size",
     "kl_bounded_update",
     "kl_to_uniform",
@@ -249,7 +250,8 @@ def creps_weights(rewards, features, epsilon: float, *, tol: float = 1e-9,
 
 
 def weighted_fit(theta, weights, context=None, *, ridge: float = 0.0, shrinkage: float = 0.0,
-                 min_variance: float = 0.0, unbiased: bool = False):
+                 min_variance: float = 0.0, unbiased: bool = False, prior_mean_matrix=None,
+                 prior_episodes: float = 0.0):
     r"""Closed-form weighted maximum likelihood: the REPS M-step.
 
     Parameters
@@ -271,17 +273,29 @@ def weighted_fit(theta, weights, context=None, *, ridge: float = 0.0, shrinkage:
     unbiased : bool
         Divide the residuals' weighted scatter by its expectation factor instead of 1:
         1 - tr(G⁻¹ Φᵀ D² Φ) with G = Φᵀ D Φ, which is 1 - Σ d_i² (the reliability-weights
-        correction) without context; exact for ``ridge = 0``. A regression on F features
-        leaves residuals smaller than the noise by about F / ESS, so without it a contextual
-        fit shrinks Σ faster than an episodic one.
+        correction) without context; exact for ``ridge = prior_episodes = 0``. A regression
+        on F features leaves residuals smaller than the noise by about F / ESS, so without it
+        a contextual fit shrinks Σ faster than an episodic one.
+    prior_mean_matrix : tensor (P, F), optional
+        A Gaussian prior on the context columns of A (all but the constant one), centred on
+        this matrix's (typically the sampling policy's: the slopes then change only as far
+        as the episodes insist). The constant column stays free.
+    prior_episodes : float
+        The prior's weight, in episodes: the penalty
+        (m / N) tr((B - B₀) C (B - B₀)ᵀ) on the context columns B, with C the episodes'
+        context covariance, equals m pseudo-episodes (of weight 1/N each) spread like the
+        contexts, on which B₀'s slopes fit exactly. 0 (default) is no prior; with F = 1 it
+        has no effect.
 
     Returns
     -------
     mean_matrix : tensor (P, F)
     covariance_matrix : tensor (P, P)
 
-    With ``ridge = shrinkage = min_variance = 0`` and ``unbiased=False`` this is exactly the
-    minimiser of the weighted negative log-likelihood Σ d_i (-log N(θ_i; A Φ_i, Σ)).
+    With ``ridge = shrinkage = min_variance = prior_episodes = 0`` and ``unbiased=False``
+    this is exactly the minimiser of the weighted negative log-likelihood
+    Σ d_i (-log N(θ_i; A Φ_i, Σ)); with ``prior_episodes > 0`` the mean is the MAP estimate
+    under the slope prior, and Σ the weighted scatter of its residuals.
     """
     theta = check_finite(as_tensor(theta, "theta"), "theta")
     if theta.dim() != 2:
@@ -292,6 +306,7 @@ def weighted_fit(theta, weights, context=None, *, ridge: float = 0.0, shrinkage:
     check_positive(min_variance, "min_variance", allow_zero=True)
     if not 0.0 <= float(shrinkage) <= 1.0:
         raise ValueError(f"shrinkage must be in [0, 1], got {shrinkage}")
+    check_positive(prior_episodes, "prior_episodes", allow_zero=True)
     if context is None:
         mean = w @ theta
         mean_matrix = mean.unsqueeze(-1)
@@ -302,12 +317,30 @@ def weighted_fit(theta, weights, context=None, *, ridge: float = 0.0, shrinkage:
         if context.dim() != 2 or context.shape[0] != n:
             raise ValueError(f"context must have shape ({n}, F), got {tuple(context.shape)}")
         F = context.shape[1]
+        if prior_episodes > 0:
+            if prior_mean_matrix is None:
+                raise ValueError("prior_episodes > 0 needs prior_mean_matrix (P, F)")
+            prior_mean_matrix = check_finite(
+                as_tensor(prior_mean_matrix, "prior_mean_matrix", dtype=theta.dtype),
+                "prior_mean_matrix")
+            if tuple(prior_mean_matrix.shape) != (theta.shape[1], F):
+                raise ValueError(f"prior_mean_matrix must have shape ({theta.shape[1]}, {F}), "
+                                 f"got {tuple(prior_mean_matrix.shape)}")
         gram = (context.T * w) @ context  # Φᵀ D Φ
+        cross = (context.T * w) @ theta  # Φᵀ D Θ, (F, P)
         if ridge > 0:
             penalty = torch.full((F,), float(ridge), dtype=theta.dtype, device=theta.device)
             penalty[-1] = 0.0
             gram = gram + torch.diag(penalty)
-        cross = (context.T * w) @ theta  # Φᵀ D Θ, (F, P)
+        if prior_episodes > 0 and F > 1:
+            # MAP with the slope prior: its precision Λ = (m / N) C on the context rows of the
+            # normal equations, and Λ B₀ᵀ on the right; the constant row is untouched.
+            slopes = context[:, :-1] - context[:, :-1].mean(0)
+            precision = (float(prior_episodes) / n) * (slopes.T @ slopes) / n
+            gram = gram.clone()
+            gram[:-1, :-1] += precision
+            cross = cross.clone()
+            cross[:-1] += precision @ prior_mean_matrix[:, :-1].T
         solution = torch.linalg.lstsq(gram, cross).solution  # minimum norm if Φ is collinear
         mean_matrix = solution.T
         residual = theta - context @ solution
@@ -369,3 +402,89 @@ def kl_bounded_update(old: LinearGaussian, mean_matrix, covariance_matrix, bound
             hi = mid
     A, S = at(lo)
     return A, S, lo
+
+
+def decoupled_kl_update(old: LinearGaussian, mean_matrix, covariance_matrix,
+                        mean_bound: float | None, covariance_bound: float, *, context=None):
+    r"""Step the mean and the covariance towards a fitted (A, Σ) under separate KL bounds.
+
+    KL(π_new ‖ π_old) splits exactly into a mean part, with the old covariance, and a
+    covariance part (the decoupled bounds of MPO, Abdolmaleki et al. 2018):
+
+    .. math::
+
+        KL_μ = \tfrac12 E_Φ[Δμᵀ Σ_{old}^{-1} Δμ], \qquad
+        KL_Σ = \tfrac12 \sum_i (λ_i - 1 - \log λ_i),
+
+    with Δμ = (A_α - A_old) Φ and λ_i the eigenvalues of Σ_old^{-1} Σ_β. The mean moves to
+    A_α = A_old + α (A - A_old), the largest α ≤ 1 with KL_μ ≤ ``mean_bound`` (closed form:
+    KL_μ is quadratic in α); the covariance to Σ_β = (1 - β) Σ_old + β Σ, the largest β ≤ 1
+    with KL_Σ ≤ ``covariance_bound`` (KL_Σ is convex and increasing in β). A small covariance
+    bound lets the mean travel while Σ shrinks slowly, which a single bound — spent mostly
+    on the covariance's shrinkage — does not.
+
+    Parameters
+    ----------
+    old : LinearGaussian
+        The sampling policy, mean matrix (P, F).
+    mean_matrix : tensor (P, F)
+    covariance_matrix : tensor (P, P)
+        The weighted fit (:func:`weighted_fit`), positive definite.
+    mean_bound : float or None
+        Bound on KL_μ; ``None`` leaves the mean's step whole.
+    covariance_bound : float
+    context : tensor (N, F), optional
+        Contexts over which KL_μ is averaged (F > 1).
+
+    Returns
+    -------
+    mean_matrix : tensor (P, F)
+    covariance_matrix : tensor (P, P)
+    alpha, beta : float
+        The mean's and the covariance's step.
+    """
+    if mean_bound is not None:
+        check_positive(mean_bound, "mean_bound")
+    check_positive(covariance_bound, "covariance_bound")
+    old_A = old.mean_matrix
+    P = old_A.shape[-2]
+    mean_matrix = check_finite(as_tensor(mean_matrix, "mean_matrix", dtype=old_A.dtype),
+                               "mean_matrix")
+    covariance_matrix = check_finite(
+        as_tensor(covariance_matrix, "covariance_matrix", dtype=old_A.dtype), "covariance_matrix")
+    if mean_matrix.shape != old_A.shape or covariance_matrix.shape != (P, P):
+        raise ValueError(f"mean_matrix must have shape {tuple(old_A.shape)} and "
+                         f"covariance_matrix ({P}, {P}), got {tuple(mean_matrix.shape)} and "
+                         f"{tuple(covariance_matrix.shape)}")
+    old_L = old._unbroadcasted_scale_tril
+    if old_L.dim() > 2:
+        old_L = old_L.reshape(-1, *old_L.shape[-2:])[0]
+    step = mean_matrix - old_A
+    shift = step if context is None else step @ context.T  # Δμ at α = 1, (P, N)
+    whitened = torch.linalg.solve_triangular(old_L, shift, upper=False)
+    kl_mean = 0.5 * float(whitened.pow(2).sum(0).mean())
+    alpha = 1.0
+    if mean_bound is not None and kl_mean > mean_bound:
+        alpha = math.sqrt(mean_bound / kl_mean)
+    # λ_i: eigenvalues of L⁻¹ Σ L⁻ᵀ; Σ_β's are 1 + β (λ_i - 1).
+    half = torch.linalg.solve_triangular(old_L, covariance_matrix, upper=False)
+    lam = torch.linalg.eigvalsh(torch.linalg.solve_triangular(old_L, half.mT, upper=False))
+    lam = lam.clamp_min(torch.finfo(lam.dtype).tiny)
+    gap = lam - 1
+
+    def kl_cov(beta: float) -> float:
+        return 0.5 * float((beta * gap - torch.log1p(beta * gap)).sum())
+
+    beta = 1.0
+    if kl_cov(1.0) > covariance_bound:
+        lo, hi = 0.0, 1.0
+        for _ in range(60):  # bisection on a convex increasing function: 2⁻⁶⁰ in β
+            mid = 0.5 * (lo + hi)
+            if kl_cov(mid) <= covariance_bound:
+                lo = mid
+            else:
+                hi = mid
+        beta = lo
+    covariance = (1 - beta) * old.covariance_matrix.reshape(-1, *covariance_matrix.shape)[0] \
+        + beta * covariance_matrix
+    return old_A + alpha * step, covariance, alpha, beta
