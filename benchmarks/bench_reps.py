@@ -13,8 +13,14 @@ import torch
 from _timing import header, report, set_threads, timeit
 from scipy.optimize import minimize, minimize_scalar
 
-from vptorch import DMP, DMPPolicy, PolicySearch
-from vptorch.objectives import creps_weights, reps_weights, weighted_fit
+from vptorch import DMP, DMPPolicy, LinearGaussian, PolicySearch
+from vptorch.objectives import (
+    creps_weights,
+    decoupled_kl_update,
+    kl_bounded_update,
+    reps_weights,
+    weighted_fit,
+)
 
 
 def scipy_reps(R, epsilon):
@@ -105,6 +111,24 @@ def main() -> None:
     report("scipy L-BFGS-B (analytic gradient)", t_scipy)
     report("creps_weights (Newton, analytic Hessian)", t_ours, baseline=t_scipy,
            baseline_name="scipy", target="<= 2 ms")
+
+    header("KL-bounded M-step, the letters' size: P = 122, F = 5, N = 150")
+    P, F = 122, 5
+    context = torch.cat([torch.tensor(rng.uniform(0.4, 1.4, size=(150, F - 1))),
+                         torch.ones(150, 1, dtype=torch.float64)], 1)
+    B = torch.tensor(rng.normal(size=(P, P)))
+    old = LinearGaussian(torch.tensor(rng.normal(size=(P, F))), B @ B.T / P + torch.eye(P),
+                         context=context)
+    theta = old.sample(generator=torch.Generator().manual_seed(0))
+    fit_A, fit_S = weighted_fit(theta, torch.full((150,), 1 / 150, dtype=torch.float64),
+                                context, min_variance=1e-6)
+    t_joint = timeit(lambda: kl_bounded_update(old, fit_A, fit_S, 4.0, context=context),
+                     number=3)
+    t_split = timeit(lambda: decoupled_kl_update(old, fit_A, fit_S, 4.0, 1.0, context=context),
+                     number=20)
+    report("kl_bounded_update (bisection on the full KL)", t_joint)
+    report("decoupled_kl_update (one eigensolve)", t_split, baseline=t_joint,
+           baseline_name="the single bound")
 
     header("Matched budget on the 49-dim quadratic: 30 iterations x 150 samples, 5 seeds")
     dmp = DMP(7, 6)
