@@ -318,3 +318,15 @@ def test_weighted_fit_slope_prior_is_least_squares_with_pseudo_episodes():
         weighted_fit(theta, w, context, prior_mean_matrix=prior[:, :2], prior_episodes=m)
     with pytest.raises(ValueError, match="prior_episodes"):
         weighted_fit(theta, w, context, prior_mean_matrix=prior, prior_episodes=-1.0)
+
+
+@pytest.mark.parametrize("ratio", [1e-12, 1e8])
+def test_decoupled_kl_update_stays_positive_definite_for_extreme_fits(ratio):
+    rng = np.random.default_rng(10)
+    A0, S0 = random_gaussian(rng, 30)
+    old = LinearGaussian(A0, S0)
+    A, S, alpha, beta = decoupled_kl_update(old, A0 + 1e3, ratio * S0, 0.5, 0.5)
+    assert 0 < alpha < 1 and 0 < beta < 1
+    assert bool(torch.isfinite(A).all()) and torch.linalg.eigvalsh(S).min() > 0
+    kl = torch.distributions.kl_divergence(LinearGaussian(A0, S), old).item()
+    assert kl == pytest.approx(0.5, rel=1e-6)
