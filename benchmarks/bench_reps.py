@@ -64,6 +64,24 @@ def scipy_creps(R, X, epsilon):
     return res.x
 
 
+def dense_kl_bounded_update(old, mean_matrix, covariance_matrix, bound, context,
+                            iterations=40):
+    """The single-bound M-step with torch's Gaussian KL (a Cholesky per trial step)."""
+    old_A, old_S = old.mean_matrix, old._unbroadcasted_scale_tril @ old._unbroadcasted_scale_tril.mT
+    reference = LinearGaussian(old_A, scale_tril=old._unbroadcasted_scale_tril, context=context)
+
+    def kl(alpha):
+        pi = LinearGaussian(old_A + alpha * (mean_matrix - old_A),
+                            (1 - alpha) * old_S + alpha * covariance_matrix, context=context)
+        return float(torch.distributions.kl_divergence(pi, reference).mean())
+
+    lo, hi = 0.0, 1.0
+    for _ in range(iterations):
+        mid = 0.5 * (lo + hi)
+        lo, hi = (mid, hi) if kl(mid) <= bound else (lo, mid)
+    return lo
+
+
 def cma_on_quadratic(budget, seed):
     import cma
 
@@ -122,13 +140,20 @@ def main() -> None:
     theta = old.sample(generator=torch.Generator().manual_seed(0))
     fit_A, fit_S = weighted_fit(theta, torch.full((150,), 1 / 150, dtype=torch.float64),
                                 context, min_variance=1e-6)
-    t_joint = timeit(lambda: kl_bounded_update(old, fit_A, fit_S, 4.0, context=context),
+    t_dense = timeit(lambda: dense_kl_bounded_update(old, fit_A, fit_S, 4.0, context),
                      number=3)
+    t_joint = timeit(lambda: kl_bounded_update(old, fit_A, fit_S, 4.0, context=context),
+                     number=20)
     t_split = timeit(lambda: decoupled_kl_update(old, fit_A, fit_S, 4.0, 1.0, context=context),
                      number=20)
-    report("kl_bounded_update (bisection on the full KL)", t_joint)
-    report("decoupled_kl_update (one eigensolve)", t_split, baseline=t_joint,
-           baseline_name="the single bound")
+    alpha_dense = dense_kl_bounded_update(old, fit_A, fit_S, 4.0, context)
+    alpha = kl_bounded_update(old, fit_A, fit_S, 4.0, context=context)[2]
+    report("bisection with torch's KL (a Cholesky per step)", t_dense)
+    report("kl_bounded_update (one eigensolve)", t_joint, baseline=t_dense,
+           baseline_name="dense", target="<= 3 ms")
+    report("decoupled_kl_update (one eigensolve)", t_split, baseline=t_dense,
+           baseline_name="dense", target="<= 3 ms")
+    print(f"   α: ours {alpha:.12f}, dense {alpha_dense:.12f}")
 
     header("Matched budget on the 49-dim quadratic: 30 iterations x 150 samples, 5 seeds")
     dmp = DMP(7, 6)

@@ -330,3 +330,18 @@ def test_decoupled_kl_update_stays_positive_definite_for_extreme_fits(ratio):
     assert bool(torch.isfinite(A).all()) and torch.linalg.eigvalsh(S).min() > 0
     kl = torch.distributions.kl_divergence(LinearGaussian(A0, S), old).item()
     assert kl == pytest.approx(0.5, rel=1e-6)
+
+
+def test_kl_bounded_update_with_contexts_meets_the_bound_in_torchs_kl():
+    rng = np.random.default_rng(11)
+    P, F, N = 8, 3, 50
+    A0, S0 = random_gaussian(rng, P, F)
+    A1, S1 = random_gaussian(rng, P, F)
+    context = torch.cat([torch.tensor(rng.normal(size=(N, F - 1))),
+                         torch.ones(N, 1, dtype=torch.float64)], 1)
+    old = LinearGaussian(A0, S0, context=context)
+    A, S, alpha = kl_bounded_update(old, A1, 0.05 * S1, 0.7, context=context)
+    kl = torch.distributions.kl_divergence(LinearGaussian(A, S, context=context), old)
+    assert 0 < alpha < 1 and kl.mean().item() == pytest.approx(0.7, abs=1e-9)
+    torch.testing.assert_close(A, A0 + alpha * (A1 - A0))
+    torch.testing.assert_close(S, (1 - alpha) * S0 + alpha * 0.05 * S1)

@@ -359,6 +359,68 @@ def weighted_fit(theta, weights, context=None, *, ridge: float = 0.0, shrinkage:
     return mean_matrix, covariance
 
 
+class _KLSplit:
+    """KL(π_new ‖ π_old) of the interpolated policies, split into its mean and covariance parts.
+
+    With λ_i the eigenvalues of Σ_old⁻¹ Σ (one eigensolve), the covariance part at
+    Σ_β = (1 - β) Σ_old + β Σ is ½ Σ_i (β (λ_i - 1) - log(1 + β (λ_i - 1))), and the mean
+    part at A_α = A_old + α (A - A_old) is α² times its value at α = 1: every trial step then
+    costs O(P), not a Cholesky factorisation.
+    """
+
+    def __init__(self, old: LinearGaussian, mean_matrix, covariance_matrix, context) -> None:
+        old_A = old.mean_matrix
+        P = old_A.shape[-2]
+        mean_matrix = check_finite(as_tensor(mean_matrix, "mean_matrix", dtype=old_A.dtype),
+                                   "mean_matrix")
+        covariance_matrix = check_finite(
+            as_tensor(covariance_matrix, "covariance_matrix", dtype=old_A.dtype),
+            "covariance_matrix")
+        if mean_matrix.shape != old_A.shape or covariance_matrix.shape != (P, P):
+            raise ValueError(f"mean_matrix must have shape {tuple(old_A.shape)} and "
+                             f"covariance_matrix ({P}, {P}), got {tuple(mean_matrix.shape)} and "
+                             f"{tuple(covariance_matrix.shape)}")
+        old_L = old._unbroadcasted_scale_tril
+        if old_L.dim() > 2:
+            old_L = old_L.reshape(-1, *old_L.shape[-2:])[0]
+        self.old_A, self.old_S = old_A, old_L @ old_L.mT
+        self.mean_matrix, self.covariance_matrix = mean_matrix, covariance_matrix
+        step = mean_matrix - old_A
+        shift = step if context is None else step @ context.T  # Δμ at α = 1, (P, N)
+        whitened = torch.linalg.solve_triangular(old_L, shift, upper=False)
+        self.mean_at_one = 0.5 * float(whitened.pow(2).sum(0).mean())
+        half = torch.linalg.solve_triangular(old_L, covariance_matrix, upper=False)
+        lam = torch.linalg.eigvalsh(torch.linalg.solve_triangular(old_L, half.mT, upper=False))
+        self._gap = lam.clamp_min(torch.finfo(lam.dtype).tiny) - 1
+
+    def mean(self, alpha: float) -> float:
+        return alpha**2 * self.mean_at_one
+
+    def covariance(self, beta: float) -> float:
+        x = beta * self._gap
+        return 0.5 * float((x - torch.log1p(x)).sum())
+
+    def mean_matrix_at(self, alpha: float) -> torch.Tensor:
+        return self.old_A + alpha * (self.mean_matrix - self.old_A)
+
+    def covariance_matrix_at(self, beta: float) -> torch.Tensor:
+        return (1 - beta) * self.old_S + beta * self.covariance_matrix
+
+
+def _largest_step(kl, bound: float, iterations: int) -> float:
+    """The largest step in [0, 1] with ``kl(step) <= bound`` for an increasing ``kl``."""
+    if kl(1.0) <= bound:
+        return 1.0
+    lo, hi = 0.0, 1.0
+    for _ in range(iterations):
+        mid = 0.5 * (lo + hi)
+        if kl(mid) <= bound:
+            lo = mid
+        else:
+            hi = mid
+    return lo
+
+
 def kl_bounded_update(old: LinearGaussian, mean_matrix, covariance_matrix, bound: float, *,
                       context=None, iterations: int = 40):
     r"""Move from ``old`` towards a fitted (A, Σ) only as far as KL(π_new ‖ π_old) ≤ ``bound``.
@@ -367,7 +429,8 @@ def kl_bounded_update(old: LinearGaussian, mean_matrix, covariance_matrix, bound
     than parameters can move much further from the sampling policy. This M-step interpolates
     A_α = A_old + α (A - A_old), Σ_α = (1 - α) Σ_old + α Σ (positive definite for every α)
     and bisects for the largest α ∈ [0, 1] with mean KL over ``context`` (N, F) within the
-    bound.
+    bound. The KL at each trial α costs O(P) after one eigensolve (see
+    :func:`decoupled_kl_update` for its two parts).
 
     Returns
     -------
@@ -376,32 +439,11 @@ def kl_bounded_update(old: LinearGaussian, mean_matrix, covariance_matrix, bound
     alpha : float
     """
     check_positive(bound, "bound")
-    old_A, old_S = old.mean_matrix, old.covariance_matrix
-    if old_S.dim() > 2:
-        old_S = old_S.reshape(-1, *old_S.shape[-2:])[0]
-    reference = LinearGaussian(old_A, scale_tril=old._unbroadcasted_scale_tril, context=context)
-
-    def at(alpha: float):
-        A = old_A + alpha * (mean_matrix - old_A)
-        S = (1 - alpha) * old_S + alpha * covariance_matrix
-        return A, S
-
-    def kl(alpha: float) -> float:
-        A, S = at(alpha)
-        pi = LinearGaussian(A, S, context=context)
-        return float(torch.distributions.kl_divergence(pi, reference).mean())
-
-    if kl(1.0) <= bound:
-        return mean_matrix, covariance_matrix, 1.0
-    lo, hi = 0.0, 1.0
-    for _ in range(iterations):
-        mid = 0.5 * (lo + hi)
-        if kl(mid) <= bound:
-            lo = mid
-        else:
-            hi = mid
-    A, S = at(lo)
-    return A, S, lo
+    split = _KLSplit(old, mean_matrix, covariance_matrix, context)
+    alpha = _largest_step(lambda a: split.mean(a) + split.covariance(a), bound, iterations)
+    if alpha == 1.0:
+        return split.mean_matrix, split.covariance_matrix, 1.0
+    return split.mean_matrix_at(alpha), split.covariance_matrix_at(alpha), alpha
 
 
 def decoupled_kl_update(old: LinearGaussian, mean_matrix, covariance_matrix,
@@ -446,45 +488,9 @@ def decoupled_kl_update(old: LinearGaussian, mean_matrix, covariance_matrix,
     if mean_bound is not None:
         check_positive(mean_bound, "mean_bound")
     check_positive(covariance_bound, "covariance_bound")
-    old_A = old.mean_matrix
-    P = old_A.shape[-2]
-    mean_matrix = check_finite(as_tensor(mean_matrix, "mean_matrix", dtype=old_A.dtype),
-                               "mean_matrix")
-    covariance_matrix = check_finite(
-        as_tensor(covariance_matrix, "covariance_matrix", dtype=old_A.dtype), "covariance_matrix")
-    if mean_matrix.shape != old_A.shape or covariance_matrix.shape != (P, P):
-        raise ValueError(f"mean_matrix must have shape {tuple(old_A.shape)} and "
-                         f"covariance_matrix ({P}, {P}), got {tuple(mean_matrix.shape)} and "
-                         f"{tuple(covariance_matrix.shape)}")
-    old_L = old._unbroadcasted_scale_tril
-    if old_L.dim() > 2:
-        old_L = old_L.reshape(-1, *old_L.shape[-2:])[0]
-    step = mean_matrix - old_A
-    shift = step if context is None else step @ context.T  # Δμ at α = 1, (P, N)
-    whitened = torch.linalg.solve_triangular(old_L, shift, upper=False)
-    kl_mean = 0.5 * float(whitened.pow(2).sum(0).mean())
+    split = _KLSplit(old, mean_matrix, covariance_matrix, context)
     alpha = 1.0
-    if mean_bound is not None and kl_mean > mean_bound:
-        alpha = math.sqrt(mean_bound / kl_mean)
-    # λ_i: eigenvalues of L⁻¹ Σ L⁻ᵀ; Σ_β's are 1 + β (λ_i - 1).
-    half = torch.linalg.solve_triangular(old_L, covariance_matrix, upper=False)
-    lam = torch.linalg.eigvalsh(torch.linalg.solve_triangular(old_L, half.mT, upper=False))
-    lam = lam.clamp_min(torch.finfo(lam.dtype).tiny)
-    gap = lam - 1
-
-    def kl_cov(beta: float) -> float:
-        return 0.5 * float((beta * gap - torch.log1p(beta * gap)).sum())
-
-    beta = 1.0
-    if kl_cov(1.0) > covariance_bound:
-        lo, hi = 0.0, 1.0
-        for _ in range(60):  # bisection on a convex increasing function: 2⁻⁶⁰ in β
-            mid = 0.5 * (lo + hi)
-            if kl_cov(mid) <= covariance_bound:
-                lo = mid
-            else:
-                hi = mid
-        beta = lo
-    covariance = (1 - beta) * old.covariance_matrix.reshape(-1, *covariance_matrix.shape)[0] \
-        + beta * covariance_matrix
-    return old_A + alpha * step, covariance, alpha, beta
+    if mean_bound is not None and split.mean_at_one > mean_bound:
+        alpha = math.sqrt(mean_bound / split.mean_at_one)
+    beta = _largest_step(split.covariance, covariance_bound, 60)  # 2⁻⁶⁰ in β
+    return split.mean_matrix_at(alpha), split.covariance_matrix_at(beta), alpha, beta
