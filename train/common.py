@@ -54,13 +54,15 @@ def add_kl_bounds(p: argparse.ArgumentParser) -> None:
 
 
 def add_letter_options(p: argparse.ArgumentParser) -> None:
-    """What the letter-writing scripts share: the word, reward, via-points, ε and KL bounds."""
+    """What the letter-writing scripts share: word, reward, via-points, ε, KL bounds, Σ floor."""
     p.add_argument("--word", default="robot")
     p.add_argument("--reward", choices=["paper", "ink"], default="paper")
     p.add_argument("--via-points", type=int, default=30, help="number of via-points")
     p.add_argument("--via-variance", type=float, default=1.0, help="σ_y in pixels²")
     p.add_argument("--epsilon", type=float, default=1.0, help="REPS's KL bound on the weights")
     add_kl_bounds(p)
+    p.add_argument("--min-variance", type=float, default=1e-6,
+                   help="floor on the fitted covariance's diagonal (keeps it positive definite)")
 
 
 def kl_bounds(args: argparse.Namespace) -> dict:

@@ -32,8 +32,6 @@ def build_parser():
     common.add_letter_options(p)
     p.add_argument("--font", default="cursive")
     p.add_argument("--demo-noise", type=float, default=1.5, help="demonstration noise, pixels")
-    p.add_argument("--min-variance", type=float, default=1e-6,
-                   help="floor on the fitted covariance's diagonal (keeps it positive definite)")
     return p
 
 

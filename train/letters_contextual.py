@@ -55,7 +55,6 @@ def build_parser():
     p.add_argument("--slope-prior", type=float, default=0.0,
                    help="C-REPS: pseudo-episodes of a prior on A's context columns at the "
                         "sampling policy's (weighted_fit's prior_episodes; 0: none)")
-    p.add_argument("--min-variance", type=float, default=1e-6)
     p.add_argument("--contextual-samples", type=int, default=None,
                    help="episodes per iteration of contextual REPS (default: --samples)")
     p.add_argument("--evaluation-contexts", type=int, default=64,

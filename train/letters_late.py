@@ -30,7 +30,6 @@ def build_parser():
     p.add_argument("--late", type=int, nargs="+", default=[1, 3, 6, 9],
                    help="iterations after which the rest of the via-points arrive")
     common.add_letter_options(p)
-    p.add_argument("--min-variance", type=float, default=1e-6)
     return p
 
 
