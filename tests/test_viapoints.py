@@ -275,8 +275,11 @@ def test_via_points_inconsistent_with_policy():
         prior.condition([ViaPoint(0.5, [1.0, 1.0, 1.0], 0.1)])
     with pytest.raises(ValueError, match="feature columns"):
         prior.condition([ViaPoint(0.5, np.ones((2, 3)), 0.1)])
+    # A teacher with nothing to say changes nothing (the same policy object, not a copy).
+    assert prior.condition([]) is prior
+    assert prior.condition(()) is prior
     with pytest.raises(TypeError, match="via_points"):
-        prior.condition([])
+        prior.condition([(0.5, [1.0, 1.0])])
     with pytest.raises(TypeError, match="via_points"):
         observation_model(dmp, [(0.5, 1.0)], torch.zeros(2))
 

@@ -16,11 +16,13 @@ from .distributions import LinearGaussian
 from .dmp import DMP
 from .modules import LinearGaussianModule
 from .policy import DMPPolicy
-from .search import PolicySearch
+from .search import CheckpointError, CheckpointMismatchError, PolicySearch
 from .teachers import ScheduledTeacher, SimulatedTeacher, Teacher
 from .viapoints import ViaPoint, condition_gaussian, observation_model
 
 __all__ = [
+    "CheckpointError",
+    "CheckpointMismatchError",
     "DMP",
     "DMPPolicy",
     "LinearGaussian",

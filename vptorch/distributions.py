@@ -17,15 +17,20 @@ from ._checks import as_tensor, check_finite, check_shape
 
 __all__ = ["LinearGaussian", "cholesky_factor"]
 
+_SYMMETRY_TOLERANCE = {torch.float64: 1e-6, torch.float32: 1e-4, torch.float16: 1e-2,
+                       torch.bfloat16: 1e-1}
+
 
 def cholesky_factor(covariance_matrix: torch.Tensor, name: str = "covariance_matrix"):
     """Cholesky factor of a symmetric positive-definite matrix, or a ``ValueError`` naming it."""
     check_finite(covariance_matrix, name)
-    if not torch.allclose(covariance_matrix, covariance_matrix.mT, rtol=1e-10, atol=0.0):
-        scale = covariance_matrix.abs().amax()
-        asym = (covariance_matrix - covariance_matrix.mT).abs().amax()
-        if asym > 1e-10 * scale:
-            raise ValueError(f"{name} must be symmetric, got an asymmetry of {float(asym):.3g}")
+    # Relative to the largest entry, as torch's positive_definite constraint (atol 1e-6 on
+    # the entries): a fit that rounds to 5e-9 asymmetry in float64 is symmetric.
+    scale = covariance_matrix.abs().amax().clamp_min(torch.finfo(covariance_matrix.dtype).tiny)
+    asym = (covariance_matrix - covariance_matrix.mT).abs().amax()
+    if bool(asym > _SYMMETRY_TOLERANCE[covariance_matrix.dtype] * scale):
+        raise ValueError(f"{name} must be symmetric, got a relative asymmetry of "
+                         f"{float(asym / scale):.3g}")
     factor, info = torch.linalg.cholesky_ex(covariance_matrix)
     if bool((info != 0).any()):
         raise ValueError(f"{name} must be positive definite (its Cholesky factorisation failed)")
@@ -97,7 +102,12 @@ class LinearGaussian(MultivariateNormal):
             diagonal = scale_tril.diagonal(dim1=-2, dim2=-1)
             if bool((diagonal <= 0).any()):
                 raise ValueError("scale_tril must have a strictly positive diagonal")
-            scale_tril = scale_tril.tril().contiguous()
+            if bool(scale_tril.triu(1).any()):
+                raise ValueError(
+                    "scale_tril must be lower triangular (entries above the diagonal are "
+                    "non-zero); pass covariance_matrix=L @ L.mT for another factor"
+                )
+            scale_tril = scale_tril.contiguous()
         else:
             covariance_matrix = as_tensor(
                 covariance_matrix, "covariance_matrix", dtype=mean_matrix.dtype

@@ -112,14 +112,17 @@ class DMP:
         for name, value in (("num_dofs", num_dofs), ("num_basis", num_basis)):
             if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
                 raise ValueError(f"{name} must be an integer >= 1, got {value!r}")
-        self.num_dofs = int(num_dofs)
-        self.num_basis = int(num_basis)
-        self.alpha = check_positive(alpha, "alpha")
-        self.beta = check_positive(self.alpha / 4.0 if beta is None else beta, "beta")
-        self.tau = check_positive(tau, "tau")
-        self.duration = check_positive(duration, "duration")
-        default_alpha_z = math.log(100.0) / (self.tau * self.duration)
-        self.alpha_z = check_positive(default_alpha_z if alpha_z is None else alpha_z, "alpha_z")
+        # Hyper-parameters are read-only (properties below): the cached maps depend on them,
+        # so new gains mean a new DMP, as new parameters mean a new torch distribution.
+        self._num_dofs = int(num_dofs)
+        self._num_basis = int(num_basis)
+        self._alpha = check_positive(alpha, "alpha")
+        self._beta = check_positive(self._alpha / 4.0 if beta is None else beta, "beta")
+        self._tau = check_positive(tau, "tau")
+        self._duration = check_positive(duration, "duration")
+        default_alpha_z = math.log(100.0) / (self._tau * self._duration)
+        self._alpha_z = check_positive(default_alpha_z if alpha_z is None else alpha_z,
+                                       "alpha_z")
 
         K = self.num_basis
         if centers is None:
@@ -141,13 +144,39 @@ class DMP:
             raise ValueError(f"widths must have shape ({K},), got {tuple(widths.shape)}")
         if bool((widths <= 0).any()):
             raise ValueError("widths must be > 0 (variances of the basis functions in phase)")
-        self.centers = centers
-        self.widths = widths
+        self._centers = centers
+        self._widths = widths
         self._cache: OrderedDict[tuple, _Grid] = OrderedDict()
         self._recent = None  # (times' mark, (derivative, device), grid)
         self._recent_start = None  # ((dtype, device), y0's mark, ẏ0's mark, (…, D, 2))
 
     # ------------------------------------------------------------------ properties
+    num_dofs = property(lambda self: self._num_dofs, doc="D, the number of DoFs.")
+    num_basis = property(lambda self: self._num_basis, doc="K, basis functions per DoF.")
+    alpha = property(lambda self: self._alpha, doc="α of Eq. (1).")
+    beta = property(lambda self: self._beta, doc="β of Eq. (1).")
+    tau = property(lambda self: self._tau, doc="τ, the time scaling.")
+    alpha_z = property(lambda self: self._alpha_z, doc="α_z of Eq. (2).")
+    duration = property(lambda self: self._duration, doc="Length of the movement, seconds.")
+
+    @property
+    def centers(self) -> torch.Tensor:
+        """c_i of Eq. (4), shape (K,): a copy (build a new DMP for other centres)."""
+        return self._centers.clone()
+
+    @property
+    def widths(self) -> torch.Tensor:
+        """h_i of Eq. (4), shape (K,): a copy (build a new DMP for other widths)."""
+        return self._widths.clone()
+
+    def __setattr__(self, name: str, value) -> None:
+        if isinstance(getattr(type(self), name, None), property):
+            raise AttributeError(
+                f"DMP.{name} is read-only: the closed-form maps are cached for these "
+                f"hyper-parameters; build a new DMP(...) for other values"
+            )
+        super().__setattr__(name, value)
+
     @property
     def num_params(self) -> int:
         """P = D (K + 1): per DoF the goal and K weights."""
@@ -173,8 +202,8 @@ class DMP:
     def basis(self, times: torch.Tensor) -> torch.Tensor:
         """Input u(t) = (αβ, Ψ_1(z(t)), …, Ψ_K(z(t))) of Eq. (10), shape (…, K + 1)."""
         z = self.phase(times)
-        centers = self.centers.to(times)
-        widths = self.widths.to(times)
+        centers = self._centers.to(times)
+        widths = self._widths.to(times)
         logits = -0.5 * (z.unsqueeze(-1) - centers) ** 2 / widths
         # The softmax is the normalisation of Eq. (3) without 0/0 once every φ_i underflows.
         psi = torch.softmax(logits, dim=-1) * z.unsqueeze(-1)
@@ -352,6 +381,18 @@ class DMP:
         theta = as_tensor(theta, "theta")
         check_shape(theta, "theta", [self.num_params])
         return check_finite(theta, "theta")
+
+    def affine_rows(self, times: torch.Tensor, derivative: int = 0) -> torch.Tensor:
+        """[m_t, e_t] of shape (T, K + 3), float64, for validated ``times`` (T,) (cached).
+
+        The first K + 1 columns are the block m_t of Eq. (15) (or its derivative), the last
+        two the row of e^{A t} that maps (y0, ẏ0) (Eq. 24): y_j(t) = [θ_j, y0_j, ẏ0_j] · row.
+        """
+        return self._grid(times, _check_derivative(derivative)).affine
+
+    def start_columns(self, y0, yd0, like: torch.Tensor) -> torch.Tensor:
+        """(y0, ẏ0) stacked as (…, D, 2), validated, in ``like``'s dtype and device."""
+        return self._start_columns(y0, yd0, like)
 
     def _start_columns(self, y0, yd0, like: torch.Tensor) -> torch.Tensor:
         """(y0, ẏ0) stacked as (…, D, 2), validated; remembered for the very same tensors.

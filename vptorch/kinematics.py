@@ -26,15 +26,14 @@ from ._checks import as_tensor, check_finite, check_shape
 
 __all__ = ["ArmKinematics", "model_path"]
 
-MODELS = Path(__file__).resolve().parents[1] / "models"
-
-
 def model_path(name: str = "arm7.urdf") -> Path:
-    """Path of an asset in the repository's ``models/`` folder."""
-    path = MODELS / name
-    if not path.exists():
-        raise FileNotFoundError(f"{path} not found: vptorch's models/ folder ships with the "
-                                "repository (install it with `pip install -e .`)")
+    """Path of an asset of the package ``vptorch.models`` (the repository's ``models/``)."""
+    from importlib.resources import files
+
+    path = Path(str(files("vptorch.models") / name))
+    if not path.is_file():
+        raise FileNotFoundError(f"{path} not found: vptorch.models ships arm7.urdf; is "
+                                "vptorch installed (pip install .)?")
     return path
 
 

@@ -7,6 +7,7 @@ optimiser can move freely.
 
 from __future__ import annotations
 
+import numpy as np
 import torch
 from torch import nn
 
@@ -39,9 +40,9 @@ class LinearGaussianModule(nn.Module):
     def __init__(self, num_params: int, num_features: int = 1, *, mean_matrix=None,
                  covariance_matrix=None, dtype=torch.float64, device=None) -> None:
         super().__init__()
-        if int(num_params) < 1 or int(num_features) < 1:
-            raise ValueError(f"num_params and num_features must be >= 1, got {num_params}, "
-                             f"{num_features}")
+        for name, value in (("num_params", num_params), ("num_features", num_features)):
+            if isinstance(value, bool) or not isinstance(value, int | np.integer) or value < 1:
+                raise ValueError(f"{name} must be an integer >= 1, got {value!r}")
         P, F = int(num_params), int(num_features)
         self.num_params, self.num_features = P, F
         self.mean_matrix = nn.Parameter(torch.zeros(P, F, dtype=dtype, device=device))

@@ -14,7 +14,7 @@ from torch.distributions.utils import lazy_property
 
 from ._checks import as_tensor, check_finite, check_positive, check_shape, check_times
 from .distributions import LinearGaussian
-from .viapoints import ViaPoint, _condition_dmp, dofs_independent
+from .viapoints import ViaPoint, condition_dmp, dofs_independent
 
 __all__ = ["DMPPolicy"]
 
@@ -76,7 +76,15 @@ class DMPPolicy(LinearGaussian):
         variances[:, 0] = float(goal_variance)
         mean = torch.zeros(dmp.num_dofs, K1, dtype=dtype, device=device)
         if goal_mean is not None:
-            mean[:, 0] = as_tensor(goal_mean, "goal_mean", dtype=dtype, device=device)
+            goal_mean = check_finite(as_tensor(goal_mean, "goal_mean", dtype=dtype,
+                                               device=device), "goal_mean")
+            if goal_mean.shape != (dmp.num_dofs,):
+                raise ValueError(f"goal_mean must have shape ({dmp.num_dofs},), got "
+                                 f"{tuple(goal_mean.shape)}")
+            mean[:, 0] = goal_mean
+        if isinstance(num_features, bool) or int(num_features) != num_features or \
+                num_features < 1:
+            raise ValueError(f"num_features must be an integer >= 1, got {num_features!r}")
         mean_matrix = torch.zeros(dmp.num_params, num_features, dtype=dtype, device=device)
         mean_matrix[:, -1] = mean.reshape(-1)
         return cls(dmp, mean_matrix, scale_tril=torch.diag(variances.reshape(-1).sqrt()),
@@ -91,9 +99,14 @@ class DMPPolicy(LinearGaussian):
 
         All via-points are conditioned on jointly, which equals conditioning on them one by
         one. Contextual via-point models B (d, F) must have the policy's F columns. Returns a
-        new policy at the same context; ``self`` is unchanged.
+        new policy at the same context; ``self`` is unchanged. An empty list (a teacher with
+        nothing to say) returns ``self``.
         """
-        mean_matrix, scale_tril, block_diagonal = _condition_dmp(
+        if not isinstance(via_points, ViaPoint):
+            via_points = list(via_points)
+            if not via_points:
+                return self
+        mean_matrix, scale_tril, block_diagonal = condition_dmp(
             self.dmp, self.mean_matrix, self._unbroadcasted_scale_tril, via_points, self.y0,
             self.yd0, dofs_independent=self._dofs_independent,
         )

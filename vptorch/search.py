@@ -8,20 +8,26 @@ r"""Policy search with interactive via-point demonstrations: the paper's Algorit
         d ← REPS / C-REPS weights;  (A, Σ) ← weighted fit
         π⁽ᵏ⁾ ← p(θ | teacher's corrections)                                (lines 8–13)
 
-Everything random comes from one ``torch.Generator`` seeded by ``seed``, so the same seed
-gives identical numbers, and a checkpoint (tensors and JSON only, loadable with
-``torch.load(weights_only=True)``) resumes to the numbers of an uninterrupted run.
+Everything random comes from two ``torch.Generator``\ s seeded by ``seed``: one for learning
+(contexts and samples) and one for evaluating the mean policy, so how the mean is evaluated
+never changes what is learned. The same seed gives identical numbers, and a checkpoint
+(tensors and JSON only, loadable with ``torch.load(weights_only=True)``) resumes to the numbers
+of an uninterrupted run. A checkpoint carries a fingerprint of the run that wrote it (method
+options, seed, initial policy, the caller's ``run_config``, library version) and a checksum;
+resuming another run's checkpoint or a damaged one raises :class:`CheckpointError`.
 """
 
 from __future__ import annotations
 
+import hashlib
 import json
 import os
+import pickle
+import warnings
 from collections.abc import Callable, Sequence
 from pathlib import Path
 
 import torch
-from tqdm.auto import tqdm
 
 from ._checks import check_positive
 from .objectives.functional import (
@@ -36,9 +42,18 @@ from .objectives.functional import (
 from .policy import DMPPolicy
 from .viapoints import ViaPoint
 
-__all__ = ["PolicySearch"]
+__all__ = ["CheckpointError", "CheckpointMismatchError", "PolicySearch"]
 
-_CHECKPOINT_VERSION = 1
+_CHECKPOINT_VERSION = 2
+_EVALUATION_STREAM = 0x5DEECE66D  # mixed into the seed of the evaluation generator
+
+
+class CheckpointError(ValueError):
+    """A checkpoint that is damaged or was written by another run."""
+
+
+class CheckpointMismatchError(CheckpointError):
+    """A checkpoint written by a run with another fingerprint."""
 
 
 class PolicySearch:
@@ -83,6 +98,10 @@ class PolicySearch:
         its prior on the sampling policy's A: C-REPS's context columns then move only as far
         as that many pseudo-episodes let them.
     seed : int
+    run_config : dict, optional
+        JSON-serialisable description of what else defines the run (the task's settings, a
+        script's options). It joins the checkpoint's fingerprint, so a checkpoint of a run
+        with other settings is refused instead of resumed.
     """
 
     def __init__(self, policy: DMPPolicy, task: Callable, *, samples: int, epsilon: float,
@@ -90,13 +109,25 @@ class PolicySearch:
                  contexts: Callable | None = None, evaluation_contexts: int = 16,
                  baseline_features: Callable | None = None,
                  kl_bound: float | None = None, covariance_kl_bound: float | None = None,
-                 fit_options: dict | None = None, seed: int = 0) -> None:
+                 fit_options: dict | None = None, seed: int = 0,
+                 run_config: dict | None = None) -> None:
         if not isinstance(policy, DMPPolicy):
             raise TypeError(f"policy must be a DMPPolicy, got {type(policy).__name__}")
-        if int(samples) < 2:
-            raise ValueError(f"samples must be >= 2 per iteration, got {samples}")
+        if not callable(task):
+            raise TypeError(f"task must be callable as task(theta[, context]), got "
+                            f"{type(task).__name__}")
+        if isinstance(samples, bool) or int(samples) != samples or int(samples) < 2:
+            raise ValueError(f"samples must be an integer >= 2 per iteration, got {samples!r}")
         if contexts is None and policy.num_features != 1:
-            raise ValueError("a policy with F > 1 features needs a contexts sampler")
+            raise ValueError(
+                f"the policy has F = {policy.num_features} context features: pass "
+                "contexts=lambda n, generator: phi (n, F) to sample them"
+            )
+        if contexts is not None and (isinstance(evaluation_contexts, bool)
+                                     or int(evaluation_contexts) != evaluation_contexts
+                                     or int(evaluation_contexts) < 1):
+            raise ValueError(f"evaluation_contexts must be an integer >= 1, got "
+                             f"{evaluation_contexts!r}")
         if teacher is not None and not callable(getattr(teacher, "correct", None)):
             raise TypeError("teacher must have a correct(policy, iteration) method")
         self.task = task
@@ -111,48 +142,100 @@ class PolicySearch:
             covariance_kl_bound, "covariance_kl_bound")
         self.fit_options = dict(fit_options or {})
         self.seed = int(seed)
-        self.generator = torch.Generator(device=policy.loc.device).manual_seed(self.seed)
+        device = policy.loc.device
+        self.generator = torch.Generator(device=device).manual_seed(self.seed)
+        self.evaluation_generator = torch.Generator(device=device).manual_seed(
+            (self.seed ^ _EVALUATION_STREAM) % 2**63)
         if via_points:
             policy = policy.condition(list(via_points))
         self.policy = policy
         self.iteration = 0
         self.history: list[dict] = []
+        self.fingerprint = self._fingerprint(run_config)
+
+    def _fingerprint(self, run_config) -> dict:
+        """Everything that defines this run's numbers, as JSON-comparable values."""
+        from . import __version__
+
+        def digest(*tensors) -> str:
+            h = hashlib.sha256()
+            for t in tensors:
+                h.update(t.detach().to("cpu", torch.float64).contiguous().numpy().tobytes())
+            return h.hexdigest()[:16]
+
+        options = {k: digest(v) if isinstance(v, torch.Tensor) else v
+                   for k, v in sorted(self.fit_options.items())}
+        fingerprint = {
+            "vptorch": __version__, "samples": self.samples, "epsilon": self.epsilon,
+            "kl_bound": self.kl_bound, "covariance_kl_bound": self.covariance_kl_bound,
+            "fit_options": options, "seed": self.seed, "contextual": self.contexts is not None,
+            "evaluation_contexts": self.evaluation_contexts if self.contexts else None,
+            "teacher": None if self.teacher is None else type(self.teacher).__name__,
+            "initial_policy": digest(self.policy.mean_matrix,
+                                     self.policy._unbroadcasted_scale_tril),
+            "run_config": run_config,
+        }
+        try:  # normalised through JSON, as it is stored
+            return json.loads(json.dumps(fingerprint))
+        except TypeError as err:
+            raise TypeError(f"run_config must be JSON-serialisable: {err}") from err
 
     # ------------------------------------------------------------------ one iteration
-    def _sample_contexts(self, n: int):
+    def _sample_contexts(self, n: int, generator: torch.Generator):
         if self.contexts is None:
             return None
-        phi = self.contexts(n, self.generator)
-        return torch.as_tensor(phi, dtype=self.policy.loc.dtype, device=self.policy.loc.device)
+        phi = self.contexts(n, generator)
+        F = self.policy.num_features
+        try:
+            phi = torch.as_tensor(phi, dtype=self.policy.loc.dtype,
+                                  device=self.policy.loc.device)
+        except (TypeError, ValueError, RuntimeError) as err:
+            raise TypeError(f"contexts({n}, generator) must return features of shape ({n}, "
+                            f"{F}), got {type(phi).__name__}") from err
+        if phi.shape != (n, F):
+            raise ValueError(f"contexts({n}, generator) must return features of shape ({n}, "
+                             f"{F}) (the policy's F), got {tuple(phi.shape)}")
+        return phi
 
-    def _evaluate(self, theta, context):
-        rewards = self.task(theta) if context is None else self.task(theta, context)
-        rewards = torch.as_tensor(rewards, dtype=theta.dtype, device=theta.device).reshape(-1)
-        if rewards.shape != theta.shape[:1]:
-            raise ValueError(f"task must return rewards of shape ({theta.shape[0]},), got "
-                             f"{tuple(rewards.shape)}")
+    def _evaluate(self, theta, context, what: str):
+        call = "task(theta)" if context is None else "task(theta, context)"
+        n = theta.shape[0]
+        raw = self.task(theta) if context is None else self.task(theta, context)
+        try:
+            rewards = torch.as_tensor(raw, dtype=theta.dtype, device=theta.device)
+        except (TypeError, ValueError, RuntimeError) as err:
+            raise TypeError(f"{call} for {what} must return rewards of shape ({n},), got "
+                            f"{type(raw).__name__}") from err
+        if rewards.shape not in ((n,), (n, 1)):
+            raise ValueError(f"{call} for {what} (theta of shape {tuple(theta.shape)}) must "
+                             f"return rewards of shape ({n},), got {tuple(rewards.shape)}")
+        rewards = rewards.reshape(n)
         if not bool(torch.isfinite(rewards).all()):
-            raise ValueError("task returned non-finite rewards; penalise failed episodes "
-                             "with a finite reward instead")
+            raise ValueError(f"{call} for {what} returned non-finite rewards; penalise "
+                             "failed episodes with a finite reward instead")
         return rewards
 
     def mean_reward(self) -> float:
-        """Reward of the mean policy (averaged over fresh contexts for a contextual search)."""
+        """Reward of the mean policy (averaged over fresh contexts for a contextual search).
+
+        Contexts come from the evaluation generator, never from the learning one.
+        """
         if self.contexts is None:
             theta = self.policy.mean_matrix[..., 0].reshape(1, -1)
-            return float(self._evaluate(theta, None)[0])
-        context = self._sample_contexts(self.evaluation_contexts)
+            return float(self._evaluate(theta, None, "the mean policy")[0])
+        context = self._sample_contexts(self.evaluation_contexts, self.evaluation_generator)
         theta = context @ self.policy.mean_matrix.mT
-        return float(self._evaluate(theta, context).mean())
+        return float(self._evaluate(theta, context, "the mean policy at evaluation "
+                                    "contexts").mean())
 
     def step(self) -> dict:
         """One policy-search iteration and the teacher's corrections; returns its log entry."""
         old = self.policy
-        context = self._sample_contexts(self.samples)
+        context = self._sample_contexts(self.samples, self.generator)
         sampler = old if context is None else old.with_context(context)
         theta = sampler.sample(() if context is not None else (self.samples,),
                                generator=self.generator)
-        rewards = self._evaluate(theta, context)
+        rewards = self._evaluate(theta, context, f"{self.samples} sampled episodes")
         if context is None:
             weights, eta = reps_weights(rewards, self.epsilon)
         else:
@@ -217,10 +300,16 @@ class PolicySearch:
         killed job) continues where it stopped with the same numbers.
         """
         if checkpoint is not None and Path(checkpoint).exists():
-            self.load_state_dict(torch.load(checkpoint, weights_only=True))
+            self.load(checkpoint)
+            if self.iteration > iterations:
+                warnings.warn(f"checkpoint {checkpoint} already holds {self.iteration} "
+                              f"iterations, more than the {iterations} asked for; returning "
+                              "all of them", stacklevel=2)
         if not self.history:  # iteration 0: the initial (conditioned) policy
             self.history.append({"iteration": 0, "samples": 0, "reward": self.mean_reward(),
                                  "corrections": 0})
+        from tqdm.auto import tqdm  # only for runs: it costs a tenth of a second to import
+
         bar = tqdm(total=int(iterations), initial=self.iteration, desc=desc, disable=not progress,
                    leave=False)
         try:
@@ -237,18 +326,41 @@ class PolicySearch:
     # ------------------------------------------------------------------ checkpoints
     def state_dict(self) -> dict:
         """Tensors and JSON only, so ``torch.load(..., weights_only=True)`` can open it."""
-        return {
+        state = {
             "version": _CHECKPOINT_VERSION,
             "iteration": self.iteration,
             "mean_matrix": self.policy.mean_matrix.detach().cpu(),
             "scale_tril": self.policy._unbroadcasted_scale_tril.detach().cpu(),
             "generator": self.generator.get_state(),
+            "evaluation_generator": self.evaluation_generator.get_state(),
             "history": json.dumps(self.history),
+            "fingerprint": json.dumps(self.fingerprint, sort_keys=True),
         }
+        state["checksum"] = _checksum(state)
+        return state
 
     def load_state_dict(self, state: dict) -> None:
-        if state.get("version") != _CHECKPOINT_VERSION:
-            raise ValueError(f"unsupported checkpoint version {state.get('version')!r}")
+        """Resume from :meth:`state_dict`; :class:`CheckpointError` if it is damaged or
+        was written by a run with another fingerprint (the differing fields are named)."""
+        if not isinstance(state, dict) or state.get("version") != _CHECKPOINT_VERSION:
+            version = state.get("version") if isinstance(state, dict) else None
+            raise CheckpointError(f"unsupported checkpoint version {version!r} (this vptorch "
+                                  f"writes version {_CHECKPOINT_VERSION})")
+        try:
+            intact = state["checksum"] == _checksum(state)
+        except (KeyError, TypeError, AttributeError, RuntimeError) as err:
+            raise CheckpointError(f"checkpoint lacks a field or holds a wrong type ({err})"
+                                  ) from err
+        if not intact:
+            raise CheckpointError("its checksum does not match its contents")
+        stored = json.loads(state["fingerprint"])
+        differing = sorted(set(stored) | set(self.fingerprint),
+                           key=lambda k: (k != "run_config", k))
+        differing = [k for k in differing if stored.get(k) != self.fingerprint.get(k)]
+        if differing:
+            details = "; ".join(f"{k}: checkpoint {stored.get(k)!r}, this run "
+                                f"{self.fingerprint.get(k)!r}" for k in differing)
+            raise CheckpointMismatchError(f"it was written by another run ({details})")
         old = self.policy
         like = old.mean_matrix
         mean_matrix = state["mean_matrix"].to(like)
@@ -257,8 +369,30 @@ class PolicySearch:
                              f"the policy {tuple(like.shape)}")
         self.policy = _refit(old, mean_matrix, scale_tril=state["scale_tril"].to(like))
         self.generator.set_state(state["generator"])
+        self.evaluation_generator.set_state(state["evaluation_generator"])
         self.iteration = int(state["iteration"])
         self.history = json.loads(state["history"])
+
+    def load(self, path: str | os.PathLike) -> None:
+        """Resume from the checkpoint file ``path`` (see :meth:`load_state_dict`)."""
+        hint = "delete it or pass --fresh"
+        try:
+            state = torch.load(path, weights_only=True)
+        except Exception as err:  # torch raises many kinds for a truncated or garbled file
+            if isinstance(err, EOFError):
+                reason = "the file is empty or cut short"
+            elif isinstance(err, pickle.UnpicklingError):  # not torch's weights_only advice
+                reason = "its contents are not a checkpoint's tensors and JSON"
+            else:
+                reason = f"{type(err).__name__}: {str(err).splitlines()[0][:120]}"
+            raise CheckpointError(f"checkpoint {path} is damaged ({reason}); {hint}") from err
+        try:
+            self.load_state_dict(state)
+        except CheckpointMismatchError as err:
+            raise CheckpointMismatchError(f"checkpoint {path} does not fit this run: {err}; "
+                                          f"{hint}") from err
+        except CheckpointError as err:
+            raise CheckpointError(f"checkpoint {path} is damaged: {err}; {hint}") from err
 
     def save(self, path: str | os.PathLike) -> None:
         """Write the checkpoint atomically (a crash mid-write leaves the previous one)."""
@@ -277,6 +411,20 @@ class PolicySearch:
     def cumulative_samples(self) -> list[int]:
         """Episodes sampled up to each entry of :attr:`rewards`."""
         return [entry["samples"] for entry in self.history]
+
+
+def _checksum(state: dict) -> str:
+    """SHA-256 of a state dict's contents (all but the checksum), in a fixed order."""
+    h = hashlib.sha256()
+    for key in sorted(k for k in state if k != "checksum"):
+        value = state[key]
+        h.update(key.encode())
+        if isinstance(value, torch.Tensor):
+            h.update(str((value.dtype, tuple(value.shape))).encode())
+            h.update(value.detach().cpu().contiguous().view(torch.uint8).numpy().tobytes())
+        else:
+            h.update(repr(value).encode())
+    return h.hexdigest()
 
 
 def _refit(old: DMPPolicy, mean_matrix, *, covariance_matrix=None, scale_tril=None) -> DMPPolicy:

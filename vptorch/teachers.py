@@ -77,8 +77,11 @@ class SimulatedTeacher:
         self.reference = reference
         self.variance = check_positive(variance, "variance")
         self.threshold = check_positive(threshold, "threshold", allow_zero=True)
+        for name, value in (("max_corrections", max_corrections), ("every", every)):
+            if isinstance(value, bool) or int(value) != value or int(value) < 1:
+                raise ValueError(f"{name} must be an integer >= 1, got {value!r}")
         self.max_corrections = int(max_corrections)
-        self.every = max(1, int(every))
+        self.every = int(every)
 
     def deviation(self, policy) -> torch.Tensor:
         """Distance of the mean trajectory from the reference at each watched time, (T,)."""

@@ -143,11 +143,11 @@ def observation_model(dmp, via_points: Sequence[ViaPoint], y0, yd0=None, *, num_
         σ_y of each row.
     """
     like = torch.empty(0, dtype=dtype, device=device)
-    stack = _stack(dmp, via_points, dmp._start_columns(y0, yd0, like), num_features, like)
+    stack = _stack(dmp, via_points, dmp.start_columns(y0, yd0, like), num_features, like)
     return _dense(dmp, stack), stack.offset, stack.targets, stack.noise
 
 
-def _condition_dmp(dmp, mean_matrix: torch.Tensor, scale_tril: torch.Tensor,
+def condition_dmp(dmp, mean_matrix: torch.Tensor, scale_tril: torch.Tensor,
                    via_points: Sequence[ViaPoint], y0: torch.Tensor, yd0: torch.Tensor, *,
                    dofs_independent: bool):
     r"""Posterior (A_H, L_H) of the DMP parameters' N(A Φ, L Lᵀ): :meth:`DMPPolicy.condition`.
@@ -158,7 +158,7 @@ def _condition_dmp(dmp, mean_matrix: torch.Tensor, scale_tril: torch.Tensor,
     at a fraction of its cost. ``y0`` and ``yd0`` (…, D) are the policy's, already validated.
     The third value says whether the posterior is block diagonal too.
     """
-    starts = dmp._start_columns(y0, yd0, mean_matrix)
+    starts = dmp.start_columns(y0, yd0, mean_matrix)
     stack = _stack(dmp, via_points, starts, mean_matrix.shape[-1], mean_matrix)
     D, W = dmp.num_dofs, dmp.num_basis + 1
     # A gradient with respect to L must reach the zero blocks between DoFs too: joint update.
@@ -301,10 +301,10 @@ def _affine_rows(dmp, times: list[float], derivative: int, device) -> torch.Tens
     """[m_t, e_t] (n, K + 3) at via-point times (validated by ViaPoint), from the DMP's cache."""
     grid_times = torch.tensor(times, dtype=torch.float64, device=device)
     if all(a < b for a, b in zip(times, times[1:], strict=False)):
-        return dmp._grid(grid_times, derivative).affine  # already the distinct times, in order
+        return dmp.affine_rows(grid_times, derivative)  # already the distinct times, in order
     # One map over the distinct times; a repeated set of via-points hits the DMP's cache.
     unique_times, where = torch.unique(grid_times, return_inverse=True)
-    return dmp._grid(unique_times, derivative).affine[where]
+    return dmp.affine_rows(unique_times, derivative)[where]
 
 
 def condition_gaussian(mean_matrix: torch.Tensor, scale_tril: torch.Tensor, H: torch.Tensor,

@@ -1,18 +1,31 @@
 """Tasks: letter writing (:mod:`.letters`), peg insertion in MuJoCo (:mod:`.insertion`), and a
-torchrl adapter for either (:mod:`.episodic`), and offscreen pictures (:mod:`.render`)."""
+torchrl adapter for either (:mod:`.episodic`), and offscreen pictures (:mod:`.render`).
 
-from .episodic import EpisodicEnv
-from .insertion import BoxGeometry, InsertionTask
-from .letters import LetterTask, Rasterizer, context_features, word_strokes
-from .render import render_scene
+Each is imported on first use: MuJoCo and torchrl take seconds to load, and a user of the
+letters task needs neither.
+"""
 
-__all__ = [
-    "BoxGeometry",
-    "EpisodicEnv",
-    "InsertionTask",
-    "LetterTask",
-    "Rasterizer",
-    "context_features",
-    "render_scene",
-    "word_strokes",
-]
+from importlib import import_module
+
+_LAZY = {
+    "BoxGeometry": ".insertion",
+    "EpisodicEnv": ".episodic",
+    "InsertionTask": ".insertion",
+    "LetterTask": ".letters",
+    "Rasterizer": ".raster",
+    "context_features": ".letters",
+    "render_scene": ".render",
+    "word_strokes": ".letters",
+}
+
+__all__ = sorted(_LAZY)
+
+
+def __getattr__(name: str):
+    if name in _LAZY:
+        return getattr(import_module(_LAZY[name], __name__), name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
+
+def __dir__():
+    return __all__

@@ -33,6 +33,7 @@ import mujoco.rollout
 import numpy as np
 import torch
 
+from .._checks import check_positive
 from ..dmp import DMP
 from ..kinematics import ArmKinematics, model_path
 
@@ -158,6 +159,12 @@ class InsertionTask:
     def __init__(self, box: BoxGeometry = BoxGeometry(), *, duration: float = 1.0,
                  timestep: float = 0.002, threads: int = 2, num_basis: int = 6,
                  diverged_reward: float = -1e5, start=None) -> None:
+        check_positive(duration, "duration")
+        check_positive(timestep, "timestep")
+        if duration / timestep < 1:
+            raise ValueError(f"timestep = {timestep} s must not exceed duration = {duration} s")
+        if isinstance(threads, bool) or int(threads) != threads or threads < 1:
+            raise ValueError(f"threads must be an integer >= 1, got {threads!r}")
         self.box = box
         self.model = build_model(box, timestep=timestep)
         self.threads = int(threads)
@@ -201,6 +208,10 @@ class InsertionTask:
                              f"{tuple(theta.shape)}")
         control = self.joint_targets(theta).detach().cpu().numpy()
         n = control.shape[0]
+        if n == 0:  # mujoco.rollout crashes the interpreter on an empty batch
+            size = self._initial_state.shape[0]
+            return (np.empty((0, self.num_steps, size)),
+                    np.empty((0, self.num_steps, self.model.nsensordata)))
         return self._pool.rollout(
             self.model, self._data, np.tile(self._initial_state, (n, 1)), control)
 
@@ -241,6 +252,7 @@ class InsertionTask:
 
         What a teacher gives by moving the robot there (Fig 1b); found by IK.
         """
+        height = check_positive(height, "height", allow_zero=True)
         target = self.goal + torch.tensor([0.0, 0.0, self.box.lid + height],
                                           dtype=torch.float64)
         down = torch.tensor(PEG_DOWN, dtype=torch.float64)

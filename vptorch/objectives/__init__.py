@@ -11,7 +11,17 @@ from .functional import (
     reps_weights,
     weighted_fit,
 )
-from .reps import ContextualREPSLoss, REPSLoss
+
+# The loss modules need torchrl and tensordict (seconds to import): loaded on first use.
+_LAZY = {"REPSLoss": ".reps", "ContextualREPSLoss": ".reps"}
+
+
+def __getattr__(name: str):
+    if name in _LAZY:
+        from importlib import import_module
+
+        return getattr(import_module(_LAZY[name], __name__), name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 __all__ = [
     "ContextualREPSLoss",

@@ -28,6 +28,7 @@ damping converges; at the optimum the weighted mean feature equals Φ̂ and KL =
 from __future__ import annotations
 
 import math
+import warnings
 
 import torch
 
@@ -45,6 +46,9 @@ __all__ = [
     "reps_weights",
     "weighted_fit",
 ]
+
+
+_CREPS_STALL = 1e-7  # gradient residual below which a stalled C-REPS solve is converged
 
 
 def _check_rewards(rewards) -> torch.Tensor:
@@ -71,10 +75,7 @@ def _check_weights(weights, n: int) -> torch.Tensor:
 def kl_to_uniform(weights: torch.Tensor) -> torch.Tensor:
     """KL(d ‖ uniform) = Σ d_i log(N d_i) of normalised weights (N,): the REPS bound."""
     n = weights.shape[-1]
-    positive = weights > 0
-    terms = torch.where(positive, weights * torch.log(weights.clamp_min(1e-300) * n),
-                        torch.zeros_like(weights))
-    return terms.sum(-1)
+    return torch.special.xlogy(weights, weights * n).sum(-1)  # 0 log 0 = 0
 
 
 def effective_sample_size(weights: torch.Tensor) -> torch.Tensor:
@@ -118,7 +119,9 @@ def reps_weights(rewards, epsilon: float, *, tol: float = 1e-10, max_iter: int =
     if spread == 0.0 or epsilon >= math.log(n / int(best.sum())) - tol:
         weights = best.to(rewards.dtype) / best.sum()
         return weights, rewards.new_zeros(())
-    scaled = (shifted / spread).cpu()  # in [-1, 0]: the solve is scale- and offset-free
+    # In [-1, 0]: the solve is scale- and offset-free. It stays on the rewards' device, in
+    # float64 whatever their dtype (a float32 softmax would limit the KL's accuracy).
+    scaled = (shifted / spread).to(torch.float64)
     log_n = math.log(n)
 
     def kl_and_slope(x: float):
@@ -146,8 +149,15 @@ def reps_weights(rewards, epsilon: float, *, tol: float = 1e-10, max_iter: int =
             x_new = 0.5 * (lo + hi) if math.isfinite(lo) and math.isfinite(hi) else x + 2 * (
                 1.0 if gap > 0 else -1.0)
         x = x_new
+    else:
+        gap = kl_and_slope(x)[0] - epsilon
+        if abs(gap) > tol:
+            warnings.warn(
+                f"reps_weights did not converge in max_iter={max_iter} Newton steps: "
+                f"|KL(d || uniform) - epsilon| = {abs(gap):.3g} > tol = {tol:g}",
+                RuntimeWarning, stacklevel=2)
     eta = spread * math.exp(x)
-    weights = torch.softmax(shifted / eta, 0)
+    weights = torch.softmax(scaled * math.exp(-x), 0).to(rewards.dtype)
     return weights, rewards.new_tensor(eta)
 
 
@@ -190,17 +200,23 @@ def creps_weights(rewards, features, epsilon: float, *, tol: float = 1e-9,
     if features.dim() != 2 or features.shape[0] != n:
         raise ValueError(f"features must have shape ({n}, F), got {tuple(features.shape)}")
     F = features.shape[1]
-    spread = float(rewards.std()) if n > 1 else 0.0
-    if spread == 0.0:
+    # Work in float64 on the inputs' device, on centred, scaled features and rewards in
+    # [-1, 0]: the Φ̂ term cancels against the shift inside the log-sum-exp, and the
+    # remaining problem is scale-free (rewards are first divided by their largest magnitude,
+    # so no intermediate overflows even for rewards near the float64 limit).
+    magnitude = rewards.abs().max().to(torch.float64)
+    unit = rewards.to(torch.float64) / magnitude.clamp_min(torch.finfo(torch.float64).tiny)
+    unit_spread = float(unit.max() - unit.min())
+    if unit_spread == 0.0:
         weights = rewards.new_full((n,), 1.0 / n)
         return weights, rewards.new_zeros(()), rewards.new_zeros(F)
-    # Work on centred, scaled features and rewards: the Φ̂ term cancels against the shift
-    # inside the log-sum-exp, and the remaining problem is scale-free.
-    centred = features - features.mean(0)
-    col_scale = centred.std(0)
+    spread = unit_spread * float(magnitude)  # max R - min R, the dual's natural scale
+    features64 = features.to(torch.float64)
+    centred = features64 - features64.mean(0)
+    col_scale = centred.std(0) if n > 1 else torch.ones_like(centred[0])
     active = col_scale > 1e-12 * col_scale.max().clamp_min(1e-300)
-    X = (centred[:, active] / col_scale[active]).cpu()
-    r = ((rewards - rewards.max()) / spread).cpu()
+    X = centred[:, active] / col_scale[active]
+    r = (unit - unit.max()) / unit_spread
     k = X.shape[1]
     log_n = math.log(n)
 
@@ -212,16 +228,23 @@ def creps_weights(rewards, features, epsilon: float, *, tol: float = 1e-9,
         w = torch.exp(a - lse)
         return value, a, w
 
-    params = torch.zeros(k + 1, dtype=torch.float64)
+    params = torch.zeros(k + 1, dtype=torch.float64, device=X.device)
     params[0] = 1.0
     value, a, w = evaluate(params)
     damping = 1e-6
+
+    def gradient():
+        kl = w @ a - torch.logsumexp(a, 0) + log_n
+        return torch.cat([(epsilon - kl).reshape(1), -(w @ X)])
+
+    converged = False
     for _ in range(max_iter):
         eta = params[0]
         a_mean = w @ a
-        kl = float(a_mean - torch.logsumexp(a, 0) + log_n)
-        grad = torch.cat([(epsilon - kl) * torch.ones(1, dtype=torch.float64), -(w @ X)])
-        if abs(epsilon - kl) <= tol and (k == 0 or float(grad[1:].abs().max()) <= tol):
+        grad = gradient()
+        residual = float(grad.abs().max())
+        if residual <= tol:
+            converged = True
             break
         Z = torch.cat([(a - a_mean).unsqueeze(1), X - w @ X], 1)  # centred [a, Φ]
         hessian = (Z.T * w) @ Z / eta
@@ -242,11 +265,21 @@ def creps_weights(rewards, features, epsilon: float, *, tol: float = 1e-9,
             damping *= 4.0
         if not accepted:
             break
+    if not converged:
+        residual = float(gradient().abs().max())
+        # Rounding leaves ~1e-9 in the gradient where no step can lower the dual further;
+        # only a larger residual means the weights are off their bound.
+        if residual > max(tol, _CREPS_STALL):
+            reason = "no step lowered the dual" if not accepted else f"max_iter={max_iter}"
+            warnings.warn(
+                f"creps_weights did not converge ({reason}): the dual's gradient residual "
+                f"(KL - epsilon and the feature match) is {residual:.3g} > tol = {tol:g}",
+                RuntimeWarning, stacklevel=2)
     eta = float(params[0]) * spread
-    v = torch.zeros(F, dtype=rewards.dtype)
-    v[active.cpu()] = (params[1:] * spread / col_scale[active].cpu()).to(rewards.dtype)
-    weights = torch.softmax((rewards - features @ v.to(rewards.device)) / eta, 0)
-    return weights, rewards.new_tensor(eta), v.to(rewards.device)
+    v = torch.zeros(F, dtype=torch.float64, device=X.device)
+    v[active] = params[1:] * spread / col_scale[active]
+    # The weights of the scaled problem are the weights: softmax ignores the shift.
+    return w.to(rewards.dtype), rewards.new_tensor(eta), v.to(rewards.dtype)
 
 
 def weighted_fit(theta, weights, context=None, *, ridge: float = 0.0, shrinkage: float = 0.0,
