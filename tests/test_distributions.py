@@ -128,3 +128,21 @@ def test_bad_parameters():
     pi = LinearGaussian(A, torch.eye(3), validate_args=True)
     with pytest.raises(ValueError):
         pi.log_prob(torch.zeros(2))
+
+
+def test_upper_triangular_scale_tril_is_an_error_not_a_dropped_upper_part():
+    """The old code took tril() of it: Σ = I for an upper U, silently."""
+    U = torch.tensor([[1.0, 0.5], [0.0, 1.0]])
+    with pytest.raises(ValueError, match="lower triangular"):
+        LinearGaussian(torch.zeros(2, 1), scale_tril=U)
+
+
+@pytest.mark.parametrize("dtype, asymmetry", [(torch.float64, 5e-9), (torch.float32, 2e-6)])
+def test_symmetry_check_scales_with_the_dtype(dtype, asymmetry):
+    """A covariance whose asymmetry is rounding for its dtype is accepted, as torch does."""
+    S = torch.tensor([[2.0, 0.3], [0.3 + asymmetry, 1.0]], dtype=dtype)
+    pi = LinearGaussian(torch.zeros(2, 1, dtype=dtype), S)
+    torch.testing.assert_close(pi.covariance_matrix, 0.5 * (S + S.mT), rtol=1e-5, atol=1e-5)
+    with pytest.raises(ValueError, match="symmetric"):
+        LinearGaussian(torch.zeros(2, 1, dtype=dtype), S + torch.tensor([[0, 0], [0.1, 0]],
+                                                                        dtype=dtype))

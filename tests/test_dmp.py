@@ -187,3 +187,22 @@ def test_finite_check_is_exact_when_the_sum_overflows():
         theta[2] = bad
         with pytest.raises(ValueError, match="theta must be finite"):
             dmp.check_theta(theta)
+
+
+def test_hyper_parameters_are_read_only_so_no_cache_goes_stale():
+    """After ``dmp.tau = 2`` the old code returned the τ = 1 trajectories from its cache."""
+    dmp = DMP(1, 5)
+    times = torch.linspace(0, 1, 7)
+    dmp.positions(torch.ones(dmp.num_params), times, torch.zeros(1))  # fills the cache
+    for name in ("alpha", "beta", "tau", "alpha_z", "duration", "num_dofs", "num_basis",
+                 "centers", "widths"):
+        with pytest.raises(AttributeError, match=f"DMP.{name} is read-only"):
+            setattr(dmp, name, 2.0)
+    dmp.centers[0] = 5.0  # a copy: the DMP's own centres stay as they were
+    assert dmp.centers[0] == 1.0
+    # A new DMP with the other gain gives the other trajectory (checked against the ODE).
+    fast = DMP(1, 5, tau=2.0)
+    theta = torch.ones(fast.num_params)
+    ode, _, _ = ode_solve(fast, theta.numpy(), times.numpy(), [0.0], [0.0])
+    np.testing.assert_allclose(fast.positions(theta, times, torch.zeros(1)).numpy(), ode,
+                               rtol=1e-8, atol=1e-10)

@@ -134,3 +134,25 @@ def test_offscreen_rendering_draws_the_scene_and_the_paths(task):
     assert red(image) > 20 and red(without) == 0
     with pytest.raises(ValueError, match="qpos"):
         render_scene(task.model, np.zeros(3))
+
+
+def test_an_empty_batch_gives_empty_rewards_not_a_crash(task):
+    """``task(torch.zeros(0, 49))`` killed the interpreter (segmentation fault, rc 139)."""
+    rewards = task(torch.zeros(0, task.num_params))
+    assert rewards.shape == (0,) and rewards.dtype == torch.float64
+    assert task.rollout(torch.zeros(0, task.num_params)).tip.shape == (0, task.num_steps, 3)
+
+
+def test_bad_settings_are_named():
+    with pytest.raises(ValueError, match="timestep must be finite and > 0"):
+        InsertionTask(timestep=0)
+    with pytest.raises(ValueError, match="must not exceed duration"):
+        InsertionTask(timestep=2.0)
+    with pytest.raises(ValueError, match="threads must be an integer >= 1"):
+        InsertionTask(threads=0)
+
+
+def test_a_via_point_below_the_lid_is_refused(task):
+    """height = -0.5 returned a pose below the floor."""
+    with pytest.raises(ValueError, match="height must be finite and >= 0"):
+        task.hole_via_point_configuration(-0.5)

@@ -216,3 +216,10 @@ def test_every_via_point_builder_rejects_a_bad_count(task):
         with pytest.raises(ValueError, match="count"):
             build(0)
     torch.testing.assert_close(task.via_point_times(4), torch.tensor([0.25, 0.5, 0.75, 1.0]))
+
+
+def test_a_word_with_characters_the_font_lacks_is_an_error():
+    """``LetterTask("robot€")`` silently dropped the "€"."""
+    for word in ("robot€", "€"):
+        with pytest.raises(ValueError, match="no glyph for '€'"):
+            LetterTask(word)

@@ -345,3 +345,63 @@ def test_kl_bounded_update_with_contexts_meets_the_bound_in_torchs_kl():
     assert 0 < alpha < 1 and kl.mean().item() == pytest.approx(0.7, abs=1e-9)
     torch.testing.assert_close(A, A0 + alpha * (A1 - A0))
     torch.testing.assert_close(S, (1 - alpha) * S0 + alpha * 0.05 * S1)
+
+
+def test_solvers_warn_when_they_stop_short_of_convergence():
+    """The old code returned after max_iter (REPS) or a stalled step (C-REPS) in silence."""
+    rng = np.random.default_rng(11)
+    R, features = contextual_problem(rng)
+    with pytest.warns(RuntimeWarning, match=r"reps_weights did not converge.*\|KL"):
+        reps_weights(R, 0.5, max_iter=1)
+    with pytest.warns(RuntimeWarning, match="creps_weights did not converge.*residual"):
+        creps_weights(R, features, 0.5, max_iter=1)
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # converged solves say nothing
+        reps_weights(R, 0.5)
+        creps_weights(R, features, 0.5)
+
+
+@pytest.mark.parametrize("scale", [1e155, 1e300, 1e-300])
+def test_creps_is_scale_free_to_the_float64_limits(scale):
+    """Rewards ≥ 1e155 gave NaN weights and η = ∞ (the std's square overflowed)."""
+    rng = np.random.default_rng(12)
+    R, features = contextual_problem(rng)
+    R = R / R.abs().max()
+    w1, eta1, v1 = creps_weights(R, features, 0.5)
+    w, eta, v = creps_weights(R * scale, features, 0.5)
+    assert torch.isfinite(w).all() and math.isfinite(eta.item())
+    torch.testing.assert_close(w, w1, rtol=1e-9, atol=1e-15)
+    assert eta.item() == pytest.approx(eta1.item() * scale, rel=1e-9)
+    torch.testing.assert_close(v[:-1] / scale, v1[:-1], rtol=1e-8, atol=1e-12)
+
+
+def core_devices():
+    return ["cpu"] + (["cuda"] if torch.cuda.is_available() else [])
+
+
+@pytest.mark.parametrize("device", core_devices())
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
+def test_reps_and_creps_weights_in_every_dtype_and_device(dtype, device):
+    """float32 C-REPS crashed (addmv Double/Float); results follow the input's dtype/device.
+
+    The reference is the float64 brute-force dual minimum; float32 inputs carry ~1e-7
+    rounding, so their KL and feature match hold to 1e-5.
+    """
+    rng = np.random.default_rng(13)
+    R, features = contextual_problem(rng)
+    R, features = R.to(dtype=dtype, device=device), features.to(dtype=dtype, device=device)
+    tol = 1e-5 if dtype == torch.float32 else 1e-8
+    weights, eta = reps_weights(R, 0.5)
+    assert weights.dtype == dtype and weights.device.type == device
+    assert abs(kl_to_uniform(weights.double()).item() - 0.5) < tol
+    assert eta.item() == pytest.approx(brute_eta(R.double().cpu().numpy(), 0.5), rel=1e-4)
+    weights, eta, v = creps_weights(R, features, 0.5)
+    assert weights.dtype == v.dtype == dtype and v.device.type == device
+    assert abs(kl_to_uniform(weights.double()).item() - 0.5) < tol
+    match = (weights.double() @ features.double() - features.double().mean(0)).abs().max()
+    assert match.item() < 10 * tol
+    ours = creps_dual(eta.double(), v.double(), R.double(), features.double(), 0.5).item()
+    best = brute_creps(R.double().cpu(), features.double().cpu(), 0.5)
+    assert ours <= best + 10 * tol * abs(best)

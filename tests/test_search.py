@@ -4,7 +4,16 @@ import numpy as np
 import pytest
 import torch
 
-from vptorch import DMP, DMPPolicy, PolicySearch, ScheduledTeacher, SimulatedTeacher, ViaPoint
+from vptorch import (
+    DMP,
+    CheckpointError,
+    CheckpointMismatchError,
+    DMPPolicy,
+    PolicySearch,
+    ScheduledTeacher,
+    SimulatedTeacher,
+    ViaPoint,
+)
 
 DMP7 = DMP(7, 6)  # the insertion task's size: P = 49
 TARGET = torch.linspace(-1, 1, DMP7.num_params)
@@ -194,3 +203,128 @@ def test_bad_tasks_and_options():
         PolicySearch(prior7(), quadratic, samples=10, epsilon=0.5, teacher=object())
     with pytest.raises(ValueError, match="schedule"):
         ScheduledTeacher({0: []})
+
+
+def small_search(**kwargs):
+    options = {"samples": 30, "epsilon": 0.5, "seed": 0, "fit_options": {"min_variance": 1e-6}}
+    options |= kwargs
+    return PolicySearch(prior7(), quadratic, **options)
+
+
+def test_a_checkpoint_of_another_run_is_refused_naming_the_fields(tmp_path):
+    """The old check compared a version and A's shape: ε = 2, seed 99 resumed ε = 0.5, seed 0."""
+    path = tmp_path / "run.pt"
+    small_search().run(2, checkpoint=path, progress=False)
+    with pytest.raises(CheckpointMismatchError, match=r"epsilon: checkpoint 0.5, this run 2.0"
+                       r".*seed: checkpoint 0, this run 99.*--fresh"):
+        small_search(epsilon=2.0, seed=99).run(3, checkpoint=path, progress=False)
+    with pytest.raises(CheckpointMismatchError, match="run_config"):
+        small_search(run_config={"word": "other"}).run(3, checkpoint=path, progress=False)
+    with pytest.raises(CheckpointMismatchError, match="fit_options"):
+        small_search(fit_options={"min_variance": 1e-3}).run(3, checkpoint=path,
+                                                              progress=False)
+    with pytest.raises(CheckpointMismatchError, match="initial_policy"):
+        PolicySearch(prior7(2.0), quadratic, samples=30, epsilon=0.5,
+                     fit_options={"min_variance": 1e-6}).run(
+            3, checkpoint=path, progress=False)
+    small_search().run(3, checkpoint=path, progress=False)  # the same run resumes
+
+
+def damaged_copies(data: bytes, generator_state: bytes) -> dict:
+    at = data.find(generator_state[100:200])  # inside the generator's stored tensor
+    assert at > 0
+    flipped = bytearray(data)
+    for k in range(64):
+        flipped[at + k] ^= 0x55
+    return {"truncated": data[: len(data) // 2], "empty": b"", "garbage": bytes(range(256)) * 4,
+            "flipped": bytes(flipped)}
+
+
+@pytest.mark.parametrize("case", ["truncated", "empty", "garbage", "flipped"])
+def test_a_damaged_checkpoint_is_named_as_damaged(tmp_path, case):
+    """Truncated: OSError without the path; empty: a bare EOFError; garbage: torch's advice
+    to use weights_only=False; 64 flipped bytes: loaded silently. Now one clear error each."""
+    path = tmp_path / "run.pt"
+    search = small_search()
+    search.run(2, checkpoint=path, progress=False)
+    bad = tmp_path / "bad.pt"
+    bad.write_bytes(damaged_copies(path.read_bytes(),
+                                   search.generator.get_state().numpy().tobytes())[case])
+    with pytest.raises(CheckpointError, match=rf"checkpoint {bad} is damaged.*delete it or "
+                                              r"pass --fresh") as info:
+        small_search().run(3, checkpoint=bad, progress=False)
+    assert "weights_only=False" not in str(info.value)
+    assert not isinstance(info.value, CheckpointMismatchError)
+
+
+def test_running_fewer_iterations_than_the_checkpoint_holds_says_so(tmp_path):
+    path = tmp_path / "run.pt"
+    small_search().run(4, checkpoint=path, progress=False)
+    with pytest.warns(UserWarning, match="already holds 4 iterations, more than the 2"):
+        history = small_search().run(2, checkpoint=path, progress=False)
+    assert len(history) == 5
+
+
+def contextual_search(evaluation_contexts, seed=0):
+    dmp = DMP(1, 3)
+    prior = DMPPolicy.from_prior(dmp, goal_variance=1.0, weight_variance=1.0, y0=torch.zeros(1),
+                                 num_features=2, context=torch.tensor([0.5, 1.0]))
+
+    def task(theta, context):
+        return -(theta - context[:, :1]).pow(2).sum(-1)
+
+    def contexts(n, generator):
+        return torch.cat([torch.rand(n, 1, generator=generator), torch.ones(n, 1)], 1)
+
+    return PolicySearch(prior, task, samples=20, epsilon=0.5, contexts=contexts,
+                        evaluation_contexts=evaluation_contexts, seed=seed)
+
+
+def test_evaluating_the_mean_does_not_change_what_is_learned():
+    """--evaluation-contexts used to draw from the training generator and change the run."""
+    few, many = contextual_search(2), contextual_search(64)
+    few.run(3, progress=False)
+    many.run(3, progress=False)
+    torch.testing.assert_close(few.policy.mean_matrix, many.policy.mean_matrix, rtol=0, atol=0)
+    assert few.rewards != many.rewards  # evaluated on other contexts, learned the same
+
+
+def test_policy_kl_is_the_gaussian_kl_of_the_fit_to_the_sampler():
+    """``policy_kl`` against the KL written out from the two Gaussians' moments (NumPy)."""
+    search = small_search(samples=100)
+    old = search.policy
+    entry = search.step()
+    new = search.policy
+    m0, S0 = old.mean.numpy(), old.covariance_matrix.numpy()
+    m1, S1 = new.mean.numpy(), new.covariance_matrix.numpy()
+    P = len(m0)
+    solve = np.linalg.solve(S0, S1)
+    kl = 0.5 * (np.trace(solve) + (m0 - m1) @ np.linalg.solve(S0, m0 - m1) - P
+                - np.linalg.slogdet(S1)[1] + np.linalg.slogdet(S0)[1])
+    assert entry["policy_kl"] == pytest.approx(kl, rel=1e-8)
+
+
+def test_tasks_and_context_samplers_of_the_wrong_form_are_named():
+    """(N, 2) rewards were reported as 'shape (1,)' from the mean call; str/None gave raw
+    torch errors; a context sampler of the wrong width too."""
+    with pytest.raises(ValueError, match=r"task\(theta\) for the mean policy .* shape \(1,\), "
+                                         r"got \(1, 2\)"):
+        PolicySearch(prior7(), lambda th: th[:, :2], samples=10, epsilon=0.5).run(
+            1, progress=False)
+    for bad in ("reward", None):
+        with pytest.raises(TypeError, match=f"must return rewards .*got {type(bad).__name__}"):
+            PolicySearch(prior7(), lambda th, bad=bad: bad, samples=10, epsilon=0.5).run(
+                1, progress=False)
+    search = contextual_search(4)
+    search.contexts = lambda n, generator: torch.ones(n, 3)
+    with pytest.raises(ValueError, match=r"contexts\(20, generator\) must return features of "
+                                         r"shape \(20, 2\).*got \(20, 3\)"):
+        search.step()
+    with pytest.raises(ValueError, match="evaluation_contexts must be an integer >= 1"):
+        contextual_search(0)
+    policy = contextual_search(4).policy
+    with pytest.raises(ValueError, match="F = 2 context features: pass contexts="):
+        PolicySearch(policy, lambda th: th[:, 0], samples=10, epsilon=0.5)
+    with pytest.raises(ValueError, match="max_corrections must be an integer >= 1"):
+        SimulatedTeacher(torch.linspace(0, 1, 5), torch.zeros(5, 7), variance=1.0,
+                         threshold=0.1, max_corrections=0)

@@ -92,3 +92,102 @@ def test_insertion_script_runs_a_method_subset_then_the_rest(tmp_path):
     check_results(out, "insertion", ["via_points", "no_via_points"])
     assert (tmp_path / "ins_fig2.png").exists()
     assert (tmp_path / "ins_render.png").exists() == offscreen_rendering()
+
+
+INTERRUPTIBLE = ["--trials", "1", "--iterations", "25", "--samples", "30", "--methods",
+                 "via_points", "--no-plot"]
+
+
+def test_an_interrupted_run_resumes_to_the_uninterrupted_numbers(tmp_path):
+    """A real interruption: SIGINT to the script mid-trial, rerun, compare the final JSON
+    with an uninterrupted run of the same seed (to the last digit)."""
+    import signal
+    import subprocess
+    import time
+
+    import torch
+
+    script = str(TRAIN / "insertion.py")
+    reference = tmp_path / "reference.json"
+    subprocess.run([sys.executable, script, "--out", str(reference), *INTERRUPTIBLE],
+                   check=True, capture_output=True)
+
+    out = tmp_path / "interrupted.json"
+    checkpoint = tmp_path / "interrupted.via_points.0.ckpt.pt"
+    proc = subprocess.Popen([sys.executable, script, "--out", str(out), *INTERRUPTIBLE],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 120
+    while not checkpoint.exists() and time.monotonic() < deadline and proc.poll() is None:
+        time.sleep(0.01)
+    time.sleep(0.3)  # a few iterations in
+    proc.send_signal(signal.SIGINT)
+    _, stderr = proc.communicate(timeout=60)
+    assert proc.returncode == 130, stderr
+    assert "interrupted; rerun the same command to resume" in stderr
+    assert "Traceback" not in stderr
+    done = torch.load(checkpoint, weights_only=True)["iteration"]
+    assert 1 <= done < 25  # interrupted mid-trial, with a checkpoint to resume from
+    assert not out.exists() or not json.loads(out.read_text())["methods"]
+
+    subprocess.run([sys.executable, script, "--out", str(out), *INTERRUPTIBLE], check=True,
+                   capture_output=True)
+    assert json.loads(out.read_text())["methods"] == json.loads(reference.read_text())["methods"]
+    assert not checkpoint.exists()  # removed once the trial is in the JSON
+
+
+def test_checkpoints_of_other_settings_are_refused_and_fresh_removes_them(tmp_path):
+    """A trial checkpoint that another run left behind is refused, not resumed silently;
+    ``--fresh`` removes it (it used to survive --fresh and be picked up)."""
+    import subprocess
+
+    import torch
+
+    from vptorch import DMP, DMPPolicy, PolicySearch
+
+    script = str(TRAIN / "insertion.py")
+    out = tmp_path / "ins.json"
+    stale = tmp_path / "ins.via_points.0.ckpt.pt"
+    prior = DMPPolicy.from_prior(DMP(7, 6), goal_variance=0.5, weight_variance=100.0,
+                                 y0=torch.zeros(7))
+    other = PolicySearch(prior, lambda th: -th.pow(2).sum(-1), samples=30, epsilon=0.7,
+                         fit_options={"min_variance": 1e-8})
+    other.run(1, checkpoint=stale, progress=False)
+    tiny = ["--out", str(out), "--trials", "1", "--iterations", "1", "--samples", "30",
+            "--methods", "via_points", "--no-plot"]
+    refused = subprocess.run([sys.executable, script, *tiny], capture_output=True, text=True)
+    assert refused.returncode != 0
+    assert f"checkpoint {stale} does not fit this run" in refused.stderr
+    assert "epsilon: checkpoint 0.7, this run 0.5" in refused.stderr
+    fresh = subprocess.run([sys.executable, script, *tiny, "--fresh"], capture_output=True,
+                           text=True)
+    assert fresh.returncode == 0, fresh.stderr
+    assert not stale.exists() and len(json.loads(out.read_text())["methods"]["via_points"]
+                                       ["rewards"]) == 1
+
+
+def test_more_trials_extend_a_finished_run_and_a_finished_run_says_so(tmp_path, capsys):
+    out = tmp_path / "letters.json"
+    module = load("letters")
+    tiny = ["--out", str(out), "--iterations", "1", "--samples", "30", "--no-plot"]
+    one = module.main([*tiny, "--trials", "1"])["methods"]["via_points"]["rewards"]
+    two = module.main([*tiny, "--trials", "2"])["methods"]["via_points"]["rewards"]
+    assert len(two) == 2 and two[0] == one[0]  # extended, not replaced
+    capsys.readouterr()
+    module.main([*tiny, "--trials", "2"])
+    assert "all 2 trials of via_points, demonstration already done" in capsys.readouterr().out
+
+
+def test_the_command_lines_give_usage_errors_not_tracebacks():
+    import subprocess
+
+    for script, args, message in [
+        ("plot.py", ["--help"], "usage: plot.py"),
+        ("letters.py", ["--help"], "(default: 30)"),
+        ("letters.py", ["--trials", "0"], "argument --trials: must be >= 1, got 0"),
+        ("letters.py", ["--epsilon", "-1"], "argument --epsilon: must be finite and > 0"),
+        ("plot.py", ["missing.json"], "missing.json is not a file"),
+    ]:
+        done = subprocess.run([sys.executable, str(TRAIN / script), *args], capture_output=True,
+                              text=True, timeout=60)
+        assert message in done.stdout + done.stderr, (script, args, done.stderr)
+        assert "Traceback" not in done.stderr

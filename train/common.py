@@ -14,6 +14,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import sys
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -26,16 +27,48 @@ import torch  # noqa: E402
 from tqdm.auto import tqdm  # noqa: E402
 
 
+class HelpFormatter(argparse.RawDescriptionHelpFormatter, argparse.ArgumentDefaultsHelpFormatter):
+    """Keeps the docstring's usage lines as written and shows every option's default."""
+
+
+def at_least(minimum: int):
+    """An argparse type: an integer >= ``minimum``, else a usage error naming the bound."""
+
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
+        if value < minimum:
+            raise argparse.ArgumentTypeError(f"must be >= {minimum}, got {value}")
+        return value
+
+    parse.__name__ = f"integer >= {minimum}"
+    return parse
+
+
+def positive_float(text: str) -> float:
+    """An argparse type: a finite float > 0."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+    if not (value > 0 and value < float("inf")):
+        raise argparse.ArgumentTypeError(f"must be finite and > 0, got {text}")
+    return value
+
+
 def parser(description: str, *, out: str, trials: int, iterations: int, samples: int,
            quick: dict) -> argparse.ArgumentParser:
     """The options of DESIGN.md; ``quick`` holds the ``--quick`` preset's overrides."""
-    p = argparse.ArgumentParser(description=description,
-                                formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    p = argparse.ArgumentParser(description=description, formatter_class=HelpFormatter)
     p.add_argument("--out", default=out, help="results JSON (figures are written beside it)")
     p.add_argument("--seed", type=int, default=0, help="seed of the first trial")
-    p.add_argument("--trials", type=int, default=trials)
-    p.add_argument("--iterations", type=int, default=iterations)
-    p.add_argument("--samples", type=int, default=samples, help="episodes per iteration")
+    p.add_argument("--trials", type=at_least(1), default=trials,
+                   help="trials per method (rerun with more to extend a finished run)")
+    p.add_argument("--iterations", type=at_least(1), default=iterations,
+                   help="policy-search iterations per trial")
+    p.add_argument("--samples", type=at_least(2), default=samples, help="episodes per iteration")
     p.add_argument("--quick", action="store_true",
                    help="a reduced, real run: " + ", ".join(f"{k}={v}" for k, v in quick.items()))
     p.add_argument("--fresh", action="store_true", help="ignore trials already in --out")
@@ -46,20 +79,22 @@ def parser(description: str, *, out: str, trials: int, iterations: int, samples:
 
 def add_kl_bounds(p: argparse.ArgumentParser) -> None:
     """``--kl-bound`` and ``--covariance-kl-bound``: the M-step's optional trust regions."""
-    p.add_argument("--kl-bound", type=float, default=None,
+    p.add_argument("--kl-bound", type=positive_float, default=None,
                    help="bound KL(π_new ‖ π_old) of the M-step (off: the paper's REPS); with "
                         "--covariance-kl-bound, only the mean's part of it")
-    p.add_argument("--covariance-kl-bound", type=float, default=None,
+    p.add_argument("--covariance-kl-bound", type=positive_float, default=None,
                    help="a separate bound on the covariance's part of the KL (decoupled)")
 
 
 def add_letter_options(p: argparse.ArgumentParser) -> None:
     """What the letter-writing scripts share: word, reward, via-points, ε, KL bounds, Σ floor."""
-    p.add_argument("--word", default="robot")
-    p.add_argument("--reward", choices=["paper", "ink"], default="paper")
-    p.add_argument("--via-points", type=int, default=30, help="number of via-points")
-    p.add_argument("--via-variance", type=float, default=1.0, help="σ_y in pixels²")
-    p.add_argument("--epsilon", type=float, default=1.0, help="REPS's KL bound on the weights")
+    p.add_argument("--word", default="robot", help="the word to write (printable ASCII)")
+    p.add_argument("--reward", choices=["paper", "ink"], default="paper",
+                   help="paper: -1e4 / (overlap + 1); ink: ink off the word costs too")
+    p.add_argument("--via-points", type=at_least(1), default=30, help="number of via-points")
+    p.add_argument("--via-variance", type=positive_float, default=1.0, help="σ_y in pixels²")
+    p.add_argument("--epsilon", type=positive_float, default=1.0,
+                   help="REPS's KL bound on the weights")
     add_kl_bounds(p)
     p.add_argument("--min-variance", type=float, default=1e-6,
                    help="floor on the fitted covariance's diagonal (keeps it positive definite)")
@@ -80,15 +115,45 @@ def parse(p: argparse.ArgumentParser, argv=None) -> argparse.Namespace:
     return args
 
 
+# Options that say how many trials to run, not what a trial is: a rerun with more extends.
+EXTENDABLE = ("trials", "quick")
+
+
+def checkpoint_paths(path: Path) -> list[Path]:
+    """The per-trial checkpoints that :func:`run_trials` keeps beside ``path``."""
+    return sorted(path.parent.glob(f"{path.stem}.*.ckpt.pt"))
+
+
 def load_or_start(path: Path, experiment: str, config: dict, fresh: bool) -> dict:
-    """The results so far if ``path`` holds this experiment with this config, else empty."""
+    """The results so far if ``path`` holds this experiment with this config, else empty.
+
+    Only the trial count may differ (a rerun with more trials extends the file). ``fresh``
+    also removes the trials' checkpoints, so nothing of the old run is picked up.
+    """
+    if fresh:
+        for checkpoint in checkpoint_paths(path):
+            checkpoint.unlink()
     if path.exists() and not fresh:
         with open(path) as f:
             old = json.load(f)
-        if old.get("experiment") == experiment and old.get("config") == config:
+        same = {k: v for k, v in config.items() if k not in EXTENDABLE}
+        if old.get("experiment") == experiment and {
+                k: v for k, v in old.get("config", {}).items() if k not in EXTENDABLE} == same:
+            old["config"] = config
             return old
         print(f"{path}: another experiment or config; starting over (old file replaced)")
+        for checkpoint in checkpoint_paths(path):
+            checkpoint.unlink()
     return {"experiment": experiment, "config": config, "methods": {}}
+
+
+def run_main(main: Callable) -> None:
+    """Run a script's ``main``; Ctrl-C ends with a hint instead of a traceback."""
+    try:
+        main()
+    except KeyboardInterrupt:
+        print("\ninterrupted; rerun the same command to resume", file=sys.stderr)
+        sys.exit(130)
 
 
 def save(path: Path, results: dict) -> None:
@@ -112,13 +177,20 @@ def run_trials(results: dict, path: Path, methods: dict[str, Callable], *, trial
     torch.set_num_threads(1)  # tiny problems: one thread is faster and steadier
     todo = [(name, t) for t in range(trials) for name in methods
             if t >= len(results["methods"].get(name, {}).get("rewards", []))]
-    bar = tqdm(total=len(todo), desc=results["experiment"], unit="trial")
+    if not todo:
+        print(f"{path}: all {trials} trials of {', '.join(methods)} already done "
+              "(--trials N extends the run, --fresh starts over)")
+    bar = tqdm(total=len(todo), desc=results["experiment"], unit="trial", disable=not todo)
     start = time.perf_counter()
     for name, trial in todo:
         search = methods[name](seed + trial)
         checkpoint = None
         if checkpoints:
             checkpoint = path.with_name(f"{path.stem}.{name}.{trial}.ckpt.pt")
+            # The checkpoint refuses to resume under another experiment's settings.
+            config = {k: v for k, v in results["config"].items() if k not in EXTENDABLE}
+            search.fingerprint["run_config"] = {"experiment": results["experiment"],
+                                                "method": name, "config": config}
         search.run(iterations, progress=False, checkpoint=checkpoint)
         entry = results["methods"].setdefault(name, {"samples": search.cumulative_samples,
                                                      "rewards": []})

@@ -35,10 +35,13 @@ def build_parser():
     p.add_argument("--via-height", type=float, default=0.03,
                    help="the tip's height above the lid at the via-point, m")
     p.add_argument("--via-variance", type=float, default=1e-3, help="σ_y, rad²")
-    p.add_argument("--epsilon", type=float, default=0.5)
+    p.add_argument("--epsilon", type=common.positive_float, default=0.5,
+                   help="REPS's KL bound on the weights")
     common.add_kl_bounds(p)
-    p.add_argument("--min-variance", type=float, default=1e-8)
-    p.add_argument("--threads", type=int, default=2, help="MuJoCo roll-out threads")
+    p.add_argument("--min-variance", type=float, default=1e-8,
+                   help="floor on the fitted covariance's diagonal")
+    p.add_argument("--threads", type=common.at_least(1), default=2,
+                   help="MuJoCo roll-out threads")
     p.add_argument("--methods", nargs="+", choices=METHODS, default=list(METHODS),
                    help="which methods to run")
     return p
@@ -88,4 +91,4 @@ def main(argv=None) -> dict:
 
 
 if __name__ == "__main__":
-    main()
+    common.run_main(main)

@@ -30,7 +30,7 @@ def build_parser():
     p = common.parser(__doc__, out="results/letters.json", trials=30, iterations=13,
                       samples=150, quick={"trials": 5})
     common.add_letter_options(p)
-    p.add_argument("--font", default="cursive")
+    p.add_argument("--font", default="cursive", help="a Hershey font of hershey-fonts")
     p.add_argument("--demo-noise", type=float, default=1.5, help="demonstration noise, pixels")
     return p
 
@@ -103,4 +103,4 @@ def report(results: dict) -> None:
 
 
 if __name__ == "__main__":
-    main()
+    common.run_main(main)

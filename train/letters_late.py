@@ -102,4 +102,4 @@ def gains(results: dict) -> dict:
 
 
 if __name__ == "__main__":
-    main()
+    common.run_main(main)

@@ -246,9 +246,19 @@ def plot_results(path) -> list[Path]:
     return PLOTS[experiment](results, path.with_suffix(""))
 
 
-if __name__ == "__main__":
-    if len(sys.argv) < 2:
-        sys.exit(__doc__)
-    for arg in sys.argv[1:]:
-        for png in plot_results(arg):
+def main(argv=None) -> None:
+    import argparse
+
+    parser = argparse.ArgumentParser(description=__doc__,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("results", nargs="+", type=Path, help="results JSON files of train/")
+    args = parser.parse_args(argv)
+    for path in args.results:
+        if not path.is_file():
+            parser.error(f"{path} is not a file")
+        for png in plot_results(path):
             print(png)
+
+
+if __name__ == "__main__":
+    main()

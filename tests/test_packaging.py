@@ -1,0 +1,43 @@
+"""The wheel ships the arm's URDF: an insertion roll-out runs from a wheel install, away from
+the checkout (``models/`` was not in the wheel, and ``ArmKinematics`` looked for ``../models``)."""
+
+import subprocess
+import sys
+import zipfile
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+
+PROBE = """
+import sys, torch, vptorch
+from vptorch.envs import InsertionTask
+assert "{venv}" in vptorch.__file__, vptorch.__file__  # the wheel, not the checkout
+rewards = InsertionTask()(torch.zeros(2, 49, dtype=torch.float64))
+print(vptorch.__file__, rewards.tolist())
+"""
+
+
+@pytest.mark.slow
+def test_a_wheel_install_runs_the_insertion_task_outside_the_checkout(tmp_path):
+    wheels = tmp_path / "wheels"
+    subprocess.run([sys.executable, "-m", "pip", "wheel", "--quiet", "--no-deps",
+                    "--no-build-isolation", "-w", str(wheels), str(ROOT)], check=True)
+    (wheel,) = wheels.glob("vptorch-*.whl")
+    names = zipfile.ZipFile(wheel).namelist()
+    assert "vptorch/models/arm7.urdf" in names
+    assert any(n.startswith("vptorch/teach/static/") for n in names)
+    venv = tmp_path / "venv"
+    # The venv sees the installed dependencies (torch, MuJoCo, ...) but its own site
+    # comes first, so `import vptorch` finds the wheel, not the editable checkout.
+    subprocess.run([sys.executable, "-m", "venv", "--system-site-packages", str(venv)],
+                   check=True)
+    python = venv / "bin" / "python"
+    subprocess.run([str(python), "-m", "pip", "install", "--quiet", "--no-deps", str(wheel)],
+                   check=True)
+    outside = tmp_path / "elsewhere"
+    outside.mkdir()
+    out = subprocess.run([str(python), "-c", PROBE.format(venv=venv)], cwd=outside,
+                         check=True, capture_output=True, text=True).stdout
+    assert str(venv) in out
