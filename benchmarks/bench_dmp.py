@@ -10,7 +10,7 @@ import numpy as np
 import torch
 from _timing import header, report, set_threads, timeit
 
-from vptorch import DMP, DMPPolicy, ViaPoint
+from vptorch import DMP, DMPPolicy, ViaPoint, observation_model
 from vptorch.dmp import _nbytes
 
 
@@ -43,13 +43,13 @@ def main() -> None:
     y0 = torch.zeros(7, dtype=torch.float64)
     dmp.positions(theta, times, y0)  # fill the cache
     t_pos = timeit(lambda: dmp.positions(theta, times, y0), number=200)
-    block = dmp.basis_map(times)
+    block_t = dmp.basis_map(times).T.contiguous()
     flat = theta.reshape(150 * 7, 7)
-    t_gemm = timeit(lambda: flat @ block.T, number=200)
+    t_gemm = timeit(lambda: flat @ block_t, number=200)
     t_euler = timeit(lambda: euler_rollout(dmp, theta, y0, 1.0, 1e-3), number=1, repeat=3)
     report("bare GEMM of the same shape", t_gemm)
     report("positions (cached grid)", t_pos, baseline=t_gemm, baseline_name="GEMM",
-           target="<= 3x the time of the GEMM")
+           target="<= 1.5x the time of the GEMM")
     report("batched torch Euler roll-out, dt = 1 ms", t_euler)
     print(f"   closed form vs Euler: {t_euler / t_pos:.0f}x faster (target >= 50x)")
     y_exact = dmp.positions(theta, times, y0)
@@ -91,8 +91,28 @@ def main() -> None:
 
     t_dense = timeit(one_by_one_dense, number=5)
     report("one by one, dense inverses", t_dense)
-    report("joint, square-root (vptorch)", t_joint, baseline=t_dense,
-           baseline_name="one-by-one dense", target="<= 0.5 ms")
+
+    def one_shot_dense():
+        """The floor: one dense solve on the same observation matrix H (R, P),
+        Cholesky of H Σ Hᵀ + S, then the posterior mean and covariance (Eqs. 20-21)."""
+        H, c, B, noise = observation_model(dmp, vias, prior.y0)
+        S = prior.covariance_matrix
+        HS = H @ S
+        L = torch.linalg.cholesky(HS @ H.T + torch.diag(noise))
+        gain = torch.cholesky_solve(HS, L)  # (H Σ Hᵀ + S)⁻¹ H Σ
+        mean = prior.mean + gain.T @ (B[:, -1] - c - H @ prior.mean)
+        return mean, S - HS.T @ gain
+
+    t_one_shot = timeit(one_shot_dense, number=50)
+    report("one shot, dense Cholesky of H Σ Hᵀ + S", t_one_shot)
+    mean_1, cov_1 = one_shot_dense()
+    posterior = prior.condition(vias)
+    print(f"   one-shot vs vptorch: mean differs by "
+          f"{(mean_1 - posterior.mean).abs().max():.2e}, covariance by "
+          f"{(cov_1 - posterior.covariance_matrix).abs().max():.2e}")
+    report("joint, square-root (vptorch)", t_joint, baseline=t_one_shot,
+           baseline_name="one-shot dense", target="<= 1x the one-shot dense solve")
+    print(f"   vptorch is {t_dense / t_joint:.1f}x faster than one by one with dense inverses")
     # After policy search the DoFs are correlated: no per-DoF split, one 122-dim update.
     rng = np.random.default_rng(0)
     X = torch.tensor(rng.normal(size=(dmp.num_params, dmp.num_params)), dtype=torch.float64)

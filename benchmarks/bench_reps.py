@@ -117,8 +117,12 @@ def main() -> None:
         w, _ = reps_weights(Rt, 0.5)
         return weighted_fit(theta, w)
 
+    w_fixed = torch.full((150,), 1 / 150, dtype=torch.float64)
+    centred = theta - w_fixed @ theta
+    t_scatter = timeit(lambda: (centred.T * w_fixed) @ centred, number=500)
+    report("weighted scatter (R - m)ᵀ D (R - m), 150 x 49", t_scatter)
     report("whole REPS update (dual + weighted fit, 49 dims)", timeit(update, number=200),
-           target="<= 0.5 ms")
+           baseline=t_scatter, baseline_name="the scatter", target="<= 5x the scatter")
 
     header("Contextual REPS dual, N = 150, F = 5")
     X = np.c_[rng.uniform(-1, 1, size=(150, 4)), np.ones(150)]

@@ -206,3 +206,14 @@ def test_hyper_parameters_are_read_only_so_no_cache_goes_stale():
     ode, _, _ = ode_solve(fast, theta.numpy(), times.numpy(), [0.0], [0.0])
     np.testing.assert_allclose(fast.positions(theta, times, torch.zeros(1)).numpy(), ode,
                                rtol=1e-8, atol=1e-10)
+
+
+def test_nan_theta_is_refused_even_after_torchrl_turns_validation_off():
+    """torchrl.modules sets torch.distributions' validate_args default to False on import;
+    the DMP's own checks must not depend on it."""
+    import torchrl.modules  # noqa: F401
+
+    dmp = DMP(1, 3)
+    with pytest.raises(ValueError, match="theta must be finite"):
+        dmp.positions(torch.full((dmp.num_params,), float("nan")), torch.tensor([0.5]),
+                      torch.zeros(1))

@@ -380,6 +380,8 @@ class DMP:
         """Validate θ of shape (…, P) and return it as a floating tensor."""
         theta = as_tensor(theta, "theta")
         check_shape(theta, "theta", [self.num_params])
+        # Always on (one reduction, ~3 µs here): not tied to torch.distributions'
+        # validate_args default, which importing torchrl.modules turns off process-wide.
         return check_finite(theta, "theta")
 
     def affine_rows(self, times: torch.Tensor, derivative: int = 0) -> torch.Tensor:

@@ -30,6 +30,7 @@ from __future__ import annotations
 import math
 import warnings
 
+import numpy as np
 import torch
 
 from .._checks import as_tensor, check_finite, check_positive
@@ -51,6 +52,18 @@ __all__ = [
 _CREPS_STALL = 1e-7  # gradient residual below which a stalled C-REPS solve is converged
 
 
+def _lstsq(A: torch.Tensor, B: torch.Tensor) -> torch.Tensor:
+    """Minimum-norm least squares, bitwise reproducible on the CPU.
+
+    torch's default CPU driver (gelsy, QR with column pivoting) gives results that differ in
+    the last bits from call to call on identical input (measured: 7e-16 on a 2 x 2 Gram
+    matrix), which breaks "same seed, same numbers"; the SVD driver gelsd does not. CUDA
+    has only gels.
+    """
+    driver = "gelsd" if A.device.type == "cpu" else None
+    return torch.linalg.lstsq(A, B, driver=driver).solution
+
+
 def _check_rewards(rewards) -> torch.Tensor:
     rewards = as_tensor(rewards, "rewards")
     if rewards.dim() == 2 and rewards.shape[-1] == 1:
@@ -66,10 +79,14 @@ def _check_weights(weights, n: int) -> torch.Tensor:
     weights = as_tensor(weights, "weights")
     if weights.shape != (n,):
         raise ValueError(f"weights must have shape ({n},), got {tuple(weights.shape)}")
-    check_finite(weights, "weights")
-    if bool((weights < 0).any()) or not bool(weights.sum() > 0):
+    total = weights.sum()
+    # One sync for all three checks: a NaN or ±Inf entry makes the sum non-finite.
+    smallest, total_value = torch.stack([weights.min(), total]).tolist()
+    if not math.isfinite(total_value):
+        raise ValueError("weights must be finite, got NaN or Inf entries")
+    if smallest < 0 or not total_value > 0:
         raise ValueError("weights must be non-negative with a positive sum")
-    return weights / weights.sum()
+    return weights / total
 
 
 def kl_to_uniform(weights: torch.Tensor) -> torch.Tensor:
@@ -113,28 +130,37 @@ def reps_weights(rewards, epsilon: float, *, tol: float = 1e-10, max_iter: int =
     rewards = _check_rewards(rewards)
     epsilon = check_positive(epsilon, "epsilon")
     n = rewards.numel()
-    shifted = rewards - rewards.max()
+    # The solve runs in float64 whatever the rewards' dtype (a float32 softmax would limit
+    # the KL's accuracy), on their device: on the CPU through a NumPy view of the same
+    # memory, since torch's per-call overhead is most of the cost on 150 numbers.
+    on_cpu = rewards.device.type == "cpu"
+    xp = np if on_cpu else torch
+    r = rewards.detach().to(torch.float64)
+    r = r.numpy() if on_cpu else r
+    shifted = r - r.max()
     spread = float(-shifted.min())
     best = shifted == 0
-    if spread == 0.0 or epsilon >= math.log(n / int(best.sum())) - tol:
-        weights = best.to(rewards.dtype) / best.sum()
+    count = int(best.sum())
+    if spread == 0.0 or epsilon >= math.log(n / count) - tol:
+        weights = torch.as_tensor(best, device=rewards.device).to(rewards.dtype) / count
         return weights, rewards.new_zeros(())
-    # In [-1, 0]: the solve is scale- and offset-free. It stays on the rewards' device, in
-    # float64 whatever their dtype (a float32 softmax would limit the KL's accuracy).
-    scaled = (shifted / spread).to(torch.float64)
+    # In [-1, 0] with maximum 0: the solve is scale- and offset-free, and exp never overflows.
+    values = shifted / spread
     log_n = math.log(n)
 
     def kl_and_slope(x: float):
-        a = scaled * math.exp(-x)  # R / η with η = spread · e^x
-        w = torch.softmax(a, 0)
+        a = values * math.exp(-x)  # R / η with η = spread · e^x
+        w = xp.exp(a)
+        total = float(w.sum())  # >= 1: the best episode has a = 0
+        w = w / total
         mean = float(w @ a)
-        kl = mean - float(torch.logsumexp(a, 0)) + log_n
-        return kl, float(w @ (a - mean) ** 2)  # dKL/dx = -Var_d(a)
+        kl = mean - math.log(total) + log_n
+        return kl, float(w @ (a - mean) ** 2), w  # dKL/dx = -Var_d(a)
 
     lo, hi = -math.inf, math.inf  # KL(lo) > ε > KL(hi); KL falls as x grows
     x = 0.0
     for _ in range(max_iter):
-        kl, var = kl_and_slope(x)
+        kl, var, w = kl_and_slope(x)
         gap = kl - epsilon
         if abs(gap) <= tol:
             break
@@ -150,14 +176,14 @@ def reps_weights(rewards, epsilon: float, *, tol: float = 1e-10, max_iter: int =
                 1.0 if gap > 0 else -1.0)
         x = x_new
     else:
-        gap = kl_and_slope(x)[0] - epsilon
-        if abs(gap) > tol:
+        kl, _, w = kl_and_slope(x)
+        if abs(kl - epsilon) > tol:
             warnings.warn(
                 f"reps_weights did not converge in max_iter={max_iter} Newton steps: "
-                f"|KL(d || uniform) - epsilon| = {abs(gap):.3g} > tol = {tol:g}",
+                f"|KL(d || uniform) - epsilon| = {abs(kl - epsilon):.3g} > tol = {tol:g}",
                 RuntimeWarning, stacklevel=2)
     eta = spread * math.exp(x)
-    weights = torch.softmax(scaled * math.exp(-x), 0).to(rewards.dtype)
+    weights = torch.as_tensor(w, device=rewards.device).to(rewards.dtype)
     return weights, rewards.new_tensor(eta)
 
 
@@ -252,7 +278,7 @@ def creps_weights(rewards, features, epsilon: float, *, tol: float = 1e-9,
         accepted = False
         for _ in range(30):
             system = hessian + damping * torch.diag(scale)
-            step = -torch.linalg.lstsq(system, grad.unsqueeze(1)).solution.squeeze(1)
+            step = -_lstsq(system, grad.unsqueeze(1)).squeeze(1)
             if params[0] + step[0] <= 0:  # keep η > 0: shrink at most tenfold per step
                 step = step * (0.9 * float(params[0]) / float(-step[0]))
             trial = params + step
@@ -374,12 +400,11 @@ def weighted_fit(theta, weights, context=None, *, ridge: float = 0.0, shrinkage:
             gram[:-1, :-1] += precision
             cross = cross.clone()
             cross[:-1] += precision @ prior_mean_matrix[:, :-1].T
-        solution = torch.linalg.lstsq(gram, cross).solution  # minimum norm if Φ is collinear
+        solution = _lstsq(gram, cross)  # minimum norm if Φ is collinear
         mean_matrix = solution.T
         residual = theta - context @ solution
         if unbiased:  # E[Σ d_i r_i r_iᵀ] = (1 - tr(G⁻¹ Φᵀ D² Φ)) Σ for r = (I - H) ε
-            leverage = torch.trace(torch.linalg.lstsq(gram, (context.T * w**2) @ context)
-                                   .solution)
+            leverage = torch.trace(_lstsq(gram, (context.T * w**2) @ context))
     covariance = (residual.T * w) @ residual
     if unbiased:
         covariance = covariance / (1.0 - leverage).clamp_min(1e-12)
