@@ -146,3 +146,37 @@ def test_symmetry_check_scales_with_the_dtype(dtype, asymmetry):
     with pytest.raises(ValueError, match="symmetric"):
         LinearGaussian(torch.zeros(2, 1, dtype=dtype), S + torch.tensor([[0, 0], [0.1, 0]],
                                                                         dtype=dtype))
+
+
+def core_devices():
+    return ["cpu"] + (["cuda"] if torch.cuda.is_available() else [])
+
+
+@pytest.mark.parametrize("device", core_devices())
+@pytest.mark.parametrize("dtype, rtol", [(torch.float32, 1e-4), (torch.float64, 1e-10)])
+def test_log_prob_entropy_and_kl_in_each_dtype_and_device_match_scipy(dtype, rtol, device,
+                                                                       rng):
+    P, F = 4, 2
+    A = rng.normal(size=(P, F))
+    X = rng.normal(size=(P, P))
+    S = X @ X.T + P * np.eye(P)
+    phi = np.array([0.3, 1.0])
+    pi = LinearGaussian(torch.tensor(A, dtype=dtype, device=device),
+                        torch.tensor(S, dtype=dtype, device=device),
+                        context=torch.tensor(phi, dtype=dtype, device=device))
+    theta = rng.normal(size=(5, P))
+    got = pi.log_prob(torch.tensor(theta, dtype=dtype, device=device))
+    assert got.dtype == dtype and got.device.type == device
+    ref = stats.multivariate_normal(A @ phi, S).logpdf(theta)
+    np.testing.assert_allclose(got.double().cpu().numpy(), ref, rtol=rtol)
+    assert pi.entropy().item() == pytest.approx(stats.multivariate_normal(A @ phi, S).entropy(),
+                                                rel=rtol)
+    sample = pi.sample((3,), generator=torch.Generator(device=device).manual_seed(0))
+    assert sample.dtype == dtype and sample.device.type == device
+    other = LinearGaussian(torch.zeros(P, F, dtype=dtype, device=device),
+                           torch.eye(P, dtype=dtype, device=device),
+                           context=pi.context)
+    Sinv = np.eye(P)
+    m = A @ phi
+    kl_ref = 0.5 * (np.trace(Sinv @ S) + m @ m - P - np.linalg.slogdet(S)[1])
+    assert kl_divergence(pi, other).item() == pytest.approx(kl_ref, rel=rtol)

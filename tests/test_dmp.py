@@ -217,3 +217,29 @@ def test_nan_theta_is_refused_even_after_torchrl_turns_validation_off():
     with pytest.raises(ValueError, match="theta must be finite"):
         dmp.positions(torch.full((dmp.num_params,), float("nan")), torch.tensor([0.5]),
                       torch.zeros(1))
+
+
+def core_devices():
+    return ["cpu"] + (["cuda"] if torch.cuda.is_available() else [])
+
+
+@pytest.mark.parametrize("device", core_devices())
+@pytest.mark.parametrize("dtype, rtol", [(torch.float32, 1e-5), (torch.float64, 1e-9)])
+def test_maps_in_each_dtype_and_device_match_the_ode(dtype, rtol, device, rng):
+    """Positions, velocities and the dense map follow θ's dtype and device and match the
+    float64 ODE solve to the dtype's accuracy."""
+    dmp = DMP(2, 8)
+    theta64 = rng.normal(size=dmp.num_params) * 20
+    times = np.linspace(0, 1, 9)
+    y_ode, yd_ode, _ = ode_solve(dmp, theta64, times, [0.5, -0.2], [0.0, 0.0])
+    theta = torch.tensor(theta64, dtype=dtype, device=device)
+    t = torch.tensor(times, dtype=dtype, device=device)
+    y0 = torch.tensor([0.5, -0.2], dtype=dtype, device=device)
+    for got, ref in ((dmp.positions(theta, t, y0), y_ode), (dmp.velocities(theta, t, y0), yd_ode)):
+        assert got.dtype == dtype and got.device.type == device
+        np.testing.assert_allclose(got.double().cpu().numpy(), ref, rtol=rtol,
+                                   atol=rtol * np.abs(ref).max())
+    M, c = dmp.linear_map(t, y0)
+    assert M.dtype == c.dtype == dtype and M.device.type == device
+    np.testing.assert_allclose((M @ theta + c).double().cpu().numpy(), y_ode, rtol=rtol,
+                               atol=rtol * np.abs(y_ode).max())

@@ -405,3 +405,23 @@ def test_reps_and_creps_weights_in_every_dtype_and_device(dtype, device):
     ours = creps_dual(eta.double(), v.double(), R.double(), features.double(), 0.5).item()
     best = brute_creps(R.double().cpu(), features.double().cpu(), 0.5)
     assert ours <= best + 10 * tol * abs(best)
+
+
+@pytest.mark.parametrize("device", core_devices())
+@pytest.mark.parametrize("dtype, rtol", [(torch.float32, 1e-4), (torch.float64, 1e-10)])
+def test_weighted_fit_in_each_dtype_and_device_matches_numpy(dtype, rtol, device):
+    rng = np.random.default_rng(14)
+    theta = rng.normal(size=(60, 3))
+    context = np.c_[rng.uniform(-1, 1, size=(60, 1)), np.ones(60)]
+    w = rng.uniform(size=60)
+    d = w / w.sum()
+    # Weighted least squares and the weighted residual scatter, written out in NumPy.
+    B = np.linalg.solve(context.T @ (d[:, None] * context), context.T @ (d[:, None] * theta))
+    residual = theta - context @ B
+    cov_ref = residual.T @ (d[:, None] * residual)
+    A, cov = weighted_fit(torch.tensor(theta, dtype=dtype, device=device),
+                          torch.tensor(w, dtype=dtype, device=device),
+                          torch.tensor(context, dtype=dtype, device=device))
+    assert A.dtype == cov.dtype == dtype and A.device.type == device
+    np.testing.assert_allclose(A.double().cpu().numpy(), B.T, rtol=rtol, atol=rtol)
+    np.testing.assert_allclose(cov.double().cpu().numpy(), cov_ref, rtol=rtol, atol=rtol)

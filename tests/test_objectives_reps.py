@@ -137,3 +137,27 @@ def test_module_parameterisation():
         module.set(covariance_matrix=-torch.eye(3))
     with pytest.raises(ValueError, match="mean_matrix"):
         module.set(mean_matrix=torch.ones(3))
+
+
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
+@pytest.mark.parametrize("kind", ["reps", "creps"])
+def test_losses_in_each_dtype_match_the_closed_form_m_step(kind, dtype):
+    """A module in float32 or float64: the loss keeps its dtype, and one minimisation
+    reaches weighted_fit's closed form (to the dtype's accuracy)."""
+    F = 1 if kind == "reps" else 3
+    policy = LinearGaussianModule(4, F, dtype=dtype)
+    loss_type = REPSLoss if kind == "reps" else ContextualREPSLoss
+    loss = loss_type(policy, epsilon=0.5)
+    td = batch(policy, context=None if F == 1 else contexts(300, F).to(dtype))
+    out = loss(td)
+    assert out["loss_policy"].dtype == dtype
+    if F == 1:
+        weights, _ = __import__("vptorch").objectives.reps_weights(td["reward"], 0.5)
+    else:
+        weights, _, _ = creps_weights(td["reward"], td["context"], 0.5)
+    A, S = weighted_fit(td["action"], weights, None if F == 1 else td["context"])
+    policy.set(mean_matrix=A, covariance_matrix=S)
+    out = loss(td)
+    out["loss_policy"].backward()
+    grad = max(p.grad.abs().max().item() for p in policy.parameters())
+    assert grad < (1e-3 if dtype == torch.float32 else 1e-8)  # the fit is the minimiser

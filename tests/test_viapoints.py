@@ -235,12 +235,49 @@ def test_tiny_variance_joint_stays_positive_definite():
 
 
 def test_batched_start_state_gives_batched_posterior(rng):
+    """Three start states at once: each posterior equals its own dense conditioning."""
     dmp = DMP(2, 3)
     P = dmp.num_params
-    policy = DMPPolicy(dmp, torch.zeros(P, 1), torch.eye(P), y0=torch.tensor(rng.normal(size=2)))
-    posterior = policy.condition([ViaPoint(0.5, [1.0, 1.0], 0.1)])
-    assert posterior.mean.shape == (P,)
-    assert torch.allclose(posterior.mean_trajectory(torch.tensor([0.0]))[0], policy.y0)
+    starts = torch.tensor(rng.normal(size=(3, 2)))
+    vias = [ViaPoint(0.5, [1.0, -1.0], 0.1), ViaPoint(0.8, [0.3], 0.05, dofs=[1])]
+    batched = DMPPolicy(dmp, torch.zeros(P, 1), torch.eye(P), y0=starts).condition(vias)
+    assert batched.mean.shape == (3, P) and batched.covariance_matrix.shape == (3, P, P)
+    for b in range(3):
+        single = DMPPolicy(dmp, torch.zeros(P, 1), torch.eye(P), y0=starts[b])
+        mean_ref, cov_ref = dense_posterior(single, vias, np.ones(1))
+        np.testing.assert_allclose(batched.mean[b].numpy(), mean_ref, rtol=1e-9, atol=1e-12)
+        np.testing.assert_allclose(batched.covariance_matrix[b].numpy(), cov_ref, rtol=1e-9,
+                                   atol=1e-12)
+    assert not torch.allclose(batched.mean[0], batched.mean[1])  # the start state matters
+
+
+def core_devices():
+    return ["cpu"] + (["cuda"] if torch.cuda.is_available() else [])
+
+
+@pytest.mark.parametrize("device", core_devices())
+@pytest.mark.parametrize("dtype, rtol", [(torch.float32, 2e-4), (torch.float64, 1e-9)])
+def test_conditioning_in_each_dtype_and_device_matches_dense_float64(dtype, rtol, device, rng):
+    """The posterior keeps the prior's dtype and device, and matches the float64 dense
+    reference to a tolerance of the dtype (moderate variances: float32 has 7 digits)."""
+    dmp = DMP(2, 5)
+    P = dmp.num_params
+    X = rng.normal(size=(P, P))
+    prior64 = DMPPolicy(dmp, torch.tensor(rng.normal(size=(P, 1))), torch.tensor(X @ X.T / P)
+                        + torch.eye(P), y0=torch.tensor([0.2, -0.1]))
+    vias = [ViaPoint(t, rng.normal(size=2), 0.05) for t in (0.3, 0.6, 0.9)]
+    prior = DMPPolicy(dmp, prior64.mean_matrix.to(dtype=dtype, device=device),
+                      prior64.covariance_matrix.to(dtype=dtype, device=device),
+                      y0=prior64.y0.to(dtype=dtype, device=device))
+    posterior = prior.condition(vias)
+    assert posterior.loc.dtype == dtype and posterior.loc.device.type == device
+    mean_ref, cov_ref = dense_posterior(prior64, vias, np.ones(1))
+    np.testing.assert_allclose(posterior.mean.double().cpu().numpy(), mean_ref, rtol=rtol,
+                               atol=rtol * np.abs(mean_ref).max())
+    np.testing.assert_allclose(posterior.covariance_matrix.double().cpu().numpy(), cov_ref,
+                               rtol=rtol, atol=rtol * np.abs(cov_ref).max())
+    mean_t, cov_t = posterior.trajectory_moments(torch.tensor([0.3, 0.6], device=device))
+    assert mean_t.dtype == cov_t.dtype == dtype and mean_t.device.type == device
 
 
 @pytest.mark.parametrize(

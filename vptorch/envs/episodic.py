@@ -33,35 +33,40 @@ class EpisodicEnv(EnvBase):
         ``"context"``.
     batch_size : tuple
         Parallel episodes per step (the task evaluates them in one batch).
+    dtype, device
+        Of every tensor the environment makes (the task's, e.g. a GPU task's device).
     """
 
     def __init__(self, task: Callable, num_params: int, *, contexts: Callable | None = None,
-                 num_features: int = 1, batch_size=(), dtype=torch.float64) -> None:
-        super().__init__(batch_size=torch.Size(batch_size))
+                 num_features: int = 1, batch_size=(), dtype=torch.float64,
+                 device=None) -> None:
+        device = torch.device("cpu" if device is None else device)
+        super().__init__(batch_size=torch.Size(batch_size), device=device)
         self.task, self.contexts = task, contexts
         self.num_params, self.num_features, self._dtype = int(num_params), int(num_features), dtype
-        self._generator = torch.Generator()
+        self._generator = torch.Generator(device=device)
         shape = self.batch_size
         self.observation_spec = Composite(
-            context=Unbounded(shape=(*shape, self.num_features), dtype=dtype), shape=shape)
-        self.action_spec = Unbounded(shape=(*shape, self.num_params), dtype=dtype)
-        self.reward_spec = Unbounded(shape=(*shape, 1), dtype=dtype)
-        self.done_spec = Composite(
-            done=Categorical(2, shape=(*shape, 1), dtype=torch.bool),
-            terminated=Categorical(2, shape=(*shape, 1), dtype=torch.bool),
-            truncated=Categorical(2, shape=(*shape, 1), dtype=torch.bool), shape=shape)
+            context=Unbounded(shape=(*shape, self.num_features), dtype=dtype, device=device),
+            shape=shape, device=device)
+        self.action_spec = Unbounded(shape=(*shape, self.num_params), dtype=dtype, device=device)
+        self.reward_spec = Unbounded(shape=(*shape, 1), dtype=dtype, device=device)
+        flag = {"shape": (*shape, 1), "dtype": torch.bool, "device": device}
+        self.done_spec = Composite(done=Categorical(2, **flag), terminated=Categorical(2, **flag),
+                                   truncated=Categorical(2, **flag), shape=shape, device=device)
 
     def _draw_context(self) -> torch.Tensor:
         n = max(1, self.batch_size.numel())
+        like = {"dtype": self._dtype, "device": self.device}
         if self.contexts is None:
-            phi = torch.ones(n, self.num_features, dtype=self._dtype)
+            phi = torch.ones(n, self.num_features, **like)
         else:
-            phi = torch.as_tensor(self.contexts(n, self._generator), dtype=self._dtype)
+            phi = torch.as_tensor(self.contexts(n, self._generator), **like)
         return phi.reshape(*self.batch_size, self.num_features)
 
     def _reset(self, tensordict: TensorDictBase | None = None, **kwargs) -> TensorDictBase:
         self._context = self._draw_context()
-        done = torch.zeros(*self.batch_size, 1, dtype=torch.bool)
+        done = torch.zeros(*self.batch_size, 1, dtype=torch.bool, device=self.device)
         return TensorDict({"context": self._context, "done": done, "terminated": done.clone(),
                            "truncated": done.clone()}, batch_size=self.batch_size)
 
@@ -71,8 +76,9 @@ class EpisodicEnv(EnvBase):
             rewards = self.task(theta)
         else:
             rewards = self.task(theta, self._context.reshape(-1, self.num_features))
-        rewards = torch.as_tensor(rewards, dtype=self._dtype).reshape(*self.batch_size, 1)
-        done = torch.ones(*self.batch_size, 1, dtype=torch.bool)
+        rewards = torch.as_tensor(rewards, dtype=self._dtype, device=self.device).reshape(
+            *self.batch_size, 1)
+        done = torch.ones(*self.batch_size, 1, dtype=torch.bool, device=self.device)
         return TensorDict({"context": self._context, "reward": rewards, "done": done,
                            "terminated": done.clone(), "truncated": torch.zeros_like(done)},
                           batch_size=self.batch_size)

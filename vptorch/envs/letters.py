@@ -172,10 +172,12 @@ class LetterTask:
         """Move word points (T, 2) to contexts Φ (…, 5) about the start: (…, T, 2)."""
         if context is None:
             return points
-        rel = points - self.y0
+        points = points.to(context)
+        rel = points - self.y0.to(context)
         phi = context.unsqueeze(-2)  # (…, 1, 5) against the T points
-        x = self.y0[0] + phi[..., 0] * rel[..., 0] - phi[..., 3] * rel[..., 1]
-        y = self.y0[1] + phi[..., 2] * rel[..., 0] + phi[..., 1] * rel[..., 1]
+        start = self.y0.to(context)
+        x = start[0] + phi[..., 0] * rel[..., 0] - phi[..., 3] * rel[..., 1]
+        y = start[1] + phi[..., 2] * rel[..., 0] + phi[..., 1] * rel[..., 1]
         return torch.stack([x, y], -1)
 
     def render_target(self, context: torch.Tensor | None = None) -> torch.Tensor:
@@ -312,6 +314,7 @@ class LetterTask:
 
     def _overlap(self, theta, target: torch.Tensor):
         ink = self.ink(theta)
+        target = target.to(ink.device)  # the pen's device: θ's
         on = (ink & target).sum((-1, -2))
         return on, ink.sum((-1, -2)) - on
 
@@ -328,10 +331,11 @@ class LetterTask:
         """Intersection over union of pen and target ink, (…,): a reward-free quality score."""
         target = self._target(context)  # rendered once for both counts
         on, off = self._overlap(theta, target)
-        return on / (target.sum((-1, -2)) + off).to(torch.float64)
+        return on / (target.sum((-1, -2)).to(on.device) + off).to(torch.float64)
 
     def sample_contexts(self, n: int, generator: torch.Generator | None = None) -> torch.Tensor:
         """Φ (n, 5) for rotations U[−45°, 45°] and scales U[0.6, 1.4]² (Sec. 4.2.3)."""
-        u = torch.rand(n, 3, generator=generator, dtype=torch.float64)
+        device = None if generator is None else generator.device
+        u = torch.rand(n, 3, generator=generator, dtype=torch.float64, device=device)
         rotation = (u[:, 0] * 2 - 1) * math.pi / 4
         return context_features(rotation, 0.6 + 0.8 * u[:, 1], 0.6 + 0.8 * u[:, 2])
