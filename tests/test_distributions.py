@@ -180,3 +180,33 @@ def test_log_prob_entropy_and_kl_in_each_dtype_and_device_match_scipy(dtype, rto
     m = A @ phi
     kl_ref = 0.5 * (np.trace(Sinv @ S) + m @ m - P - np.linalg.slogdet(S)[1])
     assert kl_divergence(pi, other).item() == pytest.approx(kl_ref, rel=rtol)
+
+
+def test_policies_and_modules_name_bad_arguments():
+    from vptorch import DMP, DMPPolicy, LinearGaussianModule
+
+    dmp = DMP(2, 3)  # P = 8
+    with pytest.raises(ValueError, match=r"mean_matrix must have P = 8 rows"):
+        DMPPolicy(dmp, torch.zeros(5, 1), torch.eye(5), y0=torch.zeros(2))
+    with pytest.raises(ValueError, match="goal_variance"):
+        DMPPolicy.from_prior(dmp, goal_variance=-1.0, weight_variance=1.0, y0=torch.zeros(2))
+    with pytest.raises(ValueError, match=r"goal_mean must have shape \(2,\)"):
+        DMPPolicy.from_prior(dmp, goal_variance=1.0, weight_variance=1.0, y0=torch.zeros(2),
+                             goal_mean=[1.0, 2.0, 3.0])
+    with pytest.raises(ValueError, match="num_features must be an integer >= 1"):
+        DMPPolicy.from_prior(dmp, goal_variance=1.0, weight_variance=1.0, y0=torch.zeros(2),
+                             num_features=0)
+    with pytest.raises(ValueError, match=r"y0 must have shape \(\.\.\., 2\)"):
+        DMPPolicy.from_prior(dmp, goal_variance=1.0, weight_variance=1.0, y0=torch.zeros(3))
+    policy = DMPPolicy.from_prior(dmp, goal_variance=1.0, weight_variance=1.0,
+                                  y0=torch.zeros(2), num_features=2,
+                                  context=torch.tensor([0.5, 1.0]))
+    with pytest.raises(ValueError, match=r"context must have shape \(\.\.\., 2\)"):
+        policy.with_context(torch.ones(3))
+    with pytest.raises(ValueError, match="context must be finite"):
+        policy.with_context(torch.tensor([float("nan"), 1.0]))
+    for bad in (2.7, 0, True):
+        with pytest.raises(ValueError, match="num_params must be an integer >= 1"):
+            LinearGaussianModule(bad)
+    with pytest.raises(ValueError, match="num_features must be an integer >= 1"):
+        LinearGaussianModule(3, 1.5)

@@ -1,11 +1,10 @@
-"""The letter task: rasteriser against PIL, rewards, via-point models, the teacher, errors."""
+"""The letter task: rasteriser against exact distances, rewards, via-point models, the teacher, errors."""
 
 import math
 
 import numpy as np
 import pytest
 import torch
-from PIL import Image, ImageDraw
 
 from vptorch.envs import LetterTask, Rasterizer, context_features, word_strokes
 
@@ -15,32 +14,47 @@ def task():
     return LetterTask()
 
 
-def pil_line(points, height, width, thickness):
-    """PIL's rasterisation of a polyline with round joints: the independent reference."""
-    image = Image.new("1", (width, height), 0)
-    draw = ImageDraw.Draw(image)
-    pts = [tuple(p) for p in points]
-    draw.line(pts, fill=1, width=int(thickness), joint="curve")
-    r = thickness / 2
-    for x, y in (pts[0], pts[-1]):  # round caps, as a round pen leaves
-        draw.ellipse((x - r, y - r, x + r, y + r), fill=1)
-    return torch.tensor(np.array(image), dtype=torch.bool)
+def distance_to_polyline(points, height, width):
+    """Distance (H, W) from every pixel centre to a polyline, in NumPy: the reference."""
+    pts = np.asarray(points, dtype=float)
+    ys, xs = np.mgrid[0:height, 0:width].astype(float)
+    centres = np.stack([xs, ys], -1)[..., None, :]  # (H, W, 1, 2)
+    a, b = pts[:-1], pts[1:]
+    ab = b - a
+    t = np.clip(((centres - a) * ab).sum(-1) / np.maximum((ab**2).sum(-1), 1e-300), 0, 1)
+    nearest = a + t[..., None] * ab
+    return np.sqrt(((centres - nearest) ** 2).sum(-1)).min(-1)
 
 
 @pytest.mark.parametrize("points", [
     [(5.0, 10.0), (40.0, 10.0)],
-    [(5.0, 5.0), (40.0, 30.0)],
-    [(5.0, 30.0), (20.0, 5.0), (35.0, 30.0), (45.0, 12.0)],
+    [(8.0, 3.0), (8.0, 30.0), (30.0, 30.0)],
+    [(5.0, 5.0), (30.0, 30.0), (45.0, 15.0)],
 ])
-@pytest.mark.parametrize("thickness", [3.0, 5.0])
-def test_rasteriser_matches_pil(points, thickness):
+@pytest.mark.parametrize("thickness", [1.0, 3.0, 5.0, 7.0])
+def test_rasteriser_is_exact_on_paths_through_pixel_centres(points, thickness):
+    """Axis-aligned and 45° strokes between pixel centres: the pen inks exactly the pixels
+    whose centre lies within thickness / 2 of the stroke (no slack: one pixel off fails)."""
     H, W = 36, 50
-    ours = Rasterizer(H, W, thickness)(torch.tensor(points))
-    ref = pil_line(points, H, W, thickness)
-    # Sub-pixel conventions differ at the stroke's edges: counts within 20 %, IoU > 0.7.
-    assert abs(int(ours.sum()) - int(ref.sum())) <= 0.2 * int(ref.sum())
-    iou = (ours & ref).sum() / (ours | ref).sum()
-    assert iou > 0.7
+    ours = Rasterizer(H, W, thickness)(torch.tensor(points)).numpy()
+    reference = distance_to_polyline(points, H, W) <= thickness / 2 + 1e-9
+    assert np.array_equal(ours, reference)
+
+
+@pytest.mark.parametrize("seed", range(4))
+@pytest.mark.parametrize("thickness", [3.0, 4.5])
+def test_rasteriser_inks_within_half_a_pixel_diagonal_of_the_exact_stroke(seed, thickness):
+    """Arbitrary strokes: every pixel whose centre is within r − √2/2 of the path is inked,
+    none beyond r + √2/2 (the path's pixel is its rounded position, at most √2/2 away)."""
+    H, W = 40, 60
+    rng = np.random.default_rng(seed)
+    points = np.cumsum(rng.normal(size=(8, 2)) * 6, 0) + [30.0, 20.0]
+    ours = Rasterizer(H, W, thickness)(torch.tensor(points)).numpy()
+    distance = distance_to_polyline(points, H, W)
+    slack = math.sqrt(2) / 2 + 1e-9
+    assert ours[distance <= thickness / 2 - slack].all()
+    assert not ours[distance > thickness / 2 + slack].any()
+    assert ours.sum() > 0
 
 
 def test_rasteriser_is_batched_and_clips():

@@ -136,9 +136,11 @@ def test_creps_collinear_and_constant_features_converge():
 
 def test_creps_reduces_to_reps_without_context():
     R = torch.tensor(np.random.default_rng(4).normal(size=100))
-    w_c, eta_c, _ = creps_weights(R, torch.ones(100, 1), 0.7)
+    w_c, eta_c, v = creps_weights(R, torch.ones(100, 1), 0.7)
     w, eta = reps_weights(R, 0.7)
     torch.testing.assert_close(w_c, w, rtol=1e-6, atol=1e-12)
+    assert eta_c.item() == pytest.approx(eta.item(), rel=1e-6)
+    assert v.tolist() == [0.0]  # a constant feature's baseline is not identified: minimum norm
 
 
 def test_weighted_fit_against_numpy_weighted_least_squares():
@@ -425,3 +427,13 @@ def test_weighted_fit_in_each_dtype_and_device_matches_numpy(dtype, rtol, device
     assert A.dtype == cov.dtype == dtype and A.device.type == device
     np.testing.assert_allclose(A.double().cpu().numpy(), B.T, rtol=rtol, atol=rtol)
     np.testing.assert_allclose(cov.double().cpu().numpy(), cov_ref, rtol=rtol, atol=rtol)
+
+
+@pytest.mark.parametrize("features, match", [
+    (torch.ones(7, 2), r"features must have shape \(6, F\), got \(7, 2\)"),
+    (torch.ones(6), r"features must have shape \(6, F\), got \(6,\)"),
+    (torch.full((6, 2), float("nan")), "features must be finite"),
+])
+def test_creps_weights_names_features_of_the_wrong_form(features, match):
+    with pytest.raises(ValueError, match=match):
+        creps_weights(torch.arange(6.0), features, 0.5)

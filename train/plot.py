@@ -205,18 +205,15 @@ def _render_insertion(results: dict, stem: Path) -> Path | None:
     pose = results["methods"].get("via_points", {}).get("arm_pose")
     if pose is None:
         return None
-    from vptorch.envs import BoxGeometry, render_scene
-    from vptorch.envs.insertion import build_model
+    from vptorch.envs import render_insertion
 
-    box = {k: tuple(v) if isinstance(v, list) else v  # JSON turned the tuples into lists
-           for k, v in results["scene"]["box"].items()}
-    model = build_model(BoxGeometry(**box))
     methods = results["methods"]
     names = [n for n in ("via_points", "no_via_points") if "tip_path" in methods.get(n, {})]
     paths = [methods[n]["tip_path"] for n in names]
     colors = [matplotlib.colors.to_rgba(COLORS[i]) for i in range(len(names))]
     try:
-        image = render_scene(model, pose, paths, colors=colors, width=640, height=480)
+        image = render_insertion(results["scene"]["box"], pose, paths, colors=colors,
+                                 width=640, height=480)
     except RuntimeError as err:
         print(f"no MuJoCo rendering: {err}", file=sys.stderr)
         return None

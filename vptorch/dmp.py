@@ -39,10 +39,10 @@ import numpy as np
 import torch
 
 from ._checks import as_tensor, check_finite, check_positive, check_shape, check_times
+from ._quadrature import affine_rows
 
 __all__ = ["DMP"]
 
-_QUADRATURE_NODES = 12
 _CACHE_BYTES = 64 * 2**20  # cached grids are evicted, oldest first, beyond this
 
 
@@ -253,38 +253,9 @@ class DMP:
         return 0.5 * min(spacing, 1.0 / (self.tau * self.alpha), self.duration)
 
     def _build_grid(self, times: torch.Tensor, derivative: int) -> _Grid:
-        device = times.device
-        A = self.system_matrix().to(device)
-        t_max = max(float(times.max()), self._panel_width())  # at least one panel
-        num_panels = max(1, math.ceil(t_max / self._panel_width()))
-        uniform = torch.linspace(0.0, t_max, num_panels + 1, dtype=torch.float64, device=device)
-        breaks, inverse = torch.unique(torch.cat([uniform, times]), return_inverse=True)
-        query_index = inverse[num_panels + 1 :]  # position of each query time among the breaks
-
-        start, end = breaks[:-1], breaks[1:]
-        nodes, weights = np.polynomial.legendre.leggauss(_QUADRATURE_NODES)
-        nodes = torch.as_tensor(nodes, dtype=torch.float64, device=device)
-        weights = torch.as_tensor(weights, dtype=torch.float64, device=device)
-        half = (0.5 * (end - start)).unsqueeze(-1)  # (N, 1)
-        s = start.unsqueeze(-1) + half * (nodes + 1.0)  # (N, Q) quadrature nodes
-        # e^{A (end - s)} b with b = (0, τ²): the impulse response of the state, Eq. (8).
-        response = torch.linalg.matrix_exp(A * (end.unsqueeze(-1) - s)[..., None, None])
-        response = response[..., :, 1] * self.tau**2  # (N, Q, 2)
-        u = self.basis(s)  # (N, Q, K + 1)
-        # Each panel's contribution ∫_panel e^{A(end-s)} b u(s)ᵀ ds, Eqs. (15)–(16).
-        panel = torch.einsum("nq,nqi,nqk->nik", half * weights, response, u)
-        step = torch.linalg.matrix_exp(A * (end - start)[:, None, None])  # (N, 2, 2)
-        states = _chain(step, panel)  # state response at each break after the first
-        states = torch.cat([torch.zeros_like(states[:1]), states])[query_index]  # x(0) = 0
-        transition = torch.linalg.matrix_exp(A * times[:, None, None])  # e^{A t}, Eq. (24)
-        if derivative < 2:
-            block, start_row = states[:, derivative, :], transition[:, derivative, :]
-        else:
-            # ÿ = a₂·x + τ² u(t): the ODE itself, with a₂ the second row of A.
-            a2 = A[1]
-            block = torch.einsum("i,tik->tk", a2, states) + self.tau**2 * self.basis(times)
-            start_row = torch.einsum("i,tij->tj", a2, transition)
-        return _Grid(affine=torch.cat([_flush_subnormal(block), start_row], -1).contiguous())
+        affine = affine_rows(self.system_matrix().to(times.device), self.tau**2, self.basis,
+                             times, self._panel_width(), derivative)
+        return _Grid(affine=affine)
 
     def basis_map(self, times, derivative: int = 0) -> torch.Tensor:
         r"""The block m_t of Eq. (15): rows of M_t = I_D ⊗ m_t, shape (T, K + 1).
@@ -458,28 +429,3 @@ def _check_derivative(derivative) -> int:
     if derivative not in (0, 1, 2):
         raise ValueError(f"derivative must be 0, 1 or 2, got {derivative!r}")
     return int(derivative)
-
-
-def _flush_subnormal(tensor: torch.Tensor) -> torch.Tensor:
-    # Basis functions that underflow leave subnormal numbers (~1e-318) that add nothing but
-    # make every later BLAS call on the map several times slower.
-    tiny = torch.finfo(tensor.dtype).tiny
-    return torch.where(tensor.abs() < tiny, torch.zeros_like(tensor), tensor).contiguous()
-
-
-def _chain(step: torch.Tensor, panel: torch.Tensor) -> torch.Tensor:
-    """Solve x_n = Φ_n x_{n-1} + I_n, x_0 = 0, for all n by an associative scan.
-
-    ``step`` (N, 2, 2) holds Φ_n = e^{A Δ_n}, ``panel`` (N, 2, K + 1) the inputs I_n. The pair
-    (Φ, I) composes as (Φ₂, I₂)∘(Φ₁, I₁) = (Φ₂Φ₁, Φ₂I₁ + I₂); log₂ N doubling steps replace
-    a Python loop over panels. Every Φ is a stable transition, so no term grows.
-    """
-    n = step.shape[0]
-    offset = 1
-    while offset < n:
-        earlier_step, earlier_panel = step[:-offset], panel[:-offset]
-        later_step, later_panel = step[offset:], panel[offset:]
-        panel = torch.cat([panel[:offset], later_step @ earlier_panel + later_panel])
-        step = torch.cat([step[:offset], later_step @ earlier_step])
-        offset *= 2
-    return panel

@@ -14,6 +14,7 @@ _LAZY = {
     "LetterTask": ".letters",
     "Rasterizer": ".raster",
     "context_features": ".letters",
+    "render_insertion": ".render",
     "render_scene": ".render",
     "word_strokes": ".letters",
 }

@@ -46,6 +46,11 @@ class Rasterizer:
         self._row_reach = {dy: max(abs(dx) for d, dx in self._disc if d == dy)
                            for dy in sorted({d for d, _ in self._disc})}
 
+    @property
+    def disc(self) -> list[tuple[int, int]]:
+        """The pen's footprint: pixel offsets (dy, dx) an inked centre spreads to."""
+        return list(self._disc)
+
     def __call__(self, paths: torch.Tensor, *, max_subdivision: int = 64) -> torch.Tensor:
         """Ink of paths (…, T, 2) (x, y in pixels): a boolean image (…, H, W)."""
         paths = as_tensor(paths, "paths")

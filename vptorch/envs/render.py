@@ -14,7 +14,7 @@ from collections.abc import Sequence
 import mujoco
 import numpy as np
 
-__all__ = ["render_scene"]
+__all__ = ["render_insertion", "render_scene"]
 
 
 def render_scene(model: mujoco.MjModel, qpos, paths: Sequence = (), *,
@@ -78,3 +78,17 @@ def render_scene(model: mujoco.MjModel, qpos, paths: Sequence = (), *,
         return renderer.render().copy()
     finally:
         renderer.close()
+
+
+def render_insertion(box, qpos, paths: Sequence = (), **options) -> np.ndarray:
+    """Render the insertion scene (:func:`~vptorch.envs.insertion.build_model`) of ``box``.
+
+    ``box`` is a :class:`~vptorch.envs.insertion.BoxGeometry` or its fields as a mapping (as
+    a results JSON stores them, tuples turned into lists); the other arguments are those of
+    :func:`render_scene`.
+    """
+    from .insertion import BoxGeometry, build_model
+
+    if not isinstance(box, BoxGeometry):
+        box = BoxGeometry(**{k: tuple(v) if isinstance(v, list) else v for k, v in box.items()})
+    return render_scene(build_model(box), qpos, paths, **options)

@@ -34,12 +34,13 @@ __all__ = ["ContextualREPSLoss", "REPSLoss"]
 class REPSLoss(LossModule):
     r"""Episodic REPS: KL-bounded reweighting of episodes, then weighted maximum likelihood.
 
-    Args:
-        policy (LinearGaussianModule): the trainable policy N(θ; A, Σ) (F = 1).
-
-    Keyword Args:
-        epsilon (float): the KL bound ε > 0 between the reweighted and the sampling
-            distribution of episodes.
+    Parameters
+    ----------
+    policy : LinearGaussianModule
+        The trainable policy N(θ; A, Σ) (F = 1).
+    epsilon : float
+        Keyword-only: the KL bound ε > 0 between the reweighted and the sampling
+        distribution of episodes.
 
     ``forward`` returns ``loss_policy`` and the detached metrics ``eta`` (the dual's
     minimiser), ``kl`` (the weights' KL to uniform: ε when the bound is active), ``ess`` (the
@@ -48,21 +49,25 @@ class REPSLoss(LossModule):
     optimiser steps of one M-step it tracks how far the fit has moved. Weights are computed
     once per batch.
 
-    Examples:
-        >>> policy = LinearGaussianModule(49)
-        >>> loss = REPSLoss(policy, epsilon=0.5)
-        >>> td = TensorDict({"action": policy().sample((150,)), "reward": torch.randn(150)}, [150])
-        >>> out = loss(td)
-        >>> out["loss_policy"].backward()
+    Examples
+    --------
+    >>> policy = LinearGaussianModule(49)
+    >>> loss = REPSLoss(policy, epsilon=0.5)
+    >>> td = TensorDict({"action": policy().sample((150,)), "reward": torch.randn(150)}, [150])
+    >>> out = loss(td)
+    >>> out["loss_policy"].backward()
     """
 
     @dataclass
     class _AcceptedKeys:
         """Tensordict keys the loss reads; rename them with :meth:`set_keys`.
 
-        Attributes:
-            action (NestedKey): the sampled DMP parameters θ, shape (N, P).
-            reward (NestedKey): the episodes' returns R, shape (N,) or (N, 1).
+        Attributes
+        ----------
+        action : NestedKey
+            The sampled DMP parameters θ, shape (N, P).
+        reward : NestedKey
+            The episodes' returns R, shape (N,) or (N, 1).
         """
 
         action: NestedKey = "action"
@@ -158,11 +163,12 @@ class ContextualREPSLoss(REPSLoss):
     r"""Contextual REPS: episodes reweighted against a context baseline vᵀΦ, then weighted
     linear regression of θ on Φ (the mean A Φ) and the weighted residual covariance.
 
-    Args:
-        policy (LinearGaussianModule): the trainable policy N(θ; A Φ, Σ) with F features.
-
-    Keyword Args:
-        epsilon (float): the KL bound ε > 0.
+    Parameters
+    ----------
+    policy : LinearGaussianModule
+        The trainable policy N(θ; A Φ, Σ) with F features.
+    epsilon : float
+        Keyword-only: the KL bound ε > 0.
 
     Besides :class:`REPSLoss`'s metrics, the output has ``v`` (F,), the baseline's
     coefficients; ``policy_kl`` is averaged over the batch's contexts.
@@ -176,10 +182,14 @@ class ContextualREPSLoss(REPSLoss):
     class _AcceptedKeys:
         """Tensordict keys the loss reads; rename them with :meth:`set_keys`.
 
-        Attributes:
-            action (NestedKey): the sampled DMP parameters θ, shape (N, P).
-            reward (NestedKey): the episodes' returns R, shape (N,) or (N, 1).
-            context (NestedKey): the episodes' context features Φ, shape (N, F).
+        Attributes
+        ----------
+        action : NestedKey
+            The sampled DMP parameters θ, shape (N, P).
+        reward : NestedKey
+            The episodes' returns R, shape (N,) or (N, 1).
+        context : NestedKey
+            The episodes' context features Φ, shape (N, F).
         """
 
         action: NestedKey = "action"

@@ -1,0 +1,276 @@
+r"""The REPS and contextual REPS duals and their sample weights (the E-step of REPS).
+
+Notation (Peters et al. 2010; Kupcsik et al. 2013; Schroecker et al. 2016, Sec. 2). N episodes
+with returns R_i, parameters θ_i and context features Φ_i (last entry 1); ε bounds the KL
+divergence of the reweighted sample distribution d from the sampling one.
+
+Episodic REPS dual and weights:
+
+.. math::
+
+    g(η) = η ε + η \log \frac1N \sum_i e^{R_i / η}, \qquad d_i ∝ e^{R_i / η}
+
+g'(η) = ε - KL(d ‖ uniform), so the optimum is where the weights' KL equals ε; that 1-D root
+is found by safeguarded Newton in log η, with log-sum-exp throughout.
+
+Contextual REPS dual (with Φ̂ the mean feature):
+
+.. math::
+
+    g(η, v) = η ε + vᵀ Φ̂ + η \log \frac1N \sum_i e^{(R_i - vᵀΦ_i) / η},
+    \qquad d_i ∝ e^{(R_i - vᵀΦ_i) / η}
+
+Its gradient is (ε - KL(d ‖ u), Φ̂ - Σ_i d_i Φ_i) and its Hessian (1/η) Cov_d([a, Φ]) with
+a_i = (R_i - vᵀΦ_i)/η, so the dual is convex and Newton's method with Levenberg–Marquardt
+damping converges; at the optimum the weighted mean feature equals Φ̂ and KL = ε.
+"""
+
+from __future__ import annotations
+
+import math
+import warnings
+
+import numpy as np
+import torch
+
+from .._checks import as_tensor, check_finite, check_positive
+from ._linalg import lstsq
+
+__all__ = [
+    "creps_dual",
+    "creps_weights",
+    "effective_sample_size",
+    "kl_to_uniform",
+    "reps_dual",
+    "reps_weights",
+]
+
+_CREPS_STALL = 1e-7  # gradient residual below which a stalled C-REPS solve is converged
+
+def _check_rewards(rewards) -> torch.Tensor:
+    rewards = as_tensor(rewards, "rewards")
+    if rewards.dim() == 2 and rewards.shape[-1] == 1:
+        rewards = rewards.squeeze(-1)
+    if rewards.dim() != 1:
+        raise ValueError(f"rewards must have shape (N,), got {tuple(rewards.shape)}")
+    if rewards.numel() == 0:
+        raise ValueError("rewards must hold at least one episode, got an empty tensor")
+    return check_finite(rewards, "rewards")
+
+def kl_to_uniform(weights: torch.Tensor) -> torch.Tensor:
+    """KL(d ‖ uniform) = Σ d_i log(N d_i) of normalised weights (N,): the REPS bound."""
+    n = weights.shape[-1]
+    return torch.special.xlogy(weights, weights * n).sum(-1)  # 0 log 0 = 0
+
+
+def effective_sample_size(weights: torch.Tensor) -> torch.Tensor:
+    """Kish's effective sample size 1 / Σ d_i² of normalised weights (N,)."""
+    return 1.0 / (weights**2).sum(-1)
+
+
+def reps_dual(eta, rewards, epsilon):
+    """The episodic REPS dual g(η) (for checks and plots); ``eta`` scalar or batch."""
+    rewards = _check_rewards(rewards)
+    eta = as_tensor(eta, "eta", dtype=rewards.dtype).unsqueeze(-1)
+    lse = torch.logsumexp(rewards / eta, -1) - math.log(rewards.numel())
+    return eta.squeeze(-1) * (epsilon + lse)
+
+
+def reps_weights(rewards, epsilon: float, *, tol: float = 1e-10, max_iter: int = 100):
+    r"""Weights and temperature of episodic REPS.
+
+    Parameters
+    ----------
+    rewards : tensor (N,)
+        Returns of N episodes; any scale and offset.
+    epsilon : float
+        The KL bound ε > 0.
+
+    Returns
+    -------
+    weights : tensor (N,)
+        Normalised d_i ∝ exp(R_i / η); KL(d ‖ uniform) = ε to ``tol`` when the bound is active.
+    eta : tensor ()
+        The dual's minimiser η. Zero when the bound is inactive — ε ≥ log(N / #argmax), so
+        the dual decreases towards η → 0 and the weights are uniform over the best episodes —
+        which includes constant rewards (uniform weights).
+    """
+    rewards = _check_rewards(rewards)
+    epsilon = check_positive(epsilon, "epsilon")
+    n = rewards.numel()
+    # The solve runs in float64 whatever the rewards' dtype (a float32 softmax would limit
+    # the KL's accuracy), on their device: on the CPU through a NumPy view of the same
+    # memory, since torch's per-call overhead is most of the cost on 150 numbers.
+    on_cpu = rewards.device.type == "cpu"
+    xp = np if on_cpu else torch
+    r = rewards.detach().to(torch.float64)
+    r = r.numpy() if on_cpu else r
+    shifted = r - r.max()
+    spread = float(-shifted.min())
+    best = shifted == 0
+    count = int(best.sum())
+    if spread == 0.0 or epsilon >= math.log(n / count) - tol:
+        weights = torch.as_tensor(best, device=rewards.device).to(rewards.dtype) / count
+        return weights, rewards.new_zeros(())
+    # In [-1, 0] with maximum 0: the solve is scale- and offset-free, and exp never overflows.
+    values = shifted / spread
+    log_n = math.log(n)
+
+    def kl_and_slope(x: float):
+        a = values * math.exp(-x)  # R / η with η = spread · e^x
+        w = xp.exp(a)
+        total = float(w.sum())  # >= 1: the best episode has a = 0
+        w = w / total
+        mean = float(w @ a)
+        kl = mean - math.log(total) + log_n
+        return kl, float(w @ (a - mean) ** 2), w  # dKL/dx = -Var_d(a)
+
+    lo, hi = -math.inf, math.inf  # KL(lo) > ε > KL(hi); KL falls as x grows
+    x = 0.0
+    for _ in range(max_iter):
+        kl, var, w = kl_and_slope(x)
+        gap = kl - epsilon
+        if abs(gap) <= tol:
+            break
+        if gap > 0:
+            lo = x
+        else:
+            hi = x
+        step = gap / max(var, 1e-300)  # Newton on KL(x) - ε
+        step = max(min(step, 2.0), -2.0)
+        x_new = x + step
+        if not lo < x_new < hi:
+            x_new = 0.5 * (lo + hi) if math.isfinite(lo) and math.isfinite(hi) else x + 2 * (
+                1.0 if gap > 0 else -1.0)
+        x = x_new
+    else:
+        kl, _, w = kl_and_slope(x)
+        if abs(kl - epsilon) > tol:
+            warnings.warn(
+                f"reps_weights did not converge in max_iter={max_iter} Newton steps: "
+                f"|KL(d || uniform) - epsilon| = {abs(kl - epsilon):.3g} > tol = {tol:g}",
+                RuntimeWarning, stacklevel=2)
+    eta = spread * math.exp(x)
+    weights = torch.as_tensor(w, device=rewards.device).to(rewards.dtype)
+    return weights, rewards.new_tensor(eta)
+
+
+def creps_dual(eta, v, rewards, features, epsilon):
+    """The contextual REPS dual g(η, v) (for checks): scalar ``eta``, ``v`` of shape (F,)."""
+    rewards = _check_rewards(rewards)
+    features = as_tensor(features, "features", dtype=rewards.dtype)
+    v = as_tensor(v, "v", dtype=rewards.dtype)
+    eta = float(eta)
+    a = (rewards - features @ v) / eta
+    lse = torch.logsumexp(a, 0) - math.log(rewards.numel())
+    return eta * epsilon + v @ features.mean(0) + eta * lse
+
+
+def creps_weights(rewards, features, epsilon: float, *, tol: float = 1e-9,
+                  max_iter: int = 200):
+    r"""Weights, temperature and context baseline of contextual REPS.
+
+    Parameters
+    ----------
+    rewards : tensor (N,)
+    features : tensor (N, F)
+        Context features Φ_i; constant, collinear or superfluous columns are allowed.
+    epsilon : float
+
+    Returns
+    -------
+    weights : tensor (N,)
+        d_i ∝ exp((R_i - vᵀΦ_i)/η); Σ d_i Φ_i = Φ̂ and KL(d ‖ u) = ε at the optimum.
+    eta : tensor ()
+    v : tensor (F,)
+        The baseline's coefficients. Entries of constant features (the trailing 1) and of
+        collinear ones are not identified by the dual — any value gives the same weights —
+        and the minimum-norm choice is returned (0 for a constant feature).
+    """
+    rewards = _check_rewards(rewards)
+    epsilon = check_positive(epsilon, "epsilon")
+    features = check_finite(as_tensor(features, "features", dtype=rewards.dtype), "features")
+    n = rewards.numel()
+    if features.dim() != 2 or features.shape[0] != n:
+        raise ValueError(f"features must have shape ({n}, F), got {tuple(features.shape)}")
+    F = features.shape[1]
+    # Work in float64 on the inputs' device, on centred, scaled features and rewards in
+    # [-1, 0]: the Φ̂ term cancels against the shift inside the log-sum-exp, and the
+    # remaining problem is scale-free (rewards are first divided by their largest magnitude,
+    # so no intermediate overflows even for rewards near the float64 limit).
+    magnitude = rewards.abs().max().to(torch.float64)
+    unit = rewards.to(torch.float64) / magnitude.clamp_min(torch.finfo(torch.float64).tiny)
+    unit_spread = float(unit.max() - unit.min())
+    if unit_spread == 0.0:
+        weights = rewards.new_full((n,), 1.0 / n)
+        return weights, rewards.new_zeros(()), rewards.new_zeros(F)
+    spread = unit_spread * float(magnitude)  # max R - min R, the dual's natural scale
+    features64 = features.to(torch.float64)
+    centred = features64 - features64.mean(0)
+    col_scale = centred.std(0) if n > 1 else torch.ones_like(centred[0])
+    active = col_scale > 1e-12 * col_scale.max().clamp_min(1e-300)
+    X = centred[:, active] / col_scale[active]
+    r = (unit - unit.max()) / unit_spread
+    k = X.shape[1]
+    log_n = math.log(n)
+
+    def evaluate(params):
+        eta, v = params[0], params[1:]
+        a = (r - X @ v) / eta
+        lse = torch.logsumexp(a, 0)
+        value = eta * (epsilon + lse - log_n)
+        w = torch.exp(a - lse)
+        return value, a, w
+
+    params = torch.zeros(k + 1, dtype=torch.float64, device=X.device)
+    params[0] = 1.0
+    value, a, w = evaluate(params)
+    damping = 1e-6
+
+    def gradient():
+        kl = w @ a - torch.logsumexp(a, 0) + log_n
+        return torch.cat([(epsilon - kl).reshape(1), -(w @ X)])
+
+    converged = False
+    for _ in range(max_iter):
+        eta = params[0]
+        a_mean = w @ a
+        grad = gradient()
+        residual = float(grad.abs().max())
+        if residual <= tol:
+            converged = True
+            break
+        Z = torch.cat([(a - a_mean).unsqueeze(1), X - w @ X], 1)  # centred [a, Φ]
+        hessian = (Z.T * w) @ Z / eta
+        scale = hessian.diagonal().clamp_min(1e-12)
+        accepted = False
+        for _ in range(30):
+            system = hessian + damping * torch.diag(scale)
+            step = -lstsq(system, grad.unsqueeze(1)).squeeze(1)
+            if params[0] + step[0] <= 0:  # keep η > 0: shrink at most tenfold per step
+                step = step * (0.9 * float(params[0]) / float(-step[0]))
+            trial = params + step
+            trial_value, trial_a, trial_w = evaluate(trial)
+            if trial_value <= value + 1e-15 * abs(float(value)):
+                params, value, a, w = trial, trial_value, trial_a, trial_w
+                damping = max(damping / 3.0, 1e-12)
+                accepted = True
+                break
+            damping *= 4.0
+        if not accepted:
+            break
+    if not converged:
+        residual = float(gradient().abs().max())
+        # Rounding leaves ~1e-9 in the gradient where no step can lower the dual further;
+        # only a larger residual means the weights are off their bound.
+        if residual > max(tol, _CREPS_STALL):
+            reason = "no step lowered the dual" if not accepted else f"max_iter={max_iter}"
+            warnings.warn(
+                f"creps_weights did not converge ({reason}): the dual's gradient residual "
+                f"(KL - epsilon and the feature match) is {residual:.3g} > tol = {tol:g}",
+                RuntimeWarning, stacklevel=2)
+    eta = float(params[0]) * spread
+    v = torch.zeros(F, dtype=torch.float64, device=X.device)
+    v[active] = params[1:] * spread / col_scale[active]
+    # The weights of the scaled problem are the weights: softmax ignores the shift.
+    return w.to(rewards.dtype), rewards.new_tensor(eta), v.to(rewards.dtype)

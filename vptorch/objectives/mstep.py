@@ -1,0 +1,146 @@
+r"""The weighted maximum-likelihood M-step of (contextual) REPS, in closed form.
+
+Notation: N episodes with parameters θ_i (rows of Θ, N × P), normalised weights d_i
+(D = diag(d)) and context features Φ_i (rows of Φ, N × F, last entry 1). The weighted fit is
+
+.. math::
+
+    A = Θᵀ D Φ (Φᵀ D Φ)^{-1}, \qquad Σ = \sum_i d_i (θ_i - A Φ_i)(θ_i - A Φ_i)ᵀ
+
+(without context, A is the weighted mean), the minimiser of Σ_i d_i (-log N(θ_i; A Φ_i, Σ)).
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+
+from .._checks import as_tensor, check_finite, check_positive
+from ._linalg import lstsq
+
+__all__ = ["weighted_fit"]
+
+
+def _check_weights(weights, n: int) -> torch.Tensor:
+    weights = as_tensor(weights, "weights")
+    if weights.shape != (n,):
+        raise ValueError(f"weights must have shape ({n},), got {tuple(weights.shape)}")
+    total = weights.sum()
+    # One sync for all three checks: a NaN or ±Inf entry makes the sum non-finite.
+    smallest, total_value = torch.stack([weights.min(), total]).tolist()
+    if not math.isfinite(total_value):
+        raise ValueError("weights must be finite, got NaN or Inf entries")
+    if smallest < 0 or not total_value > 0:
+        raise ValueError("weights must be non-negative with a positive sum")
+    return weights / total
+
+
+
+def weighted_fit(theta, weights, context=None, *, ridge: float = 0.0, shrinkage: float = 0.0,
+                 min_variance: float = 0.0, unbiased: bool = False, prior_mean_matrix=None,
+                 prior_episodes: float = 0.0):
+    r"""Closed-form weighted maximum likelihood: the REPS M-step.
+
+    Parameters
+    ----------
+    theta : tensor (N, P)
+        Sampled parameters.
+    weights : tensor (N,)
+        Non-negative sample weights (normalised inside).
+    context : tensor (N, F), optional
+        Context features (last column 1). Without it the mean is the weighted average (F = 1).
+    ridge : float
+        λ ≥ 0 of the weighted ridge regression A = Θᵀ D Φ (Φᵀ D Φ + λ I')^{-1}, I' sparing the
+        constant feature (locally weighted regression needs it when contexts are few).
+    shrinkage : float in [0, 1]
+        Shrinks the covariance towards its diagonal: (1 - s) Σ + s diag(Σ).
+    min_variance : float
+        Added to Σ's diagonal, so Σ stays positive definite with fewer effective samples
+        than parameters.
+    unbiased : bool
+        Divide the residuals' weighted scatter by its expectation factor instead of 1:
+        1 - tr(G⁻¹ Φᵀ D² Φ) with G = Φᵀ D Φ, which is 1 - Σ d_i² (the reliability-weights
+        correction) without context; exact for ``ridge = prior_episodes = 0``. A regression
+        on F features leaves residuals smaller than the noise by about F / ESS, so without it
+        a contextual fit shrinks Σ faster than an episodic one.
+    prior_mean_matrix : tensor (P, F), optional
+        A Gaussian prior on the context columns of A (all but the constant one), centred on
+        this matrix's (typically the sampling policy's: the slopes then change only as far
+        as the episodes insist). The constant column stays free.
+    prior_episodes : float
+        The prior's weight, in episodes: the penalty
+        (m / N) tr((B - B₀) C (B - B₀)ᵀ) on the context columns B, with C the episodes'
+        context covariance, equals m pseudo-episodes (of weight 1/N each) spread like the
+        contexts, on which B₀'s slopes fit exactly. 0 (default) is no prior; with F = 1 it
+        has no effect.
+
+    Returns
+    -------
+    mean_matrix : tensor (P, F)
+    covariance_matrix : tensor (P, P)
+
+    With ``ridge = shrinkage = min_variance = prior_episodes = 0`` and ``unbiased=False``
+    this is exactly the minimiser of the weighted negative log-likelihood
+    Σ d_i (-log N(θ_i; A Φ_i, Σ)); with ``prior_episodes > 0`` the mean is the MAP estimate
+    under the slope prior, and Σ the weighted scatter of its residuals.
+    """
+    theta = check_finite(as_tensor(theta, "theta"), "theta")
+    if theta.dim() != 2:
+        raise ValueError(f"theta must have shape (N, P), got {tuple(theta.shape)}")
+    n = theta.shape[0]
+    w = _check_weights(weights, n).to(theta)
+    check_positive(ridge, "ridge", allow_zero=True)
+    check_positive(min_variance, "min_variance", allow_zero=True)
+    if not 0.0 <= float(shrinkage) <= 1.0:
+        raise ValueError(f"shrinkage must be in [0, 1], got {shrinkage}")
+    check_positive(prior_episodes, "prior_episodes", allow_zero=True)
+    if context is None:
+        mean = w @ theta
+        mean_matrix = mean.unsqueeze(-1)
+        residual = theta - mean
+        leverage = (w**2).sum()
+    else:
+        context = check_finite(as_tensor(context, "context", dtype=theta.dtype), "context")
+        if context.dim() != 2 or context.shape[0] != n:
+            raise ValueError(f"context must have shape ({n}, F), got {tuple(context.shape)}")
+        F = context.shape[1]
+        if prior_episodes > 0:
+            if prior_mean_matrix is None:
+                raise ValueError("prior_episodes > 0 needs prior_mean_matrix (P, F)")
+            prior_mean_matrix = check_finite(
+                as_tensor(prior_mean_matrix, "prior_mean_matrix", dtype=theta.dtype),
+                "prior_mean_matrix")
+            if tuple(prior_mean_matrix.shape) != (theta.shape[1], F):
+                raise ValueError(f"prior_mean_matrix must have shape ({theta.shape[1]}, {F}), "
+                                 f"got {tuple(prior_mean_matrix.shape)}")
+        gram = (context.T * w) @ context  # Φᵀ D Φ
+        cross = (context.T * w) @ theta  # Φᵀ D Θ, (F, P)
+        if ridge > 0:
+            penalty = torch.full((F,), float(ridge), dtype=theta.dtype, device=theta.device)
+            penalty[-1] = 0.0
+            gram = gram + torch.diag(penalty)
+        if prior_episodes > 0 and F > 1:
+            # MAP with the slope prior: its precision Λ = (m / N) C on the context rows of the
+            # normal equations, and Λ B₀ᵀ on the right; the constant row is untouched.
+            slopes = context[:, :-1] - context[:, :-1].mean(0)
+            precision = (float(prior_episodes) / n) * (slopes.T @ slopes) / n
+            gram = gram.clone()
+            gram[:-1, :-1] += precision
+            cross = cross.clone()
+            cross[:-1] += precision @ prior_mean_matrix[:, :-1].T
+        solution = lstsq(gram, cross)  # minimum norm if Φ is collinear
+        mean_matrix = solution.T
+        residual = theta - context @ solution
+        if unbiased:  # E[Σ d_i r_i r_iᵀ] = (1 - tr(G⁻¹ Φᵀ D² Φ)) Σ for r = (I - H) ε
+            leverage = torch.trace(lstsq(gram, (context.T * w**2) @ context))
+    covariance = (residual.T * w) @ residual
+    if unbiased:
+        covariance = covariance / (1.0 - leverage).clamp_min(1e-12)
+    covariance = 0.5 * (covariance + covariance.T)
+    if shrinkage > 0:
+        covariance = (1 - shrinkage) * covariance + shrinkage * torch.diag(covariance.diagonal())
+    if min_variance > 0:
+        covariance = covariance + min_variance * torch.eye(
+            covariance.shape[0], dtype=covariance.dtype, device=covariance.device)
+    return mean_matrix, covariance
