@@ -1,6 +1,6 @@
 """Peg insertion with a 7-DoF arm over MuJoCo roll-outs: the paper's Fig 2 (Sec. 4.1).
 
-    python train/insertion.py --quick           # 3 trials x 10 iterations, ~1 minute
+    python train/insertion.py --quick           # 2 trials x 30 iterations, ~45 s
     python train/insertion.py                   # the paper's 20 trials x 30 x 150
 
 Methods: ``via_points`` (a zero-mean prior conditioned on one joint-space via-point: the
@@ -28,7 +28,7 @@ METHODS = ("via_points", "no_via_points")
 
 def build_parser():
     p = common.parser(__doc__, out="results/insertion.json", trials=20, iterations=30,
-                      samples=150, quick={"trials": 3, "iterations": 10})
+                      samples=150, quick={"trials": 2})
     p.add_argument("--goal-variance", type=float, default=0.5, help="prior, rad²")
     p.add_argument("--weight-variance", type=float, default=100.0, help="prior")
     p.add_argument("--via-time", type=float, default=0.5, help="t* of the via-point, s")
