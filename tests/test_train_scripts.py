@@ -191,3 +191,41 @@ def test_the_command_lines_give_usage_errors_not_tracebacks():
                               text=True, timeout=60)
         assert message in done.stdout + done.stderr, (script, args, done.stderr)
         assert "Traceback" not in done.stderr
+
+
+REFERENCE = Path(__file__).resolve().parents[1] / "results" / "reference"
+
+
+def test_teach_serves_and_prints_its_address(tmp_path):
+    import signal
+    import subprocess
+    import urllib.request
+
+    log = tmp_path / "session.jsonl"
+    proc = subprocess.Popen([sys.executable, str(TRAIN / "teach.py"), "letters", "--port", "0",
+                             "--no-browser", "--log", str(log)], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+    try:
+        line = proc.stdout.readline()
+        assert line.startswith("serving on http://127.0.0.1:"), line
+        url = line.split()[-1]
+        with urllib.request.urlopen(url + "/api/state", timeout=30) as response:
+            assert json.loads(response.read())["task"] == "letters"
+    finally:
+        proc.send_signal(signal.SIGINT)
+        proc.communicate(timeout=30)
+    assert json.loads(log.read_text().splitlines()[0])["action"] == "start"
+
+
+def test_replaying_the_reference_log_reproduces_its_results_and_draws_fig7(tmp_path):
+    import shutil
+
+    log = tmp_path / "teach_letters.jsonl"
+    shutil.copy(REFERENCE / "teach_letters.jsonl", log)
+    results = load("teach").main(["letters", "--replay", str(log), "--no-browser", "--no-plot"])
+    stored = json.loads((REFERENCE / "teach_letters.json").read_text())
+    assert results["methods"] == stored["methods"]  # the same rewards, to the last digit
+    assert results["digest"] == stored["digest"]
+    assert len([c for c in results["figure"]["corrections"] if c["iteration"] >= 1]) == 2
+    pngs = load("plot").plot_results(log)  # a log goes straight to its figures
+    assert {p.name for p in pngs} == {"teach_letters_fig7.png", "teach_letters_session.png"}

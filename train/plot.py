@@ -5,12 +5,14 @@
 Dispatches on the file's ``experiment``: ``insertion`` → Fig 2, a 3-D view of the scene and
 a MuJoCo rendering of the arm at its closest approach with the final tip paths (skipped with a
 message where no OpenGL platform exists); ``letters`` → Figs 3–4, ``letters_late`` → Figs 5–6,
-``letters_contextual`` → Fig 8.
+``letters_contextual`` → Fig 8; ``teach_letters`` (or a teaching log, ``.jsonl``) → Fig 7 for
+every correction and the session's reward curve.
 """
 
 from __future__ import annotations
 
 import json
+import math
 import os
 import sys
 from pathlib import Path
@@ -31,8 +33,11 @@ def _target(figure: dict) -> np.ndarray:
 
 
 def _show_word(ax, figure, title):
-    ax.imshow(_target(figure), cmap="Greys", alpha=0.35, interpolation="nearest")
-    ax.set(title=title, xticks=[], yticks=[])
+    target = _target(figure)
+    ax.imshow(target, cmap="Greys", alpha=0.35, interpolation="nearest")
+    # The word's canvas, whatever the paths do: a wide policy's loops leave it.
+    ax.set(title=title, xticks=[], yticks=[], xlim=(-0.5, target.shape[1] - 0.5),
+           ylim=(target.shape[0] - 0.5, -0.5))
 
 
 def _curves(ax, results, names=None, labels=None):
@@ -227,13 +232,59 @@ def _render_insertion(results: dict, stem: Path) -> Path | None:
     return out
 
 
-PLOTS = {"insertion": plot_insertion, "letters": plot_letters, "letters_late": plot_late,
-         "letters_contextual": plot_contextual}
+def plot_teaching(results: dict, stem: Path) -> list[Path]:
+    """Fig 7 for every correction of a replayed teaching session, and its reward curve."""
+    figure = results["figure"]
+    corrections = [c for c in figure["corrections"] if c["iteration"] >= 1]
+    written = []
+    if corrections:
+        cols = min(3, len(corrections))
+        rows = math.ceil(len(corrections) / cols)
+        fig, axes = plt.subplots(rows, cols, figsize=(4.6 * cols, 2.4 * rows + 0.6),
+                                 constrained_layout=True, squeeze=False)
+        for ax, c in zip(axes.flat, corrections, strict=False):
+            _show_word(ax, figure, f"after iteration {c['iteration']}: correction at "
+                                   f"t = {c['time']:.2f} s")
+            before, after = np.asarray(c["before"]), np.asarray(c["after"])
+            ax.plot(before[:, 0], before[:, 1], color="0.35", lw=1.2, ls="--", label="before")
+            ax.plot(after[:, 0], after[:, 1], color=COLORS[0], lw=1.5, label="after")
+            ax.plot(*c["position"], marker="o", color=COLORS[3], ms=7, label="via-point")
+        for ax in list(axes.flat)[len(corrections):]:
+            ax.axis("off")
+        axes.flat[0].legend(loc="lower right", fontsize=7)
+        fig.suptitle("Fig 7: the policy's mean before and after each interactive correction")
+        fig7 = stem.with_name(stem.name + "_fig7.png")
+        fig.savefig(fig7, dpi=110)
+        plt.close(fig)
+        written.append(fig7)
+    fig, axes = plt.subplots(1, 2, figsize=(12, 3.4), constrained_layout=True,
+                             gridspec_kw={"width_ratios": [1.6, 1]})
+    _show_word(axes[0], figure, "final mean trajectory of the session")
+    final = np.asarray(figure["final_path"])
+    axes[0].plot(final[:, 0], final[:, 1], color=COLORS[0], lw=1.5)
+    entry = results["methods"]["teacher"]
+    axes[1].plot(entry["samples"], -np.asarray(entry["rewards"][0]), color=COLORS[2],
+                 marker=".")
+    axes[1].set(xlabel="samples", ylabel="−reward of the mean (log)", yscale="log",
+                title=f"reward, final IoU with the word {entry['final_iou'][0]:.2f}")
+    axes[1].grid(alpha=0.3)
+    session_png = stem.with_name(stem.name + "_session.png")
+    fig.savefig(session_png, dpi=110)
+    plt.close(fig)
+    return [*written, session_png]
+
+
+PLOTS = {"teach_letters": plot_teaching, "insertion": plot_insertion, "letters": plot_letters,
+         "letters_late": plot_late, "letters_contextual": plot_contextual}
 
 
 def plot_results(path) -> list[Path]:
     """Write the figures for one results file; returns the PNG paths."""
     path = Path(path)
+    if path.suffix == ".jsonl":  # a teaching log: replay it, then draw (as teach.py does)
+        import teach
+
+        return [Path(p) for p in teach.plot_log(path)]
     with open(path) as f:
         results = json.load(f)
     experiment = results.get("experiment")
@@ -248,7 +299,8 @@ def main(argv=None) -> None:
 
     parser = argparse.ArgumentParser(description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("results", nargs="+", type=Path, help="results JSON files of train/")
+    parser.add_argument("results", nargs="+", type=Path,
+                        help="results JSON files of train/, or teaching logs (.jsonl)")
     args = parser.parse_args(argv)
     for path in args.results:
         if not path.is_file():

@@ -1,0 +1,263 @@
+"""The teaching studio's session and JSON API, against a real server on a free port."""
+
+import json
+import math
+import time
+import urllib.error
+import urllib.request
+
+import numpy as np
+import pytest
+import torch
+
+from vptorch import ViaPoint
+from vptorch.teach import LetterTeaching, TeachingError, TeachingSession, serve
+
+
+@pytest.fixture(scope="module")
+def task():
+    return LetterTeaching()
+
+
+@pytest.fixture
+def studio(task):
+    session = TeachingSession(task, seed=3, samples=40)
+    server = serve(session)
+    yield server
+    server.stop()
+
+
+def call(server, path, body=None, raw=None):
+    """(status, JSON) of GET (no body) or POST (``body`` as JSON, or ``raw`` bytes)."""
+    data = raw if raw is not None else (None if body is None else json.dumps(body).encode())
+    if data is None and path != "/api/state" and path != "/api/log":
+        data = b""
+    request = urllib.request.Request(server.url + path, data=data, method="GET" if data is
+                                     None else "POST")
+    try:
+        with urllib.request.urlopen(request, timeout=60) as response:
+            return response.status, json.loads(response.read())
+    except urllib.error.HTTPError as err:
+        return err.code, json.loads(err.read())
+
+
+def raw_state(server) -> bytes:
+    with urllib.request.urlopen(server.url + "/api/state", timeout=60) as response:
+        return response.read()
+
+
+def word_point(task, count=10, index=3):
+    via = task.letters.via_points(count)[index]
+    return {"time": via.time, "position": via.position.tolist(), "variance": 1.0}
+
+
+def test_state_has_the_documented_fields(studio, task):
+    status, state = call(studio, "/api/state")
+    assert status == 200
+    for key in ("task", "duration", "times", "mean", "std", "samples", "via_points",
+                "iteration", "running", "rewards", "samples_used", "strokes", "canvas"):
+        assert key in state
+    assert state["task"] == "letters" and state["duration"] == 1.0
+    T = len(state["times"])
+    assert np.array(state["mean"]).shape == (T, 2) and np.array(state["std"]).shape == (T, 2)
+    assert np.array(state["samples"]).shape[1:] == (T, 2)
+    assert state["iteration"] == 0 and state["running"] is False and len(state["rewards"]) == 1
+
+
+def test_a_via_point_through_the_api_equals_conditioning_directly(studio, task):
+    first, second = word_point(task, index=2), word_point(task, index=6)
+    for body in (first, second):
+        status, state = call(studio, "/api/via-points", body)
+        assert status == 200
+    direct = task.prior.condition([ViaPoint(b["time"], b["position"], b["variance"])
+                                   for b in (first, second)])
+    policy = studio.session.policy
+    torch.testing.assert_close(policy.mean_matrix, direct.mean_matrix, rtol=1e-12, atol=1e-12)
+    torch.testing.assert_close(policy.covariance_matrix, direct.covariance_matrix, rtol=1e-12,
+                               atol=1e-12)
+    # What the page draws is the same policy's mean (rounded to 1e-4 px).
+    mean = direct.mean_trajectory(torch.tensor(state["times"], dtype=torch.float64))
+    np.testing.assert_allclose(state["mean"], mean.numpy(), atol=6e-5)
+    assert [v["time"] for v in state["via_points"]] == [first["time"], second["time"]]
+
+
+def test_undo_redo_and_reset_restore_policies_exactly(studio, task):
+    session = studio.session
+    prior = session.policy
+    call(studio, "/api/via-points", word_point(task, index=1))
+    one = session.policy
+    call(studio, "/api/via-points", word_point(task, index=5))
+    assert call(studio, "/api/undo", {})[0] == 200
+    assert session.policy is one  # the very policy, not a recomputation
+    assert call(studio, "/api/undo", {})[0] == 200
+    assert session.policy is prior
+    status, state = call(studio, "/api/redo", {})
+    assert status == 200 and session.policy is one and len(state["via_points"]) == 1
+    status, state = call(studio, "/api/reset", {})
+    assert status == 200 and state["via_points"] == [] and session.policy is task.prior
+    assert call(studio, "/api/undo", {})[0] == 200 and session.policy is one
+
+
+BAD_REQUESTS = [
+    ("/api/via-points", b"{not json", "body"),
+    ("/api/via-points", b"[1, 2]", "body"),
+    ("/api/via-points", b'{"time": 0.5, "position": [1, 2]}', "variance"),
+    ("/api/via-points", b'{"position": [1, 2], "variance": 1}', "time"),
+    ("/api/via-points", b'{"time": 0.5, "position": [1, 2], "variance": 1, "colour": 3}',
+     "colour"),
+    ("/api/via-points", b'{"time": NaN, "position": [1, 2], "variance": 1}', "body"),
+    ("/api/via-points", b'{"time": 0.5, "position": [Infinity, 2], "variance": 1}', "body"),
+    ("/api/via-points", b'{"time": 1e999, "position": [1, 2], "variance": 1}', "time"),
+    ("/api/via-points", b'{"time": 1.5, "position": [1, 2], "variance": 1}', "time"),
+    ("/api/via-points", b'{"time": -0.1, "position": [1, 2], "variance": 1}', "time"),
+    ("/api/via-points", b'{"time": 0.5, "position": [1, 2], "variance": 0}', "variance"),
+    ("/api/via-points", b'{"time": 0.5, "position": [1, 2], "variance": -1}', "variance"),
+    ("/api/via-points", b'{"time": 0.5, "position": [1, 2, 3], "variance": 1}', "position"),
+    ("/api/via-points", b'{"time": 0.5, "position": [1, "a"], "variance": 1}', "position"),
+    ("/api/via-points", b'{"time": "0.5", "position": [1, 2], "variance": 1}', "time"),
+    ("/api/via-points", b'{"time": 0.5, "position": [1], "variance": 1, "dofs": [2]}', "dofs"),
+    ("/api/via-points", b'{"time": 0.5, "position": [1, 2], "variance": 1, "context": '
+                        b'{"rotation": 0, "scale_x": 1, "scale_y": 1}}', "context"),
+    ("/api/undo", b"", "undo"),
+    ("/api/redo", b"", "redo"),
+    ("/api/undo", b'{"x": 1}', "body"),
+    ("/api/learn", b'{"iterations": 0}', "iterations"),
+    ("/api/learn", b'{"iterations": 2.5}', "iterations"),
+    ("/api/learn", b'{"iterations": "3"}', "iterations"),
+    ("/api/learn", b"{}", "iterations"),
+    ("/api/learn", b'{"iterations": 100000}', "iterations"),
+    ("/api/pause", b"", "pause"),
+    ("/api/context", b'{"rotation": 10, "scale_x": 1, "scale_y": 1}', "context"),
+]
+
+
+@pytest.mark.parametrize("path, body, field", BAD_REQUESTS)
+def test_bad_input_is_a_400_naming_the_field_and_changes_nothing(studio, path, body, field):
+    before = raw_state(studio)
+    log_length = len(studio.session.log)
+    status, answer = call(studio, path, raw=body)
+    assert status == 400 and answer["field"] == field and answer["error"]
+    assert raw_state(studio) == before  # byte-identical
+    assert len(studio.session.log) == log_length
+    assert call(studio, "/api/state")[0] == 200  # and the server lives on
+
+
+def test_unknown_pages_and_methods(studio):
+    assert call(studio, "/api/nothing", {})[0] == 404
+    request = urllib.request.Request(studio.url + "/api/state", method="DELETE")
+    with pytest.raises(urllib.error.HTTPError) as err:
+        urllib.request.urlopen(request, timeout=10)
+    assert err.value.code == 405
+    with urllib.request.urlopen(studio.url + "/", timeout=10) as page:
+        assert b"vptorch studio" in page.read()
+
+
+def wait_until_idle(server, timeout=120.0):
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        state = call(server, "/api/state")[1]
+        if not state["running"]:
+            return state
+        time.sleep(0.05)
+    raise AssertionError("learning did not finish")
+
+
+def test_learning_advances_and_a_via_point_posted_meanwhile_lands_between_iterations(studio,
+                                                                                    task):
+    call(studio, "/api/via-points", word_point(task, index=4))
+    status, state = call(studio, "/api/learn", {"iterations": 6})
+    assert status == 200 and state["running"]
+    assert call(studio, "/api/learn", {"iterations": 1})[0] == 400  # already running
+    assert call(studio, "/api/undo", {})[0] == 400  # not while learning
+    status, answer = call(studio, "/api/via-points", word_point(task, index=8))
+    assert status == 200
+    state = wait_until_idle(studio)
+    assert state["iteration"] == 6 and len(state["rewards"]) == 1 + 1 + 6 + 1
+    assert state["samples_used"] == 6 * 40
+    actions = [e["action"] for e in studio.session.log]
+    # The late via-point sits between two iterations (or after the last), never inside one.
+    late = [e for e in studio.session.log if e["action"] == "via_point" and e["during_learning"]]
+    assert len(late) == 1
+    iterations_before = actions[: actions.index("via_point", actions.index("learn"))].count(
+        "iterate")
+    assert late[0]["iteration"] == iterations_before
+    # Undo takes back the whole run, the late via-point with it.
+    assert call(studio, "/api/undo", {})[1]["iteration"] == 0
+
+
+def test_pause_stops_after_the_current_iteration_and_learning_resumes(studio, task):
+    call(studio, "/api/via-points", word_point(task, index=4))
+    call(studio, "/api/learn", {"iterations": 1000})
+    time.sleep(0.3)
+    status, state = call(studio, "/api/pause", {})
+    assert status == 200 and not state["running"]
+    done = state["iteration"]
+    assert 1 <= done < 1000
+    time.sleep(0.2)
+    assert call(studio, "/api/state")[1]["iteration"] == done  # really stopped
+    call(studio, "/api/via-points", word_point(task, index=7))  # the teacher corrects
+    call(studio, "/api/learn", {"iterations": 2})
+    assert wait_until_idle(studio)["iteration"] == done + 2
+
+
+def test_replay_ends_at_the_live_session_to_the_last_digit(studio, task, tmp_path):
+    call(studio, "/api/via-points", word_point(task, index=2))
+    call(studio, "/api/learn", {"iterations": 3})
+    call(studio, "/api/via-points", word_point(task, index=9))  # during learning
+    wait_until_idle(studio)
+    call(studio, "/api/via-points", word_point(task, index=5))  # a correction
+    call(studio, "/api/undo", {})
+    call(studio, "/api/redo", {})
+    call(studio, "/api/learn", {"iterations": 2})
+    wait_until_idle(studio)
+    log = call(studio, "/api/log")[1]
+    path = tmp_path / "log.jsonl"
+    path.write_text("".join(json.dumps(e) + "\n" for e in log))
+    replayed = TeachingSession.replay(LetterTeaching(), TeachingSession.read_log(path))
+    live = studio.session.policy
+    assert torch.equal(replayed.policy.mean_matrix, live.mean_matrix)
+    assert torch.equal(replayed.policy.scale_tril, live.scale_tril)
+    assert replayed.rewards == studio.session.rewards
+    assert replayed.iteration == studio.session.iteration == 5
+
+
+def test_the_log_file_is_written_as_it_grows(task, tmp_path):
+    path = tmp_path / "session.jsonl"
+    session = TeachingSession(task, seed=1, samples=20, log_path=path)
+    session.add_via_point(word_point(task))
+    lines = path.read_text().splitlines()
+    assert [json.loads(line)["action"] for line in lines] == ["start", "via_point"]
+    session.close()
+    with pytest.raises(TeachingError, match="task config"):
+        TeachingSession.replay(LetterTeaching("ab"), TeachingSession.read_log(path))
+
+
+def test_contextual_via_points_become_models(tmp_path):
+    task = LetterTeaching(contextual=True)
+    session = TeachingSession(task, seed=0, samples=40)
+    point = task.letters.via_points(10)[3]
+    context = {"rotation": 30.0, "scale_x": 1.2, "scale_y": 0.8}
+    phi = task.context_features(context)
+    shown = task.letters.transform(point.position[None], phi[None])[0, 0]
+    session.set_context(context)
+    session.add_via_point({"time": point.time, "position": shown.tolist(), "variance": 0.01})
+    # One context: the point moves with the word, so at another context the mean passes
+    # where the word's point went there.
+    other = task.context_features({"rotation": -20.0, "scale_x": 0.7, "scale_y": 1.3})
+    moved = task.letters.transform(point.position[None], other[None])[0, 0]
+    mean = session.policy.with_context(other).mean_trajectory(torch.tensor([point.time]))[0]
+    assert float((mean - moved).norm()) < 0.5
+    # Five contexts at one time: one least-squares model, recovering the exact one.
+    session.reset()
+    rng = np.random.default_rng(0)
+    for _ in range(5):
+        c = {"rotation": float(rng.uniform(-45, 45)), "scale_x": float(rng.uniform(0.6, 1.4)),
+             "scale_y": float(rng.uniform(0.6, 1.4))}
+        y = task.letters.transform(point.position[None], task.context_features(c)[None])[0, 0]
+        session.add_via_point({"time": point.time, "position": y.tolist(), "variance": 0.01,
+                               "context": c})
+    (model,) = task.models(session.via_points)
+    exact = task.letters.via_point_models(10)[3].position
+    torch.testing.assert_close(model.position, exact, rtol=1e-9, atol=1e-9)
+    with pytest.raises(TeachingError, match="context"):
+        session.set_context({"rotation": math.nan, "scale_x": 1, "scale_y": 1})

@@ -1,0 +1,132 @@
+"""The studio's page in headless Chromium (Debian's package, driven by Playwright): a person's
+mouse drags the mean path, clicks learn, and the page answers. No mock: a real server, a real
+browser, the real session."""
+
+import shutil
+from pathlib import Path
+
+import pytest
+import torch
+
+from vptorch.teach import LetterTeaching, TeachingSession, serve
+
+playwright = pytest.importorskip("playwright.sync_api")
+CHROMIUM = shutil.which("chromium")
+pytestmark = pytest.mark.skipif(CHROMIUM is None, reason="Debian's chromium is not installed "
+                                "(apt-get install -y chromium; .ci/run does)")
+RESULTS = Path(__file__).resolve().parents[1] / "results"
+
+
+@pytest.fixture(scope="module")
+def browser():
+    with playwright.sync_playwright() as p:
+        browser = p.chromium.launch(executable_path=CHROMIUM, headless=True,
+                                    args=["--no-sandbox"])
+        yield browser
+        browser.close()
+
+
+@pytest.fixture
+def studio():
+    task = LetterTeaching()
+    session = TeachingSession(task, seed=0, samples=60)
+    server = serve(session)
+    yield task, server
+    server.stop()
+
+
+def open_page(browser, server):
+    page = browser.new_page(viewport={"width": 1360, "height": 720})
+    page.goto(server.url)
+    page.wait_for_function("window.studio && window.studio.redraws > 0")
+    return page
+
+
+def distinct_point(mean) -> int:
+    """A mean point farther than 1 px from every other (the prior's path bunches up as it
+    settles at its goal): the one a person can grab unambiguously."""
+    points = torch.tensor(mean)
+    distance = torch.cdist(points, points) + torch.eye(len(points)) * 1e9
+    return int(distance.min(1).values.argmax())
+
+
+def drag(page, start, end):
+    page.mouse.move(*start)
+    page.mouse.down()
+    for k in range(1, 6):
+        page.mouse.move(start[0] + (end[0] - start[0]) * k / 5,
+                        start[1] + (end[1] - start[1]) * k / 5)
+    page.mouse.up()
+
+
+def test_dragging_the_mean_path_gives_a_via_point_the_mean_then_passes(browser, studio):
+    task, server = studio
+    page = open_page(browser, server)
+    page.fill("#variance", "-2")  # σ_y = 0.01 px²: a firm via-point
+    page.dispatch_event("#variance", "input")
+    state = page.evaluate("window.studio.state()")
+    index = distinct_point(state["mean"])
+    grabbed = page.evaluate(f"window.studio.pagePoint(window.studio.state().mean[{index}])")
+    target_task = [40.0, 18.0]  # where the teacher wants the pen at that moment (pixels)
+    target_page = page.evaluate(f"window.studio.pagePoint({target_task})")
+    redraws = page.evaluate("window.studio.redraws")
+    drag(page, grabbed, target_page)
+    page.wait_for_function(f"window.studio.state().via_points.length === 1 && "
+                           f"window.studio.redraws > {redraws}")
+    after = page.evaluate("window.studio.state()")
+    (via,) = after["via_points"]
+    assert via["time"] == state["times"][index]  # the grabbed point's time
+    # Dropped where the mouse went up (to the page's pixel resolution, ~0.1 task px).
+    assert max(abs(a - b) for a, b in zip(via["position"], target_task, strict=True)) < 0.2
+    assert via["variance"] == pytest.approx(0.01)
+    # The redrawn mean passes through it.
+    mean = after["mean"][index]
+    assert max(abs(a - b) for a, b in zip(mean, via["position"], strict=True)) < 0.05
+    assert server.session.policy.mean_trajectory(torch.tensor([via["time"]]))[0].tolist() == \
+        pytest.approx(via["position"], abs=0.05)
+    round_trip = page.evaluate("window.studio.lastRoundTripMs")
+    print(f"mouse-up to redrawn page: {round_trip:.1f} ms")
+    assert round_trip < 250  # measured ~20-40 ms here; generous for a loaded CI machine
+    page.close()
+
+
+def test_learning_from_the_page_grows_the_reward_plot(browser, studio):
+    task, server = studio
+    for via in task.letters.via_points(30):
+        server.session.add_via_point({"time": via.time, "position": via.position.tolist(),
+                                      "variance": 1.0})
+    page = open_page(browser, server)
+    before = page.evaluate("window.studio.state().rewards.length")
+    page.fill("#iterations", "3")
+    page.click("#learn")
+    page.wait_for_function("window.studio.state().iteration === 3 && "
+                           "!window.studio.state().running", timeout=60_000)
+    state = page.evaluate("window.studio.state()")
+    assert len(state["rewards"]) == before + 3
+    assert state["samples_used"] == 180
+    assert "iteration 3" in page.inner_text("#reward-text")
+    # A correction after learning: drag, then the screenshot a person would look at.
+    index = distinct_point(page.evaluate("window.studio.state().mean"))
+    grabbed = page.evaluate(f"window.studio.pagePoint(window.studio.state().mean[{index}])")
+    drag(page, grabbed, (grabbed[0] + 6, grabbed[1] - 6))
+    page.wait_for_function("window.studio.state().via_points.length === 1")
+    RESULTS.mkdir(exist_ok=True)
+    page.screenshot(path=str(RESULTS / "teach_letters.png"))
+    assert (RESULTS / "teach_letters.png").stat().st_size > 20_000
+    page.close()
+
+
+def test_a_bad_request_from_the_page_shows_the_error_and_keeps_the_state(browser, studio):
+    task, server = studio
+    page = open_page(browser, server)
+    page.click("#undo", force=True)  # nothing to undo: the button is disabled, force it
+    page.evaluate("fetch('/api/undo', {method: 'POST', body: '{}'})")
+    answer = page.evaluate("fetch('/api/undo', {method: 'POST', body: '{}'})"
+                           ".then(r => r.json())")
+    assert answer["error"] == "nothing to undo"
+    page.evaluate("document.getElementById('undo').disabled = false")
+    page.click("#undo")
+    page.wait_for_function("document.getElementById('error').textContent.length > 0")
+    assert "nothing to undo" in page.inner_text("#error")
+    assert page.evaluate("window.studio.state().iteration") == 0
+    page.close()

@@ -1,0 +1,165 @@
+"""The teaching studio: teach the robot by via-points from a web page (Algorithm 1, Fig 7).
+
+    python train/teach.py letters                       # opens the page in a browser
+    python train/teach.py letters --contextual --word robot --log results/my_session.jsonl
+    python train/teach.py letters --replay results/reference/teach_letters.jsonl --no-browser
+
+Prints ``serving on http://HOST:PORT``. The page shows the target word, the policy's mean
+path with its ±2σ band, sampled paths and the via-points; drag a point of the mean path (or
+click) to give a via-point, learn, pause, correct, learn. Every action is logged (``--log``,
+JSON lines); ``--replay LOG`` re-executes a log headless, ends at the same policy to the last
+digit, and writes a results JSON and the figures (Fig 7 for every correction).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+import webbrowser
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+import common  # noqa: E402
+
+
+def build_parser():
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=common.HelpFormatter)
+    p.add_argument("task", choices=["letters", "insertion"], help="what to teach")
+    p.add_argument("--host", default="127.0.0.1",
+                   help="address to bind (another than 127.0.0.1 exposes the studio)")
+    p.add_argument("--port", type=common.at_least(0), default=8765, help="0 picks a free port")
+    p.add_argument("--no-browser", action="store_true", help="do not open a browser")
+    p.add_argument("--seed", type=int, default=0, help="seeds all learning")
+    p.add_argument("--word", default="robot", help="the word to write")
+    p.add_argument("--font", default="cursive", help="a Hershey font of hershey-fonts")
+    p.add_argument("--reward", choices=["paper", "ink"], default="paper",
+                   help="the letter task's reward")
+    p.add_argument("--contextual", action="store_true",
+                   help="contexts (rotation, scales) and contextual REPS")
+    p.add_argument("--samples", type=common.at_least(2), default=100,
+                   help="episodes per iteration")
+    p.add_argument("--epsilon", type=common.positive_float, default=1.0,
+                   help="REPS's KL bound on the weights")
+    p.add_argument("--log", default=None,
+                   help="teaching log to write (JSON lines; default results/teach_TASK_TIME.jsonl)")
+    p.add_argument("--replay", default=None, help="replay this log headless instead of serving")
+    p.add_argument("--out", default=None,
+                   help="with --replay: results JSON (default: beside the log, .json)")
+    p.add_argument("--no-plot", action="store_true", help="with --replay: skip the figures")
+    return p
+
+
+def make_task(args):
+    if args.task == "insertion":
+        sys.exit("teach.py insertion: the 3-D studio (viser) is not built yet; "
+                 "see the README's 'Teach it yourself'")
+    from vptorch.teach import LetterTeaching
+
+    return LetterTeaching(args.word, font=args.font, reward=args.reward,
+                          contextual=args.contextual)
+
+
+def replay(args) -> dict:
+    """Replay a log; write the results JSON (DESIGN.md's schema) and the figures."""
+    from vptorch.teach import TeachingSession
+
+    log = Path(args.replay)
+    entries = TeachingSession.read_log(log)
+    start = entries[0] if entries else {}
+    config = start.get("config", {})
+    args.word, args.contextual = config.get("word", args.word), config.get("contextual", False)
+    args.font, args.reward = config.get("font", args.font), config.get("reward", args.reward)
+    task = make_task(args)
+    letters = task.letters
+    times = letters.times
+    corrections = []
+
+    def on_action(session, entry, before):
+        if entry.get("action") == "via_point":
+            corrections.append({
+                "iteration": entry["iteration"], "time": entry["request"]["time"],
+                "position": entry["request"]["position"],
+                "before": before.mean_trajectory(times).tolist(),
+                "after": session.policy.mean_trajectory(times).tolist()})
+
+    session = TeachingSession.replay(task, entries, on_action=on_action)
+    final = session.policy
+    results = {
+        "experiment": "teach_letters",
+        "config": {"log": str(log), **{k: v for k, v in start.items() if k != "action"}},
+        "methods": {"teacher": {"samples": session.reward_samples,
+                                "rewards": [session.rewards],
+                                "final_iou": [float(letters.iou(final.mean))]}},
+        "figure": {"target": common.image_rows(letters.target),
+                   "initial_path": task.prior.mean_trajectory(times).tolist(),
+                   "final_path": final.mean_trajectory(times).tolist(),
+                   "corrections": corrections},
+        "digest": {"mean_matrix": final.mean_matrix.flatten().tolist()[:4],
+                   "iterations": session.iteration},
+    }
+    out = Path(args.out) if args.out else log.with_suffix(".json")
+    common.save(out, results)
+    print(f"replayed {len(entries)} actions: {session.iteration} iterations, "
+          f"{len(corrections)} via-points; reward of the mean {session.rewards[0]:.4g} -> "
+          f"{session.rewards[-1]:.4g}, IoU with the word "
+          f"{results['methods']['teacher']['final_iou'][0]:.3f}")
+    print(f"results: {out}")
+    if not args.no_plot:
+        from plot import plot_results
+
+        for png in plot_results(out):
+            print(f"figure: {png}")
+    return results
+
+
+def plot_log(log) -> list:
+    """Replay a teaching log and write its results JSON and figures; the figures' paths."""
+    args = build_parser().parse_args(["letters", "--replay", str(log), "--no-plot"])
+    replay(args)
+    from plot import plot_results
+
+    return plot_results(Path(log).with_suffix(".json"))
+
+
+def serve(args) -> None:
+    from vptorch.teach import TeachingSession, serve
+
+    task = make_task(args)
+    log = Path(args.log or f"results/teach_{args.task}_{time.strftime('%Y%m%d-%H%M%S')}.jsonl")
+    log.parent.mkdir(parents=True, exist_ok=True)
+    session = TeachingSession(task, seed=args.seed, samples=args.samples,
+                              epsilon=args.epsilon, log_path=log)
+    try:
+        server = serve(session, host=args.host, port=args.port)
+    except OSError as err:
+        sys.exit(f"cannot serve on {args.host}:{args.port}: {err} (try --port 0)")
+    print(f"serving on {server.url}", flush=True)
+    print(f"teaching log: {log} (replay: python train/teach.py {args.task} --replay {log} "
+          "--no-browser)", flush=True)
+    if not args.no_browser:
+        webbrowser.open(server.url)
+    try:
+        while True:
+            time.sleep(3600)
+    except KeyboardInterrupt:
+        print("\nstopped; the log is complete", file=sys.stderr)
+    finally:
+        server.stop()
+
+
+def main(argv=None):
+    args = build_parser().parse_args(argv)
+    import torch
+
+    # One thread: the studio's problems are small (steadier and faster so), and a log
+    # replays to the last digit only with the thread count it was written with.
+    torch.set_num_threads(1)
+    if args.replay:
+        return replay(args)
+    serve(args)
+    return None
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,170 @@
+"""The studio's HTTP layer: a JSON API over a :class:`~vptorch.teach.TeachingSession` and the
+static page, on the standard library's ``ThreadingHTTPServer`` (no dependency, no build step;
+one session per process needs no framework).
+
+API (all bodies JSON; every response is JSON but the static files):
+
+- ``GET /api/state``: the session's :meth:`~vptorch.teach.TeachingSession.state`.
+- ``GET /api/log``: the teaching log, a list of actions.
+- ``POST /api/via-points`` ``{"time", "position", "variance"[, "dofs", "context"]}``;
+  ``POST /api/undo``, ``/api/redo``, ``/api/reset``; ``POST /api/learn`` ``{"iterations"}``;
+  ``POST /api/pause``; ``POST /api/context`` ``{"rotation", "scale_x", "scale_y"}`` (or
+  ``null``). Each answers with the new state.
+- A bad request answers 400 ``{"error": message, "field": name}`` and changes nothing.
+"""
+
+from __future__ import annotations
+
+import json
+import threading
+from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
+from importlib.resources import files
+
+from .session import TeachingError, TeachingSession
+
+__all__ = ["StudioServer", "serve"]
+
+MAX_BODY = 1 << 20
+STATIC = {"/": "index.html", "/index.html": "index.html", "/app.js": "app.js",
+          "/style.css": "style.css"}
+TYPES = {".html": "text/html; charset=utf-8", ".js": "text/javascript; charset=utf-8",
+         ".css": "text/css; charset=utf-8"}
+
+
+class _Handler(BaseHTTPRequestHandler):
+    server: StudioServer
+    protocol_version = "HTTP/1.1"
+
+    def log_message(self, format, *args) -> None:  # noqa: A002 (the base class's name)
+        if self.server.verbose:
+            super().log_message(format, *args)
+
+    # ------------------------------------------------------------------ responses
+    def _send(self, status: int, body: bytes, content_type: str) -> None:
+        self.send_response(status)
+        self.send_header("Content-Type", content_type)
+        self.send_header("Content-Length", str(len(body)))
+        self.send_header("Cache-Control", "no-store")
+        self.end_headers()
+        self.wfile.write(body)
+
+    def _json(self, status: int, payload) -> None:
+        self._send(status, json.dumps(payload).encode(), "application/json")
+
+    def _error(self, status: int, message: str, field: str | None = None) -> None:
+        self._json(status, {"error": message, "field": field})
+
+    # ------------------------------------------------------------------ routes
+    def do_GET(self) -> None:  # noqa: N802 (http.server's name)
+        session = self.server.session
+        path = self.path.split("?", 1)[0]
+        if path == "/api/state":
+            self._json(200, session.state())
+        elif path == "/api/log":
+            self._json(200, session.log)
+        elif path in STATIC:
+            name = STATIC[path]
+            body = (files("vptorch.teach") / "static" / name).read_bytes()
+            self._send(200, body, TYPES[name[name.rindex("."):]])
+        else:
+            self._error(404, f"no such page {path!r}")
+
+    def do_POST(self) -> None:  # noqa: N802
+        path = self.path.split("?", 1)[0]
+        action = ACTIONS.get(path)
+        if action is None:
+            self._error(404, f"no such endpoint {path!r}; see GET /api/state")
+            return
+        try:
+            body = self._body()
+            action(self.server.session, body)
+        except TeachingError as err:
+            self._error(400, str(err), err.field)
+            return
+        self._json(200, self.server.session.state())
+
+    def _body(self):
+        length = self.headers.get("Content-Length")
+        try:
+            length = int(length or 0)
+        except ValueError:
+            raise TeachingError("Content-Length must be an integer", "body") from None
+        if length > MAX_BODY:
+            raise TeachingError(f"the body is larger than {MAX_BODY} bytes", "body")
+        raw = self.rfile.read(length) if length else b""
+        if not raw.strip():
+            return None
+        try:
+            return json.loads(raw, parse_constant=_reject_constant)
+        except (ValueError, UnicodeDecodeError) as err:
+            raise TeachingError(f"the body is not valid JSON ({err})", "body") from None
+
+    def do_PUT(self) -> None:  # noqa: N802
+        self._error(405, "use GET for /api/state and /api/log, POST for actions")
+
+    do_DELETE = do_PATCH = do_PUT  # noqa: N815
+
+
+def _reject_constant(name: str):
+    raise TeachingError(f"{name} is not a number the studio accepts", "body")
+
+
+def _no_body(body, what: str) -> None:
+    if body not in (None, {}):
+        raise TeachingError(f"{what} takes no body (or {{}})", "body")
+
+
+def _learn(session: TeachingSession, body) -> None:
+    if not isinstance(body, dict) or set(body) != {"iterations"}:
+        raise TeachingError('learn takes {"iterations": n}', "iterations")
+    session.learn(body["iterations"])
+
+
+def _context(session: TeachingSession, body) -> None:
+    session.set_context(body)
+
+
+ACTIONS = {
+    "/api/via-points": lambda s, body: s.add_via_point(body),
+    "/api/undo": lambda s, body: (_no_body(body, "undo"), s.undo()),
+    "/api/redo": lambda s, body: (_no_body(body, "redo"), s.redo()),
+    "/api/reset": lambda s, body: (_no_body(body, "reset"), s.reset()),
+    "/api/learn": _learn,
+    "/api/pause": lambda s, body: (_no_body(body, "pause"), s.pause()),
+    "/api/context": _context,
+}
+
+
+class StudioServer(ThreadingHTTPServer):
+    """Serves one session. ``port=0`` picks a free port (see :attr:`url`)."""
+
+    daemon_threads = True
+
+    def __init__(self, session: TeachingSession, *, host: str = "127.0.0.1", port: int = 0,
+                 verbose: bool = False) -> None:
+        self.session, self.verbose = session, verbose
+        super().__init__((host, int(port)), _Handler)
+
+    @property
+    def url(self) -> str:
+        host, port = self.server_address[:2]
+        return f"http://{host}:{port}"
+
+    def start(self) -> threading.Thread:
+        """Serve in a background thread (for tests and notebooks)."""
+        thread = threading.Thread(target=self.serve_forever, daemon=True)
+        thread.start()
+        return thread
+
+    def stop(self) -> None:
+        self.shutdown()
+        self.server_close()
+        self.session.close()
+
+
+def serve(session: TeachingSession, *, host: str = "127.0.0.1", port: int = 0,
+          verbose: bool = False) -> StudioServer:
+    """A started :class:`StudioServer`."""
+    server = StudioServer(session, host=host, port=port, verbose=verbose)
+    server.start()
+    return server

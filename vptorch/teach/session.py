@@ -1,0 +1,496 @@
+r"""A teaching session: a person directs policy search by via-points (Algorithm 1, lines 8–13).
+
+Task-agnostic. A :class:`TeachingTask` says how the task's prior, rewards, via-points and
+pictures look; the session holds the policy, the teacher's via-points, undo and redo, the
+learning thread and the log.
+
+State. The policy is always ``base.condition(models(given))``: ``base`` is the policy after
+the last learning iteration (or the prior) and ``given`` the via-points the teacher gave since.
+Conditioning on them jointly equals conditioning one by one, so this is Algorithm 1 exactly,
+and it lets a task turn several via-points into one model (e.g. a contextual via-point shown
+in several contexts, fitted by least squares) without double counting.
+
+Log. Every action that changes the state is appended to the log (and to a JSON-lines file):
+``via_point``, ``undo``, ``redo``, ``reset``, ``context``, ``learn`` (the request), one
+``iterate`` per policy-search iteration and ``learned`` when a run ends. Via-points posted
+while learning runs are applied (and logged) between iterations, never during one. All
+learning draws from one generator seeded at the start, so :meth:`TeachingSession.replay`
+re-executes the log and ends at the same policy to the last digit.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import threading
+import time
+import warnings
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Protocol
+
+import torch
+
+from ..search import PolicySearch
+
+__all__ = ["TeachingError", "TeachingSession", "TeachingTask"]
+
+MAX_ITERATIONS_PER_REQUEST = 1000
+
+
+class TeachingError(ValueError):
+    """A request the session refuses; ``field`` names the offending input (or ``None``)."""
+
+    def __init__(self, message: str, field: str | None = None) -> None:
+        super().__init__(message)
+        self.field = field
+
+
+class TeachingTask(Protocol):
+    """What a task tells the session (see :mod:`vptorch.teach.letters`)."""
+
+    name: str
+    duration: float
+    position_size: int  # entries of a via-point's position (2 for letters, 3 for the arm)
+    prior: Any  # DMPPolicy
+    contextual: bool
+
+    def reward(self, theta, context=None): ...
+
+    def sample_contexts(self, n: int, generator: torch.Generator): ...
+
+    def context_features(self, context: dict | None): ...
+
+    def models(self, given: Sequence[dict]) -> list: ...
+
+    def picture(self, policy, context: dict | None) -> dict: ...
+
+    def config(self) -> dict: ...
+
+
+@dataclass
+class _Snapshot:
+    base: Any
+    policy: Any
+    given: tuple
+    iteration: int
+    rewards: tuple
+    reward_samples: tuple
+    history: tuple
+    generator: torch.Tensor
+    evaluation_generator: torch.Tensor
+
+
+@dataclass
+class _Running:
+    thread: threading.Thread
+    requested: int
+    stop: threading.Event = field(default_factory=threading.Event)
+    done: int = 0
+
+
+class TeachingSession:
+    """A policy, a teacher's via-points and policy search in the background.
+
+    Parameters
+    ----------
+    task : TeachingTask
+    seed : int
+        Seeds the one generator that all learning draws from.
+    samples : int
+        Episodes per policy-search iteration.
+    epsilon : float
+        REPS's (or contextual REPS's) KL bound.
+    log_path : str or Path, optional
+        JSON-lines file the log is appended to as it grows.
+    fit_options : dict, optional
+        For :class:`~vptorch.PolicySearch`.
+    """
+
+    def __init__(self, task: TeachingTask, *, seed: int = 0, samples: int = 100,
+                 epsilon: float = 1.0, log_path=None, fit_options: dict | None = None,
+                 evaluation_contexts: int = 16) -> None:
+        self.task = task
+        self.seed, self.samples, self.epsilon = int(seed), int(samples), float(epsilon)
+        self.fit_options = dict(fit_options or {"min_variance": 1e-6})
+        self.evaluation_contexts = int(evaluation_contexts)
+        self._lock = threading.RLock()
+        self._search = PolicySearch(
+            task.prior, task.reward, samples=self.samples, epsilon=self.epsilon,
+            contexts=task.sample_contexts if task.contextual else None,
+            evaluation_contexts=self.evaluation_contexts, fit_options=self.fit_options,
+            seed=self.seed)
+        self._log_file = None
+        self.log: list[dict] = []
+        self._undo: list[_Snapshot] = []
+        self._redo: list[_Snapshot] = []
+        self._pending: list[dict] = []
+        self._running: _Running | None = None
+        self._error: str | None = None
+        self.context: dict | None = None
+        self._base = task.prior
+        self._given: list[dict] = []
+        self._policy = task.prior
+        self.rewards: list[float] = [self._search.mean_reward()]
+        self.reward_samples: list[int] = [0]
+        if log_path is not None:
+            self._log_file = open(Path(log_path), "w")  # noqa: SIM115 (kept open, closed below)
+        self._record({"action": "start", "task": task.name, "seed": self.seed,
+                      "samples": self.samples, "epsilon": self.epsilon,
+                      "fit_options": self.fit_options,
+                      "evaluation_contexts": self.evaluation_contexts,
+                      "threads": torch.get_num_threads(), "config": task.config()})
+
+    # ------------------------------------------------------------------ public state
+    @property
+    def policy(self):
+        """The current policy: the base conditioned on the via-points given since."""
+        return self._policy
+
+    @property
+    def iteration(self) -> int:
+        return self._search.iteration
+
+    @property
+    def running(self) -> bool:
+        return self._running is not None
+
+    @property
+    def via_points(self) -> list[dict]:
+        """The via-points given since the last learning iteration (records, as posted)."""
+        return [dict(v) for v in self._given]
+
+    def state(self) -> dict:
+        """Everything the page draws, in the task's coordinates (JSON-serialisable)."""
+        with self._lock:
+            picture = self.task.picture(self._policy, self.context)
+            return {
+                "task": self.task.name,
+                "contextual": self.task.contextual,
+                "duration": self.task.duration,
+                **picture,
+                "via_points": [
+                    {k: v[k] for k in ("time", "position", "variance", "context") if k in v}
+                    for v in self._given],
+                "pending": len(self._pending),
+                "context": self.context,
+                "iteration": self.iteration,
+                "running": self.running,
+                "learning": None if self._running is None else {
+                    "done": self._running.done, "requested": self._running.requested},
+                "rewards": list(self.rewards),
+                "reward_samples": list(self.reward_samples),
+                "samples_used": self.iteration * self.samples,
+                "can_undo": bool(self._undo) and not self.running,
+                "can_redo": bool(self._redo) and not self.running,
+                "error": self._error,
+            }
+
+    # ------------------------------------------------------------------ actions
+    def add_via_point(self, request: dict) -> dict:
+        """Give a via-point ``{"time", "position", "variance"[, "dofs", "context"]}``.
+
+        Applied at once, or between iterations while learning runs. Raises
+        :class:`TeachingError` (the state unchanged) for a malformed request.
+        """
+        record = self._check_via_point(request)
+        with self._lock:
+            if self.running:
+                self._pending.append(record)
+                return {"applied": False, "pending": len(self._pending)}
+            self._apply_via_point(record)
+        return {"applied": True, "pending": 0}
+
+    def undo(self) -> None:
+        """Go back to before the last action (a via-point, a learning run or a reset)."""
+        with self._lock:
+            self._refuse_while_running("undo")
+            if not self._undo:
+                raise TeachingError("nothing to undo", "undo")
+            self._redo.append(self._snapshot())
+            self._restore(self._undo.pop())
+            self._record({"action": "undo"})
+
+    def redo(self) -> None:
+        """Re-apply the last undone action."""
+        with self._lock:
+            self._refuse_while_running("redo")
+            if not self._redo:
+                raise TeachingError("nothing to redo", "redo")
+            self._undo.append(self._snapshot())
+            self._restore(self._redo.pop())
+            self._record({"action": "redo"})
+
+    def reset(self) -> None:
+        """Back to the prior, without via-points (undoable)."""
+        with self._lock:
+            self._refuse_while_running("reset")
+            self._push_undo()
+            self._search.policy = self.task.prior
+            self._search.iteration = 0
+            self._search.history = []
+            self._base, self._given = self.task.prior, []
+            self._policy = self.task.prior
+            self.rewards, self.reward_samples = [self._search.mean_reward()], [0]
+            self._record({"action": "reset"})
+
+    def set_context(self, context: dict | None) -> None:
+        """Choose the context the page shows and new via-points are given in."""
+        if context is not None:
+            if not self.task.contextual:
+                raise TeachingError("this session is not contextual (start it with "
+                                    "--contextual)", "context")
+            self.task.context_features(context)  # validates
+        with self._lock:
+            self.context = None if context is None else dict(context)
+            self._record({"action": "context", "context": self.context})
+
+    def learn(self, iterations) -> None:
+        """Run ``iterations`` policy-search iterations in a background thread."""
+        n = _check_int(iterations, "iterations", 1, MAX_ITERATIONS_PER_REQUEST)
+        with self._lock:
+            if self.running:
+                raise TeachingError("learning is already running; pause it first", "learn")
+            self._push_undo()
+            self._record({"action": "learn", "iterations": n})
+            running = _Running(threading.Thread(target=self._learn_loop, daemon=True), n)
+            self._running = running
+            self._error = None
+        running.thread.start()
+
+    def pause(self, timeout: float = 60.0) -> None:
+        """Stop learning after the current iteration (and wait for it to end)."""
+        running = self._running
+        if running is None:
+            raise TeachingError("learning is not running", "pause")
+        running.stop.set()
+        running.thread.join(timeout)
+
+    def wait(self, timeout: float = 600.0) -> None:
+        """Block until the current learning run (if any) ends."""
+        running = self._running
+        if running is not None:
+            running.thread.join(timeout)
+
+    def close(self) -> None:
+        if self._running is not None:
+            self._running.stop.set()
+            self._running.thread.join(60)
+        if self._log_file is not None:
+            self._log_file.close()
+            self._log_file = None
+
+    # ------------------------------------------------------------------ replay
+    @classmethod
+    def replay(cls, task: TeachingTask, entries: Iterable[dict], *, log_path=None,
+               on_action=None):
+        """Re-execute a log (as :attr:`log` or read from its JSON-lines file) headless.
+
+        Learning runs synchronously, iteration by iteration, with the via-points applied
+        where they were; the result equals the live session's to the last digit.
+        ``on_action(session, entry, policy_before)`` is called after each entry (e.g. to
+        draw the policy before and after each correction).
+        """
+        entries = list(entries)
+        if not entries or entries[0].get("action") != "start":
+            raise TeachingError("a teaching log starts with a 'start' entry", "log")
+        start = entries[0]
+        if start.get("task") != task.name:
+            raise TeachingError(f"the log is of task {start.get('task')!r}, not "
+                                f"{task.name!r}", "log")
+        if start.get("config") != task.config():
+            raise TeachingError(f"the log's task config {start.get('config')} differs from "
+                                f"this task's {task.config()}", "log")
+        if start.get("threads", torch.get_num_threads()) != torch.get_num_threads():
+            warnings.warn(f"the log was written with {start['threads']} torch thread(s), this "
+                          f"replay runs {torch.get_num_threads()}: BLAS may round differently, "
+                          "so the numbers can differ in the last digits "
+                          f"(torch.set_num_threads({start['threads']}) reproduces them)",
+                          RuntimeWarning, stacklevel=2)
+        session = cls(task, seed=start["seed"], samples=start["samples"],
+                      epsilon=start["epsilon"], fit_options=start["fit_options"],
+                      evaluation_contexts=start["evaluation_contexts"], log_path=log_path)
+        for i, entry in enumerate(entries[1:], start=1):
+            action = entry.get("action")
+            before = session.policy
+            if action == "via_point":
+                session._apply_via_point(session._check_via_point(entry["request"]),
+                                         during_learning=entry.get("during_learning", False))
+            elif action == "undo":
+                session.undo()
+            elif action == "redo":
+                session.redo()
+            elif action == "reset":
+                session.reset()
+            elif action == "context":
+                session.set_context(entry["context"])
+            elif action == "learn":
+                session._push_undo()
+                session._record(entry)
+            elif action == "iterate":
+                session._iterate()
+            elif action == "learned":
+                session._record(entry)
+            else:
+                raise TeachingError(f"log entry {i} has an unknown action {action!r}", "log")
+            if on_action is not None:
+                on_action(session, entry, before)
+        return session
+
+    @staticmethod
+    def read_log(path) -> list[dict]:
+        with open(path) as f:
+            return [json.loads(line) for line in f if line.strip()]
+
+    # ------------------------------------------------------------------ internals
+    def _check_via_point(self, request) -> dict:
+        if not isinstance(request, dict):
+            raise TeachingError("the body must be a JSON object {time, position, variance}",
+                                "body")
+        allowed = {"time", "position", "variance", "dofs", "context"}
+        extra = sorted(set(request) - allowed)
+        if extra:
+            raise TeachingError(f"unknown field(s) {extra}; a via-point has time, position, "
+                                "variance and optionally dofs, context", extra[0])
+        for key in ("time", "position", "variance"):
+            if key not in request:
+                raise TeachingError(f"missing field {key!r}", key)
+        t = _check_number(request["time"], "time")
+        if not 0.0 <= t <= self.task.duration:
+            raise TeachingError(f"time must be within [0, {self.task.duration}] (the "
+                                f"movement), got {t}", "time")
+        variance = _check_number(request["variance"], "variance")
+        if variance <= 0:
+            raise TeachingError(f"variance must be > 0, got {variance}", "variance")
+        position = request["position"]
+        dofs = request.get("dofs")
+        size = self.task.position_size if dofs is None else None
+        if dofs is not None:
+            if not isinstance(dofs, list) or not dofs or not all(
+                    isinstance(j, int) and not isinstance(j, bool) for j in dofs):
+                raise TeachingError("dofs must be a non-empty list of integers", "dofs")
+            if len(set(dofs)) != len(dofs) or min(dofs) < 0 or max(dofs) >= \
+                    self.task.position_size:
+                raise TeachingError(f"dofs must be distinct indices below "
+                                    f"{self.task.position_size}, got {dofs}", "dofs")
+            size = len(dofs)
+        if not isinstance(position, list) or len(position) != size:
+            raise TeachingError(f"position must be a list of {size} numbers, got "
+                                f"{json.dumps(position)[:60]}", "position")
+        position = [_check_number(p, "position") for p in position]
+        context = request.get("context", self.context)
+        if context is not None:
+            if not self.task.contextual:
+                raise TeachingError("this session is not contextual", "context")
+            self.task.context_features(context)
+        record = {"time": t, "position": position, "variance": variance}
+        if dofs is not None:
+            record["dofs"] = dofs
+        if self.task.contextual:
+            record["context"] = context
+        return record
+
+    def _apply_via_point(self, record: dict, *, during_learning: bool = False) -> None:
+        given = [*self._given, record]
+        policy = self._condition(given)  # raises before anything changes
+        if not during_learning:  # one given during a run is undone with the run
+            self._push_undo()
+        self._given, self._policy = given, policy
+        self._search.policy = policy
+        self._append_reward()
+        self._record({"action": "via_point", "request": record, "iteration": self.iteration,
+                      "during_learning": during_learning})
+
+    def _condition(self, given: list[dict]):
+        try:
+            return self._base.condition(self.task.models(given))
+        except ValueError as err:
+            raise TeachingError(f"the via-point cannot be conditioned on: {err}",
+                                "position") from err
+
+    def _append_reward(self) -> None:
+        self.rewards.append(self._search.mean_reward())
+        self.reward_samples.append(self.iteration * self.samples)
+
+    def _iterate(self) -> None:
+        """One policy-search iteration from the current policy; the base moves with it."""
+        self._search.policy = self._policy
+        entry = self._search.step()
+        self._base, self._given = self._search.policy, []
+        self._policy = self._base
+        self.rewards.append(entry["reward"])
+        self.reward_samples.append(self.iteration * self.samples)
+        self._record({"action": "iterate", "iteration": self.iteration,
+                      "reward": entry["reward"]})
+
+    def _learn_loop(self) -> None:
+        running = self._running
+        try:
+            while running.done < running.requested and not running.stop.is_set():
+                with self._lock:
+                    self._apply_pending()
+                    self._iterate()
+                    running.done += 1
+                time.sleep(0)  # let request threads take the lock between iterations
+        except Exception as err:  # surfaced to the page, never kills the server
+            self._error = f"learning stopped: {type(err).__name__}: {err}"
+        finally:
+            with self._lock:
+                self._apply_pending()
+                self._record({"action": "learned", "iterations": running.done,
+                              "requested": running.requested})
+                self._running = None
+
+    def _apply_pending(self) -> None:
+        pending, self._pending = self._pending, []
+        for record in pending:
+            try:
+                self._apply_via_point(record, during_learning=True)
+            except TeachingError as err:
+                self._error = str(err)
+
+    def _refuse_while_running(self, what: str) -> None:
+        if self.running:
+            raise TeachingError(f"learning is running; pause it before {what}", what)
+
+    def _push_undo(self) -> None:
+        self._undo.append(self._snapshot())
+        self._redo.clear()
+
+    def _snapshot(self) -> _Snapshot:
+        s = self._search
+        return _Snapshot(self._base, self._policy, tuple(self._given), s.iteration,
+                         tuple(self.rewards), tuple(self.reward_samples), tuple(s.history),
+                         s.generator.get_state(), s.evaluation_generator.get_state())
+
+    def _restore(self, snap: _Snapshot) -> None:
+        s = self._search
+        self._base, self._given = snap.base, list(snap.given)
+        self._policy = snap.policy
+        s.policy, s.iteration, s.history = self._policy, snap.iteration, list(snap.history)
+        s.generator.set_state(snap.generator)
+        s.evaluation_generator.set_state(snap.evaluation_generator)
+        self.rewards, self.reward_samples = list(snap.rewards), list(snap.reward_samples)
+
+    def _record(self, entry: dict) -> None:
+        self.log.append(entry)
+        if self._log_file is not None:
+            self._log_file.write(json.dumps(entry) + "\n")
+            self._log_file.flush()
+
+
+def _check_number(value, name: str) -> float:
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        raise TeachingError(f"{name} must be a number, got {json.dumps(value)[:40]}", name)
+    value = float(value)
+    if not math.isfinite(value):
+        raise TeachingError(f"{name} must be finite, got {value}", name)
+    return value
+
+
+def _check_int(value, name: str, lo: int, hi: int) -> int:
+    if isinstance(value, bool) or not isinstance(value, int) or not lo <= value <= hi:
+        raise TeachingError(f"{name} must be an integer in [{lo}, {hi}], got "
+                            f"{json.dumps(value)[:40]}", name)
+    return value

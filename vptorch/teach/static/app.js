@@ -1,0 +1,230 @@
+// vptorch studio: draws GET /api/state and turns the teacher's mouse into POST requests.
+// Task coordinates are the target image's pixels (x right, y down); the page only scales them.
+"use strict";
+
+const canvas = document.getElementById("canvas");
+const ctx = canvas.getContext("2d");
+const plot = document.getElementById("rewards");
+const pctx = plot.getContext("2d");
+const band = document.createElement("canvas");
+const $ = (id) => document.getElementById(id);
+
+let state = null;
+let view = { scale: 1, ox: 0, oy: 0 };
+let drag = null;          // {index, x, y}: the grabbed mean point and where the mouse is
+let polling = null;
+window.studio = {
+  redraws: 0, lastRoundTripMs: null, state: () => state,
+  // Page coordinates of a point in task coordinates (for tests that drive the mouse).
+  pagePoint: (p) => {
+    const rect = canvas.getBoundingClientRect();
+    const [x, y] = toCanvas(p);
+    return [rect.left + x * rect.width / canvas.width, rect.top + y * rect.height / canvas.height];
+  },
+};
+
+function variance() { return Math.pow(10, parseFloat($("variance").value)); }
+
+function layout() {
+  const { width, height } = state.canvas;
+  const margin = 20;
+  const scale = Math.min((canvas.width - 2 * margin) / width, (canvas.height - 2 * margin) / height);
+  view = { scale, ox: (canvas.width - scale * width) / 2, oy: (canvas.height - scale * height) / 2 };
+}
+const toCanvas = ([x, y]) => [view.ox + view.scale * x, view.oy + view.scale * y];
+const toTask = (cx, cy) => [(cx - view.ox) / view.scale, (cy - view.oy) / view.scale];
+
+function polyline(points, style, width) {
+  if (!points.length) return;
+  ctx.beginPath();
+  points.forEach((p, i) => { const [x, y] = toCanvas(p); i ? ctx.lineTo(x, y) : ctx.moveTo(x, y); });
+  ctx.strokeStyle = style; ctx.lineWidth = width; ctx.lineJoin = ctx.lineCap = "round";
+  ctx.stroke();
+}
+
+function draw() {
+  if (!state) return;
+  layout();
+  ctx.clearRect(0, 0, canvas.width, canvas.height);
+  // the task's canvas: everything is clipped to it (a wide prior's samples go far off it)
+  const [x0, y0] = toCanvas([0, 0]);
+  const [x1, y1] = toCanvas([state.canvas.width, state.canvas.height]);
+  ctx.strokeStyle = "#e3e6ea"; ctx.lineWidth = 1;
+  ctx.strokeRect(x0, y0, x1 - x0, y1 - y0);
+  ctx.save();
+  ctx.beginPath(); ctx.rect(x0, y0, x1 - x0, y1 - y0); ctx.clip();
+  // ±2σ band: the union of the per-time 2σ ellipses (axis-aligned: per-axis std), drawn
+  // opaque offscreen and laid on once, so overlapping ellipses do not darken each other
+  band.width = canvas.width; band.height = canvas.height;
+  const bctx = band.getContext("2d");
+  bctx.fillStyle = "#4285f4";
+  state.mean.forEach((p, i) => {
+    const [x, y] = toCanvas(p);
+    const [sx, sy] = state.std[i];
+    bctx.beginPath();
+    bctx.ellipse(x, y, Math.min(Math.max(2 * sx * view.scale, 0.5), 4 * canvas.width),
+                 Math.min(Math.max(2 * sy * view.scale, 0.5), 4 * canvas.height), 0, 0, 2 * Math.PI);
+    bctx.fill();
+  });
+  ctx.globalAlpha = 0.16; ctx.drawImage(band, 0, 0); ctx.globalAlpha = 1;
+  for (const stroke of state.strokes) polyline(stroke, "rgba(120, 128, 140, 0.55)", 3 * view.scale);
+  for (const path of state.samples) polyline(path, "rgba(80, 130, 215, 0.5)", 1);
+  polyline(state.mean, "#173f8a", 2.5);
+  ctx.restore();
+  // via-points with their times
+  ctx.font = "11px system-ui"; ctx.textAlign = "left";
+  for (const v of state.via_points) {
+    const [x, y] = toCanvas(v.position);
+    ctx.beginPath(); ctx.arc(x, y, 5, 0, 2 * Math.PI);
+    ctx.fillStyle = "#d9480f"; ctx.fill();
+    ctx.fillStyle = "#7a2a08"; ctx.fillText(v.time.toFixed(2), x + 7, y - 7);
+  }
+  if (drag) {  // where the grabbed point will go
+    const [gx, gy] = toCanvas(state.mean[drag.index]);
+    ctx.setLineDash([4, 4]); ctx.strokeStyle = "#d9480f"; ctx.lineWidth = 1.5;
+    ctx.beginPath(); ctx.moveTo(gx, gy); ctx.lineTo(drag.x, drag.y); ctx.stroke(); ctx.setLineDash([]);
+    ctx.beginPath(); ctx.arc(drag.x, drag.y, 6, 0, 2 * Math.PI); ctx.strokeStyle = "#d9480f"; ctx.stroke();
+    ctx.fillStyle = "#7a2a08"; ctx.fillText(`t = ${state.times[drag.index].toFixed(3)} s`, drag.x + 9, drag.y + 4);
+  }
+  drawRewards();
+  controls();
+  window.studio.redraws += 1;
+}
+
+function drawRewards() {
+  const r = state.rewards, s = state.reward_samples;
+  const W = plot.width, H = plot.height, m = { l: 48, r: 8, t: 8, b: 28 };
+  pctx.clearRect(0, 0, W, H);
+  pctx.strokeStyle = "#b8c1cc"; pctx.lineWidth = 1;
+  pctx.strokeRect(m.l, m.t, W - m.l - m.r, H - m.t - m.b);
+  pctx.fillStyle = "#4a5a6b"; pctx.font = "11px system-ui";
+  pctx.fillText("samples", W / 2 - 18, H - 6);
+  if (!r.length) return;
+  // Negative rewards span decades (a prior's -769 to a taught word's -13): then the axis is
+  // logarithmic in -R, still with better (higher) rewards up.
+  const logAxis = r.every((v) => v < 0);
+  const f = logAxis ? (v) => -Math.log10(-v) : (v) => v;
+  const lo = Math.min(...r), hi = Math.max(...r), xmax = Math.max(...s, 1);
+  const span = f(hi) - f(lo) || 1;
+  const X = (v) => m.l + (W - m.l - m.r) * v / xmax;
+  const Y = (v) => H - m.b - (H - m.t - m.b) * (f(v) - f(lo)) / span;
+  if (logAxis) { pctx.fillText("log", 4, H / 2); }
+  pctx.textAlign = "right";
+  pctx.fillText(hi.toPrecision(3), m.l - 4, m.t + 9);
+  pctx.fillText(lo.toPrecision(3), m.l - 4, H - m.b);
+  pctx.textAlign = "left";
+  pctx.fillText("0", m.l, H - m.b + 12);
+  pctx.textAlign = "right"; pctx.fillText(String(xmax), W - m.r, H - m.b + 12); pctx.textAlign = "left";
+  pctx.beginPath();
+  r.forEach((v, i) => { i ? pctx.lineTo(X(s[i]), Y(v)) : pctx.moveTo(X(s[i]), Y(v)); });
+  pctx.strokeStyle = "#2f9e44"; pctx.lineWidth = 2; pctx.stroke();
+  pctx.fillStyle = "#2f9e44";
+  r.forEach((v, i) => { pctx.beginPath(); pctx.arc(X(s[i]), Y(v), 2.5, 0, 2 * Math.PI); pctx.fill(); });
+  $("reward-text").textContent = `now ${r[r.length - 1].toPrecision(4)} after ${state.samples_used} samples, iteration ${state.iteration}`;
+}
+
+function controls() {
+  const running = state.running;
+  $("undo").disabled = !state.can_undo;
+  $("redo").disabled = !state.can_redo;
+  $("reset").disabled = running;
+  $("learn").disabled = running;
+  $("pause").disabled = !running;
+  const l = state.learning;
+  $("progress-bar").style.width = l ? `${100 * l.done / l.requested}%` : "0";
+  $("status").textContent = running
+    ? `learning: ${l.done} / ${l.requested} iterations` + (state.pending ? `, ${state.pending} via-point(s) waiting` : "")
+    : `iteration ${state.iteration}, ${state.via_points.length} via-point(s) since`;
+  if (state.error) $("error").textContent = state.error;
+}
+
+async function api(path, body) {
+  const options = body === undefined ? {} : { method: "POST", headers: { "Content-Type": "application/json" }, body: JSON.stringify(body) };
+  const response = await fetch(path, options);
+  const data = await response.json();
+  if (!response.ok) { $("error").textContent = data.error; return null; }
+  $("error").textContent = "";
+  state = data;
+  draw();
+  schedulePoll();
+  return data;
+}
+
+function schedulePoll() {
+  if (state && state.running && !polling) {
+    polling = setInterval(async () => {
+      const response = await fetch("/api/state");
+      state = await response.json();
+      draw();
+      if (!state.running) { clearInterval(polling); polling = null; }
+    }, 250);
+  }
+}
+
+// --------------------------------------------------------------------- the teacher's mouse
+function nearestMean(cx, cy) {
+  let best = 0, bestDistance = Infinity;
+  state.mean.forEach((p, i) => {
+    const [x, y] = toCanvas(p);
+    const d = (x - cx) ** 2 + (y - cy) ** 2;
+    if (d < bestDistance) { bestDistance = d; best = i; }
+  });
+  return { index: best, distance: Math.sqrt(bestDistance) };
+}
+
+function mouse(event) {
+  const rect = canvas.getBoundingClientRect();
+  return [(event.clientX - rect.left) * canvas.width / rect.width, (event.clientY - rect.top) * canvas.height / rect.height];
+}
+
+canvas.addEventListener("mousedown", (event) => {
+  if (!state) return;
+  const [x, y] = mouse(event);
+  // Grabbing the mean path takes that point's time; a click elsewhere takes the time of the
+  // nearest mean point, and the via-point goes where the button is released.
+  drag = { index: nearestMean(x, y).index, x, y };
+  draw();
+});
+canvas.addEventListener("mousemove", (event) => {
+  if (!drag) return;
+  [drag.x, drag.y] = mouse(event);
+  draw();
+});
+window.addEventListener("mouseup", async (event) => {
+  if (!drag) return;
+  const [x, y] = mouse(event);
+  const index = drag.index;
+  drag = null;
+  const started = performance.now();
+  await api("/api/via-points", { time: state.times[index], position: toTask(x, y), variance: variance() });
+  window.studio.lastRoundTripMs = performance.now() - started;
+});
+
+// --------------------------------------------------------------------- buttons and sliders
+$("undo").onclick = () => api("/api/undo", {});
+$("redo").onclick = () => api("/api/redo", {});
+$("reset").onclick = () => api("/api/reset", {});
+$("learn").onclick = () => api("/api/learn", { iterations: parseInt($("iterations").value, 10) });
+$("pause").onclick = () => api("/api/pause", {});
+$("variance").oninput = () => { $("variance-value").textContent = variance().toPrecision(2); };
+$("variance").oninput();
+
+function contextFromSliders() {
+  const c = {};
+  for (const key of ["rotation", "scale_x", "scale_y"]) {
+    c[key] = parseFloat($(key).value);
+    $(`${key}-value`).textContent = $(key).value;
+  }
+  return c;
+}
+for (const key of ["rotation", "scale_x", "scale_y"]) {
+  $(key).addEventListener("change", () => api("/api/context", contextFromSliders()));
+  $(key).addEventListener("input", contextFromSliders);
+}
+
+(async () => {
+  await api("/api/state");
+  $("task-name").textContent = `· ${state.task}`;
+  if (state.context !== undefined && state.contextual) $("context-panel").hidden = false;
+  contextFromSliders();
+})();
