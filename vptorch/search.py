@@ -30,15 +30,7 @@ from pathlib import Path
 import torch
 
 from ._checks import check_positive
-from .objectives.functional import (
-    creps_weights,
-    decoupled_kl_update,
-    effective_sample_size,
-    kl_bounded_update,
-    kl_to_uniform,
-    reps_weights,
-    weighted_fit,
-)
+from .objectives import functional as fn
 from .policy import DMPPolicy
 from .viapoints import ViaPoint
 
@@ -237,22 +229,22 @@ class PolicySearch:
                                generator=self.generator)
         rewards = self._evaluate(theta, context, f"{self.samples} sampled episodes")
         if context is None:
-            weights, eta = reps_weights(rewards, self.epsilon)
+            weights, eta = fn.reps_weights(rewards, self.epsilon)
         else:
             features = context if self.baseline_features is None else self.baseline_features(
                 context)
-            weights, eta, _ = creps_weights(rewards, features, self.epsilon)
+            weights, eta, _ = fn.creps_weights(rewards, features, self.epsilon)
         options = self.fit_options
         if options.get("prior_episodes") and options.get("prior_mean_matrix") is None:
             options = options | {"prior_mean_matrix": old.mean_matrix}
-        mean_matrix, covariance = weighted_fit(theta, weights, context, **options)
+        mean_matrix, covariance = fn.weighted_fit(theta, weights, context, **options)
         alpha = beta = 1.0
         if self.covariance_kl_bound is not None:
-            mean_matrix, covariance, alpha, beta = decoupled_kl_update(
+            mean_matrix, covariance, alpha, beta = fn.decoupled_kl_update(
                 old, mean_matrix, covariance, self.kl_bound, self.covariance_kl_bound,
                 context=context)
         elif self.kl_bound is not None:
-            mean_matrix, covariance, alpha = kl_bounded_update(
+            mean_matrix, covariance, alpha = fn.kl_bounded_update(
                 old, mean_matrix, covariance, self.kl_bound, context=context)
             beta = alpha
         try:
@@ -261,7 +253,7 @@ class PolicySearch:
             raise ValueError(
                 f"iteration {self.iteration + 1}: the weighted fit's covariance is not positive "
                 f"definite ({self.samples} samples, effective sample size "
-                f"{float(effective_sample_size(weights)):.1f}, {theta.shape[-1]} parameters); "
+                f"{float(fn.effective_sample_size(weights)):.1f}, {theta.shape[-1]} parameters); "
                 "pass fit_options={'min_variance': ...} or {'shrinkage': ...}, or more samples"
             ) from err
         moved = new if context is None else new.with_context(context)
@@ -280,9 +272,9 @@ class PolicySearch:
             "sample_reward_mean": float(rewards.mean()),
             "sample_reward_max": float(rewards.max()),
             "eta": float(eta),
-            "kl": float(kl_to_uniform(weights)),
+            "kl": float(fn.kl_to_uniform(weights)),
             "policy_kl": policy_kl,
-            "ess": float(effective_sample_size(weights)),
+            "ess": float(fn.effective_sample_size(weights)),
             "entropy": float(new.entropy().reshape(-1)[0]),
             "alpha": alpha,
             "alpha_covariance": beta,

@@ -1,19 +1,12 @@
 """REPS and contextual REPS: plain functions (:mod:`.functional`) and torchrl loss modules."""
 
-from .functional import (
-    creps_dual,
-    creps_weights,
-    decoupled_kl_update,
-    effective_sample_size,
-    kl_bounded_update,
-    kl_to_uniform,
-    reps_dual,
-    reps_weights,
-    weighted_fit,
-)
+from . import functional
+from .functional import *  # noqa: F403  (the functions, listed once in functional.__all__)
 
 # The loss modules need torchrl and tensordict (seconds to import): loaded on first use.
 _LAZY = {"REPSLoss": ".reps", "ContextualREPSLoss": ".reps"}
+
+__all__ = sorted([*_LAZY, *functional.__all__])
 
 
 def __getattr__(name: str):
@@ -22,17 +15,3 @@ def __getattr__(name: str):
 
         return getattr(import_module(_LAZY[name], __name__), name)
     raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
-
-__all__ = [
-    "ContextualREPSLoss",
-    "REPSLoss",
-    "creps_dual",
-    "creps_weights",
-    "decoupled_kl_update",
-    "effective_sample_size",
-    "kl_bounded_update",
-    "kl_to_uniform",
-    "reps_dual",
-    "reps_weights",
-    "weighted_fit",
-]

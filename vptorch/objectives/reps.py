@@ -179,21 +179,15 @@ class ContextualREPSLoss(REPSLoss):
         return [*super().out_keys, "v"]
 
     @dataclass
-    class _AcceptedKeys:
-        """Tensordict keys the loss reads; rename them with :meth:`set_keys`.
+    class _AcceptedKeys(REPSLoss._AcceptedKeys):
+        """:class:`REPSLoss`'s keys and one more; rename them with :meth:`set_keys`.
 
         Attributes
         ----------
-        action : NestedKey
-            The sampled DMP parameters θ, shape (N, P).
-        reward : NestedKey
-            The episodes' returns R, shape (N,) or (N, 1).
         context : NestedKey
             The episodes' context features Φ, shape (N, F).
         """
 
-        action: NestedKey = "action"
-        reward: NestedKey = "reward"
         context: NestedKey = "context"
 
     default_keys = _AcceptedKeys

@@ -204,23 +204,21 @@ class TeachingSession:
 
     def undo(self) -> None:
         """Go back to before the last action (a via-point, a learning run or a reset)."""
-        with self._lock:
-            self._refuse_while_running("undo")
-            if not self._undo:
-                raise TeachingError("nothing to undo", "undo")
-            self._redo.append(self._snapshot())
-            self._restore(self._undo.pop())
-            self._record({"action": "undo"})
+        self._travel("undo", self._undo, self._redo)
 
     def redo(self) -> None:
         """Re-apply the last undone action."""
+        self._travel("redo", self._redo, self._undo)
+
+    def _travel(self, what: str, source: list, target: list) -> None:
+        """Restore the last snapshot of ``source``, keeping the present one on ``target``."""
         with self._lock:
-            self._refuse_while_running("redo")
-            if not self._redo:
-                raise TeachingError("nothing to redo", "redo")
-            self._undo.append(self._snapshot())
-            self._restore(self._redo.pop())
-            self._record({"action": "redo"})
+            self._refuse_while_running(what)
+            if not source:
+                raise TeachingError(f"nothing to {what}", what)
+            target.append(self._snapshot())
+            self._restore(source.pop())
+            self._record({"action": what})
 
     def reset(self) -> None:
         """Back to the prior, without via-points (undoable)."""
