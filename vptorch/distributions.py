@@ -9,7 +9,7 @@ demand and Σ is never inverted explicitly.
 from __future__ import annotations
 
 import torch
-from torch.distributions import MultivariateNormal, constraints, register_kl
+from torch.distributions import Distribution, MultivariateNormal, constraints, register_kl
 from torch.distributions.kl import _kl_multivariatenormal_multivariatenormal
 from torch.distributions.utils import _standard_normal
 
@@ -128,7 +128,12 @@ class LinearGaussian(MultivariateNormal):
         self.mean_matrix = mean_matrix
         self.context = context
         loc = torch.matmul(mean_matrix, context.unsqueeze(-1)).squeeze(-1)  # A Φ
-        super().__init__(loc, scale_tril=scale_tril, validate_args=validate_args)
+        # Every parameter is checked above; torch's own pass would check them again over the
+        # whole batch (30 ms for 150 contexts at P = 122). Its checks of values (log_prob)
+        # follow validate_args as usual.
+        super().__init__(loc, scale_tril=scale_tril, validate_args=False)
+        self._validate_args = (Distribution._validate_args if validate_args is None
+                               else bool(validate_args))
 
     @property
     def num_features(self) -> int:
