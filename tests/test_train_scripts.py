@@ -229,3 +229,29 @@ def test_replaying_the_reference_log_reproduces_its_results_and_draws_fig7(tmp_p
     assert len([c for c in results["figure"]["corrections"] if c["iteration"] >= 1]) == 2
     pngs = load("plot").plot_results(log)  # a log goes straight to its figures
     assert {p.name for p in pngs} == {"teach_letters_fig7.png", "teach_letters_session.png"}
+
+
+def test_the_torchrl_loop_equals_policy_search_to_the_last_digit(tmp_path):
+    """train/torchrl_loop.py (Collector + actor + REPSLoss.fit_ + CSVLogger) and
+    PolicySearch with the same seed end at the same policy, bit for bit."""
+    import torch
+
+    from vptorch import DMPPolicy, PolicySearch
+    from vptorch.envs import LetterTask
+    from vptorch.envs.letters import PAPER_GOAL_VARIANCE, PAPER_WEIGHT_VARIANCE
+
+    threads = torch.get_num_threads()
+    policy = load("torchrl_loop").main(["--iterations", "3", "--samples", "60", "--seed", "4",
+                                        "--log-dir", str(tmp_path)])
+    task = LetterTask()
+    prior = DMPPolicy.from_prior(task.dmp, goal_variance=PAPER_GOAL_VARIANCE,
+                                 weight_variance=PAPER_WEIGHT_VARIANCE, y0=task.y0)
+    search = PolicySearch(prior, task, samples=60, epsilon=1.0, via_points=task.via_points(30),
+                          fit_options={"min_variance": 1e-6}, seed=4)
+    search.run(3, progress=False)
+    torch.set_num_threads(threads)
+    assert torch.equal(policy.mean_matrix.detach(), search.policy.mean_matrix)
+    with torch.no_grad():
+        assert torch.equal(policy.scale_tril, search.policy.scale_tril)
+    logged = list(tmp_path.rglob("reward.csv"))
+    assert logged and len(logged[0].read_text().splitlines()) == 3  # one row per iteration

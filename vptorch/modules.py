@@ -71,15 +71,39 @@ class LinearGaussianModule(nn.Module):
                 raise ValueError("scale_tril must be finite with a strictly positive diagonal")
             self.tril_offdiag.copy_(scale_tril.tril(-1))
             self.log_diag.copy_(diagonal.log())
+            # exp(log d) is not d to the last bit: keep the factor that was set, valid until
+            # an optimiser changes the parameters (their version counters tell).
+            self._exact_tril = (scale_tril.clone(), self.tril_offdiag._version,
+                                self.log_diag._version)
 
     @property
     def scale_tril(self) -> torch.Tensor:
-        """L of shape (P, P), differentiable in the module's parameters."""
+        """L of shape (P, P), differentiable in the module's parameters.
+
+        Without gradients, and while the parameters are those :meth:`set` wrote, it is the
+        very factor that was set, so a closed-form M-step is reproduced to the last digit.
+        """
+        exact = getattr(self, "_exact_tril", None)
+        if exact is not None and not torch.is_grad_enabled() and \
+                exact[1] == self.tril_offdiag._version and exact[2] == self.log_diag._version:
+            return exact[0]
         return self.tril_offdiag.tril(-1) + torch.diag(self.log_diag.exp())
 
     def forward(self, context=None) -> LinearGaussian:
         """The policy at context features Φ of shape (…, F) (omit for F = 1)."""
         return LinearGaussian(self.mean_matrix, scale_tril=self.scale_tril, context=context)
+
+    def as_actor(self, *, generator: torch.Generator | None = None, context_key="context",
+                 action_key="action", log_prob_key=None):
+        """This policy as a torchrl actor: reads Φ, writes θ (see :mod:`vptorch.actor`).
+
+        >>> actor = LinearGaussianModule(49).as_actor(generator=torch.Generator().manual_seed(0))
+        >>> collector = Collector(env, actor, frames_per_batch=150, total_frames=4500)
+        """
+        from .actor import LinearGaussianActor  # tensordict loads only for actors
+
+        return LinearGaussianActor(self, generator=generator, context_key=context_key,
+                                   action_key=action_key, log_prob_key=log_prob_key)
 
     def extra_repr(self) -> str:
         return f"num_params={self.num_params}, num_features={self.num_features}"

@@ -244,28 +244,29 @@ def _stack(dmp, via_points, starts: torch.Tensor, num_features: int,
     D, width = dmp.num_dofs, dmp.num_basis + 1
     dtype, device = like.dtype, like.device
     limit = dmp.duration * (1 + 1e-12)
-    every_dof, contextual, times, derivatives = True, False, [], []
-    for i, via in enumerate(via_points):
-        if not isinstance(via, ViaPoint):
-            raise TypeError(f"via_points must be a sequence of ViaPoint, item {i} is "
-                            f"{type(via).__name__}")
-        if via.time > limit:
-            raise ValueError(
-                f"via_points[{i}].time = {via.time} is outside the movement [0, {dmp.duration}]"
-            )
-        if via.dofs is None:
-            if via.position.shape[0] != D:
-                raise ValueError(
-                    f"via_points[{i}] observes {via.position.shape[0]} DoFs but dofs is not "
-                    f"given and the DMP has D = {D}"
-                )
-        else:
-            every_dof = False
-            if max(via.dofs) >= D:
+    # Checks over the whole list at once (comprehensions, not a loop of branches): the
+    # per-item loop was a sixth of conditioning on 50 via-points. A failing check is then
+    # located and named item by item.
+    if not all(isinstance(v, ViaPoint) for v in via_points):
+        i = next(i for i, v in enumerate(via_points) if not isinstance(v, ViaPoint))
+        raise TypeError(f"via_points must be a sequence of ViaPoint, item {i} is "
+                        f"{type(via_points[i]).__name__}")
+    times = [v.time for v in via_points]
+    derivatives = [v.derivative for v in via_points]
+    if max(times) > limit:
+        i = next(i for i, t in enumerate(times) if t > limit)
+        raise ValueError(f"via_points[{i}].time = {times[i]} is outside the movement "
+                         f"[0, {dmp.duration}]")
+    every_dof = all(v.dofs is None for v in via_points)
+    sizes = [v.position.shape[0] for v in via_points]
+    if not every_dof or any(n != D for n in sizes):  # the common case skips this loop
+        for i, via in enumerate(via_points):
+            if via.dofs is None and sizes[i] != D:
+                raise ValueError(f"via_points[{i}] observes {sizes[i]} DoFs but dofs is not "
+                                 f"given and the DMP has D = {D}")
+            if via.dofs is not None and max(via.dofs) >= D:
                 raise ValueError(f"via_points[{i}].dofs = {via.dofs} must be < D = {D}")
-        contextual |= via.is_contextual
-        times.append(via.time)
-        derivatives.append(via.derivative)
+    contextual = any(v.position.dim() == 2 for v in via_points)
 
     if len(set(derivatives)) == 1:
         affine = _affine_rows(dmp, times, derivatives[0], device)
@@ -281,8 +282,8 @@ def _stack(dmp, via_points, starts: torch.Tensor, num_features: int,
         # Eq. (24): c_{t*} = e_{t*} · (y0_j, ẏ0_j), (…, n, D) flattened to rows (i, j).
         offset = (start @ starts.mT).flatten(-2)
     else:
-        sizes = torch.tensor([v.position.shape[0] for v in via_points], device=device)
-        via_index = torch.arange(len(times), device=device).repeat_interleave(sizes)
+        via_index = torch.arange(len(times), device=device).repeat_interleave(
+            torch.tensor(sizes, device=device))
         dofs = torch.tensor([j for v in via_points for j in (v.dofs or range(D))],
                             device=device)
         offset = (starts[..., dofs, :] * start[via_index]).sum(-1)

@@ -46,12 +46,14 @@ class EpisodicEnv(EnvBase):
         self.num_params, self.num_features, self._dtype = int(num_params), int(num_features), dtype
         self._generator = torch.Generator(device=device)
         shape = self.batch_size
+        flag = {"shape": (*shape, 1), "dtype": torch.bool, "device": device}
+        # is_init (True at reset): what torchrl's InitTracker would add; declaring it lets a
+        # Collector run a policy module on this env without asking for that transform.
         self.observation_spec = Composite(
             context=Unbounded(shape=(*shape, self.num_features), dtype=dtype, device=device),
-            shape=shape, device=device)
+            is_init=Categorical(2, **flag), shape=shape, device=device)
         self.action_spec = Unbounded(shape=(*shape, self.num_params), dtype=dtype, device=device)
         self.reward_spec = Unbounded(shape=(*shape, 1), dtype=dtype, device=device)
-        flag = {"shape": (*shape, 1), "dtype": torch.bool, "device": device}
         self.done_spec = Composite(done=Categorical(2, **flag), terminated=Categorical(2, **flag),
                                    truncated=Categorical(2, **flag), shape=shape, device=device)
 
@@ -67,8 +69,9 @@ class EpisodicEnv(EnvBase):
     def _reset(self, tensordict: TensorDictBase | None = None, **kwargs) -> TensorDictBase:
         self._context = self._draw_context()
         done = torch.zeros(*self.batch_size, 1, dtype=torch.bool, device=self.device)
-        return TensorDict({"context": self._context, "done": done, "terminated": done.clone(),
-                           "truncated": done.clone()}, batch_size=self.batch_size)
+        return TensorDict({"context": self._context, "is_init": ~done, "done": done,
+                           "terminated": done.clone(), "truncated": done.clone()},
+                          batch_size=self.batch_size)
 
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
         theta = tensordict.get("action").to(self._dtype).reshape(-1, self.num_params)
@@ -79,9 +82,9 @@ class EpisodicEnv(EnvBase):
         rewards = torch.as_tensor(rewards, dtype=self._dtype, device=self.device).reshape(
             *self.batch_size, 1)
         done = torch.ones(*self.batch_size, 1, dtype=torch.bool, device=self.device)
-        return TensorDict({"context": self._context, "reward": rewards, "done": done,
-                           "terminated": done.clone(), "truncated": torch.zeros_like(done)},
-                          batch_size=self.batch_size)
+        return TensorDict({"context": self._context, "is_init": ~done, "reward": rewards,
+                           "done": done, "terminated": done.clone(),
+                           "truncated": torch.zeros_like(done)}, batch_size=self.batch_size)
 
     def _set_seed(self, seed: int | None) -> None:
         self._generator.manual_seed(0 if seed is None else int(seed))

@@ -26,7 +26,7 @@ from torchrl.objectives import LossModule
 from .._checks import check_positive
 from ..distributions import LinearGaussian
 from ..modules import LinearGaussianModule
-from .functional import creps_weights, effective_sample_size, kl_to_uniform, reps_weights
+from . import functional as fn
 
 __all__ = ["ContextualREPSLoss", "REPSLoss"]
 
@@ -100,17 +100,40 @@ class REPSLoss(LossModule):
     def _read(self, tensordict: TensorDictBase, name: str) -> torch.Tensor:
         key = getattr(self.tensor_keys, name)
         value = tensordict.get(key, None)
+        if value is None and name == "reward" and isinstance(key, str):
+            value = tensordict.get(("next", key), None)  # where a Collector puts it
         if value is None:
             raise KeyError(f"{type(self).__name__} needs the key {key!r} ({name}) in its input; "
                            "rename keys with set_keys()")
         return value.detach()
 
+    def _episodes(self, tensordict: TensorDictBase):
+        """(θ (N, P), R (N,), Φ (N, F) or None) of a batch of any shape (…,): a Collector's
+        (N, 1) batch of one-step episodes reads as N episodes."""
+        theta = self._read(tensordict, "action")
+        rewards = self._read(tensordict, "reward")
+        P = self.policy.num_params
+        if theta.shape[-1:] != (P,):
+            raise ValueError(f"{self.tensor_keys.action!r} must have shape (..., {P}), got "
+                             f"{tuple(theta.shape)}")
+        batch = theta.shape[:-1]
+        if rewards.shape == batch + (1,):
+            rewards = rewards.squeeze(-1)
+        if rewards.shape != batch:
+            raise ValueError(
+                f"{self.tensor_keys.action!r} must have shape (N, P) and "
+                f"{self.tensor_keys.reward!r} shape (N,), got {tuple(theta.shape)} and "
+                f"{tuple(rewards.shape)}"
+            )
+        context = self._context(tensordict, batch)
+        return theta.reshape(-1, P), rewards.reshape(-1), context
+
     # ------------------------------------------------------------------ hooks
-    def _context(self, tensordict: TensorDictBase) -> torch.Tensor | None:
+    def _context(self, tensordict: TensorDictBase, batch: torch.Size) -> torch.Tensor | None:
         return None
 
     def _solve(self, rewards: torch.Tensor, context: torch.Tensor | None):
-        weights, eta = reps_weights(rewards, self.epsilon)
+        weights, eta = fn.reps_weights(rewards, self.epsilon)
         return weights, {"eta": eta}
 
     # ------------------------------------------------------------------ forward
@@ -128,18 +151,44 @@ class REPSLoss(LossModule):
                            self.policy.scale_tril.detach().clone())
         return weights, metrics
 
+    def fit_(self, tensordict: TensorDictBase, *, kl_bound: float | None = None,
+             covariance_kl_bound: float | None = None, **fit_options) -> TensorDictBase:
+        """The M-step in closed form, in place: the policy becomes the weighted fit.
+
+        What minimising ``loss_policy`` converges to (:func:`~vptorch.objectives.weighted_fit`
+        with ``fit_options``), optionally moved only as far as a KL trust region allows
+        (``kl_bound``: :func:`~vptorch.objectives.kl_bounded_update`; with
+        ``covariance_kl_bound`` too: :func:`~vptorch.objectives.decoupled_kl_update`).
+        Returns the batch's metrics and ``policy_kl`` of the fitted policy to the sampling one.
+        """
+        theta, rewards, context = self._episodes(tensordict)
+        weights, metrics = self._weights(theta, rewards, context)
+        mean_matrix, covariance = fn.weighted_fit(theta, weights, context, **fit_options)
+        sampler = LinearGaussian(self._reference[0], scale_tril=self._reference[1],
+                                 context=context)
+        alpha = beta = 1.0
+        if covariance_kl_bound is not None:
+            mean_matrix, covariance, alpha, beta = fn.decoupled_kl_update(
+                sampler, mean_matrix, covariance, kl_bound, covariance_kl_bound,
+                context=context)
+        elif kl_bound is not None:
+            mean_matrix, covariance, alpha = fn.kl_bounded_update(sampler, mean_matrix, covariance,
+                                                               kl_bound, context=context)
+            beta = alpha
+        self.policy.set(mean_matrix=mean_matrix, covariance_matrix=covariance)
+        with torch.no_grad():
+            fitted = self.policy(context)
+            reference = LinearGaussian(self._reference[0], scale_tril=self._reference[1],
+                                       context=context)
+            policy_kl = kl_divergence(fitted, reference).mean()
+        out = {"kl": fn.kl_to_uniform(weights), "ess": fn.effective_sample_size(weights),
+               "policy_kl": policy_kl, "alpha": torch.tensor(alpha, dtype=torch.float64),
+               "alpha_covariance": torch.tensor(beta, dtype=torch.float64), **metrics}
+        return TensorDict({k: torch.as_tensor(v).detach() for k, v in out.items()},
+                          batch_size=[])
+
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
-        theta = self._read(tensordict, "action")
-        rewards = self._read(tensordict, "reward")
-        if rewards.dim() == theta.dim() and rewards.shape[-1] == 1:
-            rewards = rewards.squeeze(-1)
-        if theta.dim() != 2 or rewards.shape != theta.shape[:1]:
-            raise ValueError(
-                f"{self.tensor_keys.action!r} must have shape (N, P) and "
-                f"{self.tensor_keys.reward!r} shape (N,), got {tuple(theta.shape)} and "
-                f"{tuple(rewards.shape)}"
-            )
-        context = self._context(tensordict)
+        theta, rewards, context = self._episodes(tensordict)
         weights, metrics = self._weights(theta, rewards, context)
         pi = self.policy(context)
         log_prob = pi.log_prob(theta.to(pi.loc.dtype))
@@ -150,8 +199,8 @@ class REPSLoss(LossModule):
             policy_kl = kl_divergence(pi, reference).mean()
         out = {
             "loss_policy": loss,
-            "kl": kl_to_uniform(weights),
-            "ess": effective_sample_size(weights),
+            "kl": fn.kl_to_uniform(weights),
+            "ess": fn.effective_sample_size(weights),
             "policy_kl": policy_kl,
             **metrics,
         }
@@ -192,16 +241,16 @@ class ContextualREPSLoss(REPSLoss):
 
     default_keys = _AcceptedKeys
 
-    def _context(self, tensordict: TensorDictBase) -> torch.Tensor:
+    def _context(self, tensordict: TensorDictBase, batch: torch.Size) -> torch.Tensor:
         context = self._read(tensordict, "context")
         F = self.policy.num_features
-        if context.dim() != 2 or context.shape[-1] != F:
+        if context.shape != batch + (F,):
             raise ValueError(
                 f"{self.tensor_keys.context!r} must have shape (N, {F}), got "
                 f"{tuple(context.shape)}"
             )
-        return context
+        return context.reshape(-1, F)
 
     def _solve(self, rewards, context):
-        weights, eta, v = creps_weights(rewards, context, self.epsilon)
+        weights, eta, v = fn.creps_weights(rewards, context, self.epsilon)
         return weights, {"eta": eta, "v": v}
