@@ -135,3 +135,15 @@ def test_the_loss_reads_a_collector_batch_of_any_shape():
                          "next": {"reward": quadratic(theta).reshape(12, 1, 1)}}, [12, 1])
     torch.testing.assert_close(REPSLoss(policy, epsilon=0.5)(nested)["loss_policy"],
                                REPSLoss(policy, epsilon=0.5)(flat)["loss_policy"])
+
+
+def test_batched_episodic_envs_pass_torchrls_checks():
+    from torchrl.envs import SerialEnv
+
+    env = SerialEnv(2, lambda: EpisodicEnv(quadratic, 6, batch_size=(3,)))
+    check_env_specs(env)
+    td = env.reset()
+    td["action"] = torch.zeros(2, 3, 6, dtype=torch.float64)
+    rewards = env.step(td)["next", "reward"]
+    torch.testing.assert_close(rewards, quadratic(torch.zeros(6, 6)).reshape(2, 3, 1))
+    env.close()
