@@ -121,6 +121,15 @@ def main() -> None:
     t_correlated = timeit(lambda: correlated.condition(vias), number=50)
     report("joint, correlated DoFs (no per-DoF split)", t_correlated, baseline=t_dense,
            baseline_name="one-by-one dense")
+    header("A via-point at an uncertain time (33-node grid) against one at a fixed time")
+    policy = prior.condition(vias[::5])  # a taught policy, as a correction would meet it
+    fixed_via = ViaPoint(0.5, [0.2, 0.3], 1e-2)
+    blurred_via = ViaPoint(0.5, [0.2, 0.3], 1e-2, time_std=0.05)
+    t_fixed = timeit(lambda: policy.condition([fixed_via]), number=50)
+    t_blurred = timeit(lambda: policy.condition([blurred_via]), number=20)
+    report("fixed time", t_fixed)
+    report("time ~ N(0.5, 0.05²), 33 Gauss-Legendre nodes", t_blurred, baseline=t_fixed,
+           baseline_name="fixed time", target="<= 10x the fixed time")
     mean_d, cov_d = one_by_one_dense()
     eig = torch.linalg.eigvalsh(cov_d).min().item()
     diag = prior.condition(vias).scale_tril.diagonal().min()

@@ -21,7 +21,7 @@ import torch
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import common  # noqa: E402
 
-from vptorch import DMPPolicy, PolicySearch  # noqa: E402
+from vptorch import DMPPolicy, PolicySearch, ViaPoint  # noqa: E402
 from vptorch.envs import LetterTask  # noqa: E402
 from vptorch.envs.letters import PAPER_GOAL_VARIANCE, PAPER_WEIGHT_VARIANCE  # noqa: E402
 
@@ -32,19 +32,42 @@ def build_parser():
     common.add_letter_options(p)
     p.add_argument("--font", default="cursive", help="a Hershey font of hershey-fonts")
     p.add_argument("--demo-noise", type=float, default=1.5, help="demonstration noise, pixels")
+    p.add_argument("--via-time-std", type=float, default=0.0,
+                   help="the teacher's timing uncertainty, as a fraction of the movement: the "
+                        "via-points are the word's points at t + N(0, S²), given with "
+                        "time_std = S (and, as method via_points_fixed_time, as if exact)")
     return p
+
+
+def teacher_via_points(task: LetterTask, args, seed: int):
+    """The via-points a teacher gives; with --via-time-std S > 0, the word's points at
+    jittered times (seeded per trial) and the two ways of stating their times."""
+    vias = task.via_points(args.via_points, args.via_variance)
+    S = args.via_time_std * task.dmp.duration
+    if S <= 0:
+        return {"via_points": vias}
+    g = torch.Generator().manual_seed(10_000 + seed)
+    jitter = S * torch.randn(len(vias), generator=g, dtype=torch.float64)
+    true_times = (torch.tensor([v.time for v in vias]) + jitter).clamp(0, task.dmp.duration)
+    points = task.clean_path(true_times)
+    return {"via_points": [ViaPoint(v.time, p, v.variance, time_std=S)
+                           for v, p in zip(vias, points, strict=True)],
+            "via_points_fixed_time": [ViaPoint(v.time, p, v.variance)
+                                      for v, p in zip(vias, points, strict=True)]}
 
 
 def initial_policies(task: LetterTask, args):
     """The two initial policies of Sec. 4.2.1 and what they were made from."""
     prior = DMPPolicy.from_prior(task.dmp, goal_variance=PAPER_GOAL_VARIANCE,
                                  weight_variance=PAPER_WEIGHT_VARIANCE, y0=task.y0)
-    vias = task.via_points(args.via_points, args.via_variance)
     times, demo = task.demonstration(seed=args.seed, noise=args.demo_noise)
     theta = task.fit_demonstration(times, demo)
     demonstration = DMPPolicy(task.dmp, theta[:, None],
                               torch.diag(task.demonstration_prior_variances()), y0=task.y0)
-    return {"via_points": (prior, vias), "demonstration": (demonstration, None)}, vias, demo
+    # Via-point methods take their via-points per trial seed (they differ only when jittered).
+    starts = {name: (prior, name) for name in teacher_via_points(task, args, args.seed)}
+    starts["demonstration"] = (demonstration, None)
+    return starts, teacher_via_points(task, args, args.seed)["via_points"], demo
 
 
 def main(argv=None) -> dict:
@@ -55,17 +78,22 @@ def main(argv=None) -> dict:
     out = Path(args.out)
     results = common.load_or_start(out, "letters", config, args.fresh)
 
+    def vias_of(name, seed):
+        _, key = starts[name]
+        return None if key is None else teacher_via_points(task, args, seed)[key]
+
     def method(name):
-        policy, via_points = starts[name]
+        policy, _ = starts[name]
         return lambda seed: PolicySearch(
-            policy, task, samples=args.samples, epsilon=args.epsilon, via_points=via_points,
-            fit_options={"min_variance": args.min_variance},
+            policy, task, samples=args.samples, epsilon=args.epsilon,
+            via_points=vias_of(name, seed), fit_options={"min_variance": args.min_variance},
             **common.kl_bounds(args), seed=seed)
 
     def on_trial(name, trial, search, entry):
         entry.setdefault("final_iou", []).append(float(task.iou(search.policy.mean)))
         if trial == 0:
-            policy, via_points = starts[name]
+            policy, _ = starts[name]
+            via_points = vias_of(name, args.seed)
             initial = policy.condition(via_points) if via_points else policy
             entry["initial_path"] = initial.mean_trajectory(task.times).tolist()
             entry["final_path"] = search.policy.mean_trajectory(task.times).tolist()

@@ -4,7 +4,8 @@
     python train/letters_late.py                    # 30 trials
 
 Every second via-point is given from the start; a scheduled teacher gives the rest after k
-iterations (methods ``late_<k>``, with ``"added_at_iteration": k``). ``all_at_start`` gets
+iterations (methods ``late_<k>``, with ``"added_at_iteration": k``). ``--late-prior widened``
+gives them through the correction prior of :mod:`vptorch.corrections`. ``all_at_start`` gets
 every via-point at once; ``half_only`` never gets the rest (the counterfactual each jump is
 measured against).
 """
@@ -29,6 +30,12 @@ def build_parser():
                       samples=150, quick={"trials": 4})
     p.add_argument("--late", type=int, nargs="+", default=[1, 3, 6, 9],
                    help="iterations after which the rest of the via-points arrive")
+    p.add_argument("--late-prior", choices=["policy", "widened"], default="policy",
+                   help="policy: condition the current policy (the paper's); widened: widen "
+                        "it first where the late via-points need (vptorch.corrections)")
+    p.add_argument("--late-radius", type=common.positive_float, default=1.0,
+                   help="with --late-prior widened: the radius, in predictive standard "
+                        "deviations, the late via-points are brought within")
     common.add_letter_options(p)
     return p
 
@@ -42,12 +49,13 @@ def main(argv=None) -> dict:
     vias = task.via_points(args.via_points, args.via_variance)
     half, rest = vias[0::2], vias[1::2]
     late = sorted(k for k in args.late if 1 <= k <= args.iterations)
+    radius = args.late_radius if args.late_prior == "widened" else None
 
     def search(start, teacher, seed):
         return PolicySearch(prior, task, samples=args.samples, epsilon=args.epsilon,
                             via_points=start, teacher=teacher,
                             fit_options={"min_variance": args.min_variance},
-                            **common.kl_bounds(args), seed=seed)
+                            correction_radius=radius, **common.kl_bounds(args), seed=seed)
 
     methods = {"all_at_start": lambda seed: search(vias, None, seed),
                "half_only": lambda seed: search(half, None, seed)}
@@ -62,6 +70,8 @@ def main(argv=None) -> dict:
             return
         k = int(name.split("_")[1])
         entry["added_at_iteration"] = k
+        # The mean policy's reward after iteration k's update, before the late via-points.
+        entry.setdefault("reward_before", []).append(run.history[k]["reward_before_corrections"])
         if trial == 0:  # Fig 5: the policy before and right after the correction
             again = search(half, ScheduledTeacher({k: rest}), args.seed)
             entry["initial_path"] = again.policy.mean_trajectory(task.times).tolist()
@@ -80,8 +90,9 @@ def main(argv=None) -> dict:
     common.save(out, results)
     print(common.summary(results))
     for name, gain in results["gains"].items():
-        print(f"{name:>16}: gain when the rest arrives {gain['jump']:+.3f} "
-              f"(vs half_only at that iteration {gain['over_half_only']:+.3f})")
+        print(f"{name:>16}: jump when the rest arrives {gain['jump']:+.3f} (vs half_only at "
+              f"that iteration {gain['over_half_only']:+.3f}); final reward minus the reward "
+              f"just before them {gain['final_gain']:+.3f}")
     common.write_figures(out, args)
     return results
 
@@ -96,8 +107,10 @@ def gains(results: dict) -> dict:
             continue
         k = entry["added_at_iteration"]
         R = np.asarray(entry["rewards"]).mean(0)
+        before = np.mean(entry.get("reward_before", [np.nan]))
         out[name] = {"added_at_iteration": k, "jump": float(R[k] - R[k - 1]),
-                     "over_half_only": float(R[k] - base[k])}
+                     "over_half_only": float(R[k] - base[k]),
+                     "final_gain": float(R[-1] - before), "before": float(before)}
     return out
 
 

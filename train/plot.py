@@ -81,8 +81,11 @@ def plot_letters(results: dict, stem: Path) -> list[Path]:
     plt.close(fig)
 
     fig, ax = plt.subplots(figsize=(7, 4.5), constrained_layout=True)
-    _curves(ax, results, ["via_points", "demonstration"],
-            {"via_points": "via-points", "demonstration": "continuous demonstration"})
+    uncertain = results["config"].get("via_time_std", 0) > 0
+    _curves(ax, results, ["via_points", "via_points_fixed_time", "demonstration"],
+            {"via_points": "via-points, times stated as uncertain" if uncertain
+             else "via-points", "demonstration": "continuous demonstration",
+             "via_points_fixed_time": "via-points, their uncertain times taken as exact"})
     ax.set_title(f"Fig 4: letter writing, reward '{results['config'].get('reward', 'paper')}' "
                  "(mean ± std)")
     fig4 = stem.with_name(stem.name + "_fig4.png")

@@ -13,7 +13,9 @@ import torch
 from torch.distributions.utils import lazy_property
 
 from ._checks import as_tensor, check_finite, check_positive, check_shape, check_times
-from .distributions import LinearGaussian
+from .corrections import widen_for
+from .distributions import LinearGaussian, cholesky_factor
+from .timing import DEFAULT_NODES, uncertain_time_mixture
 from .viapoints import ViaPoint, condition_dmp, dofs_independent
 
 __all__ = ["DMPPolicy"]
@@ -94,18 +96,39 @@ class DMPPolicy(LinearGaussian):
         return {"dmp": self.dmp, "y0": self.y0, "yd0": self.yd0}
 
     # ------------------------------------------------------------------ conditioning
-    def condition(self, via_points: ViaPoint | Sequence[ViaPoint]) -> DMPPolicy:
+    def condition(self, via_points: ViaPoint | Sequence[ViaPoint], *,
+                  widen: float | None = None) -> DMPPolicy:
         r"""The posterior policy given via-points, Eqs. (18)–(21) and (26)–(28).
 
         All via-points are conditioned on jointly, which equals conditioning on them one by
         one. Contextual via-point models B (d, F) must have the policy's F columns. Returns a
         new policy at the same context; ``self`` is unchanged. An empty list (a teacher with
         nothing to say) returns ``self``.
+
+        ``widen=ρ`` is the correction prior of :mod:`vptorch.corrections`: first widen the
+        policy, only in the directions that move the trajectory at the via-points, until
+        they lie within ρ predictive standard deviations, then condition. For corrections
+        of a policy that has already narrowed.
         """
-        if not isinstance(via_points, ViaPoint):
-            via_points = list(via_points)
-            if not via_points:
-                return self
+        via_points = [via_points] if isinstance(via_points, ViaPoint) else list(via_points)
+        if not via_points:
+            return self
+        if widen is not None:
+            return widen_for(self, via_points, widen).condition(via_points)
+        uncertain = [v for v in via_points if isinstance(v, ViaPoint) and v.has_uncertain_time]
+        if uncertain:
+            # Fixed-time via-points jointly (exact), then each uncertain one in turn: its
+            # exact posterior is a mixture over times, replaced by its moments (see
+            # vptorch.timing). Several uncertain ones in one call are thus each moment-matched.
+            fixed = [v for v in via_points if not (isinstance(v, ViaPoint)
+                                                   and v.has_uncertain_time)]
+            posterior = self.condition(fixed) if fixed else self
+            for via in uncertain:
+                mean_matrix, covariance = uncertain_time_mixture(posterior, via).moments(
+                    posterior.context)
+                posterior = posterior._new(mean_matrix, cholesky_factor(covariance),
+                                           posterior.context)
+            return posterior
         mean_matrix, scale_tril, block_diagonal = condition_dmp(
             self.dmp, self.mean_matrix, self._unbroadcasted_scale_tril, via_points, self.y0,
             self.yd0, dofs_independent=self._dofs_independent,
@@ -114,6 +137,18 @@ class DMPPolicy(LinearGaussian):
         if block_diagonal:
             posterior._dofs_independent = True
         return posterior
+
+    def via_point_time_posterior(self, via: ViaPoint, nodes: int = DEFAULT_NODES):
+        """The exact posterior of ``via`` at an uncertain time, as a mixture over its time.
+
+        Returns a :class:`~vptorch.timing.TimeMixture`: the grid ``times``, the posterior
+        ``density`` of the via-point's time there (what a teacher's page can draw), and the
+        components (``log_weights``, ``mean_matrices``, ``covariances``) that
+        :meth:`condition` moment-matches.
+        """
+        if not isinstance(via, ViaPoint) or not via.has_uncertain_time:
+            raise ValueError("via must be a ViaPoint with time_std or time_window")
+        return uncertain_time_mixture(self, via, nodes)
 
     @lazy_property
     def _dofs_independent(self) -> bool:

@@ -90,6 +90,11 @@ class PolicySearch:
         its prior on the sampling policy's A: C-REPS's context columns then move only as far
         as that many pseudo-episodes let them.
     seed : int
+    correction_radius : float, optional
+        The teacher's corrections use the correction prior of :mod:`vptorch.corrections`:
+        the policy is first widened, only where the corrections need it, until they lie
+        within this many predictive standard deviations (``condition(..., widen=ρ)``).
+        Off by default: the paper's Algorithm 1 conditions the current policy as it is.
     run_config : dict, optional
         JSON-serialisable description of what else defines the run (the task's settings, a
         script's options). It joins the checkpoint's fingerprint, so a checkpoint of a run
@@ -102,7 +107,8 @@ class PolicySearch:
                  baseline_features: Callable | None = None,
                  kl_bound: float | None = None, covariance_kl_bound: float | None = None,
                  fit_options: dict | None = None, seed: int = 0,
-                 run_config: dict | None = None) -> None:
+                 run_config: dict | None = None,
+                 correction_radius: float | None = None) -> None:
         if not isinstance(policy, DMPPolicy):
             raise TypeError(f"policy must be a DMPPolicy, got {type(policy).__name__}")
         if not callable(task):
@@ -133,6 +139,8 @@ class PolicySearch:
         self.covariance_kl_bound = None if covariance_kl_bound is None else check_positive(
             covariance_kl_bound, "covariance_kl_bound")
         self.fit_options = dict(fit_options or {})
+        self.correction_radius = None if correction_radius is None else check_positive(
+            correction_radius, "correction_radius")
         self.seed = int(seed)
         device = policy.loc.device
         self.generator = torch.Generator(device=device).manual_seed(self.seed)
@@ -160,6 +168,7 @@ class PolicySearch:
         fingerprint = {
             "vptorch": __version__, "samples": self.samples, "epsilon": self.epsilon,
             "kl_bound": self.kl_bound, "covariance_kl_bound": self.covariance_kl_bound,
+            "correction_radius": self.correction_radius,
             "fit_options": options, "seed": self.seed, "contextual": self.contexts is not None,
             "evaluation_contexts": self.evaluation_contexts if self.contexts else None,
             "teacher": None if self.teacher is None else type(self.teacher).__name__,
@@ -260,10 +269,13 @@ class PolicySearch:
         policy_kl = float(torch.distributions.kl_divergence(moved, sampler).mean())
         self.iteration += 1
         corrections = []
+        before_corrections = None
         if self.teacher is not None:
             corrections = list(self.teacher.correct(new, self.iteration))
             if corrections:
-                new = new.condition(corrections)
+                self.policy = new
+                before_corrections = self.mean_reward()
+                new = new.condition(corrections, widen=self.correction_radius)
         self.policy = new
         entry = {
             "iteration": self.iteration,
@@ -280,6 +292,8 @@ class PolicySearch:
             "alpha_covariance": beta,
             "corrections": len(corrections),
         }
+        if before_corrections is not None:
+            entry["reward_before_corrections"] = before_corrections
         self.history.append(entry)
         return entry
 

@@ -60,11 +60,32 @@ class ViaPoint:
         Which d DoFs are observed (default: all, in order).
     derivative : {0, 1, 2}
         Observe the position (0), velocity (1) or acceleration (2).
+    time_std : float, optional
+        The teacher knows the time only roughly: t* ~ N(time, time_std²) truncated to the
+        movement (see :mod:`vptorch.timing`). Keyword-only.
+    time_window : (float, float), optional
+        t* uniform on [t0, t1] ("somewhere in there"; ``(0, duration)``: anywhere along
+        the movement). ``time`` is then only a label. Keyword-only; not with ``time_std``.
     """
 
     def __init__(self, time, position, variance, dofs: Sequence[int] | None = None,
-                 derivative: int = 0) -> None:
+                 derivative: int = 0, *, time_std: float | None = None,
+                 time_window: tuple[float, float] | None = None) -> None:
         self.time = check_positive(time, "time", allow_zero=True)
+        if time_std is not None and time_window is not None:
+            raise ValueError("give time_std or time_window, not both")
+        self.time_std = None if time_std is None else check_positive(time_std, "time_std")
+        if time_window is not None:
+            try:
+                t0, t1 = (check_positive(t, "time_window", allow_zero=True)
+                          for t in time_window)
+            except (TypeError, ValueError) as err:
+                raise ValueError(f"time_window must be (t0, t1) with 0 <= t0 < t1, got "
+                                 f"{time_window!r}") from err
+            if not t0 < t1:
+                raise ValueError(f"time_window must be (t0, t1) with t0 < t1, got {time_window}")
+            time_window = (t0, t1)
+        self.time_window = time_window
         position = as_tensor(position, "position")
         if position.dim() not in (1, 2) or position.shape[0] == 0:
             raise ValueError(
@@ -112,10 +133,18 @@ class ViaPoint:
         model[:, -1] = self.position  # Φ's last entry is 1
         return model
 
+    @property
+    def has_uncertain_time(self) -> bool:
+        """Whether the time is a distribution (``time_std`` or ``time_window``)."""
+        return self.time_std is not None or self.time_window is not None
+
     def __repr__(self) -> str:
+        timing = "" if not self.has_uncertain_time else (
+            f", time_std={self.time_std}" if self.time_std is not None
+            else f", time_window={self.time_window}")
         return (f"ViaPoint(time={self.time}, position={self.position.tolist()}, "
                 f"variance={self.variance.tolist()}, dofs={self.dofs}, "
-                f"derivative={self.derivative})")
+                f"derivative={self.derivative}{timing})")
 
 
 def observation_model(dmp, via_points: Sequence[ViaPoint], y0, yd0=None, *, num_features: int = 1,

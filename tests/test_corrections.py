@@ -1,0 +1,117 @@
+"""The correction prior (vptorch.corrections) against its derivation, computed independently
+in NumPy: the radius it meets, where it widens, what it leaves alone."""
+
+import numpy as np
+import pytest
+import torch
+
+from vptorch import DMP, DMPPolicy, PolicySearch, ScheduledTeacher, ViaPoint
+from vptorch.corrections import widen_for, widening_factor
+
+
+def narrow_policy(rng):
+    """A converged-looking policy: small, correlated covariance, 2 DoFs."""
+    dmp = DMP(2, 8)
+    P = dmp.num_params
+    X = rng.normal(size=(P, P))
+    cov = 1e-4 * (X @ X.T / P + 0.1 * np.eye(P))
+    cov[: P // 2, P // 2:] = cov[P // 2:, : P // 2] = 0.0  # the DoFs independent
+    return DMPPolicy(dmp, torch.tensor(rng.normal(size=(P, 1))), torch.tensor(cov),
+                     y0=torch.tensor([0.2, -0.1]))
+
+
+def predictive(policy, via):
+    M, c = policy.dmp.linear_map(torch.tensor([via.time]), policy.y0)
+    dofs = list(range(policy.dmp.num_dofs)) if via.dofs is None else via.dofs
+    H = M[0, dofs].numpy()
+    return H, H @ policy.mean.numpy() + c[0, dofs].numpy(), H @ policy.covariance_matrix.numpy() @ H.T
+
+
+def test_a_via_point_within_the_radius_changes_nothing(rng):
+    policy = narrow_policy(rng)
+    H, m, V = predictive(policy, ViaPoint(0.5, [0.0, 0.0], 1e-6))
+    on_mean = ViaPoint(0.5, m.tolist(), 1e-6)
+    assert widen_for(policy, [on_mean], 2.0) is policy
+    assert torch.equal(policy.condition([on_mean], widen=2.0).mean, policy.condition([on_mean]).mean)
+
+
+def test_a_far_via_point_ends_exactly_at_the_radius(rng):
+    policy = narrow_policy(rng)
+    probe = ViaPoint(0.5, [0.0, 0.0], 1e-6)
+    H, m, V = predictive(policy, probe)
+    via = ViaPoint(0.5, (m + [0.3, -0.2]).tolist(), 1e-6)
+    widened = widen_for(policy, [via], 1.5)
+    _, m2, V2 = predictive(widened, probe)
+    np.testing.assert_allclose(m2, m, rtol=1e-12)  # the mean stays
+    r = via.position.numpy() - m
+    d2 = r @ np.linalg.solve(V2 + 1e-6 * np.eye(2), r)
+    assert d2 == pytest.approx(1.5**2, rel=1e-8)
+    # ... by scaling the predictive covariance at t* by (1 + λ), as derived.
+    lam = widening_factor(torch.tensor(r), torch.tensor(V), torch.full((2,), 1e-6), 1.5)
+    np.testing.assert_allclose(V2, (1 + lam) * V, rtol=1e-8, atol=1e-14)
+
+
+def test_widening_is_rank_r_and_leaves_uncorrelated_outputs_alone(rng):
+    policy = narrow_policy(rng)
+    probe = ViaPoint(0.5, [0.0], 1e-6, dofs=[0])  # a correction of DoF 0 only
+    H, m, V = predictive(policy, probe)
+    via = ViaPoint(0.5, [m[0] + 0.5], 1e-6, dofs=[0])
+    widened = widen_for(policy, [via], 1.0)
+    S, S2 = policy.covariance_matrix.numpy(), widened.covariance_matrix.numpy()
+    # Independent computation: Σ' − Σ = λ Σ Hᵀ V⁻¹ H Σ, a rank-1 matrix here.
+    lam = widening_factor(torch.tensor(via.position.numpy() - m), torch.tensor(V),
+                          torch.full((1,), 1e-6), 1.0)
+    expected = lam * S @ H.T @ np.linalg.solve(V, H @ S)
+    np.testing.assert_allclose(S2 - S, expected, rtol=1e-7, atol=1e-12 * np.abs(S).max())
+    assert np.linalg.matrix_rank(S2 - S, tol=1e-9 * np.abs(S2 - S).max()) == 1
+    # Any direction uncorrelated with y(t*) keeps its variance: e.g. DoF 1's whole path.
+    times = torch.linspace(0, 1, 11)
+    _, before = policy.trajectory_moments(times)
+    _, after = widened.trajectory_moments(times)
+    torch.testing.assert_close(after[:, 1, 1], before[:, 1, 1], rtol=1e-12, atol=1e-18)
+    u = rng.normal(size=S.shape[0])
+    h = H[0]
+    u = u - (u @ S @ h) / (h @ S @ h) * h  # project out the correlation with Hθ
+    assert abs(u @ S @ H.T).max() < 1e-12
+    assert u @ S2 @ u == pytest.approx(u @ S @ u, rel=1e-10)
+
+
+def test_the_factor_matches_a_brute_force_scan():
+    rng = np.random.default_rng(3)
+    X = rng.normal(size=(3, 3))
+    V = torch.tensor(X @ X.T)
+    noise = torch.tensor([0.01, 0.02, 0.5])
+    r = torch.tensor(rng.normal(size=3) * 10)
+    lam = widening_factor(r, V, noise, 2.0)
+    grid = np.exp(np.linspace(-5, np.log(1e6), 200_001))
+    d2 = [float(r @ torch.linalg.solve((1 + g) * V + torch.diag(noise), r)) for g in grid[::1000]]
+    first = grid[::1000][np.argmax(np.array(d2) <= 4.0)]
+    assert lam <= first and lam >= grid[::1000][max(np.argmax(np.array(d2) <= 4.0) - 1, 0)]
+    assert float(r @ torch.linalg.solve((1 + lam) * V + torch.diag(noise), r)) == \
+        pytest.approx(4.0, rel=1e-9)
+
+
+def test_policy_search_uses_the_correction_prior_for_the_teachers_via_points():
+    dmp = DMP(1, 6)
+    prior = DMPPolicy.from_prior(dmp, goal_variance=1.0, weight_variance=100.0,
+                                 y0=torch.zeros(1))
+    times = dmp.time_grid(20)
+
+    def task(theta):
+        return -(dmp.positions(theta, times, prior.y0) - 1).pow(2).sum((-1, -2))
+
+    late = [ViaPoint(0.5, [3.0], 1e-4)]
+    runs = {radius: PolicySearch(prior, task, samples=40, epsilon=0.5, seed=0,
+                                 teacher=ScheduledTeacher({4: late}),
+                                 fit_options={"min_variance": 1e-8},
+                                 correction_radius=radius) for radius in (None, 1.0)}
+    for search in runs.values():
+        search.run(4, progress=False)
+    plain, widened = runs[None], runs[1.0]
+    assert plain.history[4]["reward_before_corrections"] == \
+        widened.history[4]["reward_before_corrections"]  # the same run until the correction
+    at = torch.tensor([0.5])
+    miss = {r: abs(float(s.policy.mean_trajectory(at)[0, 0]) - 3.0) for r, s in runs.items()}
+    assert miss[1.0] < miss[None]  # widened first, the correction is reached
+    with pytest.raises(ValueError, match="correction_radius"):
+        PolicySearch(prior, task, samples=10, epsilon=0.5, correction_radius=0.0)

@@ -1,0 +1,137 @@
+"""Via-points at uncertain times against a brute-force dense integral, the fixed-time limit
+and rejection sampling of (θ, t)."""
+
+import math
+
+import numpy as np
+import pytest
+import torch
+from scipy import stats
+
+from vptorch import DMP, DMPPolicy, ViaPoint
+
+
+def brute_force(policy, via, fine=4_001):
+    """The mixture's mean and covariance by a fine Simpson rule over t, in NumPy float64:
+    for every t the textbook Gaussian conditioning on dense M_t from DMP.linear_map."""
+    dmp = policy.dmp
+    if via.time_window is not None:
+        lo, hi = via.time_window
+        prior = lambda t: np.ones_like(t)  # noqa: E731
+    else:
+        lo, hi = max(0.0, via.time - 5 * via.time_std), min(dmp.duration,
+                                                            via.time + 5 * via.time_std)
+        prior = lambda t: stats.norm.pdf(t, via.time, via.time_std)  # noqa: E731
+    t = np.linspace(lo, hi, fine)
+    M, c = dmp.linear_map(torch.tensor(t), policy.y0, derivative=via.derivative)
+    dofs = list(range(dmp.num_dofs)) if via.dofs is None else via.dofs
+    H, c = M.numpy()[:, dofs], c.numpy()[:, dofs]  # (n, d, P), (n, d)
+    mu = policy.mean.numpy()
+    S = policy.covariance_matrix.numpy()
+    y = via.position.numpy()
+    R = np.diag(via.variance.numpy())
+    cov_y = H @ S @ H.transpose(0, 2, 1) + R
+    resid = y - (H @ mu) - c
+    gain = np.linalg.solve(cov_y, H @ S).transpose(0, 2, 1)  # (n, P, d)
+    means = mu + np.einsum("npd,nd->np", gain, resid)
+    covs = S - gain @ H @ S
+    log_lik = -0.5 * (np.einsum("nd,nd->n", resid, np.linalg.solve(cov_y, resid[..., None])
+                                [..., 0]) + np.linalg.slogdet(cov_y)[1])
+    density = prior(t) * np.exp(log_lik - log_lik.max())  # ∝ p(t | y*)
+    simpson = np.ones(fine)
+    simpson[1:-1:2], simpson[2:-1:2] = 4, 2
+    w = simpson * density
+    w /= w.sum()
+    mean = w @ means
+    cov = np.einsum("n,npq->pq", w, covs) + np.einsum("n,np,nq->pq", w, means - mean,
+                                                       means - mean)
+    return mean, cov, t, density / np.trapezoid(density, t)
+
+
+def letters_like_prior():
+    dmp = DMP(2, 10)
+    return DMPPolicy.from_prior(dmp, goal_variance=1.0, weight_variance=100.0,
+                                y0=torch.tensor([0.1, -0.2]))
+
+
+@pytest.mark.parametrize("via", [
+    ViaPoint(0.5, [0.3, -0.2], 0.05, time_std=0.05),
+    ViaPoint(0.97, [0.5, 0.1], 0.05, time_std=0.05),  # truncated by the movement's end
+    ViaPoint(0.0, [0.4], 0.05, dofs=[1], time_window=(0.2, 0.6)),
+    ViaPoint(0.5, [1.0, -1.0], 0.1, derivative=1, time_std=0.03),
+])
+def test_mixture_moments_match_a_brute_force_dense_integral(via):
+    policy = letters_like_prior()
+    posterior = policy.condition([via])
+    mean, cov, _, _ = brute_force(policy, via)
+    np.testing.assert_allclose(posterior.mean.numpy(), mean, rtol=1e-6,
+                               atol=1e-6 * np.abs(mean).max())
+    np.testing.assert_allclose(posterior.covariance_matrix.numpy(), cov, rtol=1e-6,
+                               atol=1e-6 * np.abs(cov).max())
+
+
+def test_the_time_posterior_is_the_brute_force_density():
+    policy = letters_like_prior()
+    via = ViaPoint(0.0, [0.3, -0.1], 0.02, time_window=(0.1, 0.9))
+    mixture = policy.via_point_time_posterior(via)
+    _, _, t, density = brute_force(policy, via)  # ∫ = 1 on the fine grid
+    at_nodes = np.interp(mixture.times.numpy(), t, density)
+    np.testing.assert_allclose(mixture.density.numpy(), at_nodes, rtol=1e-4,
+                               atol=1e-6 * density.max())
+    assert mixture.weights.sum().item() == pytest.approx(1.0, abs=1e-12)
+
+
+def test_a_vanishing_time_std_recovers_the_fixed_time_posterior():
+    policy = letters_like_prior()
+    fixed = policy.condition([ViaPoint(0.4, [0.3, -0.2], 0.01)])
+    blurred = policy.condition([ViaPoint(0.4, [0.3, -0.2], 0.01, time_std=1e-12)])
+    torch.testing.assert_close(blurred.mean, fixed.mean, rtol=1e-9, atol=1e-12)
+    torch.testing.assert_close(blurred.covariance_matrix, fixed.covariance_matrix, rtol=1e-9,
+                               atol=1e-9 * fixed.covariance_matrix.abs().max().item())
+
+
+def test_the_moments_match_rejection_sampling_of_theta_and_time():
+    """Draw (θ, t) from the prior, keep each with probability N(y*; y(t; θ), σ_y) / max: the
+    kept θ are exact posterior samples. Mean within 3 standard errors, covariance too."""
+    dmp = DMP(1, 3)
+    policy = DMPPolicy.from_prior(dmp, goal_variance=1.0, weight_variance=25.0,
+                                  y0=torch.zeros(1))
+    via = ViaPoint(0.5, [0.6], 0.01, time_std=0.1)
+    posterior = policy.condition([via])
+    g = torch.Generator().manual_seed(0)
+    n = 2_000_000
+    theta = policy.sample((n,), generator=g)
+    # Times from the truncated normal, on a 2,001-point grid (the map is cached per time;
+    # the grid's error, ~1e-7 in the moments, is far below the sampling error).
+    grid = torch.linspace(0, 1, 2001)
+    prior = torch.exp(-0.5 * ((grid - via.time) / via.time_std) ** 2)
+    t_index = torch.multinomial(prior / prior.sum(), n, replacement=True, generator=g)
+    M, c = dmp.linear_map(grid, policy.y0)  # (2001, 1, P)
+    y = (M[t_index] @ theta.unsqueeze(-1)).squeeze(-1) + c[t_index]
+    accept = torch.rand(n, generator=g) < torch.exp(-0.5 * (y[:, 0] - 0.6) ** 2 / 0.01)
+    kept = theta[accept]
+    assert len(kept) > 20_000
+    mean, cov = posterior.mean, posterior.covariance_matrix
+    k = 3.0
+    se_mean = (cov.diagonal() / len(kept)).sqrt()
+    assert torch.all((kept.mean(0) - mean).abs() <= k * se_mean)
+    emp = torch.cov(kept.T)
+    d = cov.diagonal()
+    se_cov = ((d[:, None] * d[None, :] + cov**2) / len(kept)).sqrt()
+    assert torch.all((emp - cov).abs() <= k * se_cov)
+
+
+def test_bad_timings_are_named():
+    with pytest.raises(ValueError, match="time_std must be finite and > 0"):
+        ViaPoint(0.5, [1.0], 0.1, time_std=0.0)
+    with pytest.raises(ValueError, match="time_window must be"):
+        ViaPoint(0.5, [1.0], 0.1, time_window=(0.6, 0.2))
+    with pytest.raises(ValueError, match="not both"):
+        ViaPoint(0.5, [1.0], 0.1, time_std=0.1, time_window=(0.1, 0.2))
+    policy = letters_like_prior()
+    with pytest.raises(ValueError, match="outside the movement"):
+        policy.condition([ViaPoint(0.5, [1.0, 1.0], 0.1, time_window=(2.0, 3.0))])
+    with pytest.raises(ValueError, match="time_std or time_window"):
+        policy.via_point_time_posterior(ViaPoint(0.5, [1.0, 1.0], 0.1))
+    assert math.isfinite(policy.condition([ViaPoint(0.5, [1e4, 1e4], 0.1, time_std=0.1)])
+                         .mean.abs().max().item())  # a far via-point: no underflow to NaN

@@ -1,0 +1,155 @@
+r"""Via-points at uncertain times: the exact posterior is a mixture over the via-point's time.
+
+The paper's future work ("allow the user to specify distributions in time"). Notation: the
+policy N(θ; A Φ, Σ) at its context Φ, a via-point y* = B Φ observed with noise S = diag(σ_y)
+through the rows H_t (d, P) and offsets c_t (d,) of the DMP at time t (Eqs. 17, 24), and a
+prior p(t) on the via-point's time: N(t̄, σ_t²) truncated to the movement, or uniform on a
+window. Then
+
+.. math::
+
+    p(θ | y*) = \int p(t | y*)\, N(θ; A_t Φ, Σ_t)\, dt, \qquad
+    p(t | y*) ∝ p(t)\, N(y*; H_t A Φ + c_t,\; H_t Σ H_tᵀ + S)
+
+with (A_t, Σ_t) the fixed-time posterior at t (Eqs. 20–21, 26–28). The integral is evaluated
+by G-point Gauss–Legendre quadrature on the time prior's support (±5 σ_t clipped to the
+movement, or the window): node t_g, weight ω_g, mixture weight
+w_g ∝ ω_g p(t_g) N(y*; m_g, S_g), computed in log space. All G fixed-time posteriors are one
+batched update (a rank-d Kalman update per node). The moment-matched Gaussian has the
+mixture's exact mean and covariance:
+
+.. math::
+
+    Ā = \sum_g w_g A_g, \qquad
+    Σ̄ = \sum_g w_g \big(Σ_g + (A_g - Ā) Φ Φᵀ (A_g - Ā)ᵀ\big)
+
+For a contextual policy the weights (and so Ā, Σ̄) are those at the policy's context Φ.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import NamedTuple
+
+import numpy as np
+import torch
+
+__all__ = ["TimeMixture", "time_grid", "uncertain_time_mixture"]
+
+DEFAULT_NODES = 33
+_TRUNCATION = 5.0  # the truncated normal's grid spans ±5 σ_t (mass outside: 6e-7)
+
+
+class TimeMixture(NamedTuple):
+    """The exact posterior of a via-point at an uncertain time, as a mixture over G times.
+
+    ``times`` (G,), ``log_weights`` (G,) normalised (log Σ exp = 0), ``mean_matrices``
+    (G, P, F) and ``covariances`` (G, P, P) of the components; ``density`` (G,) is the
+    posterior density of the via-point's time at the nodes (weights over quadrature weights,
+    normalised to integrate to 1), for a teacher's page to draw.
+    """
+
+    times: torch.Tensor
+    log_weights: torch.Tensor
+    mean_matrices: torch.Tensor
+    covariances: torch.Tensor
+    density: torch.Tensor
+
+    @property
+    def weights(self) -> torch.Tensor:
+        return self.log_weights.exp()
+
+    def moments(self, context: torch.Tensor):
+        """(Ā (P, F), Σ̄ (P, P)): the mixture's exact first two moments at ``context`` Φ."""
+        w = self.weights
+        mean_matrix = torch.einsum("g,gpf->pf", w, self.mean_matrices)
+        spread = (self.mean_matrices - mean_matrix) @ context  # (G, P): μ_g − μ̄
+        covariance = torch.einsum("g,gpq->pq", w, self.covariances) + torch.einsum(
+            "g,gp,gq->pq", w, spread, spread)
+        return mean_matrix, 0.5 * (covariance + covariance.mT)
+
+
+def time_grid(via, duration: float, nodes: int = DEFAULT_NODES, *, dtype=torch.float64,
+              device=None):
+    """Gauss–Legendre nodes, quadrature weights and log prior density of a via-point's time.
+
+    Returns ``(times (G,), log_weights (G,))`` with log ω_g + log p(t_g) (unnormalised).
+    """
+    if via.time_window is not None:
+        lo, hi = via.time_window[0], min(via.time_window[1], duration)
+        if lo >= hi:
+            raise ValueError(f"time_window {via.time_window} lies outside the movement "
+                             f"[0, {duration}]")
+    else:
+        lo = max(0.0, via.time - _TRUNCATION * via.time_std)
+        hi = min(duration, via.time + _TRUNCATION * via.time_std)
+        if lo >= hi:
+            raise ValueError(f"the via-point's time {via.time} ± {via.time_std} lies outside "
+                             f"the movement [0, {duration}]")
+    x, w = np.polynomial.legendre.leggauss(int(nodes))
+    times = torch.as_tensor(lo + (hi - lo) * (x + 1) / 2, dtype=dtype, device=device)
+    log_w = torch.as_tensor(np.log(w * (hi - lo) / 2), dtype=dtype, device=device)
+    if via.time_std is not None:  # the normalising constant of the truncation cancels
+        log_w = log_w - 0.5 * ((times - via.time) / via.time_std) ** 2
+    return times, log_w
+
+
+def uncertain_time_mixture(policy, via, nodes: int = DEFAULT_NODES) -> TimeMixture:
+    """The posterior of ``policy`` (a :class:`~vptorch.DMPPolicy`) given ``via`` at an
+    uncertain time, as its G components and weights (see the module docstring)."""
+    if policy.batch_shape != torch.Size():
+        raise NotImplementedError("via-points at uncertain times condition one policy at a "
+                                  f"time; this one has batch shape {tuple(policy.batch_shape)}")
+    dmp = policy.dmp
+    like = policy.mean_matrix
+    dtype, device = like.dtype, like.device
+    D, W = dmp.num_dofs, dmp.num_basis + 1
+    dofs = list(range(D)) if via.dofs is None else via.dofs
+    d = len(dofs)
+    if via.position.shape[0] != d:
+        raise ValueError(f"the via-point observes {via.position.shape[0]} DoFs but dofs is "
+                         f"{via.dofs} and the DMP has D = {D}")
+    if max(dofs) >= D:
+        raise ValueError(f"via-point dofs {dofs} must be < D = {D}")
+    F = policy.num_features
+    times, log_prior = time_grid(via, dmp.duration, nodes, dtype=torch.float64, device=device)
+    rows = dmp.affine_rows(times, via.derivative).to(dtype)  # (G, K + 3)
+    one_hot = torch.eye(D, dtype=dtype, device=device)[dofs]  # (d, D)
+    H = torch.einsum("ie,gk->giek", one_hot, rows[:, :W]).reshape(-1, d, D * W)  # (G, d, P)
+    starts = dmp.start_columns(policy.y0, policy.yd0, like)[dofs]  # (d, 2)
+    offset = rows[:, W:] @ starts.mT  # (G, d): c_t, Eq. (24)
+    B = via.target_model(F).to(dtype=dtype, device=device)  # (d, F)
+    noise = via.variance.to(dtype=dtype, device=device)
+
+    L = policy._unbroadcasted_scale_tril
+    A = policy.mean_matrix
+    phi = policy.context
+    HL = H @ L  # (G, d, P)
+    S = HL @ HL.mT + torch.diag(noise)  # (G, d, d): Cov(y*) at each node
+    chol = torch.linalg.cholesky(S)
+    SigmaHt = L @ HL.mT  # (G, P, d): Σ Hᵀ
+    # Innovation of the via-point model, (G, d, F): B − c e_Fᵀ − H A (Eqs. 26–28).
+    innovation = B - H @ A
+    innovation[..., -1] -= offset
+    gain_t = torch.cholesky_solve(SigmaHt.mT, chol)  # (G, d, P): S⁻¹ H Σ
+    mean_matrices = A + gain_t.mT @ innovation  # Eq. (21) per node
+    covariances = L @ L.mT - SigmaHt @ gain_t  # Eq. (20) per node
+    covariances = 0.5 * (covariances + covariances.mT)
+    residual = innovation @ phi  # (G, d): y* − m_g at the policy's context
+    white = torch.linalg.solve_triangular(chol, residual.unsqueeze(-1), upper=False)
+    log_likelihood = -0.5 * (white.squeeze(-1).pow(2).sum(-1) + d * math.log(2 * math.pi)) \
+        - chol.diagonal(dim1=-2, dim2=-1).log().sum(-1)
+    log_w = log_prior.to(dtype) + log_likelihood
+    log_w = log_w - torch.logsumexp(log_w, 0)
+    quadrature = torch.as_tensor(log_prior.to(dtype) - _log_prior_density(via, times).to(dtype))
+    log_density = log_w - quadrature  # weights over the quadrature weights ω_g
+    density = torch.softmax(log_density, 0)
+    density = density / torch.sum(density * quadrature.exp())  # ∫ p(t | y*) dt = 1
+    return TimeMixture(times.to(dtype), log_w, mean_matrices, covariances, density)
+
+
+def _log_prior_density(via, times: torch.Tensor) -> torch.Tensor:
+    """log p(t_g) up to a constant: the part of the log weights that is not log ω_g."""
+    if via.time_std is None:
+        return torch.zeros_like(times)
+    return -0.5 * ((times - via.time) / via.time_std) ** 2
