@@ -45,7 +45,7 @@ def test_a_far_via_point_ends_exactly_at_the_radius(rng):
     np.testing.assert_allclose(m2, m, rtol=1e-12)  # the mean stays
     r = via.position.numpy() - m
     d2 = r @ np.linalg.solve(V2 + 1e-6 * np.eye(2), r)
-    assert d2 == pytest.approx(1.5**2, rel=1e-8)
+    assert d2 == pytest.approx(1.5**2 * 2, rel=1e-8)  # ρ² per observed row, R = 2
     # ... by scaling the predictive covariance at t* by (1 + λ), as derived.
     lam = widening_factor(torch.tensor(r), torch.tensor(V), torch.full((2,), 1e-6), 1.5)
     np.testing.assert_allclose(V2, (1 + lam) * V, rtol=1e-8, atol=1e-14)
@@ -84,11 +84,14 @@ def test_the_factor_matches_a_brute_force_scan():
     r = torch.tensor(rng.normal(size=3) * 10)
     lam = widening_factor(r, V, noise, 2.0)
     grid = np.exp(np.linspace(-5, np.log(1e6), 200_001))
-    d2 = [float(r @ torch.linalg.solve((1 + g) * V + torch.diag(noise), r)) for g in grid[::1000]]
-    first = grid[::1000][np.argmax(np.array(d2) <= 4.0)]
-    assert lam <= first and lam >= grid[::1000][max(np.argmax(np.array(d2) <= 4.0) - 1, 0)]
+    target = 2.0**2 * 3  # ρ² R
+    coarse = grid[::1000]
+    d2 = np.array([float(r @ torch.linalg.solve((1 + g) * V + torch.diag(noise), r))
+                   for g in coarse])
+    first = int(np.argmax(d2 <= target))  # the scan's first λ that meets the radius
+    assert coarse[max(first - 1, 0)] <= lam <= coarse[first]
     assert float(r @ torch.linalg.solve((1 + lam) * V + torch.diag(noise), r)) == \
-        pytest.approx(4.0, rel=1e-9)
+        pytest.approx(target, rel=1e-9)
 
 
 def test_policy_search_uses_the_correction_prior_for_the_teachers_via_points():

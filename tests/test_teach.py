@@ -261,3 +261,21 @@ def test_contextual_via_points_become_models(tmp_path):
     torch.testing.assert_close(model.position, exact, rtol=1e-9, atol=1e-9)
     with pytest.raises(TeachingError, match="context"):
         session.set_context({"rotation": math.nan, "scale_x": 1, "scale_y": 1})
+
+
+def test_a_correction_prior_session_replays_and_widens_only_a_narrow_policy(task):
+    session = TeachingSession(task, seed=2, samples=40, correction_radius=1.0)
+    plain = TeachingSession(task, seed=2, samples=40)
+    for s in (session, plain):
+        for via in task.letters.via_points(30):
+            s.add_via_point({"time": via.time, "position": via.position.tolist(),
+                             "variance": 1.0})
+    # On the wide prior the via-points are within the radius: nothing is widened.
+    assert torch.equal(session.policy.mean_matrix, plain.policy.mean_matrix)
+    for s in (session, plain):
+        s.learn(3)
+        s.wait()
+        s.add_via_point({"time": 0.5, "position": [40.0, 10.0], "variance": 0.01})
+    assert not torch.equal(session.policy.covariance_matrix, plain.policy.covariance_matrix)
+    replayed = TeachingSession.replay(LetterTeaching(), session.log)
+    assert torch.equal(replayed.policy.mean_matrix, session.policy.mean_matrix)

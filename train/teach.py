@@ -41,6 +41,9 @@ def build_parser():
                    help="episodes per iteration")
     p.add_argument("--epsilon", type=common.positive_float, default=1.0,
                    help="REPS's KL bound on the weights")
+    p.add_argument("--correction-radius", type=common.positive_float, default=None,
+                   help="give via-points through the correction prior (vptorch.corrections): "
+                        "widen the policy until they lie within this many predictive std")
     p.add_argument("--log", default=None,
                    help="teaching log to write (JSON lines; default results/teach_TASK_TIME.jsonl)")
     p.add_argument("--replay", default=None, help="replay this log headless instead of serving")
@@ -129,7 +132,8 @@ def serve(args) -> None:
     log = Path(args.log or f"results/teach_{args.task}_{time.strftime('%Y%m%d-%H%M%S')}.jsonl")
     log.parent.mkdir(parents=True, exist_ok=True)
     session = TeachingSession(task, seed=args.seed, samples=args.samples,
-                              epsilon=args.epsilon, log_path=log)
+                              epsilon=args.epsilon, log_path=log,
+                              correction_radius=args.correction_radius)
     try:
         server = serve(session, host=args.host, port=args.port)
     except OSError as err:

@@ -8,16 +8,18 @@ only where, and only as much as, the via-points need before they condition it.
 Notation: the policy N(θ; μ, Σ) at its context, the corrections stacked as rows H (R, P),
 offsets c and targets y* (R,), noise S = diag(σ_y). The predictive of the corrections is
 N(m, V + S) with m = H μ + c and V = H Σ Hᵀ, and the corrections lie at the Mahalanobis
-distance d, d² = rᵀ (V + S)⁻¹ r with r = y* − m. For a radius ρ:
+distance d, d² = rᵀ (V + S)⁻¹ r with r = y* − m. Were the policy right about them, d² would
+be χ²-distributed with R degrees of freedom, of mean R. For a radius ρ:
 
 .. math::
 
     Σ' = Σ + λ\, Σ Hᵀ V^{-1} H Σ, \qquad
-    λ = \min \{ λ ≥ 0 : rᵀ ((1 + λ) V + S)^{-1} r ≤ ρ² \}
+    λ = \min \{ λ ≥ 0 : rᵀ ((1 + λ) V + S)^{-1} r ≤ ρ² R \}
 
 - H Σ' Hᵀ = (1 + λ) V: the predictive covariance at the corrections grows by (1 + λ), so
-  they end up exactly ρ predictive standard deviations away (or nothing changes, λ = 0, if
-  they already are within ρ: a via-point on the mean changes nothing).
+  they end up exactly at d² = ρ² R, ρ predictive standard deviations per row (or nothing
+  changes, λ = 0, if they already are within: a via-point on the mean changes nothing, and
+  ρ = 1 widens only corrections less likely than the policy expects).
 - The inflation is rank R, in the directions Σ Hᵀ of θ that move y(t*): any output u θ with
   Cov(uθ, Hθ) = u Σ Hᵀ = 0 keeps its variance, and the trajectory at a time t changes by
   λ C_t V⁻¹ C_tᵀ with C_t = Cov(y(t), y(t*)); where the policy does not correlate y(t) with
@@ -37,7 +39,7 @@ __all__ = ["widen_for", "widening_factor"]
 
 def widening_factor(residual: torch.Tensor, V: torch.Tensor, noise: torch.Tensor,
                     radius: float, iterations: int = 200) -> float:
-    """λ of the module docstring: the least λ ≥ 0 with rᵀ((1+λ)V + S)⁻¹ r ≤ ρ².
+    """λ of the module docstring: the least λ ≥ 0 with rᵀ((1+λ)V + S)⁻¹ r ≤ ρ² R (R rows).
 
     The left side falls monotonically in λ (V positive semi-definite), so the root is found
     by bisection on log(1 + λ) after bracketing.
@@ -47,7 +49,7 @@ def widening_factor(residual: torch.Tensor, V: torch.Tensor, noise: torch.Tensor
         return float(residual @ torch.linalg.solve((1 + lam) * V + torch.diag(noise),
                                                    residual))
 
-    target = radius**2
+    target = radius**2 * residual.shape[0]
     if distance2(0.0) <= target:
         return 0.0
     hi = 1.0
@@ -79,7 +81,7 @@ def widen_for(policy, via_points, radius: float):
     via_points : sequence of ViaPoint
         Fixed-time via-points (fixed or contextual models, evaluated at the policy's context).
     radius : float
-        ρ > 0, in predictive standard deviations.
+        ρ > 0, in predictive standard deviations per observed row (d² ≤ ρ² R).
     """
     radius = check_positive(radius, "radius")
     if policy.batch_shape != torch.Size():

@@ -106,15 +106,22 @@ class TeachingSession:
         JSON-lines file the log is appended to as it grows.
     fit_options : dict, optional
         For :class:`~vptorch.PolicySearch`.
+    correction_radius : float, optional
+        Give via-points through the correction prior of :mod:`vptorch.corrections` (widen
+        the policy where they need it until they lie within this many predictive standard
+        deviations). On the wide prior it changes nothing; it helps corrections of a policy
+        that has narrowed.
     """
 
     def __init__(self, task: TeachingTask, *, seed: int = 0, samples: int = 100,
                  epsilon: float = 1.0, log_path=None, fit_options: dict | None = None,
-                 evaluation_contexts: int = 16) -> None:
+                 evaluation_contexts: int = 16,
+                 correction_radius: float | None = None) -> None:
         self.task = task
         self.seed, self.samples, self.epsilon = int(seed), int(samples), float(epsilon)
         self.fit_options = dict(fit_options or {"min_variance": 1e-6})
         self.evaluation_contexts = int(evaluation_contexts)
+        self.correction_radius = None if correction_radius is None else float(correction_radius)
         self._lock = threading.RLock()
         self._search = PolicySearch(
             task.prior, task.reward, samples=self.samples, epsilon=self.epsilon,
@@ -140,7 +147,8 @@ class TeachingSession:
                       "samples": self.samples, "epsilon": self.epsilon,
                       "fit_options": self.fit_options,
                       "evaluation_contexts": self.evaluation_contexts,
-                      "threads": torch.get_num_threads(), "config": task.config()})
+                      "threads": torch.get_num_threads(),
+                      "correction_radius": self.correction_radius, "config": task.config()})
 
     # ------------------------------------------------------------------ public state
     @property
@@ -308,7 +316,8 @@ class TeachingSession:
                           RuntimeWarning, stacklevel=2)
         session = cls(task, seed=start["seed"], samples=start["samples"],
                       epsilon=start["epsilon"], fit_options=start["fit_options"],
-                      evaluation_contexts=start["evaluation_contexts"], log_path=log_path)
+                      evaluation_contexts=start["evaluation_contexts"], log_path=log_path,
+                      correction_radius=start.get("correction_radius"))
         for i, entry in enumerate(entries[1:], start=1):
             action = entry.get("action")
             before = session.policy
@@ -402,7 +411,7 @@ class TeachingSession:
 
     def _condition(self, given: list[dict]):
         try:
-            return self._base.condition(self.task.models(given))
+            return self._base.condition(self.task.models(given), widen=self.correction_radius)
         except ValueError as err:
             raise TeachingError(f"the via-point cannot be conditioned on: {err}",
                                 "position") from err
