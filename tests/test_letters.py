@@ -237,3 +237,72 @@ def test_a_word_with_characters_the_font_lacks_is_an_error():
     for word in ("robot€", "€"):
         with pytest.raises(ValueError, match="no glyph for '€'"):
             LetterTask(word)
+
+
+def brute_distances(pen, word):
+    """Both mean nearest-point distances, written out in NumPy."""
+    d = np.sqrt(((pen[:, None, :] - word[None, :, :]) ** 2).sum(-1))
+    return d.min(1).mean(), d.min(0).mean()
+
+
+def test_the_distance_reward_is_the_two_sided_mean_distance():
+    task = LetterTask(reward="distance")
+    rng = np.random.default_rng(0)
+    pens = torch.tensor(rng.uniform(0, 80, size=(3, 50, 2)))
+    to_word, to_pen = task.path_distances(pens)
+    for i in range(3):
+        ref = brute_distances(pens[i].numpy(), task.word_points.numpy())
+        assert to_word[i].item() == pytest.approx(ref[0], rel=1e-12)
+        assert to_pen[i].item() == pytest.approx(ref[1], rel=1e-12)
+    # The word's points lie on its strokes, at most a pixel apart, and cover all of them.
+    gaps = (task.word_points[1:] - task.word_points[:-1]).norm(dim=-1)
+    assert (gaps <= 1.0 + 1e-9).sum() >= len(gaps) - len(task.strokes)
+
+
+def test_the_distance_reward_ranks_a_clean_tracing_above_every_scribble():
+    task = LetterTask(reward="distance")
+    times = task.times
+    clean = task.clean_path(times)  # the word at constant speed
+    T = len(times)
+    u = torch.linspace(0, 1, T, dtype=torch.float64)
+    lo, hi = task.word_points.min(0).values, task.word_points.max(0).values
+    scribbles = {
+        # back and forth over the word's whole box: covers (nearly) every target pixel
+        "zigzag over the word": torch.stack([lo[0] + (hi[0] - lo[0]) * u,
+                                             lo[1] + (hi[1] - lo[1]) * (0.5 + 0.5 * torch.sin(
+                                                 60 * torch.pi * u))], -1),
+        "the word with big loops": clean + 12 * torch.stack(
+            [torch.cos(40 * torch.pi * u), torch.sin(40 * torch.pi * u)], -1),
+        "the word then a stroke off it": torch.cat([task.clean_path(times[: T // 2] * 2),
+                                                    torch.stack([u[: T - T // 2] * 80,
+                                                                 torch.full((T - T // 2,), 2.0)],
+                                                                -1)]),
+        "half of the word": task.clean_path(times / 2),
+    }
+    paths = torch.stack([clean, *scribbles.values()])
+    to_word, to_pen = task.path_distances(paths)
+    rewards = -(to_word + to_pen)
+    for i, name in enumerate(scribbles, start=1):
+        assert rewards[0] > rewards[i], name
+    # The zigzag covers the word nearly as well as the clean tracing (what the paper's
+    # overlap reward pays for), yet the distance reward ranks it far below.
+    ink = task.rasterizer(paths)
+    on = (ink & task.target).sum((-1, -2))
+    assert on[1] >= 0.9 * on[0]
+    assert rewards[1] < 5 * rewards[0]
+
+
+def test_the_distance_reward_gives_the_papers_prior_samples_distinct_rewards():
+    from vptorch import DMPPolicy
+    from vptorch.envs.letters import PAPER_GOAL_VARIANCE, PAPER_WEIGHT_VARIANCE
+
+    task = LetterTask(reward="distance", contextual=True)
+    prior = DMPPolicy.from_prior(task.dmp, goal_variance=PAPER_GOAL_VARIANCE,
+                                 weight_variance=PAPER_WEIGHT_VARIANCE, y0=task.y0)
+    g = torch.Generator().manual_seed(0)
+    theta = prior.sample((150,), generator=g)
+    contexts = task.sample_contexts(150, g)
+    rewards = task(theta, contexts)
+    assert torch.isfinite(rewards).all() and len(torch.unique(rewards)) == 150
+    paper = LetterTask(reward="paper", contextual=True)(theta, contexts)
+    assert len(torch.unique(paper)) < 150  # the overlap count ties (here: most are −10⁴)

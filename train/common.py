@@ -89,8 +89,9 @@ def add_kl_bounds(p: argparse.ArgumentParser) -> None:
 def add_letter_options(p: argparse.ArgumentParser) -> None:
     """What the letter-writing scripts share: word, reward, via-points, ε, KL bounds, Σ floor."""
     p.add_argument("--word", default="robot", help="the word to write (printable ASCII)")
-    p.add_argument("--reward", choices=["paper", "ink"], default="paper",
-                   help="paper: -1e4 / (overlap + 1); ink: ink off the word costs too")
+    p.add_argument("--reward", choices=["distance", "paper", "ink"], default="distance",
+                   help="distance: minus the two-sided distance of pen and word (px); paper: "
+                        "-1e4 / (overlap + 1), as the paper; ink: ink off the word costs too")
     p.add_argument("--via-points", type=at_least(1), default=30, help="number of via-points")
     p.add_argument("--via-variance", type=positive_float, default=1.0, help="σ_y in pixels²")
     p.add_argument("--epsilon", type=positive_float, default=1.0,

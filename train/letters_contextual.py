@@ -32,6 +32,7 @@ import math
 import sys
 from pathlib import Path
 
+import numpy as np
 import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
@@ -104,7 +105,24 @@ def main(argv=None) -> dict:
     examples = [("-40°, s = (0.7, 1.3)", -40, 0.7, 1.3), ("0°, s = (1, 1)", 0, 1.0, 1.0),
                 ("+30°, s = (1.4, 0.6)", 30, 1.4, 0.6)]
 
+    # Legibility on fresh contexts, the same for every trial (their own stream).
+    iou_contexts = task.sample_contexts(args.evaluation_contexts,
+                                        torch.Generator().manual_seed(7_000_000 + args.seed))
+
+    def iou_at_contexts(policy) -> list[float]:
+        return task.iou(iou_contexts @ policy.mean_matrix.mT, iou_contexts).tolist()
+
     def on_trial(name, trial, search, entry):
+        if name == "contextual_reps":
+            final = iou_at_contexts(search.policy)
+            entry.setdefault("final_iou_contexts", []).append(final)
+            entry.setdefault("final_iou", []).append(sum(final) / len(final))
+            initial_iou = iou_at_contexts(contextual_prior.condition(models))
+            entry.setdefault("initial_iou", []).append(sum(initial_iou) / len(initial_iou))
+        else:
+            entry.setdefault("final_iou", []).append(float(task.iou(search.policy.mean)))
+            entry.setdefault("initial_iou", []).append(float(task.iou(
+                prior.condition(fixed).mean)))
         if name != "contextual_reps" or trial != 0:
             return
         initial = contextual_prior.condition(models)
@@ -127,12 +145,19 @@ def main(argv=None) -> dict:
     improvement = 1 - float(ctx[-1] / ctx[0])
     gap = float(ctx[-1] / single[-1]) - 1
     episodes = {name: entry["samples"][-1] for name, entry in results["methods"].items()}
+    iou = np.asarray(results["methods"]["contextual_reps"]["final_iou_contexts"])
     results["goals"] = {"improvement": improvement, "gap_to_single_context": gap,
-                        "episodes": episodes}
+                        "episodes": episodes, "final_iou": float(iou.mean()),
+                        "share_of_contexts_iou_0.6": float((iou >= 0.6).mean())}
     common.save(out, results)
     print(f"contextual REPS improves its initial mean reward by {improvement:.0%}; its final "
           f"reward is {gap:+.0%} of the single-context curve's (episodes: "
           f"{episodes['contextual_reps']} contextual, {episodes['single_context']} single)")
+    for name, entry in results["methods"].items():
+        print(f"{name:>16}: IoU with the word {np.mean(entry['initial_iou']):.3f} -> "
+              f"{np.mean(entry['final_iou']):.3f}")
+    print(f"contextual REPS: IoU >= 0.6 in {results['goals']['share_of_contexts_iou_0.6']:.0%} "
+          f"of {iou.shape[1]} fresh contexts x {iou.shape[0]} trials")
     common.write_figures(out, args)
     return results
 

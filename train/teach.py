@@ -33,8 +33,8 @@ def build_parser():
     p.add_argument("--seed", type=int, default=0, help="seeds all learning")
     p.add_argument("--word", default="robot", help="the word to write")
     p.add_argument("--font", default="cursive", help="a Hershey font of hershey-fonts")
-    p.add_argument("--reward", choices=["paper", "ink"], default="paper",
-                   help="the letter task's reward")
+    p.add_argument("--reward", choices=["paper", "ink", "distance"], default="paper",
+                   help="the letter task's reward (see vptorch.envs.letters)")
     p.add_argument("--contextual", action="store_true",
                    help="contexts (rotation, scales) and contextual REPS")
     p.add_argument("--samples", type=common.at_least(2), default=100,

@@ -8,7 +8,16 @@ for a whole batch at once. Rewards (N = #pixels where pen and target ink overlap
 - ``"paper"``: −10⁴ / (N + 1), exactly as written in the paper. It can be gamed: a pen that
   scribbles over the whole canvas overlaps everything.
 - ``"ink"``: −10⁴ / (max(N − N_out, 0) + 1) with N_out the pen's pixels outside the target,
-  so ink off the word costs as much as ink on it earns; scribbling no longer pays.
+  so ink off the word costs as much as ink on it earns; scribbling no longer pays, but every
+  pen with more ink off the word than on it sits on the same −10⁴ plateau.
+- ``"distance"``: minus the two-sided (chamfer) distance between the pen and the word, in
+  pixels: the mean over the pen's path of the distance to the nearest point of the word,
+  plus the mean over the word of the distance to the nearest point of the pen's path. Ink
+  off the word costs through the first term and missing parts of the word through the
+  second, so a scribble that covers the word ranks below a clean tracing; the reward is
+  continuous, so no two different pens tie and there is no plateau. The word is its strokes
+  sampled every pixel along their length (not the jumps between strokes), moved by the
+  context for contextual tasks.
 
 Contexts (Sec. 4.2.3): the target rotated by θ and scaled by (s_x, s_y) about the pen's start
 point, with features Φ = (s_x cos θ, s_y cos θ, s_x sin θ, s_y sin θ, 1). A point p of the
@@ -49,6 +58,8 @@ LETTER_TAU = 24.0
 LETTER_PHASE_END = 0.5  # z at the end of the movement
 PAPER_GOAL_VARIANCE = 500.0
 PAPER_WEIGHT_VARIANCE = 1e5
+REWARDS = ("paper", "ink", "distance")
+_DISTANCE_CHUNK = 16  # samples per pairwise-distance block: bounds memory at ~30 MB
 
 
 def word_strokes(word: str, font: str = "cursive") -> list[np.ndarray]:
@@ -110,7 +121,7 @@ class LetterTask:
         Weights per DoF (paper: 60).
     num_steps : int
         Points of the pen's path over the movement.
-    reward : {"paper", "ink"}
+    reward : {"paper", "ink", "distance"}
     contextual : bool
         Lay out a canvas that holds every rotation in [−45°, 45°] and scale in [0.6, 1.4].
     """
@@ -118,8 +129,8 @@ class LetterTask:
     def __init__(self, word: str = "robot", *, font: str = "cursive", letter_height: float = 40.0,
                  thickness: float = 3.0, margin: float = 6.0, num_basis: int = 60,
                  num_steps: int = 300, reward: str = "paper", contextual: bool = False) -> None:
-        if reward not in ("paper", "ink"):
-            raise ValueError(f"reward must be 'paper' or 'ink', got {reward!r}")
+        if reward not in REWARDS:
+            raise ValueError(f"reward must be one of {REWARDS}, got {reward!r}")
         self.word, self.font, self.reward = word, font, reward
         self.strokes = word_strokes(word, font)
         scale = check_positive(letter_height, "letter_height")
@@ -156,6 +167,7 @@ class LetterTask:
         self.times = self.dmp.time_grid(num_steps)
         self._pixel_strokes = [self.to_pixels(s) for s in self.strokes]
         self.path = torch.cat(self._pixel_strokes)  # the strokes joined into one pen path
+        self.word_points = torch.cat([_resample_polyline(s, 1.0) for s in self._pixel_strokes])
         self.y0 = self.path[0].clone()
         self.target = self.render_target()
 
@@ -322,8 +334,32 @@ class LetterTask:
         n = on if self.reward == "paper" else (on - off).clamp_min(0)
         return -1e4 / (n.to(torch.float64) + 1.0)
 
+    def distances(self, theta, context=None):
+        """(pen → word, word → pen): mean nearest-point distances in pixels, each (N,).
+
+        θ (N, P); contexts Φ (N, 5) move the word. One batched pairwise-distance block per
+        chunk of samples.
+        """
+        return self.path_distances(self.pen_paths(theta), context)
+
+    def path_distances(self, pens: torch.Tensor, context=None):
+        """:meth:`distances` of pen paths (N, T, 2) in pixels (e.g. a demonstration)."""
+        word = self.word_points.to(pens)
+        out_pen, out_word = [], []
+        for start in range(0, pens.shape[0], _DISTANCE_CHUNK):
+            pen = pens[start : start + _DISTANCE_CHUNK]
+            target = word if context is None else self.transform(
+                word, context[start : start + _DISTANCE_CHUNK].to(pens))
+            d = torch.cdist(pen, target.expand(pen.shape[0], *target.shape[-2:]))
+            out_pen.append(d.min(-1).values.mean(-1))
+            out_word.append(d.min(-2).values.mean(-1))
+        return torch.cat(out_pen), torch.cat(out_word)
+
     def __call__(self, theta, context=None) -> torch.Tensor:
         """Rewards (N,) of parameters θ (N, P), at contexts Φ (N, 5) if given."""
+        if self.reward == "distance":
+            to_word, to_pen = self.distances(theta, context)
+            return -(to_word + to_pen)
         on, off = self.overlap(theta, context)
         return self.rewards_from_overlap(on, off)
 
@@ -339,3 +375,13 @@ class LetterTask:
         u = torch.rand(n, 3, generator=generator, dtype=torch.float64, device=device)
         rotation = (u[:, 0] * 2 - 1) * math.pi / 4
         return context_features(rotation, 0.6 + 0.8 * u[:, 1], 0.6 + 0.8 * u[:, 2])
+
+
+def _resample_polyline(points: torch.Tensor, spacing: float) -> torch.Tensor:
+    """Points along a polyline (n, 2) at most ``spacing`` apart, both ends included."""
+    pieces = [points[:1]]
+    for a, b in zip(points[:-1], points[1:], strict=True):
+        steps = max(1, math.ceil(float((b - a).norm()) / spacing))
+        frac = torch.arange(1, steps + 1, dtype=points.dtype).unsqueeze(-1) / steps
+        pieces.append(a + frac * (b - a))
+    return torch.cat(pieces)
