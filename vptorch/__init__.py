@@ -14,6 +14,7 @@ Tensors are float64 unless the caller passes another dtype and follow their inpu
 
 from .distributions import LinearGaussian
 from .dmp import DMP
+from .mixture import MixturePolicy
 from .modules import LinearGaussianModule
 from .policy import DMPPolicy
 from .search import CheckpointError, CheckpointMismatchError, PolicySearch
@@ -27,6 +28,7 @@ __all__ = [
     "DMPPolicy",
     "LinearGaussian",
     "LinearGaussianModule",
+    "MixturePolicy",
     "PolicySearch",
     "ScheduledTeacher",
     "SimulatedTeacher",

@@ -1,0 +1,206 @@
+r"""Mixtures of DMP policies, and exact conditioning of them on via-points.
+
+The paper's future work, part 2: a single Gaussian averages two good solutions (around an
+obstacle on the left or on the right) into a bad one; a mixture keeps both, and a via-point
+says which one the teacher means. Notation: components π_k = N(θ; A_k Φ, Σ_k) of one DMP and
+start state, weights w_k = softmax(logits)_k:
+
+.. math::
+
+    p(θ | Φ) = \sum_k w_k\, N(θ; A_k Φ, Σ_k)
+
+Via-points y* = B Φ with rows H, offsets c and noise S (Eqs. 17, 24) condition it exactly:
+
+.. math::
+
+    p(θ | y*) = \sum_k w'_k\, N(θ; A_k^H Φ, Σ_k^H), \qquad
+    \log w'_k = \log w_k + \log N(y*; H A_k Φ + c,\; H Σ_k Hᵀ + S) - \log Z
+
+with (A_k^H, Σ_k^H) each component's posterior (Eqs. 18–21, 26–28). The weights are computed
+in log space (log-sum-exp), so a via-point far from every component does not underflow them.
+Conditioning on several via-points jointly equals conditioning on them one by one.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+
+import torch
+from torch.distributions import Distribution, constraints
+
+from ._checks import as_tensor, check_finite
+from .policy import DMPPolicy
+from .viapoints import ViaPoint, observation_model
+
+__all__ = ["MixturePolicy"]
+
+
+class MixturePolicy(Distribution):
+    """A mixture of :class:`~vptorch.DMPPolicy` components over θ.
+
+    Parameters
+    ----------
+    logits : tensor of shape (K,)
+        Unnormalised log weights of the components.
+    components : sequence of K DMPPolicy
+        Same DMP, start state, P and F; each of batch shape ().
+
+    ``sample`` draws a component, then θ from it; there is no ``rsample`` (the choice of
+    component is discrete). ``mean`` and ``covariance_matrix`` are the mixture's exact moments.
+
+    Examples
+    --------
+    >>> left, right = prior.condition([via_left]), prior.condition([via_right])
+    >>> both = MixturePolicy(torch.zeros(2), [left, right])
+    >>> chosen = both.condition([ViaPoint(0.3, [-1.0, 0.5], 1e-3)])   # the left one, mostly
+    """
+
+    arg_constraints = {"logits": constraints.real_vector}
+    support = constraints.real_vector
+    has_rsample = False
+
+    def __init__(self, logits, components: Sequence[DMPPolicy], validate_args=None) -> None:
+        components = list(components)
+        if not components or not all(isinstance(c, DMPPolicy) for c in components):
+            raise TypeError("components must be a non-empty sequence of DMPPolicy")
+        logits = check_finite(as_tensor(logits, "logits",
+                                        dtype=components[0].mean_matrix.dtype), "logits")
+        if logits.shape != (len(components),):
+            raise ValueError(f"logits must have shape ({len(components)},) for "
+                             f"{len(components)} components, got {tuple(logits.shape)}")
+        first = components[0]
+        for i, c in enumerate(components):
+            if c.batch_shape != torch.Size():
+                raise ValueError(f"components[{i}] has batch shape {tuple(c.batch_shape)}; "
+                                 "each component must be a single policy (batch shape ())")
+            if c.dmp is not first.dmp and repr(c.dmp) != repr(first.dmp):
+                raise ValueError(f"components[{i}] has another DMP ({c.dmp!r}, not "
+                                 f"{first.dmp!r})")
+            if c.mean_matrix.shape != first.mean_matrix.shape:
+                raise ValueError(f"components[{i}] has mean_matrix of shape "
+                                 f"{tuple(c.mean_matrix.shape)}, not "
+                                 f"{tuple(first.mean_matrix.shape)}")
+            if not (torch.equal(c.y0, first.y0) and torch.equal(c.yd0, first.yd0)):
+                raise ValueError(f"components[{i}] starts elsewhere: every component "
+                                 "shares the start state")
+            if not torch.equal(c.context, first.context):
+                raise ValueError(f"components[{i}] is at another context")
+        self.logits = logits - torch.logsumexp(logits, 0)
+        self.components = components
+        super().__init__(torch.Size(), first.event_shape, validate_args=validate_args)
+
+    # ------------------------------------------------------------------ basics
+    @property
+    def weights(self) -> torch.Tensor:
+        """w (K,), summing to one."""
+        return self.logits.exp()
+
+    @property
+    def num_components(self) -> int:
+        return len(self.components)
+
+    @property
+    def dmp(self):
+        return self.components[0].dmp
+
+    def _stacked(self):
+        means = torch.stack([c.loc for c in self.components])  # (K, P)
+        covariances = torch.stack([c.covariance_matrix for c in self.components])
+        return means, covariances
+
+    @property
+    def mean(self) -> torch.Tensor:
+        means, _ = self._stacked()
+        return self.weights @ means
+
+    @property
+    def covariance_matrix(self) -> torch.Tensor:
+        """Σ̄ = Σ_k w_k (Σ_k + (μ_k − μ̄)(μ_k − μ̄)ᵀ), the mixture's exact covariance."""
+        means, covariances = self._stacked()
+        w = self.weights
+        spread = means - w @ means
+        return torch.einsum("k,kpq->pq", w, covariances) + torch.einsum(
+            "k,kp,kq->pq", w, spread, spread)
+
+    @property
+    def variance(self) -> torch.Tensor:
+        return self.covariance_matrix.diagonal()
+
+    def expand(self, batch_shape, _instance=None):
+        if torch.Size(batch_shape) != torch.Size():
+            raise NotImplementedError("MixturePolicy has batch shape (); condition or sample "
+                                      "it per context")
+        return self
+
+    def sample(self, sample_shape=torch.Size(), generator: torch.Generator | None = None):
+        """θ of shape ``sample_shape + (P,)``: a component per draw, then θ from it."""
+        shape = torch.Size(sample_shape)
+        n = shape.numel()
+        with torch.no_grad():
+            choice = torch.multinomial(self.weights, max(n, 1), replacement=True,
+                                       generator=generator)[:n]
+            draws = torch.stack([c.sample((n,), generator=generator)
+                                 for c in self.components])  # (K, n, P)
+            theta = draws[choice, torch.arange(n, device=choice.device)]
+        return theta.reshape(shape + self.event_shape)
+
+    def log_prob(self, value) -> torch.Tensor:
+        """log Σ_k w_k N(θ; μ_k, Σ_k), shape of ``value`` without its last dimension."""
+        per = torch.stack([c.log_prob(value) for c in self.components], -1)
+        return torch.logsumexp(per + self.logits, -1)
+
+    def entropy(self):
+        raise NotImplementedError("a Gaussian mixture's entropy has no closed form")
+
+    # ------------------------------------------------------------------ trajectories
+    def component_trajectory_moments(self, times, derivative: int = 0):
+        """Per component: means (K, T, D) and covariances (K, T, D, D) of y(t)."""
+        moments = [c.trajectory_moments(times, derivative) for c in self.components]
+        return torch.stack([m for m, _ in moments]), torch.stack([s for _, s in moments])
+
+    def trajectory_moments(self, times, derivative: int = 0):
+        """The mixture's mean (T, D) and covariance (T, D, D) of y(t), exact."""
+        means, covariances = self.component_trajectory_moments(times, derivative)
+        w = self.weights
+        mean = torch.einsum("k,ktd->td", w, means)
+        spread = means - mean
+        covariance = torch.einsum("k,ktde->tde", w, covariances) + torch.einsum(
+            "k,ktd,kte->tde", w, spread, spread)
+        return mean, covariance
+
+    # ------------------------------------------------------------------ conditioning
+    def marginal_log_likelihoods(self, via_points: Sequence[ViaPoint]) -> torch.Tensor:
+        """log N(y*; H μ_k + c, H Σ_k Hᵀ + S) of the via-points under each component, (K,)."""
+        first = self.components[0]
+        like = first.mean_matrix
+        H, offset, targets, noise = observation_model(
+            self.dmp, via_points, first.y0, first.yd0, num_features=first.num_features,
+            dtype=like.dtype, device=like.device)
+        y = targets @ first.context  # (R,)
+        out = []
+        for c in self.components:
+            HL = H @ c._unbroadcasted_scale_tril
+            chol = torch.linalg.cholesky(HL @ HL.mT + torch.diag(noise))
+            r = y - (H @ c.loc + offset)
+            white = torch.linalg.solve_triangular(chol, r.unsqueeze(-1), upper=False)
+            out.append(-0.5 * white.pow(2).sum() - chol.diagonal().log().sum()
+                       - 0.5 * len(r) * math.log(2 * math.pi))
+        return torch.stack(out)
+
+    def condition(self, via_points: ViaPoint | Sequence[ViaPoint]) -> MixturePolicy:
+        """The exact posterior mixture given via-points (module docstring)."""
+        via_points = [via_points] if isinstance(via_points, ViaPoint) else list(via_points)
+        if not via_points:
+            return self
+        if any(v.has_uncertain_time for v in via_points):
+            raise NotImplementedError("a mixture conditions on via-points at fixed times; a "
+                                      "via-point at an uncertain time would multiply the "
+                                      "components by its time grid")
+        log_w = self.logits + self.marginal_log_likelihoods(via_points)
+        return MixturePolicy(log_w - torch.logsumexp(log_w, 0),
+                             [c.condition(via_points) for c in self.components])
+
+    def __repr__(self) -> str:
+        return (f"MixturePolicy(weights={[round(float(w), 4) for w in self.weights]}, "
+                f"components={self.num_components}, P={self.event_shape[0]})")
