@@ -121,3 +121,53 @@ def test_bad_mixtures_are_named():
         MixturePolicy(torch.zeros(2), [a, other])
     with pytest.raises(NotImplementedError, match="uncertain time"):
         mixture.condition([ViaPoint(0.5, [0.0, 0.0], 0.1, time_std=0.1)])
+
+
+def obstacle_prior():
+    from vptorch.envs import ObstacleTask
+
+    task = ObstacleTask()
+    prior = DMPPolicy.from_prior(task.dmp, goal_variance=0.01, weight_variance=400.0,
+                                 y0=task.y0, goal_mean=[1.0, 0.0])
+    return task, prior
+
+
+def test_the_obstacle_task_has_two_solutions_and_punishes_their_average():
+    task, prior = obstacle_prior()
+    # Two mirrored detours: θ's y-weights negated mirror the path across the x-axis.
+    via_up = [ViaPoint(0.5, [0.5, 0.35], 1e-4)]
+    up = prior.condition(via_up).mean
+    down = up.clone().view(2, -1)
+    down[1] = -down[1]
+    down = down.reshape(-1)
+    r_up, r_down, r_mid = task(torch.stack([up, down, 0.5 * (up + down)]))
+    assert task.side(up[None]).item() == 1 and task.side(down[None]).item() == -1
+    assert r_up.item() == pytest.approx(r_down.item(), rel=1e-12)  # symmetric
+    assert r_mid < r_up - 1.0  # the average drives through the obstacle
+
+
+def test_em_reports_the_component_that_loses_its_support_and_per_component_keeps_both():
+    from vptorch import PolicySearch
+
+    task, prior = obstacle_prior()
+    g = torch.Generator().manual_seed(1003)
+    starts = prior.sample((2,), generator=g)
+    components = [DMPPolicy(task.dmp, m[:, None], scale_tril=prior.scale_tril, y0=task.y0)
+                  for m in starts]
+    runs = {}
+    for update in ("em", "per_component"):
+        search = PolicySearch(MixturePolicy(torch.zeros(2), components), task, samples=60,
+                              epsilon=1.0, seed=0, fit_options={"min_variance": 1e-6},
+                              mixture_update=update)
+        search.run(12, progress=False)
+        runs[update] = search
+    em, each = runs["em"], runs["per_component"]
+    assert min(em.policy.weights).item() < 1e-6  # the better solution took all the weight
+    assert any(entry["lost_support"] for entry in em.history[1:])  # ... and it was reported
+    torch.testing.assert_close(each.policy.weights, torch.full((2,), 0.5, dtype=torch.float64))
+    assert all(r > each.rewards[0] for r in each.component_rewards)  # both were refined
+    with pytest.raises(ValueError, match="mixture_update"):
+        PolicySearch(MixturePolicy(torch.zeros(2), components), task, samples=10,
+                     epsilon=1.0, mixture_update="nope")
+    with pytest.raises(NotImplementedError, match="checkpoints"):
+        each.state_dict()

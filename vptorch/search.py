@@ -30,6 +30,7 @@ from pathlib import Path
 import torch
 
 from ._checks import check_positive
+from .mixture import MixturePolicy
 from .objectives import functional as fn
 from .policy import DMPPolicy
 from .viapoints import ViaPoint
@@ -95,6 +96,8 @@ class PolicySearch:
         the policy is first widened, only where the corrections need it, until they lie
         within this many predictive standard deviations (``condition(..., widen=ρ)``).
         Off by default: the paper's Algorithm 1 conditions the current policy as it is.
+    mixture_update : {"per_component", "em"}
+        How a :class:`~vptorch.MixturePolicy` learns (see :meth:`step`'s mixture path).
     run_config : dict, optional
         JSON-serialisable description of what else defines the run (the task's settings, a
         script's options). It joins the checkpoint's fingerprint, so a checkpoint of a run
@@ -108,17 +111,23 @@ class PolicySearch:
                  kl_bound: float | None = None, covariance_kl_bound: float | None = None,
                  fit_options: dict | None = None, seed: int = 0,
                  run_config: dict | None = None,
-                 correction_radius: float | None = None) -> None:
-        if not isinstance(policy, DMPPolicy):
-            raise TypeError(f"policy must be a DMPPolicy, got {type(policy).__name__}")
+                 correction_radius: float | None = None,
+                 mixture_update: str = "per_component") -> None:
+        if not isinstance(policy, DMPPolicy | MixturePolicy):
+            raise TypeError(f"policy must be a DMPPolicy or a MixturePolicy, got "
+                            f"{type(policy).__name__}")
+        if isinstance(policy, MixturePolicy) and contexts is not None:
+            raise NotImplementedError("a MixturePolicy searches one context (no contexts=)")
         if not callable(task):
             raise TypeError(f"task must be callable as task(theta[, context]), got "
                             f"{type(task).__name__}")
         if isinstance(samples, bool) or int(samples) != samples or int(samples) < 2:
             raise ValueError(f"samples must be an integer >= 2 per iteration, got {samples!r}")
-        if contexts is None and policy.num_features != 1:
+        features = policy.components[0].num_features if isinstance(policy, MixturePolicy) \
+            else policy.num_features
+        if contexts is None and features != 1:
             raise ValueError(
-                f"the policy has F = {policy.num_features} context features: pass "
+                f"the policy has F = {features} context features: pass "
                 "contexts=lambda n, generator: phi (n, F) to sample them"
             )
         if contexts is not None and (isinstance(evaluation_contexts, bool)
@@ -139,10 +148,14 @@ class PolicySearch:
         self.covariance_kl_bound = None if covariance_kl_bound is None else check_positive(
             covariance_kl_bound, "covariance_kl_bound")
         self.fit_options = dict(fit_options or {})
+        if mixture_update not in ("per_component", "em"):
+            raise ValueError(f"mixture_update must be 'per_component' or 'em', got "
+                             f"{mixture_update!r}")
+        self.mixture_update = mixture_update
         self.correction_radius = None if correction_radius is None else check_positive(
             correction_radius, "correction_radius")
         self.seed = int(seed)
-        device = policy.loc.device
+        device = (policy.components[0] if isinstance(policy, MixturePolicy) else policy).loc.device
         self.generator = torch.Generator(device=device).manual_seed(self.seed)
         self.evaluation_generator = torch.Generator(device=device).manual_seed(
             (self.seed ^ _EVALUATION_STREAM) % 2**63)
@@ -172,8 +185,7 @@ class PolicySearch:
             "fit_options": options, "seed": self.seed, "contextual": self.contexts is not None,
             "evaluation_contexts": self.evaluation_contexts if self.contexts else None,
             "teacher": None if self.teacher is None else type(self.teacher).__name__,
-            "initial_policy": digest(self.policy.mean_matrix,
-                                     self.policy._unbroadcasted_scale_tril),
+            "initial_policy": digest(*_parameters(self.policy)),
             "run_config": run_config,
         }
         try:  # normalised through JSON, as it is stored
@@ -219,8 +231,15 @@ class PolicySearch:
     def mean_reward(self) -> float:
         """Reward of the mean policy (averaged over fresh contexts for a contextual search).
 
-        Contexts come from the evaluation generator, never from the learning one.
+        Contexts come from the evaluation generator, never from the learning one. For a
+        :class:`~vptorch.MixturePolicy`: the reward of its heaviest component's mean (every
+        component's is in :attr:`component_rewards`).
         """
+        if isinstance(self.policy, MixturePolicy):
+            means = torch.stack([c.loc for c in self.policy.components])
+            rewards = self._evaluate(means, None, "the components' means")
+            self.component_rewards = rewards.tolist()
+            return float(rewards[int(self.policy.weights.argmax())])
         if self.contexts is None:
             theta = self.policy.mean_matrix[..., 0].reshape(1, -1)
             return float(self._evaluate(theta, None, "the mean policy")[0])
@@ -231,6 +250,8 @@ class PolicySearch:
 
     def step(self) -> dict:
         """One policy-search iteration and the teacher's corrections; returns its log entry."""
+        if isinstance(self.policy, MixturePolicy):
+            return self._mixture_step()
         old = self.policy
         context = self._sample_contexts(self.samples, self.generator)
         sampler = old if context is None else old.with_context(context)
@@ -297,6 +318,85 @@ class PolicySearch:
         self.history.append(entry)
         return entry
 
+    def _mixture_step(self) -> dict:
+        """One iteration for a mixture, per ``mixture_update``.
+
+        ``"per_component"`` (default): every component draws its share of the episodes
+        (``samples`` × w_k, at least 2) and is updated by REPS on its own episodes; the
+        weights stay, so a worse solution is refined rather than dropped (via-points change
+        the weights, by their marginal likelihoods). ``"em"``: reward-weighted EM, REPS
+        weights d_i over all episodes times the responsibilities r_ik; components are
+        refitted with d_i r_ik and weighted ∝ Σ_i d_i r_ik, so the better solution takes
+        all. A component left without support (effective sample size below 2) keeps its
+        old fit, and the entry's ``lost_support`` lists it.
+        """
+        old = self.policy
+        K = old.num_components
+        if self.mixture_update == "per_component":
+            counts = (old.weights * self.samples).round().long().clamp_min(2)
+            theta = torch.cat([c.sample((int(n),), generator=self.generator)
+                               for c, n in zip(old.components, counts, strict=True)])
+            owner = torch.arange(K).repeat_interleave(counts)
+        else:
+            theta = old.sample((self.samples,), generator=self.generator)
+        rewards = self._evaluate(theta, None, f"{theta.shape[0]} sampled episodes")
+        if self.mixture_update == "per_component":
+            shares = torch.zeros(theta.shape[0], K, dtype=theta.dtype, device=theta.device)
+            etas = []
+            for k in range(K):
+                mine = owner == k
+                w_k, eta_k = fn.reps_weights(rewards[mine], self.epsilon)
+                shares[mine, k] = w_k
+                etas.append(float(eta_k))
+            weights = shares.sum(-1) / K
+            eta = torch.tensor(etas).mean()
+            mass = old.weights
+        else:
+            weights, eta = fn.reps_weights(rewards, self.epsilon)
+            per = torch.stack([c.log_prob(theta) for c in old.components], -1) + old.logits
+            shares = weights[:, None] * torch.softmax(per, -1)  # d_i r_ik, (N, K)
+            mass = shares.sum(0)
+        components, lost = [], []
+        for k, component in enumerate(old.components):
+            w = shares[:, k]
+            if float(w.sum()) <= 1e-12 or float(fn.effective_sample_size(w / w.sum())) < 2:
+                components.append(component)
+                lost.append(k)
+                continue
+            mean_matrix, covariance = fn.weighted_fit(theta, w, **self.fit_options)
+            if self.covariance_kl_bound is not None:
+                mean_matrix, covariance, _, _ = fn.decoupled_kl_update(
+                    component, mean_matrix, covariance, self.kl_bound, self.covariance_kl_bound)
+            elif self.kl_bound is not None:
+                mean_matrix, covariance, _ = fn.kl_bounded_update(component, mean_matrix,
+                                                                  covariance, self.kl_bound)
+            components.append(_refit(component, mean_matrix, covariance_matrix=covariance))
+        logits = mass.clamp_min(torch.finfo(mass.dtype).tiny).log()
+        new = MixturePolicy(logits, components)
+        self.iteration += 1
+        corrections = []
+        if self.teacher is not None:
+            corrections = list(self.teacher.correct(new, self.iteration))
+            if corrections:
+                new = new.condition(corrections)
+        self.policy = new
+        entry = {
+            "iteration": self.iteration,
+            "samples": (self.history[-1]["samples"] if self.history else 0) + theta.shape[0],
+            "reward": self.mean_reward(),
+            "component_rewards": self.component_rewards,
+            "weights": new.weights.tolist(),
+            "lost_support": lost,
+            "sample_reward_mean": float(rewards.mean()),
+            "sample_reward_max": float(rewards.max()),
+            "eta": float(eta),
+            "kl": float(fn.kl_to_uniform(weights)),
+            "ess": float(fn.effective_sample_size(weights)),
+            "corrections": len(corrections),
+        }
+        self.history.append(entry)
+        return entry
+
     # ------------------------------------------------------------------ runs
     def run(self, iterations: int, *, checkpoint: str | os.PathLike | None = None,
             progress: bool = True, desc: str = "REPS") -> list[dict]:
@@ -332,6 +432,9 @@ class PolicySearch:
     # ------------------------------------------------------------------ checkpoints
     def state_dict(self) -> dict:
         """Tensors and JSON only, so ``torch.load(..., weights_only=True)`` can open it."""
+        if isinstance(self.policy, MixturePolicy):
+            raise NotImplementedError("checkpoints of a MixturePolicy search are not "
+                                      "supported yet; run it without checkpoint=")
         state = {
             "version": _CHECKPOINT_VERSION,
             "iteration": self.iteration,
@@ -417,6 +520,13 @@ class PolicySearch:
     def cumulative_samples(self) -> list[int]:
         """Episodes sampled up to each entry of :attr:`rewards`."""
         return [entry["samples"] for entry in self.history]
+
+
+def _parameters(policy) -> list[torch.Tensor]:
+    """The tensors that define a policy (every component's, for a mixture)."""
+    if isinstance(policy, MixturePolicy):
+        return [policy.logits] + [t for c in policy.components for t in _parameters(c)]
+    return [policy.mean_matrix, policy._unbroadcasted_scale_tril]
 
 
 def _checksum(state: dict) -> str:

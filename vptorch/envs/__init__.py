@@ -12,6 +12,7 @@ _LAZY = {
     "EpisodicEnv": ".episodic",
     "InsertionTask": ".insertion",
     "LetterTask": ".letters",
+    "ObstacleTask": ".obstacle",
     "Rasterizer": ".raster",
     "context_features": ".letters",
     "render_insertion": ".render",

@@ -1,0 +1,73 @@
+r"""A task with two solutions: a 2-D point passes a disc obstacle on the left or on the right.
+
+The point is driven by a 2-D DMP from the start (0, 0) to the goal (1, 0) in one second; a
+disc of radius r sits at (0.5, 0), right on the straight line. Passing it above (y > 0, the
+"left" of the direction of travel) or below (the "right") are equally good, and their
+average, the straight line, collides. Reward (smooth, no plateau):
+
+.. math::
+
+    R(θ) = -\big(w_g \|y(T) - g\|^2 + w_c \tfrac1T \sum_t \max(0,\, r - \|y(t) - c\|)^2 / r^2\big)
+
+A single Gaussian policy that sees samples on both sides averages them onto the obstacle;
+a mixture (:class:`~vptorch.MixturePolicy`) can keep both solutions, and a via-point picks one.
+"""
+
+from __future__ import annotations
+
+import torch
+
+from .._checks import check_positive
+from ..dmp import DMP
+
+__all__ = ["ObstacleTask"]
+
+
+class ObstacleTask:
+    """Rewards of DMP parameters θ (N, P) for passing a disc obstacle.
+
+    Parameters
+    ----------
+    num_basis : int
+        Weights per DoF.
+    radius : float
+        The obstacle's radius.
+    goal_weight, collision_weight : float
+        w_g and w_c of the reward.
+    num_steps : int
+        Points of the path the reward looks at.
+    """
+
+    def __init__(self, *, num_basis: int = 8, radius: float = 0.2, goal_weight: float = 10.0,
+                 collision_weight: float = 100.0, num_steps: int = 100) -> None:
+        self.radius = check_positive(radius, "radius")
+        self.goal_weight = check_positive(goal_weight, "goal_weight")
+        self.collision_weight = check_positive(collision_weight, "collision_weight")
+        self.dmp = DMP(2, num_basis)
+        self.times = self.dmp.time_grid(num_steps)
+        self.y0 = torch.zeros(2, dtype=torch.float64)
+        self.goal = torch.tensor([1.0, 0.0], dtype=torch.float64)
+        self.center = torch.tensor([0.5, 0.0], dtype=torch.float64)
+
+    @property
+    def num_params(self) -> int:
+        return self.dmp.num_params
+
+    def paths(self, theta) -> torch.Tensor:
+        """The point's path (…, T, 2) for θ (…, P)."""
+        return self.dmp.positions(theta, self.times, self.y0)
+
+    def side(self, theta) -> torch.Tensor:
+        """+1 where the path passes above the obstacle (its y at x = 0.5 > 0), −1 below."""
+        paths = self.paths(theta)
+        at = (paths[..., 0] - self.center[0]).abs().argmin(-1, keepdim=True)
+        y = paths[..., 1].gather(-1, at).squeeze(-1)
+        return torch.where(y >= 0, 1.0, -1.0).to(paths.dtype)
+
+    def __call__(self, theta, context=None) -> torch.Tensor:
+        """Rewards (N,) of θ (N, P)."""
+        paths = self.paths(theta)
+        miss = (paths[..., -1, :] - self.goal.to(paths)).pow(2).sum(-1)
+        depth = (self.radius - (paths - self.center.to(paths)).norm(dim=-1)).clamp_min(0)
+        collision = (depth / self.radius).pow(2).mean(-1)
+        return -(self.goal_weight * miss + self.collision_weight * collision)
