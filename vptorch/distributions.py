@@ -28,7 +28,7 @@ def cholesky_factor(covariance_matrix: torch.Tensor, name: str = "covariance_mat
     # the entries): a fit that rounds to 5e-9 asymmetry in float64 is symmetric.
     scale = covariance_matrix.abs().amax().clamp_min(torch.finfo(covariance_matrix.dtype).tiny)
     asym = (covariance_matrix - covariance_matrix.mT).abs().amax()
-    if bool(asym > _SYMMETRY_TOLERANCE[covariance_matrix.dtype] * scale):
+    if bool(asym > _SYMMETRY_TOLERANCE.get(covariance_matrix.dtype, 1e-6) * scale):
         raise ValueError(f"{name} must be symmetric, got a relative asymmetry of "
                          f"{float(asym / scale):.3g}")
     factor, info = torch.linalg.cholesky_ex(covariance_matrix)
