@@ -121,7 +121,11 @@ def plot_late(results: dict, stem: Path) -> list[Path]:
               for n in names if n.startswith("late_")}
     labels |= {"all_at_start": "all at start", "half_only": "half only, never the rest"}
     _curves(ax, results, names, labels)
-    ax.set_title("Fig 6: the rest of the via-points added after k iterations")
+    config = results.get("config", {})
+    prior = (f", widened first (ρ = {config.get('late_radius')})"
+             if config.get("late_prior") == "widened" else "")
+    ax.set_title(f"Fig 6: the rest of the via-points added after k iterations{prior}\n"
+                 f"reward '{config.get('reward', 'paper')}'")
     fig6 = stem.with_name(stem.name + "_fig6.png")
     fig.savefig(fig6, dpi=110)
     plt.close(fig)
