@@ -255,3 +255,16 @@ def test_the_torchrl_loop_equals_policy_search_to_the_last_digit(tmp_path):
         assert torch.equal(policy.scale_tril, search.policy.scale_tril)
     logged = list(tmp_path.rglob("reward.csv"))
     assert logged and len(logged[0].read_text().splitlines()) == 3  # one row per iteration
+
+
+def test_multimodal_script_runs_and_reports_its_goals(tmp_path):
+    out = tmp_path / "mm.json"
+    results = load("multimodal").main(["--out", str(out), "--trials", "2", "--iterations", "2",
+                                       "--samples", "40", "--via-after", "1"])
+    check_results(out, "multimodal", ["single", "mixture"], samples=40)
+    # After the via-point the weightless components still draw 2 episodes each.
+    assert results["methods"]["mixture_via_point"]["samples"] == [0, 40, 86]
+    goals = results["goals"]
+    assert set(goals) >= {"single_ends_in_the_obstacle", "mixture_keeps_both_solutions",
+                          "via_point_upper_weight_0.99_share"}
+    assert (tmp_path / "mm_modes.png").exists() and (tmp_path / "mm_rewards.png").exists()

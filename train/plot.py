@@ -281,8 +281,54 @@ def plot_teaching(results: dict, stem: Path) -> list[Path]:
     return [*written, session_png]
 
 
-PLOTS = {"teach_letters": plot_teaching, "insertion": plot_insertion, "letters": plot_letters,
-         "letters_late": plot_late, "letters_contextual": plot_contextual}
+def plot_multimodal(results: dict, stem: Path) -> list[Path]:
+    """Both solutions with ±2σ (mixture, trial 0), the via-point's choice, the curves."""
+    fig = results["figure"]
+    methods = results["methods"]
+    figure, axes = plt.subplots(1, 3, figsize=(15, 4), constrained_layout=True)
+    for ax, name, title in ((axes[0], "mixture", "mixture: the components after learning"),
+                            (axes[1], "mixture_via_point", "the via-point picks the upper one")):
+        entry = methods[name]
+        weights = entry["weights"][0]
+        for k, (path, std) in enumerate(zip(entry["mean_paths"], entry["std_paths"],
+                                            strict=True)):
+            path, std = np.asarray(path), np.asarray(std)
+            color = COLORS[k % len(COLORS)]
+            ax.fill_between(path[:, 0], path[:, 1] - 2 * std[:, 1], path[:, 1] + 2 * std[:, 1],
+                            color=color, alpha=0.15)
+            ax.plot(path[:, 0], path[:, 1], color=color, lw=1.5 + 2.5 * weights[k],
+                    label=f"component {k}, weight {weights[k]:.2f}")
+        ax.add_patch(plt.Circle(fig["center"], fig["radius"], color="0.5", alpha=0.6))
+        if name == "mixture_via_point":
+            ax.plot(*fig["via_point"], "k*", ms=12, label="via-point")
+        ax.set(title=title, xlabel="x", ylabel="y", aspect="equal", xlim=(-0.1, 1.1),
+               ylim=(-0.6, 0.6))
+        ax.legend(fontsize=7, loc="lower right")
+    weights = np.asarray(methods["mixture_via_point"]["weights_over_iterations"])
+    for k in range(weights.shape[1]):
+        axes[2].plot(np.arange(1, len(weights) + 1), weights[:, k], color=COLORS[k],
+                     label=f"component {k}")
+    axes[2].axvline(results["config"]["via_after"], color="k", ls="--", lw=0.8)
+    axes[2].set(title="weights over iterations (via-point at the dashed line)",
+                xlabel="iteration", ylabel="weight", ylim=(-0.05, 1.05))
+    axes[2].legend(fontsize=7)
+    out = stem.with_name(stem.name + "_modes.png")
+    figure.savefig(out, dpi=110)
+    plt.close(figure)
+    curve, ax = plt.subplots(figsize=(7, 4.5), constrained_layout=True)
+    _curves(ax, results, ["single", "mixture", "mixture_via_point"],
+            {"single": "one Gaussian (REPS)", "mixture": "mixture, best component",
+             "mixture_via_point": "mixture + via-point, heaviest component"})
+    ax.set(yscale="symlog", title="reward of the (heaviest component's) mean")
+    out_curve = stem.with_name(stem.name + "_rewards.png")
+    curve.savefig(out_curve, dpi=110)
+    plt.close(curve)
+    return [out, out_curve]
+
+
+PLOTS = {"teach_letters": plot_teaching, "multimodal": plot_multimodal,
+         "insertion": plot_insertion, "letters": plot_letters, "letters_late": plot_late,
+         "letters_contextual": plot_contextual}
 
 
 def plot_results(path) -> list[Path]:

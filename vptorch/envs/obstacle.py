@@ -38,8 +38,8 @@ class ObstacleTask:
         Points of the path the reward looks at.
     """
 
-    def __init__(self, *, num_basis: int = 8, radius: float = 0.2, goal_weight: float = 10.0,
-                 collision_weight: float = 100.0, num_steps: int = 100) -> None:
+    def __init__(self, *, num_basis: int = 8, radius: float = 0.2, goal_weight: float = 100.0,
+                 collision_weight: float = 1000.0, num_steps: int = 100) -> None:
         self.radius = check_positive(radius, "radius")
         self.goal_weight = check_positive(goal_weight, "goal_weight")
         self.collision_weight = check_positive(collision_weight, "collision_weight")

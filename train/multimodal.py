@@ -1,0 +1,136 @@
+"""Two solutions around an obstacle: a single Gaussian, a mixture, and a via-point that picks.
+
+    python train/multimodal.py --quick
+    python train/multimodal.py --seed 200          # the reported run: 20 trials
+
+Methods (``vptorch.envs.ObstacleTask``: pass a disc above or below):
+- ``single``: REPS on one Gaussian from the prior (mean: the straight line, into the disc).
+- ``mixture``: a MixturePolicy of ``--components`` Gaussians started at prior samples, each
+  refined by REPS on its own episodes (``mixture_update="per_component"``).
+- ``mixture_via_point``: the same, and after ``--via-after`` iterations the teacher gives one
+  via-point above the obstacle; its marginal likelihoods move the weight to the upper
+  solution, and learning goes on.
+
+Per trial: the side each component's mean passes on, the components' rewards and weights,
+and for ``mixture_via_point`` the weight on the upper side after the via-point and how far
+the other components' means moved afterwards.
+"""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import numpy as np
+import torch
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+import common  # noqa: E402
+
+from vptorch import DMPPolicy, MixturePolicy, PolicySearch, ScheduledTeacher, ViaPoint  # noqa: E402
+from vptorch.envs import ObstacleTask  # noqa: E402
+
+ABOVE = ViaPoint(0.5, [0.5, 0.35], 1e-3)  # the teacher: "go over it"
+
+
+def build_parser():
+    p = common.parser(__doc__, out="results/multimodal.json", trials=20, iterations=30,
+                      samples=100, quick={"trials": 3})
+    p.add_argument("--components", type=common.at_least(2), default=4,
+                   help="mixture components, started at prior samples")
+    p.add_argument("--via-after", type=common.at_least(1), default=15,
+                   help="mixture_via_point: the via-point arrives after this iteration")
+    p.add_argument("--epsilon", type=common.positive_float, default=1.0,
+                   help="REPS's KL bound on the weights")
+    return p
+
+
+def main(argv=None) -> dict:
+    args = common.parse(build_parser(), argv)
+    config = {k: v for k, v in vars(args).items() if k not in ("out", "fresh", "no_plot")}
+    task = ObstacleTask()
+    prior = DMPPolicy.from_prior(task.dmp, goal_variance=0.01, weight_variance=400.0,
+                                 y0=task.y0, goal_mean=[1.0, 0.0])
+    fit = {"min_variance": 1e-6}
+
+    def mixture(seed):
+        starts = prior.sample((args.components,), generator=torch.Generator().manual_seed(
+            50_000 + seed))
+        return MixturePolicy(torch.zeros(args.components), [
+            DMPPolicy(task.dmp, m[:, None], scale_tril=prior.scale_tril, y0=task.y0)
+            for m in starts])
+
+    via_k = min(args.via_after, args.iterations)
+    methods = {
+        "single": lambda seed: PolicySearch(prior, task, samples=args.samples,
+                                            epsilon=args.epsilon, fit_options=fit, seed=seed),
+        "mixture": lambda seed: PolicySearch(mixture(seed), task, samples=args.samples,
+                                             epsilon=args.epsilon, fit_options=fit, seed=seed),
+        "mixture_via_point": lambda seed: PolicySearch(
+            mixture(seed), task, samples=args.samples, epsilon=args.epsilon, fit_options=fit,
+            teacher=ScheduledTeacher({via_k: [ABOVE]}), seed=seed),
+    }
+
+    def on_trial(name, trial, search, entry):
+        policy = search.policy
+        if name == "single":
+            entry.setdefault("sides", []).append([float(task.side(policy.mean[None]))])
+            entry.setdefault("collides", []).append(bool(task(policy.mean[None])[0] < -0.5))
+            return
+        sides = [float(task.side(c.mean[None])) for c in policy.components]
+        entry.setdefault("sides", []).append(sides)
+        entry.setdefault("component_rewards", []).append(search.component_rewards)
+        entry.setdefault("weights", []).append(policy.weights.tolist())
+        if name == "mixture_via_point":
+            after = search.history[via_k]["weights"]
+            entry.setdefault("upper_weight_after_via_point", []).append(
+                sum(w for w, s in zip(after, sides, strict=True) if s > 0))
+            # "Then learning refines that mode only": was a lower component still updated?
+            lower = {k for k, s in enumerate(sides) if s < 0}
+            updated = any(lower - set(h["lost_support"]) for h in search.history[via_k + 1:])
+            entry.setdefault("lower_updated_after_via_point", []).append(updated)
+        if trial == 0:
+            entry["mean_paths"] = [task.paths(c.mean).tolist() for c in policy.components]
+            entry["std_paths"] = [c.trajectory_moments(task.times)[1].diagonal(
+                dim1=-2, dim2=-1).sqrt().tolist() for c in policy.components]
+            entry["weights_over_iterations"] = [h.get("weights") for h in search.history[1:]]
+
+    out = Path(args.out)
+    results = common.load_or_start(out, "multimodal", config, args.fresh)
+    common.run_trials(results, out, methods, trials=args.trials, iterations=args.iterations,
+                      seed=args.seed, on_trial=on_trial)
+    results["goals"] = goals(results, float(task(prior.mean[None])[0]))
+    results["figure"] = {"center": task.center.tolist(), "radius": task.radius,
+                         "via_point": ABOVE.position.tolist()}
+    common.save(out, results)
+    print(common.summary(results))
+    for key, value in results["goals"].items():
+        print(f"{key}: {value}")
+    common.write_figures(out, args)
+    return results
+
+
+def goals(results: dict, prior_reward: float) -> dict:
+    """The issue's measures: how often a single Gaussian ends between the modes (in the
+    disc), how often the mixture keeps both solutions (a component on each side, each with
+    weight ≥ 0.1 and reward within 0.1 |prior mean's reward| of the best), and where the
+    via-point puts the weight."""
+    m = results["methods"]
+    out = {"single_ends_in_the_obstacle": float(np.mean(m["single"]["collides"]))}
+    kept = []
+    for sides, rewards, weights in zip(m["mixture"]["sides"], m["mixture"]["component_rewards"],
+                                       m["mixture"]["weights"], strict=True):
+        good = [s for s, r, w in zip(sides, rewards, weights, strict=True)
+                if w >= 0.1 and r >= max(rewards) - 0.1 * abs(prior_reward)]
+        kept.append(1 in good and -1 in good)
+    out["mixture_keeps_both_solutions"] = float(np.mean(kept))
+    upper = np.asarray(m["mixture_via_point"]["upper_weight_after_via_point"])
+    out["via_point_upper_weight_min"] = float(upper.min())
+    out["via_point_upper_weight_0.99_share"] = float(np.mean(upper >= 0.99))
+    out["lower_components_updated_after_via_point"] = float(np.mean(
+        m["mixture_via_point"]["lower_updated_after_via_point"]))
+    return out
+
+
+if __name__ == "__main__":
+    common.run_main(main)
