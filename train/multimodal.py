@@ -79,6 +79,9 @@ def main(argv=None) -> dict:
             return
         sides = [float(task.side(c.mean[None])) for c in policy.components]
         entry.setdefault("sides", []).append(sides)
+        # The best component's mean per iteration (the rewards list holds the heaviest's).
+        entry.setdefault("best_component_rewards", []).append(
+            [search.rewards[0]] + [max(h["component_rewards"]) for h in search.history[1:]])
         entry.setdefault("component_rewards", []).append(search.component_rewards)
         entry.setdefault("weights", []).append(policy.weights.tolist())
         if name == "mixture_via_point":

@@ -316,10 +316,21 @@ def plot_multimodal(results: dict, stem: Path) -> list[Path]:
     figure.savefig(out, dpi=110)
     plt.close(figure)
     curve, ax = plt.subplots(figsize=(7, 4.5), constrained_layout=True)
-    _curves(ax, results, ["single", "mixture", "mixture_via_point"],
-            {"single": "one Gaussian (REPS)", "mixture": "mixture, best component",
-             "mixture_via_point": "mixture + via-point, heaviest component"})
-    ax.set(yscale="symlog", title="reward of the (heaviest component's) mean")
+    for i, (name, key, label) in enumerate((
+            ("single", "rewards", "one Gaussian (REPS): its mean"),
+            ("mixture", "best_component_rewards", "mixture: its best component's mean"),
+            ("mixture_via_point", "rewards", "mixture + via-point: its heaviest component"))):
+        entry = methods[name]
+        R, x = -np.asarray(entry[key]), np.asarray(entry["samples"])
+        # Median and quartiles: rewards span decades and are skewed (a ± std band would
+        # cross zero, a reward no policy has).
+        lo, mid, hi = np.percentile(R, [25, 50, 75], axis=0)
+        ax.plot(x, mid, color=COLORS[i], label=f"{label} ({len(R)} trials)")
+        ax.fill_between(x, lo, hi, color=COLORS[i], alpha=0.2)
+    ax.set(yscale="log", xlabel="samples", ylabel="−reward (log; lower is better)",
+           title="median and quartiles over trials")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
     out_curve = stem.with_name(stem.name + "_rewards.png")
     curve.savefig(out_curve, dpi=110)
     plt.close(curve)
