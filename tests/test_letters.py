@@ -306,3 +306,17 @@ def test_the_distance_reward_gives_the_papers_prior_samples_distinct_rewards():
     assert torch.isfinite(rewards).all() and len(torch.unique(rewards)) == 150
     paper = LetterTask(reward="paper", contextual=True)(theta, contexts)
     assert len(torch.unique(paper)) < 150  # the overlap count ties (here: most are −10⁴)
+
+
+def test_a_point_model_moves_the_point_with_the_word():
+    """B of a point shown at one context predicts, at every other, where task.transform
+    (the word's own rotation and scaling) puts that point."""
+    task = LetterTask(contextual=True)
+    g = torch.Generator().manual_seed(5)
+    word_point = task.clean_path(torch.tensor([0.37]))  # (1, 2), in the word's frame
+    shown_at, elsewhere = task.sample_contexts(1, g), task.sample_contexts(6, g)
+    shown = task.transform(word_point, shown_at)[0, 0]
+    B = task.point_model(shown, shown_at[0])
+    expected = task.transform(word_point, elsewhere)[:, 0]
+    torch.testing.assert_close(elsewhere @ B.T, expected, rtol=1e-12, atol=1e-10)
+    torch.testing.assert_close(task.point_model(word_point[0]), B, rtol=1e-12, atol=1e-10)

@@ -73,7 +73,8 @@ def time_grid(via, duration: float, nodes: int = DEFAULT_NODES, *, dtype=torch.f
               device=None):
     """Gauss–Legendre nodes, quadrature weights and log prior density of a via-point's time.
 
-    Returns ``(times (G,), log_weights (G,))`` with log ω_g + log p(t_g) (unnormalised).
+    Returns ``(times (G,), log_quadrature (G,), log_prior (G,))``: log ω_g and log p(t_g)
+    (unnormalised; the truncated normal's constant cancels).
     """
     if via.time_window is not None:
         lo, hi = via.time_window[0], min(via.time_window[1], duration)
@@ -88,10 +89,10 @@ def time_grid(via, duration: float, nodes: int = DEFAULT_NODES, *, dtype=torch.f
                              f"the movement [0, {duration}]")
     x, w = np.polynomial.legendre.leggauss(int(nodes))
     times = torch.as_tensor(lo + (hi - lo) * (x + 1) / 2, dtype=dtype, device=device)
-    log_w = torch.as_tensor(np.log(w * (hi - lo) / 2), dtype=dtype, device=device)
-    if via.time_std is not None:  # the normalising constant of the truncation cancels
-        log_w = log_w - 0.5 * ((times - via.time) / via.time_std) ** 2
-    return times, log_w
+    log_quadrature = torch.as_tensor(np.log(w * (hi - lo) / 2), dtype=dtype, device=device)
+    if via.time_std is None:  # uniform on the window
+        return times, log_quadrature, torch.zeros_like(times)
+    return times, log_quadrature, -0.5 * ((times - via.time) / via.time_std) ** 2
 
 
 def uncertain_time_mixture(policy, via, nodes: int = DEFAULT_NODES) -> TimeMixture:
@@ -112,7 +113,8 @@ def uncertain_time_mixture(policy, via, nodes: int = DEFAULT_NODES) -> TimeMixtu
     if max(dofs) >= D:
         raise ValueError(f"via-point dofs {dofs} must be < D = {D}")
     F = policy.num_features
-    times, log_prior = time_grid(via, dmp.duration, nodes, dtype=torch.float64, device=device)
+    times, log_quadrature, log_prior = time_grid(via, dmp.duration, nodes,
+                                                 dtype=torch.float64, device=device)
     rows = dmp.affine_rows(times, via.derivative).to(dtype)  # (G, K + 3)
     one_hot = torch.eye(D, dtype=dtype, device=device)[dofs]  # (d, D)
     H = torch.einsum("ie,gk->giek", one_hot, rows[:, :W]).reshape(-1, d, D * W)  # (G, d, P)
@@ -139,17 +141,9 @@ def uncertain_time_mixture(policy, via, nodes: int = DEFAULT_NODES) -> TimeMixtu
     white = torch.linalg.solve_triangular(chol, residual.unsqueeze(-1), upper=False)
     log_likelihood = -0.5 * (white.squeeze(-1).pow(2).sum(-1) + d * math.log(2 * math.pi)) \
         - chol.diagonal(dim1=-2, dim2=-1).log().sum(-1)
-    log_w = log_prior.to(dtype) + log_likelihood
+    log_quadrature = log_quadrature.to(dtype)
+    log_w = log_quadrature + log_prior.to(dtype) + log_likelihood
     log_w = log_w - torch.logsumexp(log_w, 0)
-    quadrature = torch.as_tensor(log_prior.to(dtype) - _log_prior_density(via, times).to(dtype))
-    log_density = log_w - quadrature  # weights over the quadrature weights ω_g
-    density = torch.softmax(log_density, 0)
-    density = density / torch.sum(density * quadrature.exp())  # ∫ p(t | y*) dt = 1
+    density = torch.softmax(log_w - log_quadrature, 0)  # the weights over ω_g: ∝ p(t | y*)
+    density = density / torch.sum(density * log_quadrature.exp())  # ∫ p(t | y*) dt = 1
     return TimeMixture(times.to(dtype), log_w, mean_matrices, covariances, density)
-
-
-def _log_prior_density(via, times: torch.Tensor) -> torch.Tensor:
-    """log p(t_g) up to a constant: the part of the log weights that is not log ω_g."""
-    if via.time_std is None:
-        return torch.zeros_like(times)
-    return -0.5 * ((times - via.time) / via.time_std) ** 2

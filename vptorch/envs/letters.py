@@ -230,16 +230,27 @@ class LetterTask:
         return [ViaPoint(float(t), p, variance) for t, p in
                 list(zip(times, points, strict=True))[offset::every]]
 
+    def point_model(self, point, context=None) -> torch.Tensor:
+        """B (2, 5) with y* = B Φ for a point (2,) that moves with the word.
+
+        ``point`` is where it is shown at context Φ (5,) (default: the word's own frame).
+        With p = L(Φ)⁻¹ (point − c) its place in the word's frame (c the start,
+        L(Φ) = [[Φ₁, −Φ₄], [Φ₃, Φ₂]]), B Φ' = c + L(Φ') p at every context Φ'.
+        """
+        rel = torch.as_tensor(point, dtype=torch.float64) - self.y0
+        if context is not None:
+            phi = torch.as_tensor(context, dtype=torch.float64)
+            L = torch.stack([torch.stack([phi[0], -phi[3]]), torch.stack([phi[2], phi[1]])])
+            rel = torch.linalg.solve(L, rel)
+        px, py = rel.tolist()
+        return torch.tensor([[px, 0.0, 0.0, -py, float(self.y0[0])],
+                             [0.0, py, px, 0.0, float(self.y0[1])]], dtype=torch.float64)
+
     def via_point_models(self, count: int, variance: float = 1.0) -> list[ViaPoint]:
         """Contextual via-points y* = B Φ with the exact linear models B (2, 5) of the path."""
         times = self.via_point_times(count)
-        rel = self.clean_path(times) - self.y0
-        vias = []
-        for t, (px, py) in zip(times, rel.tolist(), strict=True):
-            B = torch.tensor([[px, 0.0, 0.0, -py, float(self.y0[0])],
-                              [0.0, py, px, 0.0, float(self.y0[1])]], dtype=torch.float64)
-            vias.append(ViaPoint(float(t), B, variance))
-        return vias
+        return [ViaPoint(float(t), self.point_model(p), variance)
+                for t, p in zip(times, self.clean_path(times), strict=True)]
 
     def fit_via_point_models(self, count: int, variance: float = 1.0, *, demonstrations: int = 20,
                              generator: torch.Generator | None = None) -> list[ViaPoint]:

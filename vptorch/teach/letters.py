@@ -122,7 +122,7 @@ class LetterTeaching:
                 models.append(ViaPoint(t, B, variance))
             else:
                 for g, phi, y in zip(group, phis, shown, strict=True):
-                    models.append(ViaPoint(t, self._moving_with_the_word(phi, y),
+                    models.append(ViaPoint(t, self.letters.point_model(y, phi),
                                            g["variance"]))
         return models
 
@@ -145,15 +145,6 @@ class LetterTeaching:
             "strokes": [_rounded(s) for s in strokes],
             "canvas": {"width": self.letters.width, "height": self.letters.height},
         }
-
-    # ------------------------------------------------------------------ helpers
-    def _moving_with_the_word(self, phi: torch.Tensor, shown: torch.Tensor) -> torch.Tensor:
-        """B (2, 5) of a point shown at context Φ, if it moves with the word."""
-        start = self.letters.y0
-        L = torch.stack([torch.stack([phi[0], -phi[3]]), torch.stack([phi[2], phi[1]])])
-        px, py = torch.linalg.solve(L, shown - start).tolist()
-        return torch.tensor([[px, 0.0, 0.0, -py, float(start[0])],
-                             [0.0, py, px, 0.0, float(start[1])]], dtype=torch.float64)
 
 
 def _rounded(tensor: torch.Tensor, digits: int = 4) -> list:
