@@ -164,6 +164,14 @@ class LinearGaussian(MultivariateNormal):
         new._validate_args = self._validate_args
         return new
 
+    def with_parameters(self, mean_matrix, scale_tril) -> LinearGaussian:
+        """The same kind of distribution (same context, DMP, start) with new A and L.
+
+        For parameters the caller computed from this one's (a conditioning, an update): they
+        are trusted, not validated, which is what keeps such updates cheap.
+        """
+        return self._new(mean_matrix, scale_tril, self.context)
+
     def with_context(self, context) -> LinearGaussian:
         """The same policy (A, Σ) evaluated at other context features Φ of shape (…, F)."""
         context = as_tensor(context, "context", dtype=self.mean_matrix.dtype,

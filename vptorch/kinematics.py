@@ -23,8 +23,10 @@ import pytorch_kinematics as pk
 import torch
 
 from ._checks import as_tensor, check_finite, check_shape
+from .cartesian import CartesianFit, CartesianViaPoint, condition_cartesian
 
-__all__ = ["ArmKinematics", "model_path"]
+__all__ = ["ArmKinematics", "CartesianFit", "CartesianViaPoint", "condition_cartesian",
+           "model_path"]
 
 def model_path(name: str = "arm7.urdf") -> Path:
     """Path of an asset of the package ``vptorch.models`` (the repository's ``models/``)."""
@@ -53,7 +55,9 @@ class ArmKinematics:
 
     def __init__(self, urdf=None, end_link: str = "peg_tip", *, dtype=torch.float64,
                  device=None) -> None:
-        text = Path(urdf or model_path()).read_text()
+        self.urdf = Path(urdf or model_path())
+        self.end_link = end_link
+        text = self.urdf.read_text()
         # pytorch-kinematics warns about MuJoCo's extension block; it is not kinematics.
         text = re.sub(r"<mujoco>.*?</mujoco>", "", text, flags=re.S)
         self.chain = pk.build_serial_chain_from_urdf(text.encode(), end_link).to(
@@ -64,6 +68,17 @@ class ArmKinematics:
         self.lower = torch.as_tensor(limits[0], dtype=dtype, device=device)
         self.upper = torch.as_tensor(limits[1], dtype=dtype, device=device)
         self.dtype, self.device = dtype, device
+        self._links = {end_link: self}
+
+    def for_link(self, link: str) -> ArmKinematics:
+        """The kinematics of the same arm with ``link`` as the tool frame (built once)."""
+        if link not in self._links:
+            try:
+                self._links[link] = ArmKinematics(self.urdf, link, dtype=self.dtype,
+                                                  device=self.device)
+            except (KeyError, ValueError, AttributeError) as err:
+                raise ValueError(f"link {link!r} is not a link of {self.urdf.name}") from err
+        return self._links[link]
 
     def _check_q(self, q) -> torch.Tensor:
         q = as_tensor(q, "q", dtype=self.dtype, device=self.device)

@@ -101,18 +101,35 @@ class DMPPolicy(LinearGaussian):
         r"""The posterior policy given via-points, Eqs. (18)–(21) and (26)–(28).
 
         All via-points are conditioned on jointly, which equals conditioning on them one by
-        one. Contextual via-point models B (d, F) must have the policy's F columns. Returns a
-        new policy at the same context; ``self`` is unchanged. An empty list (a teacher with
-        nothing to say) returns ``self``.
+        one. :class:`~vptorch.kinematics.CartesianViaPoint` items (the tool at a point) are
+        conditioned on after the others, by iterated linearisation
+        (:func:`~vptorch.kinematics.condition_cartesian`, which also reports the
+        iterations). Contextual via-point models B (d, F) must have the policy's F columns.
+        Returns a new policy at the same context; ``self`` is unchanged. An empty list (a
+        teacher with nothing to say) returns ``self``.
 
         ``widen=ρ`` is the correction prior of :mod:`vptorch.corrections`: first widen the
         policy, only in the directions that move the trajectory at the via-points, until
         they lie within ρ predictive standard deviations, then condition. For corrections
         of a policy that has already narrowed.
         """
-        via_points = [via_points] if isinstance(via_points, ViaPoint) else list(via_points)
+        via_points = [via_points] if _is_single(via_points) else list(via_points)
         if not via_points:
             return self
+        others = [v for v in via_points if not isinstance(v, ViaPoint)]
+        if others:
+            # Nonlinear via-points (vptorch.kinematics.CartesianViaPoint) condition through
+            # their class's hook, after the linear ones: exact for those, then iterated.
+            kind = type(others[0])
+            if not hasattr(kind, "condition_policy") or any(type(v) is not kind
+                                                             for v in others):
+                raise TypeError("via_points must be ViaPoint or CartesianViaPoint items, got "
+                                + ", ".join(sorted({type(v).__name__ for v in others})))
+            if widen is not None:
+                raise ValueError("widen= applies to ViaPoint only, not to "
+                                 f"{kind.__name__}")
+            linear = [v for v in via_points if isinstance(v, ViaPoint)]
+            return kind.condition_policy(self.condition(linear), others)
         if widen is not None:
             return widen_for(self, via_points, widen).condition(via_points)
         uncertain = [v for v in via_points if isinstance(v, ViaPoint) and v.has_uncertain_time]
@@ -179,3 +196,8 @@ class DMPPolicy(LinearGaussian):
         """Trajectories of sampled θ: shape ``sample_shape + batch + (T, D)``."""
         theta = self.sample(sample_shape, generator=generator)
         return self.dmp.trajectory(theta, times, self.y0, self.yd0, derivative)
+
+
+def _is_single(via_points) -> bool:
+    """One via-point rather than a sequence of them."""
+    return isinstance(via_points, ViaPoint) or hasattr(type(via_points), "condition_policy")

@@ -1,0 +1,265 @@
+"""Cartesian via-points, each checked against an independent computation.
+
+References: MuJoCo's own kinematics for where the tool is; Monte Carlo through the real
+forward kinematics for the tip covariance; the posterior objective differentiated by
+autograd (its gradient vanishes at the mode); SVD null spaces and eigenvalues in NumPy;
+scipy's rotations for the SO(3) Jacobian; torch.autograd.gradcheck for gradients.
+"""
+
+import warnings
+
+import mujoco
+import numpy as np
+import pytest
+import torch
+from scipy.spatial.transform import Rotation
+
+from vptorch import DMP, DMPPolicy, ViaPoint
+from vptorch.cartesian import right_jacobian_inverse
+from vptorch.envs.insertion import PEG_DOWN, build_model
+from vptorch.kinematics import ArmKinematics, CartesianViaPoint, condition_cartesian
+
+REST = torch.tensor([-1.3, 0.35, 0.0, -1.3, 0.0, 0.6, 0.0])
+HOLE = torch.tensor([0.55, 0.0, 0.33])  # 3 cm over the insertion task's lid, 1.2 m away
+
+
+@pytest.fixture(scope="module")
+def kin():
+    return ArmKinematics()
+
+
+@pytest.fixture(scope="module")
+def prior():
+    """The insertion task's prior: 7 joints x (goal + 6 weights)."""
+    return DMPPolicy.from_prior(DMP(7, 6), goal_variance=0.5, weight_variance=100.0, y0=REST)
+
+
+@pytest.fixture(scope="module")
+def mj():
+    model = build_model()
+    return model, mujoco.MjData(model)
+
+
+def mujoco_tip(mj, q):
+    model, data = mj
+    data.qpos[:] = np.asarray(q)
+    mujoco.mj_kinematics(model, data)
+    return data.site("tip").xpos.copy(), data.site("tip").xmat.reshape(3, 3).copy()
+
+
+def joints_at(policy, t):
+    return policy.mean_trajectory(torch.tensor([t]))[0]
+
+
+@pytest.mark.parametrize("orientation", [None, PEG_DOWN], ids=["position", "pose"])
+def test_tight_via_point_is_reached_as_mujoco_measures_it(kin, prior, mj, orientation):
+    via = CartesianViaPoint(0.5, HOLE, 1e-8, kin, orientation=orientation,
+                            orientation_variance=None if orientation is None else 1e-8)
+    posterior, fit = condition_cartesian(prior, [via])
+    assert fit.converged and fit.iterations <= 15
+    q = joints_at(posterior, 0.5)
+    p, R = mujoco_tip(mj, q.numpy())
+    assert np.linalg.norm(p - HOLE.numpy()) < 1e-3  # within 1 mm, by MuJoCo
+    assert float(fit.position_error[0]) < 1e-3
+    assert bool(((q >= kin.lower) & (q <= kin.upper)).all())
+    if orientation is not None:
+        angle = Rotation.from_matrix(np.asarray(PEG_DOWN) @ R.T).magnitude()
+        assert angle < 1e-3
+
+
+@pytest.mark.parametrize("tolerance, relative", [(1e-6, 1e-3), (1e-10, 1e-6)])
+def test_posterior_mean_is_a_stationary_point_of_the_posterior(kin, prior, tolerance, relative):
+    """∇f = 0 at the mode, f written out here: ½‖L⁻¹(θ − μ)‖² + ½‖p* − FK(q(θ))‖²/σ²."""
+    sigma2 = 1e-4
+    posterior, fit = condition_cartesian(prior, [CartesianViaPoint(0.5, HOLE, sigma2, kin)],
+                                         tolerance=tolerance, max_iterations=40)
+    assert fit.converged
+    theta = posterior.loc.clone().requires_grad_(True)
+    q = prior.dmp.positions(theta, torch.tensor([0.5]), REST)[0]
+    p, _ = kin.forward(q)
+    white = torch.linalg.solve_triangular(prior.scale_tril, (theta - prior.loc)[:, None],
+                                          upper=False)
+    prior_term = 0.5 * white.square().sum()
+    via_term = 0.5 * (HOLE - p).square().sum() / sigma2
+    (g_prior,) = torch.autograd.grad(prior_term, theta, retain_graph=True)
+    (g_via,) = torch.autograd.grad(via_term, theta)
+    # The two pulls balance: their sum is small against either (each ~4 here).
+    assert (g_prior + g_via).norm() < relative * g_prior.norm()
+
+
+def test_position_only_leaves_the_null_space_at_the_prior(kin, prior):
+    """Σ_q(t) = s I for this prior: on null(J_p) the posterior equals the prior to 1e-9."""
+    posterior, fit = condition_cartesian(prior, [CartesianViaPoint(0.5, HOLE, 1e-6, kin)])
+    t = torch.tensor([0.5])
+    _, prior_cov = prior.trajectory_moments(t)
+    _, post_cov = posterior.trajectory_moments(t)
+    prior_cov, post_cov = prior_cov[0].numpy(), post_cov[0].numpy()
+    s = prior_cov[0, 0]
+    np.testing.assert_allclose(prior_cov, s * np.eye(7), atol=1e-12)
+    J = fit.jacobian[0, :3].numpy()
+    null = np.linalg.svd(J)[2][3:].T  # (7, 4): orthonormal basis of J's null space
+    np.testing.assert_allclose(null.T @ post_cov @ null, null.T @ prior_cov @ null,
+                               rtol=0, atol=1e-9 * s)
+    # And along J the variance collapses to about σ² (in tip space).
+    tip_cov = J @ post_cov @ J.T
+    assert np.linalg.eigvalsh(tip_cov).max() < 2e-6
+
+
+def test_interlacing_four_directions_keep_the_prior_variance(kin):
+    """A rank-3 update: λ_k(posterior) ≥ λ_{k+3}(prior), for a prior with correlations."""
+    g = torch.Generator().manual_seed(3)
+    dmp = DMP(7, 6)
+    A = torch.randn(dmp.num_params, dmp.num_params, generator=g) * 0.3
+    L = torch.linalg.cholesky(A @ A.T + 0.5 * torch.eye(dmp.num_params))
+    policy = DMPPolicy(dmp, torch.zeros(dmp.num_params, 1), scale_tril=L, y0=REST)
+    posterior, _ = condition_cartesian(policy, [CartesianViaPoint(0.5, HOLE, 1e-6, kin)])
+    t = torch.tensor([0.5])
+    prior_eig = np.sort(np.linalg.eigvalsh(policy.trajectory_moments(t)[1][0].numpy()))[::-1]
+    post_eig = np.sort(np.linalg.eigvalsh(posterior.trajectory_moments(t)[1][0].numpy()))[::-1]
+    assert np.all(post_eig[:4] >= prior_eig[3:] * (1 - 1e-9))
+    assert np.all(post_eig <= prior_eig * (1 + 1e-9))  # conditioning never adds variance
+    assert post_eig[-3:].max() < 1e-3 * prior_eig[-1]  # three directions pinned
+
+
+def test_tip_moments_match_monte_carlo_through_the_real_kinematics(kin):
+    """Where the linearisation holds (a prior ~0.05 rad wide), to 5 %."""
+    dmp = DMP(7, 6)
+    bent = torch.tensor([0.0, 0.5, 0.0, -1.2, 0.0, 0.9, 0.0])
+    narrow = DMPPolicy.from_prior(dmp, goal_variance=1e-3, weight_variance=0.2, y0=bent,
+                                  goal_mean=bent)
+    t = torch.tensor([0.5])
+    start, _ = kin.tip_moments(narrow, t)
+    target = start[0] + torch.tensor([0.01, -0.01, 0.005])
+    posterior, fit = condition_cartesian(narrow, [CartesianViaPoint(0.5, target, 1e-5, kin)])
+    assert fit.converged
+    for policy in (narrow, posterior):
+        mean, cov = kin.tip_moments(policy, t)
+        theta = policy.sample((20000,), generator=torch.Generator().manual_seed(4))
+        tips, _ = kin.forward(dmp.positions(theta, t, policy.y0)[:, 0])
+        mc_cov = np.cov(tips.numpy().T)
+        rel = np.linalg.norm(cov[0].numpy() - mc_cov) / np.linalg.norm(mc_cov)
+        assert rel < 0.05, rel
+        # FK of the mean vs the mean of FK: they differ by the curvature's bias (second
+        # order in the spread), well under a tenth of the spread here.
+        np.testing.assert_allclose(mean[0].numpy(), tips.mean(0).numpy(),
+                                   atol=0.1 * np.sqrt(np.trace(mc_cov)))
+
+
+def test_gradients_flow_to_the_target(kin):
+    dmp = DMP(7, 3)
+    policy = DMPPolicy.from_prior(dmp, goal_variance=0.5, weight_variance=10.0, y0=REST)
+
+    def posterior_mean(target):
+        via = CartesianViaPoint(0.5, target, 1e-4, kin)
+        return condition_cartesian(policy, [via], warn=False, tolerance=1e-10,
+                                   max_iterations=40)[0].loc
+
+    target = HOLE.clone().requires_grad_(True)
+    assert torch.autograd.gradcheck(posterior_mean, (target,), eps=1e-6, atol=1e-5, rtol=1e-3)
+
+
+def test_joint_and_cartesian_via_points_condition_together(kin, prior):
+    joint = ViaPoint(0.2, torch.zeros(7), 1e-3)
+    cartesian = CartesianViaPoint(0.5, HOLE, 1e-6, kin)
+    together = prior.condition([cartesian, joint])
+    reference, _ = condition_cartesian(prior.condition([joint]), [cartesian])
+    torch.testing.assert_close(together.mean_matrix, reference.mean_matrix, rtol=0, atol=0)
+    torch.testing.assert_close(together.scale_tril, reference.scale_tril, rtol=0, atol=0)
+
+
+def test_several_via_points_are_reached_jointly(kin, prior, mj):
+    """Two points 1.1-1.2 m from the prior's path: Gauss-Newton alone stalls, LM gets there."""
+    targets = [HOLE + torch.tensor([0.0, 0.0, 0.15]), HOLE]
+    vias = [CartesianViaPoint(t, p, 1e-8, kin) for t, p in zip((0.4, 0.7), targets,
+                                                                  strict=True)]
+    posterior, fit = condition_cartesian(prior, vias)
+    assert fit.converged
+    for via in vias:
+        p, _ = mujoco_tip(mj, joints_at(posterior, via.time).numpy())
+        assert np.linalg.norm(p - via.position.numpy()) < 1e-3
+
+
+def test_unreachable_point_warns_with_the_residual_and_stays_finite(kin, prior):
+    far = CartesianViaPoint(0.5, [3.0, 0.0, 0.5], 1e-6, kin)  # the arm reaches ~1.4 m
+    with pytest.warns(RuntimeWarning, match=r"out of the arm's reach|not converged"):
+        posterior, fit = condition_cartesian(prior, [far])
+    assert bool(torch.isfinite(posterior.mean_matrix).all())
+    assert bool(torch.isfinite(posterior.scale_tril).all())
+    assert float(fit.position_error[0]) > 1.0
+
+
+def test_reachable_point_does_not_warn(kin, prior):
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        prior.condition(CartesianViaPoint(0.5, HOLE, 1e-6, kin))
+
+
+def test_right_jacobian_inverse_against_scipy():
+    """log(exp(e) exp(δ)) ≈ e + J_r⁻¹(e) δ, by scipy's rotations."""
+    g = np.random.default_rng(5)
+    for angle in (1e-6, 0.3, 2.0, 3.0):
+        e = g.normal(size=3)
+        e *= angle / np.linalg.norm(e)
+        J = right_jacobian_inverse(torch.tensor(e)).numpy()
+        h = 1e-6
+        for j in range(3):
+            d = np.zeros(3)
+            d[j] = h
+            plus = (Rotation.from_rotvec(e) * Rotation.from_rotvec(d)).as_rotvec()
+            minus = (Rotation.from_rotvec(e) * Rotation.from_rotvec(-d)).as_rotvec()
+            np.testing.assert_allclose((plus - minus) / (2 * h), J[:, j], atol=1e-6)
+
+
+def test_quaternion_and_matrix_orientations_agree(kin):
+    quaternion = Rotation.from_matrix(np.asarray(PEG_DOWN)).as_quat()  # (x, y, z, w)
+    wxyz = np.roll(quaternion, 1)
+    a = CartesianViaPoint(0.5, HOLE, 1e-4, kin, orientation=wxyz)
+    b = CartesianViaPoint(0.5, HOLE, 1e-4, kin, orientation=PEG_DOWN)
+    torch.testing.assert_close(a.orientation, b.orientation, atol=1e-12, rtol=0)
+
+
+@pytest.mark.parametrize("kwargs, match", [
+    ({"position": [1.0, 2.0]}, "position must have shape"),
+    ({"position": [1.0, float("nan"), 0.0]}, "position"),
+    ({"variance": 0.0}, "variance must be > 0"),
+    ({"variance": [1.0, 1.0]}, "variance must be a scalar"),
+    ({"orientation": np.eye(3) * 2}, "rotation matrix"),
+    ({"orientation": [1.0, 1.0, 0.0, 0.0]}, "norm 1"),
+    ({"orientation": [1.0, 0.0]}, "orientation must be"),
+    ({"orientation_variance": 1e-3}, "needs an orientation"),
+    ({"time": -0.1}, "time"),
+    ({"link": "no_such_link"}, "link 'no_such_link'"),
+])
+def test_bad_arguments_are_named(kin, kwargs, match):
+    args = {"time": 0.5, "position": HOLE, "variance": 1e-4}
+    args.update(kwargs)
+    with pytest.raises(ValueError, match=match):
+        CartesianViaPoint(args.pop("time"), args.pop("position"), args.pop("variance"), kin,
+                          **args)
+
+
+def test_bad_uses_are_refused(kin, prior):
+    via = CartesianViaPoint(0.5, HOLE, 1e-4, kin)
+    with pytest.raises(TypeError, match="kinematics must be"):
+        CartesianViaPoint(0.5, HOLE, 1e-4, "arm")
+    with pytest.raises(ValueError, match="outside the movement"):
+        prior.condition(CartesianViaPoint(2.0, HOLE, 1e-4, kin))
+    with pytest.raises(ValueError, match="widen= applies to ViaPoint only"):
+        prior.condition([via], widen=1.0)
+    with pytest.raises(ValueError, match="joints"):
+        small = DMPPolicy.from_prior(DMP(2, 4), goal_variance=1.0, weight_variance=1.0,
+                                     y0=torch.zeros(2))
+        small.condition(via)
+    with pytest.raises(ValueError, match="unbatched"):
+        prior.expand((2,)).condition(via)
+    with pytest.raises(ValueError, match="max_iterations"):
+        condition_cartesian(prior, [via], max_iterations=0)
+
+
+def test_another_link_as_the_tool(kin, prior, mj):
+    via = CartesianViaPoint(0.5, HOLE + torch.tensor([0.0, 0.0, 0.2]), 1e-8, kin, link="link7")
+    posterior = prior.condition(via)
+    model, data = mj
+    data.qpos[:] = joints_at(posterior, 0.5).numpy()
+    mujoco.mj_kinematics(model, data)
+    np.testing.assert_allclose(data.body("link7").xpos, via.position.numpy(), atol=1e-3)

@@ -1,0 +1,526 @@
+r"""Cartesian via-points: the tool passes a point (and optionally an orientation) at a time.
+
+Notation as in :mod:`vptorch.kinematics` and :mod:`vptorch.viapoints`: the policy
+N(θ; μ, L Lᵀ) over the parameters of joint-space DMPs, q(t) = M_t θ + c_t ∈ R⁷, the forward
+kinematics p(q), R(q) of the tool and J(q) = ∂(p, ω)/∂q. A Cartesian via-point
+(t*, p*, σ²[, R*, σ_ω²]) is the likelihood
+
+.. math::
+
+    p^* = p(M_{t^*} θ + c_{t^*}) + N(0, σ^2 I_3), \qquad
+    0 = \log(R^* R(q)^T) + N(0, σ_ω^2 I_3)
+
+(the orientation error as a rotation vector, the log map, as the IK uses). It is nonlinear
+in θ, so the posterior is found as the iterated Kalman update: linearise at θ_k,
+p(q) ≈ p(q_k) + J_p(q_k) (q − q_k), which is a linear observation
+H_k θ = H_k θ_k + r(θ_k) with H_k = J(q_k) M_{t*} and residual r; condition the prior on it
+exactly (:func:`~vptorch.viapoints.condition_gaussian`) to get the Gauss–Newton point
+θ_GN on the posterior objective
+
+.. math::
+
+    f(θ) = ½ ‖L^{-1} (θ − μ)‖^2 + ½ Σ_i ‖r_i(θ)‖^2 / σ_i^2 .
+
+Plain Gauss–Newton from the prior's mean overshoots for targets ~1 m away (the miss
+oscillates), so three safeguards make it converge:
+
+- a homotopy in the noise: step k conditions with σ_k² = max(σ², s₀ λ_k), s₀ the squared
+  initial miss; λ starts at 1, shrinks tenfold after each full step and grows tenfold after
+  a short one, so the mean first moves as a wide via-point would move it and is then
+  tightened to σ² along a path of modes;
+- a second-order correction (the residual left at the full step, removed with the same
+  linearisation), against the Maratos effect of the curved kinematics;
+- a backtracking line search on f (σ_k's) over the corrected step and α = 1, ½, …, 1/32:
+  all candidates in one batched FK call.
+
+Iteration stops when σ_k = σ, the residual changes by less than ``tolerance`` (1e-6 m,
+or rad) in a step and the next step is below 1e-3 prior standard deviations. The returned
+posterior is the exact conditioning on the linearisation at that point (one rank-3, or
+rank-6 with orientation, update per via-point), so in the directions J does not see the
+posterior keeps the prior. For one via-point 1.2 m from the prior's path at σ² = 1e-8 m²
+that takes ~11 linearisations and ~40 ms. Several via-points that each pull far from the
+prior's path can leave Gauss–Newton in a curved valley of f; if it has not converged
+within ``max_iterations``, MINPACK's Levenberg–Marquardt (``scipy.optimize.least_squares``)
+finds the mode and Gauss–Newton polishes it (~0.2–0.6 s for two such points). A target
+missed by more than 3 σ is checked with the IK: out of reach, it warns.
+
+All via-points are handled jointly: one FK and one Jacobian call per iteration for all of
+them. Gradients flow to the targets (and the prior) through the iterations.
+"""
+
+from __future__ import annotations
+
+import math
+import warnings
+from collections.abc import Sequence
+from typing import NamedTuple
+
+import pytorch_kinematics as pk
+import torch
+
+from ._checks import as_tensor, check_finite, check_positive
+from .viapoints import condition_gaussian
+
+__all__ = ["CartesianFit", "CartesianViaPoint", "condition_cartesian"]
+
+STEPS = (1.0, 0.5, 0.25, 0.125, 0.0625, 0.03125)  # the line search's candidates
+# Converged also needs the next step to be this small in prior standard deviations: along
+# the constraint the residual no longer changes while the mean may still slide (Gauss–Newton
+# is linear there, since r/σ², the multiplier, is not small).
+STEP_TOLERANCE = 1e-3  # at tolerance = 1e-6, and in proportion
+
+
+class CartesianViaPoint:
+    r"""The tool should pass ``position`` (and optionally ``orientation``) at ``time``.
+
+    Parameters
+    ----------
+    time : float
+        t* in seconds, within the movement.
+    position : array_like (3,)
+        p* in the base frame, metres. May require grad.
+    variance : float or array_like (3,)
+        σ² in m², per axis if a vector.
+    kinematics : ArmKinematics
+        The arm's kinematics (its ``forward`` and ``jacobian``).
+    orientation : array_like (3, 3) or (4,), optional
+        R* as a rotation matrix, or a unit quaternion (w, x, y, z). Position only if omitted:
+        the orientation stays as free as the prior leaves it.
+    orientation_variance : float or array_like (3,), optional
+        σ_ω² in rad² (default 1e-4, i.e. 0.01 rad) when ``orientation`` is given.
+    link : str, optional
+        A link other than the kinematics' tool frame (``kinematics.for_link(link)``).
+    """
+
+    def __init__(self, time, position, variance, kinematics, *, orientation=None,
+                 orientation_variance=None, link: str | None = None) -> None:
+        self.time = check_positive(time, "time", allow_zero=True)
+        if link is not None:
+            kinematics = kinematics.for_link(link)
+        if not (callable(getattr(kinematics, "forward", None))
+                and callable(getattr(kinematics, "jacobian", None))):
+            raise TypeError("kinematics must be an ArmKinematics (with forward and jacobian), "
+                            f"got {type(kinematics).__name__}")
+        self.kinematics, self.link = kinematics, link
+        dtype = kinematics.dtype
+        position = check_finite(as_tensor(position, "position", dtype=dtype), "position")
+        if position.shape != (3,):
+            raise ValueError(f"position must have shape (3,) (metres), got "
+                             f"{tuple(position.shape)}")
+        self.position = position
+        self.variance = _variance(variance, "variance", dtype)
+        if orientation is None:
+            if orientation_variance is not None:
+                raise ValueError("orientation_variance needs an orientation")
+            self.orientation = self.orientation_variance = None
+        else:
+            self.orientation = _rotation(orientation, dtype)
+            self.orientation_variance = _variance(
+                1e-4 if orientation_variance is None else orientation_variance,
+                "orientation_variance", dtype)
+
+    @property
+    def rows(self) -> int:
+        """Observed rows: 3 (position) or 6 (position and orientation)."""
+        return 3 if self.orientation is None else 6
+
+    @property
+    def noise(self) -> torch.Tensor:
+        """σ² of each observed row, (rows,)."""
+        if self.orientation is None:
+            return self.variance
+        return torch.cat([self.variance, self.orientation_variance])
+
+    def __repr__(self) -> str:
+        pose = "" if self.orientation is None else ", orientation=R*"
+        return (f"CartesianViaPoint(time={self.time}, position={self.position.tolist()}, "
+                f"variance={self.variance.tolist()}{pose})")
+
+    @classmethod
+    def condition_policy(cls, policy, via_points: Sequence[CartesianViaPoint]):
+        """Hook of :meth:`DMPPolicy.condition`: the posterior (warns if it did not converge)."""
+        return condition_cartesian(policy, via_points)[0]
+
+
+class CartesianFit(NamedTuple):
+    """How the iterated conditioning went (all per via-point but the first two).
+
+    ``iterations``: linearisations used; ``converged``: the tool moved < tolerance in the
+    last step; ``position_error`` (n,) m and ``orientation_error`` (n,) rad (NaN if not
+    given) of the posterior mean; ``configuration`` (n, 7) and ``jacobian`` (n, 6, 7): the
+    joint angles and Jacobian of the final linearisation.
+    """
+
+    iterations: int
+    converged: bool
+    position_error: torch.Tensor
+    orientation_error: torch.Tensor
+    configuration: torch.Tensor
+    jacobian: torch.Tensor
+
+
+def condition_cartesian(policy, via_points, *, max_iterations: int = 20,
+                        tolerance: float = 1e-6, warn: bool = True, start=None):
+    r"""The posterior of ``policy`` (a :class:`~vptorch.DMPPolicy`) given Cartesian via-points.
+
+    Returns ``(posterior, fit)`` with a :class:`CartesianFit`. Linearised at the policy's
+    mean at its context (a contextual policy is conditioned as a fixed
+    :class:`~vptorch.ViaPoint` is: the target holds at every context, the linearisation is
+    the current context's). Warns (``RuntimeWarning``, with the residual) when the
+    iteration does not converge, or when the mean tool misses a target by more than 3 σ:
+    the point is probably out of reach.
+
+    ``max_iterations`` counts linearisations (one FK and one Jacobian call for all
+    via-points, plus one FK call each for the correction and the line search).
+    """
+    via_points = [via_points] if isinstance(via_points, CartesianViaPoint) else list(via_points)
+    if not via_points or not all(isinstance(v, CartesianViaPoint) for v in via_points):
+        raise TypeError("via_points must be a non-empty sequence of CartesianViaPoint")
+    if isinstance(max_iterations, bool) or int(max_iterations) != max_iterations or \
+            max_iterations < 1:
+        raise ValueError(f"max_iterations must be an integer >= 1, got {max_iterations!r}")
+    tolerance = check_positive(tolerance, "tolerance")
+    if policy.batch_shape != torch.Size():
+        raise ValueError("condition_cartesian needs an unbatched policy (batch_shape ()), got "
+                         f"{tuple(policy.batch_shape)}")
+    dmp = policy.dmp
+    kinematics = via_points[0].kinematics
+    if any(v.kinematics is not kinematics for v in via_points):
+        raise ValueError("all Cartesian via-points of one call must share one kinematics")
+    if kinematics.num_joints != dmp.num_dofs:
+        raise ValueError(f"the kinematics has {kinematics.num_joints} joints, the policy's DMP "
+                         f"D = {dmp.num_dofs}")
+    limit = dmp.duration * (1 + 1e-12)
+    for i, via in enumerate(via_points):
+        if via.time > limit:
+            raise ValueError(f"via_points[{i}].time = {via.time} is outside the movement "
+                             f"[0, {dmp.duration}]")
+    model = _Model(policy, via_points)
+    F = policy.mean_matrix.shape[-1]
+    L = policy._unbroadcasted_scale_tril
+
+    def conditioned(H, targets, noise):
+        if targets is None:  # the gain K (P, R): the mean's change per unit of target
+            zero = policy.mean_matrix.new_zeros(policy.mean_matrix.shape[-2], H.shape[0])
+            eye = torch.eye(H.shape[0], dtype=H.dtype, device=H.device)
+            return condition_gaussian(zero, L, H, torch.zeros_like(noise), eye, noise)[0]
+        targets = targets.unsqueeze(-1)
+        if F > 1:  # a fixed target, as ViaPoint's B = (0 … 0 y*)
+            targets = torch.nn.functional.pad(targets, (F - 1, 0))
+        return condition_gaussian(policy.mean_matrix, L, H, torch.zeros_like(targets[:, 0]),
+                                  targets, noise)
+
+    solve = _Solver(policy, model, conditioned, int(max_iterations), tolerance)
+    if start is not None:
+        start = check_finite(as_tensor(start, "start", dtype=policy.loc.dtype), "start")
+        if start.shape != policy.loc.shape:
+            raise ValueError(f"start must be θ of shape {tuple(policy.loc.shape)}, got "
+                             f"{tuple(start.shape)}")
+    result = solve(policy.loc if start is None else start)
+    if not result.converged:
+        # Several far via-points can leave Gauss–Newton in a curved valley of f; MINPACK's
+        # Levenberg–Marquardt (scipy) gets out, and Gauss–Newton polishes its mode (and
+        # gives the linearisation to condition on).
+        other = solve(model.least_squares(result.theta))
+        used = result.iterations + other.iterations
+        result = min(result, other, key=lambda r: r.objective)._replace(iterations=used)
+    reached = None
+    if bool((result.errors[0] > 3 * model.sigma).any()):
+        reached = model.reachable(result.configuration)  # or the prior pulls it back
+    mean_matrix = result.mean_matrix
+    if not result.converged:  # centre the last linearisation's posterior at the best point
+        shift = result.theta - _at_context(mean_matrix, policy)
+        mean_matrix = mean_matrix + torch.nn.functional.pad(
+            shift.unsqueeze(-1), (F - 1, 0))
+    posterior = policy.with_parameters(mean_matrix, result.scale_tril)
+    errors = model.errors(posterior.loc.detach())
+    fit = CartesianFit(result.iterations, result.converged, *errors, result.configuration,
+                       result.jacobian)
+    if warn:
+        _warn(fit, via_points, max_iterations, reached)
+    return posterior, fit
+
+
+class _Result(NamedTuple):
+    theta: torch.Tensor  # the last accepted point
+    mean_matrix: torch.Tensor
+    scale_tril: torch.Tensor
+    iterations: int
+    converged: bool
+    objective: float
+    errors: tuple
+    configuration: torch.Tensor
+    jacobian: torch.Tensor
+
+
+class _Solver:
+    """Damped, corrected Gauss–Newton with the noise homotopy, from a start θ₀."""
+
+    def __init__(self, policy, model, conditioned, max_iterations: int, tolerance: float):
+        self.policy, self.model, self.conditioned = policy, model, conditioned
+        self.max_iterations, self.tolerance = max_iterations, tolerance
+
+    def __call__(self, theta) -> _Result:
+        model, policy, conditioned = self.model, self.policy, self.conditioned
+        scale, level, previous, converged = None, 1.0, None, False
+        for iterations in range(1, self.max_iterations + 1):  # noqa: B007 (reported)
+            q, residual, J = model.linearise(theta)
+            if scale is None:
+                scale = model.initial_scale(residual.detach())
+            noise = torch.maximum(scale * level, model.noise)  # the homotopy's σ_k²
+            final = bool((noise == model.noise).all())
+            H = model.rows(J)
+            # The Gauss–Newton point: the prior conditioned on H θ = H θ_k + r(θ_k).
+            mean_matrix, scale_tril = conditioned(H, H @ theta + residual, noise)
+            step = _at_context(mean_matrix, policy) - theta
+            if final and previous is not None and \
+                    float((residual - previous).detach().abs().max()) < self.tolerance and \
+                    float(model.whitened(step).detach().norm()) < STEP_TOLERANCE * \
+                    self.tolerance / 1e-6:
+                converged = True
+                break
+            if iterations == self.max_iterations:
+                break
+            # Second-order corrections (against the Maratos effect of a curved FK): at each
+            # trial point θ + α step, the residual left is removed by the same
+            # linearisation, θ + α step + K r_left (K the gain, linear in the target).
+            gain = conditioned(H, None, noise)
+            trials = torch.tensor(STEPS).to(step)[:, None] * step
+            with torch.no_grad():
+                left, _ = model.residuals(model.configurations(theta + trials))
+            candidates = torch.cat([trials + left @ gain.mT, trials])
+            k = model.best(theta, candidates, noise)
+            if k is not None:
+                theta = theta + candidates[k]
+            # A full step (or its correction) was good: tighten σ_k²; a short one or none:
+            # loosen.
+            alpha = 0.0 if k is None else STEPS[k % len(STEPS)]
+            if alpha == 1.0:
+                level = level / 10
+            elif alpha < 0.25:
+                level = min(level * 10, 1.0)
+            previous = residual if final else None
+        with torch.no_grad():
+            loc = _at_context(mean_matrix, policy)
+            objective = float(model.objective(loc, model.noise))
+            errors = model.errors(loc)
+        return _Result(theta, mean_matrix, scale_tril, iterations, converged, objective,
+                       errors, q.detach(), J.detach())
+
+
+class _Model:
+    """The via-points stacked: residuals r(θ) (…, R) (3 or 6 rows each), rows H, noise.
+
+    Row order: for each via-point, position (p* − p) and then, if given, the orientation
+    error log(R* Rᵀ).
+    """
+
+    def __init__(self, policy, via_points) -> None:
+        dmp, like = policy.dmp, policy.loc
+        self.kinematics = via_points[0].kinematics
+        self.D, self.W = dmp.num_dofs, dmp.num_basis + 1
+        times = torch.tensor([v.time for v in via_points], dtype=torch.float64)
+        unique, where = torch.unique(times, return_inverse=True)
+        affine = dmp.affine_rows(unique)[where].to(like)  # (n, W + 2): [m_t, e_t]
+        self.m = affine[:, : self.W]
+        starts = dmp.start_columns(policy.y0, policy.yd0, like)  # (D, 2)
+        self.c = affine[:, self.W :] @ starts.mT  # (n, D): c_t
+        self.position = torch.stack([v.position.to(like) for v in via_points])  # (n, 3)
+        self.orientation = [None if v.orientation is None else v.orientation.to(like)
+                            for v in via_points]
+        self.noise = torch.cat([v.noise.to(like) for v in via_points])
+        self.is_rotation = torch.tensor([flag for v in via_points
+                                         for flag in [False] * 3 + [True] * (v.rows - 3)])
+        self.mean = policy.loc
+        self.scale_tril = policy._unbroadcasted_scale_tril
+        self.via_points = list(via_points)
+
+    def configurations(self, theta: torch.Tensor) -> torch.Tensor:
+        """q(t*) (…, n, D) of θ (…, P)."""
+        blocks = theta.unflatten(-1, (self.D, self.W))  # (…, D, W)
+        return (blocks @ self.m.mT).mT + self.c
+
+    def residuals(self, q: torch.Tensor):
+        """r (…, R) at configurations q (…, n, D), and the orientation errors e (…, n, 3)."""
+        p, R = self.kinematics.forward(q)
+        parts, errors = [], []
+        for i, target in enumerate(self.orientation):
+            parts.append(self.position[i] - p[..., i, :])
+            if target is None:
+                errors.append(torch.zeros_like(p[..., i, :]))
+            else:  # log(R* Rᵀ): the rotation that takes the tool's frame to the target's
+                errors.append(pk.matrix_to_axis_angle(target @ R[..., i, :, :].mT))
+                parts.append(errors[-1])
+        return torch.cat(parts, -1), torch.stack(errors, -2)
+
+    def linearise(self, theta):
+        """q (n, D), r (R,) and J (n, 6, D) at θ; J's angular rows those of r."""
+        q = self.configurations(theta)
+        residual, errors = self.residuals(q)
+        J = self.kinematics.jacobian(q)
+        if any(o is not None for o in self.orientation):
+            # R(q + dq) = exp([J_ω dq]) R(q), so e = log(R* Rᵀ) moves by −J_r⁻¹(e) J_ω dq
+            # (J_r the right Jacobian of SO(3)): the exact derivative keeps Gauss–Newton
+            # quadratic; J_ω alone (as the IK uses) converges only linearly.
+            J = torch.cat([J[..., :3, :], right_jacobian_inverse(errors) @ J[..., 3:, :]], -2)
+        return q, residual, J
+
+    def rows(self, J: torch.Tensor) -> torch.Tensor:
+        """H (R, P): J_i(q_i) M_{t_i} for every via-point (3 or 6 rows each)."""
+        blocks = []
+        for i, target in enumerate(self.orientation):
+            Ji = J[i, :3] if target is None else J[i]  # (rows, D)
+            blocks.append((Ji[:, :, None] * self.m[i]).flatten(-2))  # (rows, D W)
+        return torch.cat(blocks)
+
+    def initial_scale(self, residual: torch.Tensor) -> torch.Tensor:
+        """s₀ (R,): the squared initial miss, of the positions and of the orientations."""
+        scale = torch.empty_like(residual)
+        for rows in (self.is_rotation, ~self.is_rotation):
+            if bool(rows.any()):
+                scale[rows] = residual[rows].square().sum() / max(1, int(rows.sum()) // 3)
+        return torch.maximum(scale, self.noise)
+
+    def objective(self, theta: torch.Tensor, noise: torch.Tensor) -> torch.Tensor:
+        """f(θ) (…,) for candidates θ (…, P): the posterior's negative log density + const."""
+        white = torch.linalg.solve_triangular(
+            self.scale_tril, (theta - self.mean).unsqueeze(-1), upper=False).squeeze(-1)
+        residual, _ = self.residuals(self.configurations(theta))
+        return 0.5 * (white.square().sum(-1) + (residual.square() / noise).sum(-1))
+
+    @property
+    def sigma(self) -> torch.Tensor:
+        """The largest position σ of each via-point (n,), metres."""
+        return torch.stack([v.variance.max().sqrt() for v in self.via_points])
+
+    def whitened(self, step: torch.Tensor) -> torch.Tensor:
+        """L⁻¹ step: a step in units of the prior's standard deviations."""
+        return torch.linalg.solve_triangular(self.scale_tril, step.unsqueeze(-1),
+                                             upper=False).squeeze(-1)
+
+    def reachable(self, seeds: torch.Tensor) -> torch.Tensor:
+        """(n,) bool: whether the IK, from ``seeds`` (n, D), gets the tool within 1 mm."""
+        with torch.no_grad():
+            reached = torch.zeros(len(self.via_points), dtype=torch.bool)
+            for pose in (False, True):  # the IK takes all orientations or none
+                index = [i for i, o in enumerate(self.orientation) if (o is not None) == pose]
+                if index:
+                    rotation = torch.stack([self.orientation[i] for i in index]) if pose \
+                        else None
+                    _, _, error = self.kinematics.inverse(self.position[index], rotation,
+                                                          seeds[index], tolerance=1e-3)
+                    reached[index] = error < 1e-3
+        return reached
+
+    def least_squares(self, theta: torch.Tensor) -> torch.Tensor:
+        """The mode of f from θ by MINPACK's Levenberg–Marquardt, in whitened coordinates."""
+        from scipy.optimize import least_squares
+
+        L, mean = self.scale_tril.detach(), self.mean.detach()
+        inv_sigma = self.noise.detach().rsqrt()
+        size = L.shape[-1]
+
+        def point(u):
+            return mean + L @ torch.as_tensor(u, dtype=L.dtype, device=L.device)
+
+        def residuals(u):
+            with torch.no_grad():
+                r, _ = self.residuals(self.configurations(point(u)))
+            return torch.cat([torch.as_tensor(u, dtype=L.dtype), r * inv_sigma]).cpu().numpy()
+
+        def jacobian(u):
+            with torch.no_grad():
+                _, _, J = self.linearise(point(u))
+                rows = -(self.rows(J) @ L) * inv_sigma[:, None]
+            eye = torch.eye(size, dtype=L.dtype, device=L.device)
+            return torch.cat([eye, rows]).cpu().numpy()
+
+        start = self.whitened(theta.detach() - mean).cpu().numpy()
+        solution = least_squares(residuals, start, jac=jacobian, method="lm", xtol=1e-12,
+                                 ftol=1e-12, gtol=1e-12, max_nfev=100 * size)
+        return point(solution.x)
+
+    def best(self, theta: torch.Tensor, steps: torch.Tensor, noise) -> int | None:
+        """The first of ``steps`` (S, P) that lowers f below f(θ), or None (one FK call)."""
+        with torch.no_grad():
+            points = torch.cat([theta.detach()[None], theta.detach() + steps.detach()])
+            values = self.objective(points, noise)
+        better = torch.isfinite(values[1:]) & (values[1:] < values[0])
+        return int(better.nonzero()[0]) if bool(better.any()) else None
+
+    def errors(self, theta: torch.Tensor):
+        """Position (n,) and orientation (n,) errors of θ (NaN where none is given)."""
+        residual, errors = self.residuals(self.configurations(theta))
+        p = torch.stack([r for r, rot in zip(residual, self.is_rotation, strict=True)
+                         if not rot]).unflatten(0, (-1, 3)).norm(dim=-1)
+        angle = errors.norm(dim=-1)
+        given = torch.tensor([o is not None for o in self.orientation])
+        return p, torch.where(given, angle, torch.full_like(angle, math.nan))
+
+
+def right_jacobian_inverse(e: torch.Tensor) -> torch.Tensor:
+    r"""J_r⁻¹(e) (…, 3, 3) of SO(3) at rotation vectors e (…, 3).
+
+    J_r⁻¹(e) = I + ½ [e]× + (1/φ² − (1 + cos φ) / (2 φ sin φ)) [e]×², φ = ‖e‖, with the
+    series 1/12 + φ²/720 of the last coefficient near φ = 0.
+    """
+    phi = e.norm(dim=-1, keepdim=True).unsqueeze(-1)  # (…, 1, 1)
+    zero = torch.zeros_like(e[..., 0])
+    x, y, z = e.unbind(-1)
+    skew = torch.stack([zero, -z, y, z, zero, -x, -y, x, zero], -1).unflatten(-1, (3, 3))
+    small = phi < 1e-4
+    safe = torch.where(small, torch.ones_like(phi), phi)
+    exact = 1 / safe**2 - (1 + torch.cos(safe)) / (2 * safe * torch.sin(safe))
+    coefficient = torch.where(small, 1 / 12 + phi**2 / 720, exact)
+    eye = torch.eye(3, dtype=e.dtype, device=e.device)
+    return eye + 0.5 * skew + coefficient * (skew @ skew)
+
+
+def _at_context(mean_matrix: torch.Tensor, policy) -> torch.Tensor:
+    """A Φ (P,) at the policy's context."""
+    return (mean_matrix @ policy.context.unsqueeze(-1)).squeeze(-1)
+
+
+def _warn(fit: CartesianFit, via_points, max_iterations: int, reached) -> None:
+    if not fit.converged:
+        worst = int(fit.position_error.argmax())
+        warnings.warn(f"Cartesian via-points: not converged after {max_iterations} "
+                      f"linearisations; the mean tool misses via_points[{worst}] by "
+                      f"{float(fit.position_error[worst]):.3g} m", RuntimeWarning, stacklevel=3)
+    if reached is None:
+        return
+    for i, ok in enumerate(reached.tolist()):
+        if not ok:
+            warnings.warn(f"Cartesian via-point {i} at {via_points[i].position.tolist()} is "
+                          f"out of the arm's reach (the IK gets no closer than 1 mm); the mean "
+                          f"tool misses it by {float(fit.position_error[i]):.3g} m",
+                          RuntimeWarning, stacklevel=3)
+
+
+def _variance(value, name: str, dtype) -> torch.Tensor:
+    value = check_finite(as_tensor(value, name, dtype=dtype), name)
+    if value.dim() == 0:
+        value = value.expand(3)
+    if value.shape != (3,):
+        raise ValueError(f"{name} must be a scalar or of shape (3,), got {tuple(value.shape)}")
+    if bool((value <= 0).any()):
+        raise ValueError(f"{name} must be > 0, got {value.tolist()}")
+    return value
+
+
+def _rotation(orientation, dtype) -> torch.Tensor:
+    """R* (3, 3) from a rotation matrix or a unit quaternion (w, x, y, z)."""
+    R = check_finite(as_tensor(orientation, "orientation", dtype=dtype), "orientation")
+    if R.shape == (4,):
+        norm = R.norm()
+        if abs(float(norm) - 1.0) > 1e-6:
+            raise ValueError(f"orientation as a quaternion (w, x, y, z) must have norm 1, got "
+                             f"{float(norm):.6g}")
+        return pk.quaternion_to_matrix(R / norm)
+    if R.shape != (3, 3):
+        raise ValueError(f"orientation must be a rotation matrix (3, 3) or a quaternion "
+                         f"(w, x, y, z), got shape {tuple(R.shape)}")
+    eye = torch.eye(3, dtype=R.dtype)
+    if float((R @ R.mT - eye).abs().max()) > 1e-6 or float(torch.linalg.det(R)) < 0:
+        raise ValueError("orientation must be a rotation matrix (orthonormal, det +1)")
+    return R
