@@ -231,6 +231,21 @@ def test_replaying_the_reference_log_reproduces_its_results_and_draws_fig7(tmp_p
     assert {p.name for p in pngs} == {"teach_letters_fig7.png", "teach_letters_session.png"}
 
 
+def test_replaying_the_arm_reference_log_reproduces_it_and_draws_it(tmp_path):
+    import shutil
+
+    log = tmp_path / "teach_insertion.jsonl"
+    shutil.copy(REFERENCE / "teach_insertion.jsonl", log)
+    results = load("teach").main(["insertion", "--replay", str(log), "--no-browser",
+                                  "--no-plot", "--threads", "1"])
+    stored = json.loads((REFERENCE / "teach_insertion.json").read_text())
+    assert results["methods"] == stored["methods"]  # rewards and tip paths, to the last digit
+    assert results["digest"] == stored["digest"]
+    pngs = load("plot").plot_results(log.with_suffix(".json"))
+    assert {p.name for p in pngs} == {"teach_insertion_scene.png",
+                                      "teach_insertion_render.png"}
+
+
 def test_the_torchrl_loop_equals_policy_search_to_the_last_digit(tmp_path):
     """train/torchrl_loop.py (Collector + actor + REPSLoss.fit_ + CSVLogger) and
     PolicySearch with the same seed end at the same policy, bit for bit."""

@@ -3,10 +3,18 @@
     python train/insertion.py --quick           # 2 trials x 30 iterations, ~45 s
     python train/insertion.py                   # the paper's 20 trials x 30 x 150
 
-Methods: ``via_points`` (a zero-mean prior conditioned on one joint-space via-point: the
-peg pointing down just above the hole, as a teacher would move the robot, turned into joint
-angles by IK) and ``no_via_points`` (the same prior, REPS only). Each method's entry also has
-``final_distance``: per trial, the minimum peg-tip-to-goal distance (m) of the final mean.
+Methods: ``via_points``, a zero-mean prior conditioned on the teacher's via-point just above
+the hole, and ``no_via_points`` (the same prior, REPS only). ``--via-point`` says how the
+teacher gives it:
+
+- ``cartesian`` (default): where the peg's tip must be, in metres, with the peg pointing down
+  (:class:`vptorch.kinematics.CartesianViaPoint`, conditioned through the Jacobian); the
+  method ``via_points_position`` gives the position only and leaves the orientation free;
+- ``joint``: a joint configuration (the peg pointing down, found by IK), as the paper's
+  teacher moves the robot there.
+
+Each method's entry also has ``final_distance``: per trial, the minimum peg-tip-to-goal
+distance (m) of the final mean.
 """
 
 from __future__ import annotations
@@ -16,14 +24,16 @@ import sys
 from pathlib import Path
 
 import numpy as np
+import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import common  # noqa: E402
 
 from vptorch import DMPPolicy, PolicySearch, ViaPoint  # noqa: E402
-from vptorch.envs.insertion import InsertionTask  # noqa: E402
+from vptorch.envs.insertion import PEG_DOWN, InsertionTask  # noqa: E402
+from vptorch.kinematics import CartesianViaPoint  # noqa: E402
 
-METHODS = ("via_points", "no_via_points")
+METHODS = ("via_points", "via_points_position", "no_via_points")
 
 
 def build_parser():
@@ -34,7 +44,14 @@ def build_parser():
     p.add_argument("--via-time", type=float, default=0.5, help="t* of the via-point, s")
     p.add_argument("--via-height", type=float, default=0.03,
                    help="the tip's height above the lid at the via-point, m")
-    p.add_argument("--via-variance", type=float, default=1e-3, help="σ_y, rad²")
+    p.add_argument("--via-point", choices=["cartesian", "joint"], default="cartesian",
+                   help="how the teacher gives the via-point: the tip's place (and the peg "
+                        "down) in metres, or a joint configuration")
+    p.add_argument("--via-variance", type=float, default=None,
+                   help="σ² of the via-point: m² for cartesian, rad² for joint (default 1e-3 "
+                        "for both; chosen on seeds 0-3)")
+    p.add_argument("--orientation-variance", type=float, default=1e-2,
+                   help="σ_ω² of the cartesian via-point's orientation, rad²")
     p.add_argument("--epsilon", type=common.positive_float, default=0.5,
                    help="REPS's KL bound on the weights")
     common.add_kl_bounds(p)
@@ -42,8 +59,9 @@ def build_parser():
                    help="floor on the fitted covariance's diagonal")
     p.add_argument("--threads", type=common.at_least(1), default=2,
                    help="MuJoCo roll-out threads")
-    p.add_argument("--methods", nargs="+", choices=METHODS, default=list(METHODS),
-                   help="which methods to run")
+    p.add_argument("--methods", nargs="+", choices=METHODS, default=None,
+                   help="which methods to run (default: all; via_points_position only "
+                        "with --via-point cartesian)")
     return p
 
 
@@ -54,12 +72,30 @@ def main(argv=None) -> dict:
     task = InsertionTask(threads=args.threads)
     prior = DMPPolicy.from_prior(task.dmp, goal_variance=args.goal_variance,
                                  weight_variance=args.weight_variance, y0=task.y0)
-    via = [ViaPoint(args.via_time, task.hole_via_point_configuration(args.via_height),
-                    args.via_variance)]
-
-    def method(via_points):
+    if args.via_variance is None:
+        args.via_variance = 1e-3
+    config["via_variance"] = args.via_variance
+    if args.via_point == "joint":  # the paper's teacher: the robot moved there, IK's angles
+        vias = {"via_points": [ViaPoint(args.via_time,
+                                        task.hole_via_point_configuration(args.via_height),
+                                        args.via_variance)]}
+    else:
+        above = task.goal + torch.tensor([0.0, 0.0, task.box.lid + args.via_height],
+                                         dtype=torch.float64)
+        pose = CartesianViaPoint(args.via_time, above, args.via_variance, task.kinematics,
+                                 orientation=PEG_DOWN,
+                                 orientation_variance=args.orientation_variance)
+        vias = {"via_points": [pose],
+                "via_points_position": [CartesianViaPoint(args.via_time, above,
+                                                          args.via_variance, task.kinematics)]}
+    vias["no_via_points"] = None
+    names = args.methods or list(vias)
+    unknown = [n for n in names if n not in vias]
+    if unknown:
+        sys.exit(f"insertion.py: {unknown} needs --via-point cartesian")
+    def method(name):
         return lambda seed: PolicySearch(
-            prior, task, samples=args.samples, epsilon=args.epsilon, via_points=via_points,
+            prior, task, samples=args.samples, epsilon=args.epsilon, via_points=vias[name],
             **common.kl_bounds(args), fit_options={"min_variance": args.min_variance}, seed=seed)
 
     def on_trial(name, trial, search, entry):
@@ -73,8 +109,7 @@ def main(argv=None) -> dict:
 
     out = Path(args.out)
     results = common.load_or_start(out, "insertion", config, args.fresh)
-    methods = {"via_points": method(via), "no_via_points": method(None)}
-    common.run_trials(results, out, {name: methods[name] for name in args.methods},
+    common.run_trials(results, out, {name: method(name) for name in names},
                       trials=args.trials, iterations=args.iterations, seed=args.seed,
                       on_trial=on_trial, checkpoints=True)
     results["scene"] = {"box": dataclasses.asdict(task.box), "goal": task.goal.tolist(),

@@ -178,8 +178,14 @@ def _box_edges(ax, box):
 
 def plot_insertion(results: dict, stem: Path) -> list[Path]:
     fig, ax = plt.subplots(figsize=(7, 4.5), constrained_layout=True)
-    _curves(ax, results, ["via_points", "no_via_points"],
-            {"via_points": "with the via-point", "no_via_points": "without"})
+    kind = results["config"].get("via_point", "joint")
+    _curves(ax, results, [n for n in ("via_points", "via_points_position", "no_via_points")
+                          if n in results["methods"]],
+            {"via_points": "with the via-point (" + ("tip position and peg down"
+                                                    if kind == "cartesian" else "joint angles")
+                           + ")",
+             "via_points_position": "with the via-point (tip position only)",
+             "no_via_points": "without"})
     ax.set_yscale("symlog", linthresh=10)  # the paper's axis: linear in [-10, 10], log outside
     ax.set(ylabel="reward of the mean policy [−cm²]")
     ax.set_title("Fig 2: peg insertion (mean ± std over trials)")
@@ -193,7 +199,7 @@ def plot_insertion(results: dict, stem: Path) -> list[Path]:
     _box_edges(ax, scene["box"])
     gx, gy, gz = scene["goal"]
     ax.scatter([gx], [gy], [gz], color="r", s=30, label="goal")
-    for i, name in enumerate(("via_points", "no_via_points")):
+    for i, name in enumerate(("via_points", "no_via_points", "via_points_position")):
         path = np.asarray(results["methods"].get(name, {}).get("tip_path", []))
         if len(path):
             ax.plot(path[:, 0], path[:, 1], path[:, 2], color=COLORS[i], lw=1.5,
@@ -212,7 +218,7 @@ def plot_insertion(results: dict, stem: Path) -> list[Path]:
     return written
 
 
-def _render_insertion(results: dict, stem: Path) -> Path | None:
+def _render_insertion(results: dict, stem: Path, title: str | None = None) -> Path | None:
     """The arm (via-point method, trial 0) at its closest approach, and both final tip paths."""
     pose = results["methods"].get("via_points", {}).get("arm_pose")
     if pose is None:
@@ -231,8 +237,8 @@ def _render_insertion(results: dict, stem: Path) -> Path | None:
         return None
     fig, ax = plt.subplots(figsize=(6.4, 5.0), constrained_layout=True)
     ax.imshow(image)
-    ax.set(xticks=[], yticks=[], title="arm at its closest approach (with the via-point, "
-           "trial 0)\nfinal tip paths: blue with the via-point, orange without")
+    ax.set(xticks=[], yticks=[], title=title or "arm at its closest approach (with the "
+           "via-point, trial 0)\nfinal tip paths: blue with the via-point, orange without")
     out = stem.with_name(stem.name + "_render.png")
     fig.savefig(out, dpi=100)
     plt.close(fig)
@@ -337,9 +343,47 @@ def plot_multimodal(results: dict, stem: Path) -> list[Path]:
     return [out, out_curve]
 
 
-PLOTS = {"teach_letters": plot_teaching, "multimodal": plot_multimodal,
-         "insertion": plot_insertion, "letters": plot_letters, "letters_late": plot_late,
-         "letters_contextual": plot_contextual}
+def plot_teach_insertion(results: dict, stem: Path) -> list[Path]:
+    """A replayed arm session: the tip paths before and after, the via-points, the reward."""
+    methods, scene = results["methods"], results["scene"]
+    fig = plt.figure(figsize=(12, 4.8), constrained_layout=True)
+    ax = fig.add_subplot(1, 2, 1, projection="3d")
+    _box_edges(ax, scene["box"])
+    ax.scatter(*scene["goal"], color="g", s=30, label="goal")
+    for name, style, label in (("prior", dict(color="0.5", ls="--"), "the prior's mean"),
+                               ("teacher", dict(color=COLORS[0], lw=1.8), "after teaching")):
+        path = np.asarray(methods[name]["tip_path"])
+        ax.plot(path[:, 0], path[:, 1], path[:, 2], label=f"tip path: {label}", **style)
+    for i, via in enumerate(results["via_points"]):
+        kind = "pose" if "orientation" in via else "position"
+        ax.scatter(*via["position"], color=COLORS[3], s=40,
+                   label="via-points" if i == 0 else None)
+        ax.text(*via["position"], f" t={via['time']:.2f} ({kind})", fontsize=7)
+    ax.scatter([0], [0], [0], color="k", marker="^", s=40, label="arm base")
+    ax.set(xlabel="x [m]", ylabel="y [m]", zlabel="z [m]", title="simulated tip paths")
+    ax.legend(loc="upper left", fontsize=7)
+    ax.set_box_aspect((1, 1, 0.8))
+    ax = fig.add_subplot(1, 2, 2)
+    teacher = methods["teacher"]
+    ax.plot(teacher["samples"], -np.asarray(teacher["rewards"][0]), color=COLORS[2], marker=".")
+    ax.set(xlabel="roll-outs", ylabel="−reward of the mean [cm², log]", yscale="log",
+           title=f"reward; the tip ends {100 * teacher['final_distance'][0]:.2f} cm from the goal")
+    ax.grid(alpha=0.3)
+    out = stem.with_name(stem.name + "_scene.png")
+    fig.savefig(out, dpi=110)
+    plt.close(fig)
+    written = [out]
+    render = _render_insertion({"methods": {"via_points": teacher}, "scene": scene}, stem,
+                               "the arm at its closest approach after teaching\n"
+                               "(MuJoCo; blue: the simulated tip path)")
+    if render is not None:
+        written.append(render)
+    return written
+
+
+PLOTS = {"teach_letters": plot_teaching, "teach_insertion": plot_teach_insertion,
+         "multimodal": plot_multimodal, "insertion": plot_insertion, "letters": plot_letters,
+         "letters_late": plot_late, "letters_contextual": plot_contextual}
 
 
 def plot_results(path) -> list[Path]:

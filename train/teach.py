@@ -3,12 +3,19 @@
     python train/teach.py letters                       # opens the page in a browser
     python train/teach.py letters --contextual --word robot --log results/my_session.jsonl
     python train/teach.py letters --replay results/reference/teach_letters.jsonl --no-browser
+    python train/teach.py insertion                     # the arm in 3-D (viser)
+    python train/teach.py insertion --replay results/reference/teach_insertion.jsonl --no-browser
 
 Prints ``serving on http://HOST:PORT``. The page shows the target word, the policy's mean
 path with its ±2σ band, sampled paths and the via-points; drag a point of the mean path (or
 click) to give a via-point, learn, pause, correct, learn. Every action is logged (``--log``,
 JSON lines); ``--replay LOG`` re-executes a log headless, ends at the same policy to the last
 digit, and writes a results JSON and the figures (Fig 7 for every correction).
+
+``insertion`` opens a viser scene (``--viser-port``) of the arm, the box and the peg tip's
+mean path with its ±2σ tube: slide the time, drag the gizmo to where the tip should pass,
+add the via-point (position only, or with the gizmo's orientation), learn, play the mean
+roll-out. The JSON API is served beside it (``--port``), with 3-D positions.
 """
 
 from __future__ import annotations
@@ -37,10 +44,11 @@ def build_parser():
                    help="the letter task's reward (see vptorch.envs.letters)")
     p.add_argument("--contextual", action="store_true",
                    help="contexts (rotation, scales) and contextual REPS")
-    p.add_argument("--samples", type=common.at_least(2), default=100,
-                   help="episodes per iteration")
-    p.add_argument("--epsilon", type=common.positive_float, default=1.0,
-                   help="REPS's KL bound on the weights")
+    p.add_argument("--samples", type=common.at_least(2), default=None,
+                   help="episodes per iteration (default 100 for letters, 150 for insertion)")
+    p.add_argument("--epsilon", type=common.positive_float, default=None,
+                   help="REPS's KL bound on the weights (default 1.0 for letters, 0.5 for "
+                        "insertion, as train/insertion.py)")
     p.add_argument("--correction-radius", type=common.positive_float, default=None,
                    help="give via-points through the correction prior (vptorch.corrections): "
                         "widen the policy until they lie within this many predictive std")
@@ -50,13 +58,18 @@ def build_parser():
     p.add_argument("--out", default=None,
                    help="with --replay: results JSON (default: beside the log, .json)")
     p.add_argument("--no-plot", action="store_true", help="with --replay: skip the figures")
+    p.add_argument("--viser-port", type=common.at_least(1), default=8080,
+                   help="insertion: the 3-D scene's port")
+    p.add_argument("--threads", type=common.at_least(1), default=2,
+                   help="insertion: MuJoCo roll-out threads")
     return p
 
 
 def make_task(args):
     if args.task == "insertion":
-        sys.exit("teach.py insertion: the 3-D studio (viser) is not built yet; "
-                 "see the README's 'Teach it yourself'")
+        from vptorch.teach import InsertionTeaching
+
+        return InsertionTeaching(threads=args.threads)
     from vptorch.teach import LetterTeaching
 
     return LetterTeaching(args.word, font=args.font, reward=args.reward,
@@ -70,6 +83,9 @@ def replay(args) -> dict:
     log = Path(args.replay)
     entries = TeachingSession.read_log(log)
     start = entries[0] if entries else {}
+    if start.get("task") == "insertion":
+        args.task = "insertion"
+        return replay_insertion(args, log, entries)
     config = start.get("config", {})
     args.word, args.contextual = config.get("word", args.word), config.get("contextual", False)
     args.font, args.reward = config.get("font", args.font), config.get("reward", args.reward)
@@ -116,6 +132,52 @@ def replay(args) -> dict:
     return results
 
 
+def replay_insertion(args, log: Path, entries: list) -> dict:
+    """Replay an insertion log: results JSON (tip paths, distances) and the figures."""
+    import dataclasses
+
+    from vptorch.teach import TeachingSession
+
+    task = make_task(args)
+    insertion = task.task
+    session = TeachingSession.replay(task, entries)
+    final = session.policy
+    rollout = insertion.rollout(final.mean[None])
+    initial = insertion.rollout(task.prior.mean[None])
+    distance = float(insertion.distance(rollout.tip)[0])
+    closest = int((rollout.tip[0] - insertion.goal).norm(dim=-1).argmin())
+    start = entries[0]
+    results = {
+        "experiment": "teach_insertion",
+        "config": {"log": str(log), **{k: v for k, v in start.items() if k != "action"}},
+        "methods": {"teacher": {"samples": session.reward_samples,
+                                "rewards": [session.rewards],
+                                "final_distance": [distance],
+                                "tip_path": rollout.tip[0, ::5].tolist(),
+                                "arm_pose": insertion.joint_paths(final.mean[None])[
+                                    0, closest].tolist()},
+                    "prior": {"samples": [0], "rewards": [[session.rewards[0]]],
+                              "tip_path": initial.tip[0, ::5].tolist()}},
+        "via_points": [e["request"] for e in entries if e.get("action") == "via_point"],
+        "scene": {"box": dataclasses.asdict(insertion.box), "goal": insertion.goal.tolist()},
+        "digest": {"mean_matrix": final.mean_matrix.flatten().tolist()[:4],
+                   "iterations": session.iteration},
+    }
+    out = Path(args.out) if args.out else log.with_suffix(".json")
+    common.save(out, results)
+    print(f"replayed {len(entries)} actions: {session.iteration} iterations, "
+          f"{len(results['via_points'])} via-points; reward of the mean "
+          f"{session.rewards[0]:.4g} -> {session.rewards[-1]:.4g} cm², the tip ends "
+          f"{100 * distance:.2f} cm from the goal")
+    print(f"results: {out}")
+    if not args.no_plot:
+        from plot import plot_results
+
+        for png in plot_results(out):
+            print(f"figure: {png}")
+    return results
+
+
 def plot_log(log) -> list:
     """Replay a teaching log and write its results JSON and figures; the figures' paths."""
     args = build_parser().parse_args(["letters", "--replay", str(log), "--no-plot"])
@@ -131,24 +193,42 @@ def serve(args) -> None:
     task = make_task(args)
     log = Path(args.log or f"results/teach_{args.task}_{time.strftime('%Y%m%d-%H%M%S')}.jsonl")
     log.parent.mkdir(parents=True, exist_ok=True)
-    session = TeachingSession(task, seed=args.seed, samples=args.samples,
-                              epsilon=args.epsilon, log_path=log,
+    insertion = args.task == "insertion"
+    samples = args.samples or (150 if insertion else 100)
+    epsilon = args.epsilon or (0.5 if insertion else 1.0)
+    fit_options = {"min_variance": 1e-8} if insertion else None
+    session = TeachingSession(task, seed=args.seed, samples=samples, epsilon=epsilon,
+                              fit_options=fit_options, log_path=log,
                               correction_radius=args.correction_radius)
     try:
         server = serve(session, host=args.host, port=args.port)
     except OSError as err:
         sys.exit(f"cannot serve on {args.host}:{args.port}: {err} (try --port 0)")
     print(f"serving on {server.url}", flush=True)
+    url = server.url
+    scene = None
+    if args.task == "insertion":
+        from vptorch.teach.scene import InsertionScene
+
+        try:
+            scene = InsertionScene(session, host=args.host, port=args.viser_port)
+        except OSError as err:
+            server.stop()
+            sys.exit(f"cannot serve the 3-D scene on {args.host}:{args.viser_port}: {err}")
+        url = scene.url
+        print(f"3-D studio on {url} (the JSON API stays on {server.url})", flush=True)
     print(f"teaching log: {log} (replay: python train/teach.py {args.task} --replay {log} "
           "--no-browser)", flush=True)
     if not args.no_browser:
-        webbrowser.open(server.url)
+        webbrowser.open(url)
     try:
         while True:
             time.sleep(3600)
     except KeyboardInterrupt:
         print("\nstopped; the log is complete", file=sys.stderr)
     finally:
+        if scene is not None:
+            scene.stop()
         server.stop()
 
 

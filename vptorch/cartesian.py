@@ -216,6 +216,15 @@ def condition_cartesian(policy, via_points, *, max_iterations: int = 20,
         if start.shape != policy.loc.shape:
             raise ValueError(f"start must be θ of shape {tuple(policy.loc.shape)}, got "
                              f"{tuple(start.shape)}")
+    if start is None and any(v.orientation is not None for v in via_points):
+        # A pose is reached through its position: the orientation is tightened from the
+        # position-only mode (a continuation in σ_ω² from ∞), which keeps the arm in the
+        # configuration that found the position. (For the insertion task's peg-down pose
+        # the global mode is another branch, f lower by 0.5, with the wrist at its limit.)
+        positions = [CartesianViaPoint(v.time, v.position, v.variance, v.kinematics)
+                     for v in via_points]
+        start = condition_cartesian(policy, positions, max_iterations=max_iterations,
+                                    tolerance=tolerance, warn=False)[0].loc
     result = solve(policy.loc if start is None else start)
     if not result.converged:
         # Several far via-points can leave Gauss–Newton in a curved valley of f; MINPACK's

@@ -61,6 +61,28 @@ class BoxGeometry:
     def top(self) -> float:
         return 2 * self.half_size[2]
 
+    def parts(self) -> list[tuple[tuple, tuple]]:
+        """(centre, half size) of the 8 boxes: four walls, then four lid strips around the hole."""
+        cx, cy = self.center
+        hx, hy, hz = self.half_size
+        w, lid, hole = self.wall, self.lid, self.hole
+        walls = [
+            ((cx + hx - w / 2, cy, hz), (w / 2, hy, hz)),
+            ((cx - hx + w / 2, cy, hz), (w / 2, hy, hz)),
+            ((cx, cy + hy - w / 2, hz), (hx - w, w / 2, hz)),
+            ((cx, cy - hy + w / 2, hz), (hx - w, w / 2, hz)),
+        ]
+        top = self.top - lid / 2
+        strip_x = (hx - hole) / 2  # lid strips left and right of the hole run the full depth
+        strip_y = (hy - hole) / 2
+        lids = [
+            ((cx + hole + strip_x, cy, top), (strip_x, hy, lid / 2)),
+            ((cx - hole - strip_x, cy, top), (strip_x, hy, lid / 2)),
+            ((cx, cy + hole + strip_y, top), (hole, strip_y, lid / 2)),
+            ((cx, cy - hole - strip_y, top), (hole, strip_y, lid / 2)),
+        ]
+        return walls + lids
+
     @property
     def goal(self) -> tuple[float, float, float]:
         """The bottom of the hole: the lid's underside at its centre."""
@@ -74,27 +96,9 @@ def build_model(box: BoxGeometry = BoxGeometry(), *, timestep: float = 0.002) ->
     spec.option.integrator = mujoco.mjtIntegrator.mjINT_IMPLICITFAST
     world = spec.worldbody
     world.add_geom(name="floor", type=mujoco.mjtGeom.mjGEOM_PLANE, size=[2, 2, 0.1])
-    cx, cy = box.center
-    hx, hy, hz = box.half_size
-    w, lid, hole = box.wall, box.lid, box.hole
     stiff = {"solref": [0.002, 1.0], "solimp": [0.99, 0.999, 0.001, 0.5, 2.0]}
-    walls = [  # (centre, half size)
-        ((cx + hx - w / 2, cy, hz), (w / 2, hy, hz)),
-        ((cx - hx + w / 2, cy, hz), (w / 2, hy, hz)),
-        ((cx, cy + hy - w / 2, hz), (hx - w, w / 2, hz)),
-        ((cx, cy - hy + w / 2, hz), (hx - w, w / 2, hz)),
-    ]
-    top = box.top - lid / 2
-    strip_x = (hx - hole) / 2  # lid strips left and right of the hole run the full depth
-    strip_y = (hy - hole) / 2
-    lids = [
-        ((cx + hole + strip_x, cy, top), (strip_x, hy, lid / 2)),
-        ((cx - hole - strip_x, cy, top), (strip_x, hy, lid / 2)),
-        ((cx, cy + hole + strip_y, top), (hole, strip_y, lid / 2)),
-        ((cx, cy - hole - strip_y, top), (hole, strip_y, lid / 2)),
-    ]
     box_body = world.add_body(name="box")  # static: no joint
-    for i, (pos, size) in enumerate(walls + lids):
+    for i, (pos, size) in enumerate(box.parts()):
         box_body.add_geom(name=f"box{i}", type=mujoco.mjtGeom.mjGEOM_BOX, pos=list(pos),
                           size=list(size), rgba=[0.7, 0.5, 0.3, 1], **stiff)
     world.add_site(name="goal", pos=list(box.goal), size=[0.01, 0.01, 0.01])

@@ -1,13 +1,24 @@
 """The teaching studio: a person directs policy search by via-points, from a web page.
 
 :class:`TeachingSession` (task-agnostic: policy, via-points, undo/redo, learning in the
-background, a log that replays exactly), task adapters (:class:`LetterTeaching`), and the
-HTTP layer (:func:`serve`). ``python train/teach.py letters`` starts it all.
+background, a log that replays exactly), task adapters (:class:`LetterTeaching`,
+:class:`InsertionTeaching`), the HTTP layer (:func:`serve`) and the arm's 3-D scene
+(:mod:`vptorch.teach.scene`, viser).
+``python train/teach.py letters`` (or ``insertion``) starts it all.
 """
 
 from .letters import LetterTeaching
 from .server import StudioServer, serve
 from .session import TeachingError, TeachingSession, TeachingTask
 
-__all__ = ["LetterTeaching", "StudioServer", "TeachingError", "TeachingSession", "TeachingTask",
-           "serve"]
+__all__ = ["InsertionTeaching", "LetterTeaching", "StudioServer", "TeachingError",
+           "TeachingSession", "TeachingTask", "serve"]
+
+
+def __getattr__(name: str):
+    # The arm's adapter loads MuJoCo and the kinematics: only when it is asked for.
+    if name == "InsertionTeaching":
+        from .insertion import InsertionTeaching
+
+        return InsertionTeaching
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

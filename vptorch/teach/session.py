@@ -178,9 +178,7 @@ class TeachingSession:
                 "contextual": self.task.contextual,
                 "duration": self.task.duration,
                 **picture,
-                "via_points": [
-                    {k: v[k] for k in ("time", "position", "variance", "context") if k in v}
-                    for v in self._given],
+                "via_points": [{k: v[k] for k in v if k != "dofs"} for v in self._given],
                 "pending": len(self._pending),
                 "context": self.context,
                 "iteration": self.iteration,
@@ -355,11 +353,14 @@ class TeachingSession:
         if not isinstance(request, dict):
             raise TeachingError("the body must be a JSON object {time, position, variance}",
                                 "body")
-        allowed = {"time", "position", "variance", "dofs", "context"}
+        # A task may accept more fields (the arm: an orientation), checked by the task.
+        task_fields = tuple(getattr(self.task, "via_point_fields", ()))
+        allowed = {"time", "position", "variance", "dofs", "context", *task_fields}
         extra = sorted(set(request) - allowed)
         if extra:
+            optional = ", ".join(("dofs", "context", *task_fields))
             raise TeachingError(f"unknown field(s) {extra}; a via-point has time, position, "
-                                "variance and optionally dofs, context", extra[0])
+                                f"variance and optionally {optional}", extra[0])
         for key in ("time", "position", "variance"):
             if key not in request:
                 raise TeachingError(f"missing field {key!r}", key)
@@ -392,6 +393,8 @@ class TeachingSession:
                 raise TeachingError("this session is not contextual", "context")
             self.task.context_features(context)
         record = {"time": t, "position": position, "variance": variance}
+        if task_fields:
+            record.update(self.task.check_via_point_fields(request))
         if dofs is not None:
             record["dofs"] = dofs
         if self.task.contextual:
@@ -411,10 +414,17 @@ class TeachingSession:
 
     def _condition(self, given: list[dict]):
         try:
-            return self._base.condition(self.task.models(given), widen=self.correction_radius)
+            with warnings.catch_warnings(record=True) as caught:
+                warnings.simplefilter("always", RuntimeWarning)
+                policy = self._base.condition(self.task.models(given),
+                                              widen=self.correction_radius)
         except ValueError as err:
             raise TeachingError(f"the via-point cannot be conditioned on: {err}",
                                 "position") from err
+        # A warning (a point out of the arm's reach, with the residual) goes to the page.
+        notes = [str(w.message) for w in caught if issubclass(w.category, RuntimeWarning)]
+        self._error = "; ".join(notes) if notes else None
+        return policy
 
     def _append_reward(self) -> None:
         self.rewards.append(self._search.mean_reward())

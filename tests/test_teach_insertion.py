@@ -1,0 +1,119 @@
+"""The arm's teaching session: Cartesian via-points through the JSON API, bad input refused
+with the state unchanged, a log that replays exactly, and the replay script's figures.
+No mock: the real session, the real server, MuJoCo's roll-outs."""
+
+import json
+import urllib.error
+import urllib.request
+
+import mujoco
+import numpy as np
+import pytest
+import torch
+
+from vptorch.envs.insertion import build_model
+from vptorch.teach import InsertionTeaching, TeachingSession, serve
+
+ABOVE_HOLE = [0.55, 0.0, 0.33]
+
+
+@pytest.fixture(scope="module")
+def task():
+    return InsertionTeaching(threads=1)
+
+
+@pytest.fixture
+def studio(task):
+    session = TeachingSession(task, seed=0, samples=20, epsilon=0.5,
+                              fit_options={"min_variance": 1e-8})
+    server = serve(session)
+    yield session, server
+    server.stop()
+
+
+def call(server, path, body=None):
+    data = None if body is None else (body if isinstance(body, bytes) else
+                                      json.dumps(body).encode())
+    request = urllib.request.Request(server.url + path, data=data,
+                                     method="GET" if data is None else "POST")
+    try:
+        with urllib.request.urlopen(request, timeout=60) as response:
+            return response.status, json.loads(response.read())
+    except urllib.error.HTTPError as err:
+        return err.code, json.loads(err.read())
+
+
+def test_cartesian_via_point_moves_the_tip_there_as_mujoco_measures(studio):
+    session, server = studio
+    status, state = call(server, "/api/via-points",
+                         {"time": 0.5, "position": ABOVE_HOLE, "variance": 1e-6,
+                          "orientation": [0.0, 1.0, 0.0, 0.0]})
+    assert status == 200 and state["error"] is None
+    assert len(state["tip_mean"]) == len(state["times"]) and len(state["tip_mean"][0]) == 3
+    assert len(state["tip_std"][0]) == 3
+    model = build_model()
+    data = mujoco.MjData(model)
+    data.qpos[:] = session.policy.mean_trajectory(torch.tensor([0.5]))[0].numpy()
+    mujoco.mj_kinematics(model, data)
+    assert np.linalg.norm(data.site("tip").xpos - ABOVE_HOLE) < 5e-3
+    # The peg points down there: the tool's z axis is -z.
+    assert data.site("tip").xmat.reshape(3, 3)[2, 2] < -0.99
+    # The tube narrows at the via-point: the tip's std at t = 0.5 is ~σ = 1 mm.
+    i = int(np.argmin(np.abs(np.asarray(state["times"]) - 0.5)))
+    assert max(state["tip_std"][i]) < 0.01
+
+
+@pytest.mark.parametrize("body, field", [
+    ({"time": 0.5, "position": [0.5, 0.0], "variance": 1e-4}, "position"),
+    ({"time": 0.5, "position": ABOVE_HOLE, "variance": -1.0}, "variance"),
+    ({"time": 1.5, "position": ABOVE_HOLE, "variance": 1e-4}, "time"),
+    ({"time": 0.5, "position": ABOVE_HOLE, "variance": 1e-4, "orientation": [1, 1, 0, 0]},
+     "orientation"),
+    ({"time": 0.5, "position": ABOVE_HOLE, "variance": 1e-4, "orientation": [1, 0, 0]},
+     "orientation"),
+    ({"time": 0.5, "position": ABOVE_HOLE, "variance": 1e-4, "orientation": "down"},
+     "orientation"),
+    ({"time": 0.5, "position": ABOVE_HOLE, "variance": 1e-4, "orientation_variance": 1e-2},
+     "orientation_variance"),
+    ({"time": 0.5, "position": ABOVE_HOLE, "variance": 1e-4, "orientation": [0, 1, 0, 0],
+      "orientation_variance": 0}, "orientation_variance"),
+    ({"time": 0.5, "position": ABOVE_HOLE, "variance": 1e-4, "dofs": [0, 1, 2]}, "dofs"),
+    ({"time": 0.5, "position": ABOVE_HOLE, "variance": 1e-4, "colour": "red"}, "colour"),
+    ({"time": 0.5, "position": [0.5, float("nan"), 0.3], "variance": 1e-4}, "body"),
+])
+def test_bad_via_points_answer_400_and_keep_the_state(studio, body, field):
+    session, server = studio
+    call(server, "/api/via-points", {"time": 0.4, "position": ABOVE_HOLE, "variance": 1e-4})
+    before = json.dumps(call(server, "/api/state")[1], sort_keys=True)
+    raw = json.dumps(body, allow_nan=True).encode()
+    status, answer = call(server, "/api/via-points", raw)
+    assert status == 400 and answer["field"] == field, answer
+    assert json.dumps(call(server, "/api/state")[1], sort_keys=True) == before
+
+
+def test_unreachable_point_is_said_on_the_page_never_nan(studio):
+    session, server = studio
+    status, state = call(server, "/api/via-points",
+                         {"time": 0.5, "position": [3.0, 0.0, 0.5], "variance": 1e-6})
+    assert status == 200
+    assert "out of the arm's reach" in state["error"]
+    assert np.isfinite(np.asarray(state["tip_mean"])).all()
+    assert np.isfinite(np.asarray(state["tip_std"])).all()
+
+
+def test_session_replays_exactly(task, tmp_path):
+    log = tmp_path / "session.jsonl"
+    session = TeachingSession(task, seed=3, samples=20, epsilon=0.5, log_path=log,
+                              fit_options={"min_variance": 1e-8})
+    session.add_via_point({"time": 0.5, "position": ABOVE_HOLE, "variance": 1e-3,
+                           "orientation": [0.0, 1.0, 0.0, 0.0]})
+    session.learn(2)
+    session.wait()
+    session.add_via_point({"time": 0.8, "position": [0.55, 0.0, 0.27], "variance": 1e-3})
+    session.learn(1)
+    session.wait()
+    session.close()
+    replayed = TeachingSession.replay(task, TeachingSession.read_log(log))
+    assert replayed.rewards == session.rewards
+    torch.testing.assert_close(replayed.policy.mean_matrix, session.policy.mean_matrix,
+                               rtol=0, atol=0)
