@@ -117,12 +117,18 @@ def replay(args) -> dict:
         "digest": {"mean_matrix": final.mean_matrix.flatten().tolist()[:4],
                    "iterations": session.iteration},
     }
+    return _save(args, log, results,
+                 f"replayed {len(entries)} actions: {session.iteration} iterations, "
+                 f"{len(corrections)} via-points; reward of the mean "
+                 f"{session.rewards[0]:.4g} -> {session.rewards[-1]:.4g}, IoU with the word "
+                 f"{results['methods']['teacher']['final_iou'][0]:.3f}")
+
+
+def _save(args, log: Path, results: dict, summary: str) -> dict:
+    """Write a replay's results JSON (beside the log unless --out), say so, draw it."""
     out = Path(args.out) if args.out else log.with_suffix(".json")
     common.save(out, results)
-    print(f"replayed {len(entries)} actions: {session.iteration} iterations, "
-          f"{len(corrections)} via-points; reward of the mean {session.rewards[0]:.4g} -> "
-          f"{session.rewards[-1]:.4g}, IoU with the word "
-          f"{results['methods']['teacher']['final_iou'][0]:.3f}")
+    print(summary)
     print(f"results: {out}")
     if not args.no_plot:
         from plot import plot_results
@@ -163,19 +169,11 @@ def replay_insertion(args, log: Path, entries: list) -> dict:
         "digest": {"mean_matrix": final.mean_matrix.flatten().tolist()[:4],
                    "iterations": session.iteration},
     }
-    out = Path(args.out) if args.out else log.with_suffix(".json")
-    common.save(out, results)
-    print(f"replayed {len(entries)} actions: {session.iteration} iterations, "
-          f"{len(results['via_points'])} via-points; reward of the mean "
-          f"{session.rewards[0]:.4g} -> {session.rewards[-1]:.4g} cm², the tip ends "
-          f"{100 * distance:.2f} cm from the goal")
-    print(f"results: {out}")
-    if not args.no_plot:
-        from plot import plot_results
-
-        for png in plot_results(out):
-            print(f"figure: {png}")
-    return results
+    return _save(args, log, results,
+                 f"replayed {len(entries)} actions: {session.iteration} iterations, "
+                 f"{len(results['via_points'])} via-points; reward of the mean "
+                 f"{session.rewards[0]:.4g} -> {session.rewards[-1]:.4g} cm², the tip ends "
+                 f"{100 * distance:.2f} cm from the goal")
 
 
 def plot_log(log) -> list:
