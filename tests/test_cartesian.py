@@ -56,7 +56,8 @@ def test_tight_via_point_is_reached_as_mujoco_measures_it(kin, prior, mj, orient
     via = CartesianViaPoint(0.5, HOLE, 1e-8, kin, orientation=orientation,
                             orientation_variance=None if orientation is None else 1e-8)
     posterior, fit = condition_cartesian(prior, [via])
-    assert fit.converged and fit.iterations <= 15
+    # Position first, then the pose: ~11 linearisations each.
+    assert fit.converged and fit.iterations <= (15 if orientation is None else 40)
     q = joints_at(posterior, 0.5)
     p, R = mujoco_tip(mj, q.numpy())
     assert np.linalg.norm(p - HOLE.numpy()) < 1e-3  # within 1 mm, by MuJoCo

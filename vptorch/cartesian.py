@@ -223,9 +223,13 @@ def condition_cartesian(policy, via_points, *, max_iterations: int = 20,
         # the global mode is another branch, f lower by 0.5, with the wrist at its limit.)
         positions = [CartesianViaPoint(v.time, v.position, v.variance, v.kinematics)
                      for v in via_points]
-        start = condition_cartesian(policy, positions, max_iterations=max_iterations,
-                                    tolerance=tolerance, warn=False)[0].loc
+        first, first_fit = condition_cartesian(policy, positions, max_iterations=max_iterations,
+                                               tolerance=tolerance, warn=False)
+        start, before = first.loc, first_fit.iterations
+    else:
+        before = 0
     result = solve(policy.loc if start is None else start)
+    result = result._replace(iterations=result.iterations + before)
     if not result.converged:
         # Several far via-points can leave Gauss–Newton in a curved valley of f; MINPACK's
         # Levenberg–Marquardt (scipy) gets out, and Gauss–Newton polishes its mode (and
