@@ -73,8 +73,42 @@ def parser(description: str, *, out: str, trials: int, iterations: int, samples:
                    help="a reduced, real run: " + ", ".join(f"{k}={v}" for k, v in quick.items()))
     p.add_argument("--fresh", action="store_true", help="ignore trials already in --out")
     p.add_argument("--no-plot", action="store_true", help="skip the figures")
+    add_logger(p)
     p.set_defaults(_quick=quick)
     return p
+
+
+LOGGERS = ("none", "csv", "tensorboard", "wandb", "mlflow")
+_logging = {"kind": "none"}  # set by parse(): where run_trials logs (not part of a config)
+
+
+def add_logger(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--logger", choices=LOGGERS, default="none",
+                   help="also log every iteration's entry through torchrl's loggers "
+                        "(torchrl.record.loggers), to PATH_logs/ beside --out; the JSON stays "
+                        "the source of truth")
+
+
+def make_logger(kind: str, out: Path, experiment: str):
+    """A torchrl logger writing beside ``out`` (None for ``"none"``)."""
+    if kind == "none":
+        return None
+    from torchrl.record.loggers import get_logger
+
+    log_dir = out.with_name(out.stem + "_logs")
+    try:
+        return get_logger(kind, logger_name=str(log_dir), experiment_name=experiment)
+    except ImportError as err:
+        sys.exit(f"--logger {kind} needs its package ({err}); pip install it, or use csv")
+
+
+def log_history(logger, prefix: str, history: list[dict]) -> None:
+    """Every numeric field of every iteration's entry, as ``prefix/field`` at its iteration."""
+    for entry in history:
+        for key, value in entry.items():
+            if key != "iteration" and isinstance(value, int | float) and \
+                    not isinstance(value, bool):
+                logger.log_scalar(f"{prefix}/{key}", float(value), step=int(entry["iteration"]))
 
 
 def add_kl_bounds(p: argparse.ArgumentParser) -> None:
@@ -113,6 +147,7 @@ def parse(p: argparse.ArgumentParser, argv=None) -> argparse.Namespace:
             if getattr(args, key) == p.get_default(key):
                 setattr(args, key, value)
     del args._quick
+    _logging["kind"] = args.__dict__.pop("logger", "none")  # how to log is not what is run
     return args
 
 
@@ -182,6 +217,7 @@ def run_trials(results: dict, path: Path, methods: dict[str, Callable], *, trial
         print(f"{path}: all {trials} trials of {', '.join(methods)} already done "
               "(--trials N extends the run, --fresh starts over)")
     bar = tqdm(total=len(todo), desc=results["experiment"], unit="trial", disable=not todo)
+    logger = make_logger(_logging["kind"], path, results["experiment"]) if todo else None
     start = time.perf_counter()
     for name, trial in todo:
         search = methods[name](seed + trial)
@@ -193,6 +229,8 @@ def run_trials(results: dict, path: Path, methods: dict[str, Callable], *, trial
             search.fingerprint["run_config"] = {"experiment": results["experiment"],
                                                 "method": name, "config": config}
         search.run(iterations, progress=False, checkpoint=checkpoint)
+        if logger is not None:
+            log_history(logger, f"{name}/trial{trial}", search.history)
         entry = results["methods"].setdefault(name, {"samples": search.cumulative_samples,
                                                      "rewards": []})
         entry["rewards"].append(search.rewards)

@@ -14,6 +14,7 @@ Tensors are float64 unless the caller passes another dtype and follow their inpu
 
 from .distributions import LinearGaussian
 from .dmp import DMP
+from .methods import CMAES, CREPS, PIBB, REPS, SearchMethod
 from .mixture import MixturePolicy
 from .modules import LinearGaussianModule
 from .policy import DMPPolicy
@@ -22,6 +23,11 @@ from .teachers import ScheduledTeacher, SimulatedTeacher, Teacher
 from .viapoints import ViaPoint, condition_gaussian, observation_model
 
 __all__ = [
+    "CMAES",
+    "CREPS",
+    "PIBB",
+    "REPS",
+    "SearchMethod",
     "CheckpointError",
     "CheckpointMismatchError",
     "DMP",

@@ -30,12 +30,13 @@ from pathlib import Path
 import torch
 
 from ._checks import check_positive
+from .methods import CREPS, REPS
 from .mixture import MixturePolicy
 from .objectives import functional as fn
 from .policy import DMPPolicy
 from .viapoints import ViaPoint
 
-__all__ = ["CheckpointError", "CheckpointMismatchError", "PolicySearch"]
+__all__ = ["CheckpointError", "CheckpointMismatchError", "PolicySearch", "refit_policy"]
 
 _CHECKPOINT_VERSION = 2
 _EVALUATION_STREAM = 0x5DEECE66D  # mixed into the seed of the evaluation generator
@@ -63,7 +64,11 @@ class PolicySearch:
     samples : int
         Episodes per iteration.
     epsilon : float
-        REPS's KL bound.
+        REPS's KL bound (for the default method; not with ``method``).
+    method : SearchMethod, optional
+        How the search distribution is updated (:mod:`vptorch.methods`: ``REPS``, ``CREPS``,
+        ``CMAES``, ``PIBB``). Default: ``REPS(epsilon, kl_bound=…, covariance_kl_bound=…,
+        fit_options=…)``, or ``CREPS`` with ``contexts`` — today's Algorithm 1 exactly.
     via_points : sequence of ViaPoint, optional
         The teacher's initial demonstration (Algorithm 1, lines 2–5).
     teacher : Teacher, optional
@@ -104,7 +109,8 @@ class PolicySearch:
         with other settings is refused instead of resumed.
     """
 
-    def __init__(self, policy: DMPPolicy, task: Callable, *, samples: int, epsilon: float,
+    def __init__(self, policy: DMPPolicy, task: Callable, *, samples: int,
+                 epsilon: float | None = None, method=None,
                  via_points: Sequence[ViaPoint] | None = None, teacher=None,
                  contexts: Callable | None = None, evaluation_contexts: int = 16,
                  baseline_features: Callable | None = None,
@@ -139,7 +145,20 @@ class PolicySearch:
             raise TypeError("teacher must have a correct(policy, iteration) method")
         self.task = task
         self.samples = int(samples)
-        self.epsilon = check_positive(epsilon, "epsilon")
+        if method is None:
+            if epsilon is None:
+                raise TypeError("PolicySearch needs epsilon= (REPS's KL bound) or method=")
+            self.epsilon = check_positive(epsilon, "epsilon")
+        else:
+            if not callable(getattr(method, "update", None)):
+                raise TypeError(f"method must have update(policy, theta, rewards, context), "
+                                f"got {type(method).__name__}")
+            if epsilon is not None or kl_bound is not None or covariance_kl_bound is not None:
+                raise ValueError("epsilon, kl_bound and covariance_kl_bound belong to the "
+                                 "method: give them to REPS(...) or CREPS(...)")
+            if isinstance(policy, MixturePolicy):
+                raise NotImplementedError("a MixturePolicy learns by its own EM (no method=)")
+            self.epsilon = getattr(method, "epsilon", None)
         self.teacher = teacher
         self.contexts = contexts
         self.evaluation_contexts = int(evaluation_contexts)
@@ -148,6 +167,19 @@ class PolicySearch:
         self.covariance_kl_bound = None if covariance_kl_bound is None else check_positive(
             covariance_kl_bound, "covariance_kl_bound")
         self.fit_options = dict(fit_options or {})
+        self.custom_method = method is not None
+        if method is None:
+            kind = REPS if contexts is None else CREPS
+            extra = {} if contexts is None else {"baseline_features": baseline_features}
+            method = kind(self.epsilon, kl_bound=self.kl_bound,
+                          covariance_kl_bound=self.covariance_kl_bound,
+                          fit_options=self.fit_options, **extra)
+        elif contexts is not None and not getattr(method, "contextual", False):
+            raise ValueError(f"{type(method).__name__} is not contextual: with contexts= use "
+                             "CREPS (or leave method= out)")
+        elif contexts is None and getattr(method, "contextual", False):
+            raise ValueError(f"{type(method).__name__} needs contexts=")
+        self.method = method
         if mixture_update not in ("per_component", "em"):
             raise ValueError(f"mixture_update must be 'per_component' or 'em', got "
                              f"{mixture_update!r}")
@@ -188,6 +220,10 @@ class PolicySearch:
             "initial_policy": digest(*_parameters(self.policy)),
             "run_config": run_config,
         }
+        if self.custom_method:  # the default (REPS) keeps the fingerprint it always had
+            fingerprint["method"] = {"name": getattr(self.method, "name",
+                                                     type(self.method).__name__),
+                                     **self.method.options()}
         try:  # normalised through JSON, as it is stored
             return json.loads(json.dumps(fingerprint))
         except TypeError as err:
@@ -258,34 +294,11 @@ class PolicySearch:
         theta = sampler.sample(() if context is not None else (self.samples,),
                                generator=self.generator)
         rewards = self._evaluate(theta, context, f"{self.samples} sampled episodes")
-        if context is None:
-            weights, eta = fn.reps_weights(rewards, self.epsilon)
-        else:
-            features = context if self.baseline_features is None else self.baseline_features(
-                context)
-            weights, eta, _ = fn.creps_weights(rewards, features, self.epsilon)
-        options = self.fit_options
-        if options.get("prior_episodes") and options.get("prior_mean_matrix") is None:
-            options = options | {"prior_mean_matrix": old.mean_matrix}
-        mean_matrix, covariance = fn.weighted_fit(theta, weights, context, **options)
-        alpha = beta = 1.0
-        if self.covariance_kl_bound is not None:
-            mean_matrix, covariance, alpha, beta = fn.decoupled_kl_update(
-                old, mean_matrix, covariance, self.kl_bound, self.covariance_kl_bound,
-                context=context)
-        elif self.kl_bound is not None:
-            mean_matrix, covariance, alpha = fn.kl_bounded_update(
-                old, mean_matrix, covariance, self.kl_bound, context=context)
-            beta = alpha
         try:
-            new = _refit(old, mean_matrix, covariance_matrix=covariance)
+            new = self.method.update(old, theta, rewards, context)
         except ValueError as err:
-            raise ValueError(
-                f"iteration {self.iteration + 1}: the weighted fit's covariance is not positive "
-                f"definite ({self.samples} samples, effective sample size "
-                f"{float(fn.effective_sample_size(weights)):.1f}, {theta.shape[-1]} parameters); "
-                "pass fit_options={'min_variance': ...} or {'shrinkage': ...}, or more samples"
-            ) from err
+            raise ValueError(f"iteration {self.iteration + 1}: {err}") from err
+        info = dict(getattr(self.method, "info", {}))
         moved = new if context is None else new.with_context(context)
         policy_kl = float(torch.distributions.kl_divergence(moved, sampler).mean())
         self.iteration += 1
@@ -304,13 +317,11 @@ class PolicySearch:
             "reward": self.mean_reward(),
             "sample_reward_mean": float(rewards.mean()),
             "sample_reward_max": float(rewards.max()),
-            "eta": float(eta),
-            "kl": float(fn.kl_to_uniform(weights)),
+            **{k: info[k] for k in ("eta", "kl") if k in info},
             "policy_kl": policy_kl,
-            "ess": float(fn.effective_sample_size(weights)),
+            **{k: info[k] for k in ("ess",) if k in info},
             "entropy": float(new.entropy().reshape(-1)[0]),
-            "alpha": alpha,
-            "alpha_covariance": beta,
+            **{k: v for k, v in info.items() if k not in ("eta", "kl", "ess")},
             "corrections": len(corrections),
         }
         if before_corrections is not None:
@@ -370,7 +381,7 @@ class PolicySearch:
             elif self.kl_bound is not None:
                 mean_matrix, covariance, _ = fn.kl_bounded_update(component, mean_matrix,
                                                                   covariance, self.kl_bound)
-            components.append(_refit(component, mean_matrix, covariance_matrix=covariance))
+            components.append(refit_policy(component, mean_matrix, covariance_matrix=covariance))
         logits = mass.clamp_min(torch.finfo(mass.dtype).tiny).log()
         new = MixturePolicy(logits, components)
         self.iteration += 1
@@ -422,7 +433,8 @@ class PolicySearch:
             while self.iteration < iterations:
                 entry = self.step()
                 bar.update(1)
-                bar.set_postfix(reward=f"{entry['reward']:.4g}", ess=f"{entry['ess']:.0f}")
+                bar.set_postfix(reward=f"{entry['reward']:.4g}",
+                                ess=f"{entry.get('ess', float('nan')):.0f}")
                 if checkpoint is not None:
                     self.save(checkpoint)
         finally:
@@ -445,6 +457,8 @@ class PolicySearch:
             "history": json.dumps(self.history),
             "fingerprint": json.dumps(self.fingerprint, sort_keys=True),
         }
+        for key, value in self.method.state_dict().items():  # e.g. pycma's state
+            state[f"method.{key}"] = value
         state["checksum"] = _checksum(state)
         return state
 
@@ -476,11 +490,15 @@ class PolicySearch:
         if mean_matrix.shape != like.shape:
             raise ValueError(f"checkpoint's mean_matrix has shape {tuple(mean_matrix.shape)}, "
                              f"the policy {tuple(like.shape)}")
-        self.policy = _refit(old, mean_matrix, scale_tril=state["scale_tril"].to(like))
+        self.policy = refit_policy(old, mean_matrix, scale_tril=state["scale_tril"].to(like))
         self.generator.set_state(state["generator"])
         self.evaluation_generator.set_state(state["evaluation_generator"])
         self.iteration = int(state["iteration"])
         self.history = json.loads(state["history"])
+        self.method.load_state_dict({k[len("method."):]: v for k, v in state.items()
+                                     if k.startswith("method.")})
+        if callable(getattr(self.method, "resumed", None)):
+            self.method.resumed(self.policy)
 
     def load(self, path: str | os.PathLike) -> None:
         """Resume from the checkpoint file ``path`` (see :meth:`load_state_dict`)."""
@@ -543,7 +561,8 @@ def _checksum(state: dict) -> str:
     return h.hexdigest()
 
 
-def _refit(old: DMPPolicy, mean_matrix, *, covariance_matrix=None, scale_tril=None) -> DMPPolicy:
+def refit_policy(old: DMPPolicy, mean_matrix, *, covariance_matrix=None,
+                 scale_tril=None) -> DMPPolicy:
     """A validated policy with new (A, Σ) and ``old``'s DMP, start state and context."""
     return DMPPolicy(old.dmp, mean_matrix, covariance_matrix, scale_tril=scale_tril, y0=old.y0,
                      yd0=old.yd0, context=old.context if old.num_features > 1 else None)

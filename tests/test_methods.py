@@ -1,0 +1,180 @@
+"""Pluggable policy-search methods: REPS as before to the last digit, PI^BB against its
+formulas in NumPy, CMA-ES against pycma driven by hand, via-points and corrections with every
+method, checkpoints that resume."""
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from vptorch import (
+    CMAES,
+    CREPS,
+    DMP,
+    PIBB,
+    REPS,
+    DMPPolicy,
+    PolicySearch,
+    ScheduledTeacher,
+    ViaPoint,
+)
+
+cma = pytest.importorskip("cma")
+REFERENCE = Path(__file__).resolve().parents[1] / "results" / "reference"
+
+
+def small_problem():
+    dmp = DMP(2, 5)
+    prior = DMPPolicy.from_prior(dmp, goal_variance=1.0, weight_variance=100.0,
+                                 y0=torch.zeros(2))
+    times = dmp.time_grid(30)
+    target = torch.stack([torch.sin(3 * times), times], -1)
+
+    def task(theta):
+        return -(dmp.positions(theta, times, prior.y0) - target).pow(2).sum((-1, -2))
+
+    keyframes = [ViaPoint(float(times[i]), target[i], 1e-3) for i in (9, 19, 29)]
+    return prior, task, keyframes
+
+
+def test_default_equals_explicit_reps_to_the_last_digit():
+    prior, task, keyframes = small_problem()
+    kwargs = {"samples": 30, "via_points": keyframes[:1], "seed": 5,
+              "fit_options": {"min_variance": 1e-8}}
+    a = PolicySearch(prior, task, epsilon=0.7, kl_bound=2.0, **kwargs)
+    b = PolicySearch(prior, task, method=REPS(0.7, kl_bound=2.0,
+                                              fit_options={"min_variance": 1e-8}), **kwargs)
+    a.run(4, progress=False)
+    b.run(4, progress=False)
+    assert a.rewards == b.rewards
+    assert torch.equal(a.policy.mean_matrix, b.policy.mean_matrix)
+    assert torch.equal(a.policy.scale_tril, b.policy.scale_tril)
+
+
+def test_reps_reproduces_a_stored_reference_run():
+    """The first trial of insertion_joint_seeds300.json (train/insertion.py --via-point joint),
+    with method=REPS(...) given explicitly."""
+    from vptorch.envs.insertion import InsertionTask
+
+    stored = json.loads((REFERENCE / "insertion_joint_seeds300.json").read_text())
+    config = stored["config"]
+    torch.set_num_threads(1)
+    task = InsertionTask(threads=2)
+    prior = DMPPolicy.from_prior(task.dmp, goal_variance=config["goal_variance"],
+                                 weight_variance=config["weight_variance"], y0=task.y0)
+    via = ViaPoint(config["via_time"], task.hole_via_point_configuration(config["via_height"]),
+                   config["via_variance"])
+    search = PolicySearch(prior, task, samples=config["samples"], via_points=[via],
+                          method=REPS(config["epsilon"],
+                                      fit_options={"min_variance": config["min_variance"]}),
+                          seed=config["seed"])
+    search.run(config["iterations"], progress=False)
+    assert search.rewards == stored["methods"]["via_points"]["rewards"][0]
+
+
+def test_pibb_update_matches_its_formulas_in_numpy():
+    prior, task, _ = small_problem()
+    g = torch.Generator().manual_seed(1)
+    theta = prior.sample((25,), generator=g)
+    rewards = task(theta)
+    method = PIBB(eliteness=10.0, learning_rate=0.5, min_variance=0.0)
+    new = method.update(prior, theta, rewards)
+    th, cost = theta.numpy(), -rewards.numpy()
+    s = np.exp(-10.0 * (cost - cost.min()) / (cost.max() - cost.min()))
+    w = s / s.sum()
+    mean = w @ th
+    d = th - prior.loc.numpy()
+    cov = 0.5 * prior.covariance_matrix.numpy() + 0.5 * (d.T * w) @ d
+    np.testing.assert_allclose(new.loc.numpy(), mean, rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(new.covariance_matrix.numpy(), cov, rtol=1e-10, atol=1e-10)
+
+
+def test_cmaes_is_pycma_in_the_policy_frame():
+    """Our update equals pycma told the whitened episodes by hand, mapped back."""
+    prior, task, keyframes = small_problem()
+    start = prior.condition(keyframes)  # a correlated, non-identity frame
+    g = torch.Generator().manual_seed(2)
+    theta = start.sample((20,), generator=g)
+    rewards = task(theta)
+    new = CMAES(seed=3).update(start, theta, rewards)
+    L0, mu0 = start.scale_tril, start.loc
+    u = torch.linalg.solve_triangular(L0, (theta - mu0).T, upper=False).T.numpy()
+    es = cma.CMAEvolutionStrategy([0.0] * len(mu0), 1.0,
+                                  {"popsize": 20, "seed": 4, "verbose": -9})
+    es.ask()  # pycma's protocol: tell follows an ask
+    es.tell(list(u), (-rewards).tolist())
+    mean = mu0.numpy() + L0.numpy() @ es.mean
+    cov = es.sigma**2 * L0.numpy() @ es.sm.C @ L0.numpy().T
+    np.testing.assert_allclose(new.loc.numpy(), mean, rtol=1e-9, atol=1e-9)
+    np.testing.assert_allclose(new.covariance_matrix.numpy(), cov, rtol=1e-7, atol=1e-9)
+
+
+@pytest.mark.parametrize("make", [lambda: REPS(1.0), lambda: PIBB(), lambda: CMAES()],
+                         ids=["reps", "pibb", "cmaes"])
+def test_every_method_learns_from_via_points_and_takes_corrections(make):
+    prior, task, keyframes = small_problem()
+    teacher = ScheduledTeacher({2: keyframes[1:]})
+    search = PolicySearch(prior, task, samples=30, via_points=keyframes[:1], teacher=teacher,
+                          method=make(), seed=0, fit_options={"min_variance": 1e-8})
+    start = search.rewards[0] if search.history else None
+    search.run(6, progress=False)
+    rewards = search.rewards
+    start = rewards[0]
+    assert rewards[-1] > start  # learns
+    assert search.history[2]["corrections"] == 2
+    # The correction conditioned the search distribution: the next update started there.
+    assert search.history[2]["reward"] > search.history[2]["reward_before_corrections"]
+
+
+def test_cmaes_restarts_from_the_corrected_policy():
+    prior, task, keyframes = small_problem()
+    method = CMAES()
+    g = torch.Generator().manual_seed(0)
+    theta = prior.sample((20,), generator=g)
+    first = method.update(prior, theta, task(theta))
+    corrected = first.condition(keyframes)
+    theta = corrected.sample((20,), generator=g)
+    method.update(corrected, theta, task(theta))
+    torch.testing.assert_close(method.state_dict()["frame_mean"], corrected.loc)
+
+
+def test_cmaes_checkpoint_resumes_to_the_same_numbers(tmp_path):
+    prior, task, keyframes = small_problem()
+
+    def search():
+        return PolicySearch(prior, task, samples=20, via_points=keyframes, method=CMAES(),
+                            seed=7)
+
+    whole = search()
+    whole.run(5, progress=False)
+    path = tmp_path / "cma.ckpt.pt"
+    first = search()
+    first.run(2, progress=False, checkpoint=path)
+    resumed = search()
+    resumed.run(5, progress=False, checkpoint=path)
+    assert resumed.rewards == whole.rewards
+    assert torch.equal(resumed.policy.mean_matrix, whole.policy.mean_matrix)
+
+
+def test_bad_combinations_are_refused():
+    prior, task, _ = small_problem()
+    with pytest.raises(ValueError, match="belong to the method"):
+        PolicySearch(prior, task, samples=10, epsilon=1.0, method=REPS(1.0))
+    with pytest.raises(TypeError, match="epsilon= .* or method="):
+        PolicySearch(prior, task, samples=10)
+    with pytest.raises(TypeError, match="method must have update"):
+        PolicySearch(prior, task, samples=10, method=object())
+    with pytest.raises(ValueError, match="needs contexts"):
+        PolicySearch(prior, task, samples=10, method=CREPS(1.0))
+    contextual = DMPPolicy.from_prior(prior.dmp, goal_variance=1.0, weight_variance=1.0,
+                                      y0=torch.zeros(2), num_features=2,
+                                      context=torch.ones(2))
+    with pytest.raises(ValueError, match="not contextual"):
+        PolicySearch(contextual, lambda th, c: -th.pow(2).sum(-1), samples=10,
+                     contexts=lambda n, g: torch.ones(n, 2), method=CMAES())
+    with pytest.raises(ValueError, match="learning_rate"):
+        PIBB(learning_rate=1.5)
+    with pytest.raises(ValueError, match="eliteness"):
+        PIBB(eliteness=0.0)

@@ -1,0 +1,278 @@
+r"""How a policy-search method updates its Gaussian search distribution (pluggable).
+
+:class:`~vptorch.PolicySearch` samples θ_i ~ π(· | Φ_i), evaluates R_i, lets the teacher
+correct and checkpoints; a method says how π moves:
+``method.update(policy, theta, rewards, context=None) -> policy``, with the statistics of the
+update in ``method.info`` (logged) and its own state in ``state_dict`` /
+``load_state_dict``. Every method starts from the policy it is given, so via-points work with
+all of them: the initial distribution is the conditioned prior, and a teacher's correction
+conditions the current search distribution before the next update.
+
+- :class:`REPS` and :class:`CREPS`: the paper's (contextual) REPS, exactly today's update:
+  weights d_i ∝ exp(R_i / η) (C-REPS: exp(A_i / η) with a context value baseline) and the
+  weighted maximum-likelihood fit, optionally KL-bounded (``kl_bound``,
+  ``covariance_kl_bound``).
+- :class:`CMAES`: pycma's CMA-ES (the ``cma`` package), run in the whitened frame of the
+  policy it starts from, θ = μ₀ + L₀ u: pycma sees u ~ N(m, σ² C) from u = 0, σ = 1, C = I,
+  and the policy it returns is N(μ₀ + L₀ m, σ² L₀ C L₀ᵀ). When the loop hands it another
+  policy than the one it returned (a teacher's correction conditioned it), it restarts pycma
+  in that policy's frame: the conditioned mean and covariance, into which the old σ² C are
+  folded, are kept; the evolution paths p_σ, p_c and pycma's internal counters restart at 0,
+  because they live in the old frame (the same as pycma's own restart from a given mean and
+  covariance).
+- :class:`PIBB`: PI^BB (Stulp & Sigaud 2012): costs J_i = −R_i exponentiated and normalised
+  with eliteness h, s_i = exp(−h (J_i − min J) / (max J − min J)), weights s_i / Σ s; the
+  mean is their weighted average and the covariance Σ_w = Σ_i w_i (θ_i − μ_old)(θ_i − μ_old)ᵀ,
+  blended with the old one, Σ ← (1 − λ) Σ_old + λ Σ_w (λ = 0.5 as dmpbbo's updater), with a
+  floor on the variances.
+"""
+
+from __future__ import annotations
+
+import pickle
+
+import torch
+
+from ._checks import check_positive
+from .objectives import functional as fn
+
+__all__ = ["CMAES", "CREPS", "PIBB", "REPS", "SearchMethod"]
+
+
+class SearchMethod:
+    """The interface :class:`~vptorch.PolicySearch` calls. Subclasses set ``name``."""
+
+    name = "method"
+    contextual = False  # whether it learns a context-dependent mean (C-REPS)
+
+    def __init__(self) -> None:
+        self.info: dict = {}
+
+    def update(self, policy, theta, rewards, context=None):
+        """The new policy from episodes θ (N, P) with rewards (N,) (and contexts (N, F))."""
+        raise NotImplementedError
+
+    def options(self) -> dict:
+        """JSON-serialisable settings: they join a checkpoint's fingerprint."""
+        return {}
+
+    def state_dict(self) -> dict:
+        return {}
+
+    def load_state_dict(self, state: dict) -> None:
+        del state
+
+
+class REPS(SearchMethod):
+    """Episodic REPS (the paper's): ``epsilon`` the KL bound of the weights.
+
+    ``kl_bound`` / ``covariance_kl_bound`` bound the M-step (see
+    :func:`~vptorch.objectives.kl_bounded_update`, :func:`~vptorch.objectives.decoupled_kl_update`);
+    ``fit_options`` go to :func:`~vptorch.objectives.weighted_fit`.
+    """
+
+    name = "reps"
+
+    def __init__(self, epsilon: float = 1.0, *, kl_bound: float | None = None,
+                 covariance_kl_bound: float | None = None,
+                 fit_options: dict | None = None) -> None:
+        super().__init__()
+        self.epsilon = check_positive(epsilon, "epsilon")
+        self.kl_bound = None if kl_bound is None else check_positive(kl_bound, "kl_bound")
+        self.covariance_kl_bound = None if covariance_kl_bound is None else check_positive(
+            covariance_kl_bound, "covariance_kl_bound")
+        self.fit_options = dict(fit_options or {})
+
+    def options(self) -> dict:
+        return {"epsilon": self.epsilon, "kl_bound": self.kl_bound,
+                "covariance_kl_bound": self.covariance_kl_bound}
+
+    def weights(self, rewards, context):
+        weights, eta = fn.reps_weights(rewards, self.epsilon)
+        return weights, eta
+
+    def update(self, policy, theta, rewards, context=None):
+        weights, eta = self.weights(rewards, context)
+        options = self.fit_options
+        if options.get("prior_episodes") and options.get("prior_mean_matrix") is None:
+            options = options | {"prior_mean_matrix": policy.mean_matrix}
+        mean_matrix, covariance = fn.weighted_fit(theta, weights, context, **options)
+        alpha = beta = 1.0
+        if self.covariance_kl_bound is not None:
+            mean_matrix, covariance, alpha, beta = fn.decoupled_kl_update(
+                policy, mean_matrix, covariance, self.kl_bound, self.covariance_kl_bound,
+                context=context)
+        elif self.kl_bound is not None:
+            mean_matrix, covariance, alpha = fn.kl_bounded_update(
+                policy, mean_matrix, covariance, self.kl_bound, context=context)
+            beta = alpha
+        self.info = {"eta": float(eta), "kl": float(fn.kl_to_uniform(weights)),
+                     "ess": float(fn.effective_sample_size(weights)), "alpha": alpha,
+                     "alpha_covariance": beta}
+        return _refit(policy, mean_matrix, covariance, weights)
+
+
+class CREPS(REPS):
+    """Contextual REPS: weights from the advantage over a value baseline vᵀψ(Φ).
+
+    ``baseline_features(Φ) -> ψ`` (default ψ = Φ).
+    """
+
+    name = "creps"
+    contextual = True
+
+    def __init__(self, epsilon: float = 1.0, *, baseline_features=None, **kwargs) -> None:
+        super().__init__(epsilon, **kwargs)
+        self.baseline_features = baseline_features
+
+    def weights(self, rewards, context):
+        if context is None:
+            raise ValueError("CREPS needs contexts: give PolicySearch(contexts=...), or use REPS")
+        features = context if self.baseline_features is None else self.baseline_features(
+            context)
+        weights, eta, _ = fn.creps_weights(rewards, features, self.epsilon)
+        return weights, eta
+
+
+class PIBB(SearchMethod):
+    """PI^BB: reward-weighted averaging with exponentiated, normalised costs.
+
+    Parameters
+    ----------
+    eliteness : float
+        h: larger means greedier weights (dmpbbo's default 10).
+    learning_rate : float
+        λ ∈ (0, 1]: the share of the new covariance (dmpbbo blends 50/50).
+    min_variance : float
+        Floor on the covariance's diagonal.
+    """
+
+    name = "pibb"
+
+    def __init__(self, eliteness: float = 10.0, *, learning_rate: float = 0.5,
+                 min_variance: float = 1e-10) -> None:
+        super().__init__()
+        self.eliteness = check_positive(eliteness, "eliteness")
+        self.learning_rate = check_positive(learning_rate, "learning_rate")
+        if self.learning_rate > 1:
+            raise ValueError(f"learning_rate must be in (0, 1], got {learning_rate}")
+        self.min_variance = check_positive(min_variance, "min_variance", allow_zero=True)
+
+    def options(self) -> dict:
+        return {"eliteness": self.eliteness, "learning_rate": self.learning_rate,
+                "min_variance": self.min_variance}
+
+    def update(self, policy, theta, rewards, context=None):
+        if context is not None:
+            raise ValueError("PIBB is not contextual: use CREPS for contexts")
+        costs = -rewards
+        spread = costs.max() - costs.min()
+        scaled = (costs - costs.min()) / spread if float(spread) > 0 else torch.zeros_like(costs)
+        weights = torch.softmax(-self.eliteness * scaled, 0)  # s_i / Σ s, Stulp & Sigaud
+        old_mean = policy.loc
+        mean = weights @ theta
+        centred = theta - old_mean  # the covariance around the *old* mean (PI^BB)
+        sample_cov = (centred * weights[:, None]).mT @ centred
+        covariance = (1 - self.learning_rate) * policy.covariance_matrix + \
+            self.learning_rate * sample_cov
+        covariance = 0.5 * (covariance + covariance.mT)
+        diagonal = covariance.diagonal()
+        covariance = covariance + torch.diag((self.min_variance - diagonal).clamp_min(0))
+        self.info = {"ess": float(fn.effective_sample_size(weights)),
+                     "kl": float(fn.kl_to_uniform(weights))}
+        return _refit(policy, mean.unsqueeze(-1), covariance, weights)
+
+
+class CMAES(SearchMethod):
+    """CMA-ES by pycma (``cma``), in the whitened frame of the policy it is handed.
+
+    Parameters
+    ----------
+    sigma0 : float
+        The initial step size in that frame (1: the policy's own covariance).
+    seed : int
+        pycma's seed (it draws nothing here, the loop samples; kept for its options).
+    options : dict, optional
+        More pycma options (``CMAOptions``); ``popsize`` is set from the loop's samples.
+    """
+
+    name = "cmaes"
+
+    def __init__(self, sigma0: float = 1.0, *, seed: int = 0,
+                 options: dict | None = None) -> None:
+        super().__init__()
+        self.sigma0 = check_positive(sigma0, "sigma0")
+        self.seed = int(seed)
+        self.cma_options = dict(options or {})
+        self._es = None
+        self._frame = None  # (μ₀, L₀) of the frame pycma runs in
+        self._returned = None  # the policy this method returned last
+
+    def options(self) -> dict:
+        return {"sigma0": self.sigma0, "seed": self.seed,
+                "options": {k: repr(v) for k, v in sorted(self.cma_options.items())}}
+
+    def _restart(self, policy, popsize: int) -> None:
+        import cma  # pycma: an optional dependency, needed by this method only
+
+        P = policy.event_shape[0]
+        options = {"popsize": popsize, "seed": self.seed + 1, "verbose": -9,
+                   "CMA_diagonal": False, **self.cma_options}
+        self._es = cma.CMAEvolutionStrategy([0.0] * P, self.sigma0, options)
+        self._frame = (policy.loc.detach().clone(), policy.scale_tril.detach().clone())
+
+    def update(self, policy, theta, rewards, context=None):
+        if context is not None:
+            raise ValueError("CMAES is not contextual: use CREPS for contexts")
+        if self._returned is not policy or self._es.popsize != theta.shape[0]:
+            self._restart(policy, theta.shape[0])  # the first update, or a correction
+        mean0, L0 = self._frame
+        u = torch.linalg.solve_triangular(L0, (theta - mean0).mT, upper=False).mT
+        # pycma minimises; it takes the episodes the loop drew from N(μ, Σ), which is its
+        # own N(m, σ² C) in this frame (its tell accepts given solutions, but only after an
+        # ask, whose draws are discarded: the loop's generator is the one source of episodes).
+        self._es.ask()
+        self._es.tell(list(u.detach().cpu().double().numpy()),
+                      (-rewards).detach().cpu().double().tolist())
+        m = torch.as_tensor(self._es.mean, dtype=theta.dtype, device=theta.device)
+        C = torch.as_tensor(self._es.sm.C, dtype=theta.dtype, device=theta.device)
+        sigma = float(self._es.sigma)
+        covariance = sigma**2 * (L0 @ C @ L0.mT)
+        covariance = 0.5 * (covariance + covariance.mT)
+        new = _refit(policy, (mean0 + L0 @ m).unsqueeze(-1), covariance, None)
+        self.info = {"sigma": sigma}
+        self._returned = new
+        return new
+
+    def state_dict(self) -> dict:
+        if self._es is None:
+            return {}
+        # pycma's state is a Python object: pickled into a byte tensor, so a checkpoint stays
+        # loadable with weights_only=True; PolicySearch checks the checkpoint's checksum.
+        blob = pickle.dumps(self._es)
+        return {"es": torch.frombuffer(bytearray(blob), dtype=torch.uint8).clone(),
+                "frame_mean": self._frame[0], "frame_tril": self._frame[1]}
+
+    def load_state_dict(self, state: dict) -> None:
+        if not state:
+            return
+        self._es = pickle.loads(state["es"].numpy().tobytes())  # noqa: S301 (checksummed)
+        self._frame = (state["frame_mean"], state["frame_tril"])
+
+    def resumed(self, policy) -> None:
+        """After a checkpoint is loaded: ``policy`` is the one this method returned."""
+        self._returned = policy
+
+
+def _refit(old, mean_matrix, covariance, weights):
+    from .search import refit_policy
+
+    try:
+        return refit_policy(old, mean_matrix, covariance_matrix=covariance)
+    except ValueError as err:
+        ess = "" if weights is None else (
+            f", effective sample size {float(fn.effective_sample_size(weights)):.1f}")
+        raise ValueError(
+            f"the updated covariance is not positive definite ({mean_matrix.shape[-2]} "
+            f"parameters{ess}); pass fit_options={{'min_variance': ...}} or "
+            "{'shrinkage': ...}, or more samples") from err
