@@ -75,3 +75,17 @@ def offscreen_rendering():
 
 needs_rendering = pytest.mark.skipif(not offscreen_rendering(),
                                      reason="no OpenGL platform for MuJoCo's offscreen renderer")
+
+
+@pytest.fixture(scope="session")
+def ray_cluster():
+    """One real local Ray cluster for the test session (Ray 2.60 has no local_mode). Its
+    workers import train/common.py and benchmarks/policy_search.py from this checkout."""
+    ray = pytest.importorskip("ray")
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1]
+    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False,
+             runtime_env={"env_vars": {"PYTHONPATH": f"{root / 'train'}:{root / 'benchmarks'}"}})
+    yield ray
+    ray.shutdown()

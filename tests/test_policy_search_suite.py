@@ -78,18 +78,11 @@ def test_tensorboard_logger(tmp_path):
     assert list((tmp_path / "ps_logs").rglob("events.out.tfevents*"))
 
 
-def test_ray_run_equals_the_serial_run(tmp_path):
-    ray = pytest.importorskip("ray")
+def test_ray_run_equals_the_serial_run(tmp_path, ray_cluster):
     suite = load_suite()
     args = ["--quick", "--no-plot", "--tasks", "viapoint_1d", "--methods", "reps", "cmaes"]
     serial = suite.main([*args, "--out", str(tmp_path / "serial.json")])
-    try:
-        ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False,
-                 runtime_env={"env_vars": {"PYTHONPATH": f"{ROOT / 'benchmarks'}:"
-                                                          f"{ROOT / 'train'}"}})
-        on_ray = suite.main([*args, "--out", str(tmp_path / "ray.json"), "--ray"])
-    finally:
-        ray.shutdown()
+    on_ray = suite.main([*args, "--out", str(tmp_path / "ray.json"), "--ray"])
     assert timeless(on_ray) == timeless(serial)
     assert timeless(json.loads((tmp_path / "ray.json").read_text())) == \
         timeless(json.loads((tmp_path / "serial.json").read_text()))

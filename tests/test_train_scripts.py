@@ -246,6 +246,40 @@ def test_replaying_the_arm_reference_log_reproduces_it_and_draws_it(tmp_path):
                                       "teach_insertion_render.png"}
 
 
+def test_a_script_on_ray_writes_the_serial_json(tmp_path, ray_cluster):
+    """Two trials of two methods of a short insertion run as Ray tasks, against in-process."""
+    import torch
+
+    args = ["--trials", "2", "--iterations", "2", "--samples", "20", "--no-plot", "--threads",
+            "1", "--methods", "via_points", "no_via_points"]
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)  # both runs start alike (run_trials leaves one thread behind)
+    try:
+        serial = load("insertion").main([*args, "--out", str(tmp_path / "serial.json")])
+        on_ray = load("insertion").main([*args, "--out", str(tmp_path / "ray.json"), "--ray"])
+    finally:
+        torch.set_num_threads(threads)
+    serial, on_ray = (json.loads(json.dumps(r)) for r in (serial, on_ray))
+    for results in (serial, on_ray):
+        results.pop("seconds")
+    assert on_ray == serial  # rewards, distances and figure data, to the last digit
+    stored = json.loads((tmp_path / "ray.json").read_text())
+    stored.pop("seconds")
+    assert stored == serial
+
+
+def test_csv_logger_of_a_script(tmp_path):
+    out = tmp_path / "letters.json"
+    load("letters").main(["--quick", "--trials", "1", "--iterations", "2", "--samples", "30",
+                          "--no-plot", "--out", str(out), "--logger", "csv"])
+    scalars = tmp_path / "letters_logs" / "letters" / "scalars"
+    method = sorted(p.name for p in scalars.iterdir())[0]
+    rows = (scalars / method / "trial0" / "reward.csv").read_text().split()
+    assert [int(r.split(",")[0]) for r in rows] == [0, 1, 2]  # iteration 0 and each update
+    assert float(rows[-1].split(",")[1]) == json.loads(out.read_text())["methods"][method][
+        "rewards"][0][-1]
+
+
 def test_the_torchrl_loop_equals_policy_search_to_the_last_digit(tmp_path):
     """train/torchrl_loop.py (Collector + actor + REPSLoss.fit_ + CSVLogger) and
     PolicySearch with the same seed end at the same policy, bit for bit."""

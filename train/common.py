@@ -12,6 +12,7 @@ in it (``--fresh`` starts over), so an interrupted experiment resumes where it s
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import os
 import sys
@@ -74,8 +75,22 @@ def parser(description: str, *, out: str, trials: int, iterations: int, samples:
     p.add_argument("--fresh", action="store_true", help="ignore trials already in --out")
     p.add_argument("--no-plot", action="store_true", help="skip the figures")
     add_logger(p)
+    add_ray(p)
     p.set_defaults(_quick=quick)
     return p
+
+
+def add_ray(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--ray", nargs="?", const="local", default=None, metavar="ADDRESS",
+                   help="run the trials as Ray tasks, on a local cluster or at ADDRESS ('auto' "
+                        "after `ray start --head`); each seeds itself: the same JSON as a "
+                        "serial run")
+
+
+# How a run is spread (not what is run): set by parse(). In a Ray worker, ``_only`` names
+# the one (method, trial) it runs and collects what the driver needs back.
+_ray: dict = {"address": None, "script": None, "argv": None}
+_only: dict = {}
 
 
 LOGGERS = ("none", "csv", "tensorboard", "wandb", "mlflow")
@@ -148,6 +163,11 @@ def parse(p: argparse.ArgumentParser, argv=None) -> argparse.Namespace:
                 setattr(args, key, value)
     del args._quick
     _logging["kind"] = args.__dict__.pop("logger", "none")  # how to log is not what is run
+    _ray["address"] = args.__dict__.pop("ray", None)
+    _ray["script"] = sys._getframe(1).f_globals.get("__file__")  # the script calling parse
+    _ray["argv"] = list(sys.argv[1:] if argv is None else argv)
+    # A worker builds the starting policies with the driver's thread count: BLAS rounds by it.
+    _ray["threads"] = torch.get_num_threads()
     return args
 
 
@@ -213,6 +233,10 @@ def run_trials(results: dict, path: Path, methods: dict[str, Callable], *, trial
     torch.set_num_threads(1)  # tiny problems: one thread is faster and steadier
     todo = [(name, t) for t in range(trials) for name in methods
             if t >= len(results["methods"].get(name, {}).get("rewards", []))]
+    if _only:  # a Ray worker: this one trial
+        todo = [(_only["name"], _only["trial"])]
+    elif _ray["address"] is not None and todo:
+        return _run_on_ray(results, path, todo)
     if not todo:
         print(f"{path}: all {trials} trials of {', '.join(methods)} already done "
               "(--trials N extends the run, --fresh starts over)")
@@ -229,6 +253,8 @@ def run_trials(results: dict, path: Path, methods: dict[str, Callable], *, trial
             search.fingerprint["run_config"] = {"experiment": results["experiment"],
                                                 "method": name, "config": config}
         search.run(iterations, progress=False, checkpoint=checkpoint)
+        if _only:
+            _only["history"] = search.history
         if logger is not None:
             log_history(logger, f"{name}/trial{trial}", search.history)
         entry = results["methods"].setdefault(name, {"samples": search.cumulative_samples,
@@ -245,7 +271,96 @@ def run_trials(results: dict, path: Path, methods: dict[str, Callable], *, trial
     results.setdefault("seconds", 0.0)
     results["seconds"] += time.perf_counter() - start
     save(path, results)
+    if _only:  # a Ray worker stops here: the script's summary needs every trial
+        raise _TrialDone
     return results
+
+
+class _TrialDone(Exception):
+    """A Ray worker's one trial is saved: leave the script's main."""
+
+
+def _run_on_ray(results: dict, path: Path, todo: list) -> dict:
+    """The trials ``todo`` as Ray tasks, merged into ``results`` in the serial order."""
+    try:
+        import ray
+    except ImportError:
+        sys.exit('--ray needs Ray: pip install -e ".[ray]"')
+    if not ray.is_initialized():
+        here = str(Path(__file__).resolve().parent)
+        # Workers import this module and the script from this checkout (on a cluster: the
+        # same path on every node, e.g. a shared file system).
+        python_path = os.pathsep.join([here, os.environ.get("PYTHONPATH", "")])
+        ray.init(address=None if _ray["address"] == "local" else _ray["address"],
+                 include_dashboard=False, log_to_driver=False,
+                 runtime_env={"env_vars": {"PYTHONPATH": python_path}})
+    remote = ray.remote(num_cpus=1)(remote_trial)
+    argv = _worker_argv(_ray["argv"])
+    jobs = [(name, trial, remote.remote(_ray["script"], argv, name, trial, _ray["threads"]))
+            for name, trial in todo]
+    logger = make_logger(_logging["kind"], path, results["experiment"])
+    start = time.perf_counter()
+    for name, trial, job in tqdm(jobs, desc=f"{results['experiment']} (Ray)", unit="trial"):
+        fields, history = ray.get(job)
+        entry = results["methods"].setdefault(name, {"samples": fields["samples"],
+                                                     "rewards": []})
+        for key, value in fields.items():
+            # Per-trial fields hold one value in the worker; others (figure data of trial
+            # 0, the samples axis) are taken as they are.
+            if isinstance(value, list) and len(value) == 1 and key != "samples":
+                entry.setdefault(key, []).append(value[0])
+            elif key not in entry:
+                entry[key] = value
+        if logger is not None:
+            log_history(logger, f"{name}/trial{trial}", history)
+        save(path, results)
+    results.setdefault("seconds", 0.0)
+    results["seconds"] += time.perf_counter() - start
+    save(path, results)
+    return results
+
+
+def _worker_argv(argv: list[str]) -> list[str]:
+    """The script's options for a worker: without --ray, --logger and --out (set there)."""
+    out, skip = [], 0
+    for i, token in enumerate(argv):
+        if skip:
+            skip -= 1
+            continue
+        name = token.split("=", 1)[0]
+        if name in ("--ray", "--logger", "--out", "--fresh"):
+            if "=" not in token and name != "--fresh" and i + 1 < len(argv) and \
+                    not argv[i + 1].startswith("--"):
+                skip = 1
+            continue
+        out.append(token)
+    return out
+
+
+def remote_trial(script: str, argv: list[str], name: str, trial: int, threads: int = 1):
+    """What a Ray worker runs: ``script``'s main for the one trial (name, trial).
+
+    Returns the method's entry for that trial (per-trial lists of one value) and the
+    search's history (for the driver's logger).
+    """
+    import importlib.util
+    import tempfile
+
+    torch.set_num_threads(threads)  # Ray sets 1; the driver's count reproduces its numbers
+    with tempfile.TemporaryDirectory() as tmp:
+        out = Path(tmp) / "trial.json"
+        spec = importlib.util.spec_from_file_location(f"_trial_{Path(script).stem}", script)
+        module = importlib.util.module_from_spec(spec)
+        spec.loader.exec_module(module)
+        _only.clear()
+        _only.update(name=name, trial=trial)
+        try:
+            with contextlib.suppress(_TrialDone):  # raised once its one trial is saved
+                module.main([*argv, "--out", str(out), "--no-plot"])
+            fields = json.loads(out.read_text())["methods"][name]
+            return fields, _only.get("history", [])
+        finally:
+            _only.clear()
 
 
 def write_figures(out: Path, args) -> None:
