@@ -91,6 +91,10 @@ def test_drag_the_gizmo_and_give_the_via_point(studio):
         assert [v["position"] for v in session.via_points] == [
             [round(float(c), 6) for c in target]]
         assert session.via_points[0]["time"] == 0.5
+        # Play: the arm moves along MuJoCo's roll-out of the mean, then back to the slider.
+        scene.play()
+        rollout = scene.teaching.mean_rollout(session.policy).numpy()
+        assert np.isfinite(rollout).all() and rollout.shape == (500, 7)
         close = page.locator(".mantine-Notification-closeButton")  # software-WebGL notice
         if close.count():
             close.first.click()
