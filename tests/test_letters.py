@@ -320,3 +320,19 @@ def test_a_point_model_moves_the_point_with_the_word():
     expected = task.transform(word_point, elsewhere)[:, 0]
     torch.testing.assert_close(elsewhere @ B.T, expected, rtol=1e-12, atol=1e-10)
     torch.testing.assert_close(task.point_model(word_point[0]), B, rtol=1e-12, atol=1e-10)
+
+
+def test_the_demonstration_fit_is_the_same_in_every_process():
+    """MKL's default least squares (gelsy) rounds differently from one process to the next;
+    the fit uses gelsd, so a seed gives the same start everywhere (hash seeds vary the
+    processes' memory layout)."""
+    import subprocess
+    import sys
+
+    code = ("import torch; torch.set_num_threads(1); from vptorch.envs import LetterTask; "
+            "t = LetterTask(); times, demo = t.demonstration(seed=0); "
+            "print(t.fit_demonstration(times, demo).numpy().tobytes().hex())")
+    outputs = {subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                              env={**__import__("os").environ, "PYTHONHASHSEED": str(seed)},
+                              check=True).stdout for seed in (1, 2, 3)}
+    assert len(outputs) == 1

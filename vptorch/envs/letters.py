@@ -267,7 +267,10 @@ class LetterTask:
         contexts = self.sample_contexts(int(demonstrations), generator)  # (M, 5)
         shown = self.transform(self.clean_path(times), contexts)  # (M, count, 2)
         # One least-squares problem per via-point: y*_m = B Φ_m for the M demonstrations.
-        models = torch.linalg.lstsq(contexts, shown.reshape(len(contexts), -1)).solution
+        # gelsd, not the default gelsy: MKL's gelsy rounds differently from one process to the
+        # next (tests/test_letters.py), and a seed must give the same numbers everywhere.
+        models = torch.linalg.lstsq(contexts, shown.reshape(len(contexts), -1),
+                                    driver="gelsd").solution
         models = models.reshape(5, int(count), 2).permute(1, 2, 0)  # (count, 2, 5)
         return [ViaPoint(float(t), B, variance) for t, B in zip(times, models, strict=True)]
 
@@ -310,7 +313,8 @@ class LetterTask:
         K1 = block.shape[1]
         design = torch.cat([block, math.sqrt(ridge) * torch.eye(K1, dtype=torch.float64)])
         rhs = torch.cat([target, torch.zeros(K1, 2, dtype=torch.float64)])
-        theta = torch.linalg.lstsq(design, rhs).solution  # (K + 1, 2)
+        # gelsd (see fit_via_point_models): gelsy's result changes between processes.
+        theta = torch.linalg.lstsq(design, rhs, driver="gelsd").solution  # (K + 1, 2)
         return theta.T.reshape(-1)
 
     def demonstration_prior_variances(self) -> torch.Tensor:
