@@ -74,11 +74,9 @@ def plot_letters(results: dict, stem: Path) -> list[Path]:
             ax.legend(loc="lower right", fontsize=8)
         path = np.asarray(methods["demonstration"][name])
         ax.plot(path[:, 0], path[:, 1], color=COLORS[1], lw=1.5)
-    fig3 = stem.with_name(stem.name + "_fig3.png")
     fig.suptitle("Fig 3: mean trajectories from via-points and from a continuous demonstration "
                  "(trial 0)")
-    fig.savefig(fig3, dpi=110)
-    plt.close(fig)
+    fig3 = _save(fig, stem, "_fig3.png")
 
     fig, ax = plt.subplots(figsize=(7, 4.5), constrained_layout=True)
     uncertain = results["config"].get("via_time_std", 0) > 0
@@ -88,9 +86,7 @@ def plot_letters(results: dict, stem: Path) -> list[Path]:
              "via_points_fixed_time": "via-points, their uncertain times taken as exact"})
     ax.set_title(f"Fig 4: letter writing, reward '{results['config'].get('reward', 'paper')}' "
                  "(mean ± std)")
-    fig4 = stem.with_name(stem.name + "_fig4.png")
-    fig.savefig(fig4, dpi=110)
-    plt.close(fig)
+    fig4 = _save(fig, stem, "_fig4.png")
     return [fig3, fig4]
 
 
@@ -110,10 +106,8 @@ def plot_late(results: dict, stem: Path) -> list[Path]:
         ax.plot(half[:, 0], half[:, 1], "k*", ms=6)
         if key == "corrected_path":
             ax.plot(rest[:, 0], rest[:, 1], "r*", ms=6)
-    fig5 = stem.with_name(stem.name + "_fig5.png")
     fig.suptitle("Fig 5: late via-points (trial 0)")
-    fig.savefig(fig5, dpi=110)
-    plt.close(fig)
+    fig5 = _save(fig, stem, "_fig5.png")
 
     fig, ax = plt.subplots(figsize=(7, 4.5), constrained_layout=True)
     names = sorted(methods, key=lambda n: methods[n].get("added_at_iteration", 0))
@@ -126,9 +120,7 @@ def plot_late(results: dict, stem: Path) -> list[Path]:
              if config.get("late_prior") == "widened" else "")
     ax.set_title(f"Fig 6: the rest of the via-points added after k iterations{prior}\n"
                  f"reward '{config.get('reward', 'paper')}'")
-    fig6 = stem.with_name(stem.name + "_fig6.png")
-    fig.savefig(fig6, dpi=110)
-    plt.close(fig)
+    fig6 = _save(fig, stem, "_fig6.png")
     return [fig5, fig6]
 
 
@@ -138,9 +130,7 @@ def plot_contextual(results: dict, stem: Path) -> list[Path]:
             {"contextual_reps": "contextual REPS, random rotation and scale",
              "single_context": "REPS, one context"})
     ax.set_title("Fig 8: contextual via-point models (mean over fresh contexts)")
-    fig8 = stem.with_name(stem.name + "_fig8.png")
-    fig.savefig(fig8, dpi=110)
-    plt.close(fig)
+    fig8 = _save(fig, stem, "_fig8.png")
     paths = [fig8]
     figure = results.get("figure")
     if figure and "examples" in figure:
@@ -154,9 +144,7 @@ def plot_contextual(results: dict, stem: Path) -> list[Path]:
                 ax.plot(path[:, 0], path[:, 1], color=color, lw=1.2, label=key.split("_")[0])
             ax.set(xticks=[], yticks=[], title=ex["label"])
         np.atleast_1d(axes)[0].legend(loc="lower left", fontsize=8)
-        extra = stem.with_name(stem.name + "_contexts.png")
-        fig.savefig(extra, dpi=110)
-        plt.close(fig)
+        extra = _save(fig, stem, "_contexts.png")
         paths.append(extra)
     return paths
 
@@ -189,9 +177,7 @@ def plot_insertion(results: dict, stem: Path) -> list[Path]:
     ax.set_yscale("symlog", linthresh=10)  # the paper's axis: linear in [-10, 10], log outside
     ax.set(ylabel="reward of the mean policy [−cm²]")
     ax.set_title("Fig 2: peg insertion (mean ± std over trials)")
-    fig2 = stem.with_name(stem.name + "_fig2.png")
-    fig.savefig(fig2, dpi=110)
-    plt.close(fig)
+    fig2 = _save(fig, stem, "_fig2.png")
 
     scene = results["scene"]
     fig = plt.figure(figsize=(7, 6), constrained_layout=True)
@@ -208,9 +194,7 @@ def plot_insertion(results: dict, stem: Path) -> list[Path]:
     ax.set(xlabel="x [m]", ylabel="y [m]", zlabel="z [m]", title="arm base, box and tip paths")
     ax.legend(loc="upper left", fontsize=8)
     ax.set_box_aspect((1, 1, 0.8))
-    scene_png = stem.with_name(stem.name + "_scene.png")
-    fig.savefig(scene_png, dpi=110)
-    plt.close(fig)
+    scene_png = _save(fig, stem, "_scene.png")
     written = [fig2, scene_png]
     render_png = _render_insertion(results, stem)
     if render_png is not None:
@@ -237,12 +221,14 @@ def _render_insertion(results: dict, stem: Path, title: str | None = None) -> Pa
         return None
     fig, ax = plt.subplots(figsize=(6.4, 5.0), constrained_layout=True)
     ax.imshow(image)
-    ax.set(xticks=[], yticks=[], title=title or "arm at its closest approach (with the "
-           "via-point, trial 0)\nfinal tip paths: blue with the via-point, orange without")
-    out = stem.with_name(stem.name + "_render.png")
-    fig.savefig(out, dpi=100)
-    plt.close(fig)
-    return out
+    if title is None:  # name only the paths drawn (a via-point-only run has no orange one)
+        drawn = ", ".join(f"{colour} {label}" for colour, label, name in (
+            ("blue", "with the via-point", "via_points"),
+            ("orange", "without", "no_via_points")) if name in names)
+        title = (f"arm at its closest approach (with the via-point, trial 0)\n"
+                 f"final tip paths: {drawn}")
+    ax.set(xticks=[], yticks=[], title=title)
+    return _save(fig, stem, "_render.png", dpi=100)
 
 
 def plot_teaching(results: dict, stem: Path) -> list[Path]:
@@ -266,9 +252,7 @@ def plot_teaching(results: dict, stem: Path) -> list[Path]:
             ax.axis("off")
         axes.flat[0].legend(loc="lower right", fontsize=7)
         fig.suptitle("Fig 7: the policy's mean before and after each interactive correction")
-        fig7 = stem.with_name(stem.name + "_fig7.png")
-        fig.savefig(fig7, dpi=110)
-        plt.close(fig)
+        fig7 = _save(fig, stem, "_fig7.png")
         written.append(fig7)
     fig, axes = plt.subplots(1, 2, figsize=(12, 3.4), constrained_layout=True,
                              gridspec_kw={"width_ratios": [1.6, 1]})
@@ -281,9 +265,7 @@ def plot_teaching(results: dict, stem: Path) -> list[Path]:
     axes[1].set(xlabel="samples", ylabel="−reward of the mean (log)", yscale="log",
                 title=f"reward, final IoU with the word {entry['final_iou'][0]:.2f}")
     axes[1].grid(alpha=0.3)
-    session_png = stem.with_name(stem.name + "_session.png")
-    fig.savefig(session_png, dpi=110)
-    plt.close(fig)
+    session_png = _save(fig, stem, "_session.png")
     return [*written, session_png]
 
 
@@ -318,9 +300,7 @@ def plot_multimodal(results: dict, stem: Path) -> list[Path]:
     axes[2].set(title="weights over iterations (via-point at the dashed line)",
                 xlabel="iteration", ylabel="weight", ylim=(-0.05, 1.05))
     axes[2].legend(fontsize=7)
-    out = stem.with_name(stem.name + "_modes.png")
-    figure.savefig(out, dpi=110)
-    plt.close(figure)
+    out = _save(figure, stem, "_modes.png")
     curve, ax = plt.subplots(figsize=(7, 4.5), constrained_layout=True)
     for i, (name, key, label) in enumerate((
             ("single", "rewards", "one Gaussian (REPS): its mean"),
@@ -337,9 +317,7 @@ def plot_multimodal(results: dict, stem: Path) -> list[Path]:
            title="median and quartiles over trials")
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8)
-    out_curve = stem.with_name(stem.name + "_rewards.png")
-    curve.savefig(out_curve, dpi=110)
-    plt.close(curve)
+    out_curve = _save(curve, stem, "_rewards.png")
     return [out, out_curve]
 
 
@@ -369,9 +347,7 @@ def plot_teach_insertion(results: dict, stem: Path) -> list[Path]:
     ax.set(xlabel="roll-outs", ylabel="−reward of the mean [cm², log]", yscale="log",
            title=f"reward; the tip ends {100 * teacher['final_distance'][0]:.2f} cm from the goal")
     ax.grid(alpha=0.3)
-    out = stem.with_name(stem.name + "_scene.png")
-    fig.savefig(out, dpi=110)
-    plt.close(fig)
+    out = _save(fig, stem, "_scene.png")
     written = [out]
     render = _render_insertion({"methods": {"via_points": teacher}, "scene": scene}, stem,
                                "the arm at its closest approach after teaching\n"
@@ -379,6 +355,14 @@ def plot_teach_insertion(results: dict, stem: Path) -> list[Path]:
     if render is not None:
         written.append(render)
     return written
+
+
+def _save(fig, stem: Path, suffix: str, dpi: int = 110) -> Path:
+    """Write ``fig`` beside the results as STEM + ``suffix`` and close it; the path."""
+    out = stem.with_name(stem.name + suffix)
+    fig.savefig(out, dpi=dpi)
+    plt.close(fig)
+    return out
 
 
 PLOTS = {"teach_letters": plot_teaching, "teach_insertion": plot_teach_insertion,
