@@ -145,10 +145,11 @@ class CartesianViaPoint:
 class CartesianFit(NamedTuple):
     """How the iterated conditioning went (all per via-point but the first two).
 
-    ``iterations``: linearisations used; ``converged``: the tool moved < tolerance in the
-    last step; ``position_error`` (n,) m and ``orientation_error`` (n,) rad (NaN if not
-    given) of the posterior mean; ``configuration`` (n, 7) and ``jacobian`` (n, 6, 7): the
-    joint angles and Jacobian of the final linearisation.
+    ``iterations``: linearisations used; ``converged``: at σ, the residual changed by less
+    than ``tolerance`` in the last step and the next step was small; ``position_error``
+    (n,) m and ``orientation_error`` (n,) rad (NaN if not given) of the posterior mean;
+    ``configuration`` (n, 7) and ``jacobian`` (n, 6, 7): the joint angles and Jacobian of
+    the final linearisation.
     """
 
     iterations: int
@@ -167,8 +168,8 @@ def condition_cartesian(policy, via_points, *, max_iterations: int = 20,
     mean at its context (a contextual policy is conditioned as a fixed
     :class:`~vptorch.ViaPoint` is: the target holds at every context, the linearisation is
     the current context's). Warns (``RuntimeWarning``, with the residual) when the
-    iteration does not converge, or when the mean tool misses a target by more than 3 σ:
-    the point is probably out of reach.
+    iteration does not converge, or when the mean tool misses a target by more than 3 σ
+    and the IK cannot reach it either: out of reach.
 
     ``max_iterations`` counts linearisations (one FK and one Jacobian call for all
     via-points, plus one FK call each for the correction and the line search).
@@ -464,8 +465,7 @@ class _Model:
     def errors(self, theta: torch.Tensor):
         """Position (n,) and orientation (n,) errors of θ (NaN where none is given)."""
         residual, errors = self.residuals(self.configurations(theta))
-        p = torch.stack([r for r, rot in zip(residual, self.is_rotation, strict=True)
-                         if not rot]).unflatten(0, (-1, 3)).norm(dim=-1)
+        p = residual[~self.is_rotation].unflatten(0, (-1, 3)).norm(dim=-1)
         angle = errors.norm(dim=-1)
         given = torch.tensor([o is not None for o in self.orientation])
         return p, torch.where(given, angle, torch.full_like(angle, math.nan))

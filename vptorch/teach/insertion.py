@@ -23,7 +23,7 @@ import torch
 from ..envs.insertion import InsertionTask
 from ..kinematics import CartesianViaPoint
 from ..policy import DMPPolicy
-from .session import TeachingError
+from .session import TeachingError, check_number
 
 __all__ = ["InsertionTeaching"]
 
@@ -82,22 +82,21 @@ class InsertionTeaching:
         out = {}
         if "orientation" in request and request["orientation"] is not None:
             q = request["orientation"]
-            if not isinstance(q, list) or len(q) != 4 or not all(
-                    isinstance(x, int | float) and not isinstance(x, bool) and math.isfinite(x)
-                    for x in q):
+            if not isinstance(q, list) or len(q) != 4:
                 raise TeachingError("orientation must be a unit quaternion [w, x, y, z]",
                                     "orientation")
+            q = [check_number(x, "orientation") for x in q]
             norm = math.sqrt(sum(x * x for x in q))
             if abs(norm - 1.0) > 1e-3:
                 raise TeachingError(f"orientation must have norm 1, got {norm:.4g}",
                                     "orientation")
-            out["orientation"] = [float(x) / norm for x in q]
-            variance = request.get("orientation_variance", 1e-2)
-            if isinstance(variance, bool) or not isinstance(variance, int | float) or \
-                    not math.isfinite(variance) or variance <= 0:
-                raise TeachingError("orientation_variance must be a number > 0 (rad²)",
+            out["orientation"] = [x / norm for x in q]
+            variance = check_number(request.get("orientation_variance", 1e-2),
                                     "orientation_variance")
-            out["orientation_variance"] = float(variance)
+            if variance <= 0:
+                raise TeachingError("orientation_variance must be > 0 (rad²)",
+                                    "orientation_variance")
+            out["orientation_variance"] = variance
         elif "orientation_variance" in request:
             raise TeachingError("orientation_variance needs an orientation",
                                 "orientation_variance")

@@ -177,9 +177,7 @@ class InsertionScene:
     def _poll(self, interval: float) -> None:
         while not self._stop.wait(interval):
             state = self.session.state()
-            key = (state["iteration"], len(state["via_points"]), len(state["rewards"]),
-                   state["running"], state["can_undo"], state["can_redo"])
-            if key != self._drawn:
+            if _drawn_key(state) != self._drawn:
                 self._redraw(state)
 
     def _redraw(self, state: dict) -> None:
@@ -210,8 +208,7 @@ class InsertionScene:
         self.status.content = "  \n".join(lines)
         self.rewards.data = (np.asarray(state["reward_samples"], dtype=float),
                              np.maximum(-np.asarray(state["rewards"], dtype=float), 1e-6))
-        self._drawn = (state["iteration"], len(state["via_points"]), len(state["rewards"]),
-                       state["running"], state["can_undo"], state["can_redo"])
+        self._drawn = _drawn_key(state)
 
     def _place_marker(self, state: dict, *, move_gizmo: bool) -> None:
         """The marker and the arm at the slider's time (linear between display times)."""
@@ -233,6 +230,12 @@ class InsertionScene:
             return "target: the marker (drag the gizmo to move it)"
         x, y, z = self.target_position
         return f"target: ({x:.3f}, {y:.3f}, {z:.3f}) m"
+
+
+def _drawn_key(state: dict) -> tuple:
+    """What changes the picture: redraw when it differs from the last drawn state's."""
+    return (state["iteration"], len(state["via_points"]), len(state["rewards"]),
+            state["running"], state["can_undo"], state["can_redo"])
 
 
 def tube(centers: np.ndarray, radii: np.ndarray, sides: int = TUBE_SIDES):

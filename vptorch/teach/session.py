@@ -34,7 +34,7 @@ import torch
 
 from ..search import PolicySearch
 
-__all__ = ["TeachingError", "TeachingSession", "TeachingTask"]
+__all__ = ["TeachingError", "TeachingSession", "TeachingTask", "check_number"]
 
 MAX_ITERATIONS_PER_REQUEST = 1000
 
@@ -364,11 +364,11 @@ class TeachingSession:
         for key in ("time", "position", "variance"):
             if key not in request:
                 raise TeachingError(f"missing field {key!r}", key)
-        t = _check_number(request["time"], "time")
+        t = check_number(request["time"], "time")
         if not 0.0 <= t <= self.task.duration:
             raise TeachingError(f"time must be within [0, {self.task.duration}] (the "
                                 f"movement), got {t}", "time")
-        variance = _check_number(request["variance"], "variance")
+        variance = check_number(request["variance"], "variance")
         if variance <= 0:
             raise TeachingError(f"variance must be > 0, got {variance}", "variance")
         position = request["position"]
@@ -386,7 +386,7 @@ class TeachingSession:
         if not isinstance(position, list) or len(position) != size:
             raise TeachingError(f"position must be a list of {size} numbers, got "
                                 f"{json.dumps(position)[:60]}", "position")
-        position = [_check_number(p, "position") for p in position]
+        position = [check_number(p, "position") for p in position]
         context = request.get("context", self.context)
         if context is not None:
             if not self.task.contextual:
@@ -497,7 +497,8 @@ class TeachingSession:
             self._log_file.flush()
 
 
-def _check_number(value, name: str) -> float:
+def check_number(value, name: str) -> float:
+    """A finite JSON number (not a bool) as float, else :class:`TeachingError` on ``name``."""
     if isinstance(value, bool) or not isinstance(value, int | float):
         raise TeachingError(f"{name} must be a number, got {json.dumps(value)[:40]}", name)
     value = float(value)
