@@ -37,7 +37,6 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import os
 import sys
 import time
 from pathlib import Path
@@ -250,19 +249,8 @@ def run_named_trial(task_name: str, updates: int, method: str, via: bool, seed: 
 
 
 def ray_runner(address: str):
-    """A function like :func:`run_named_trial` that returns a Ray future instead."""
-    try:
-        import ray
-    except ImportError:
-        sys.exit('--ray needs Ray: pip install -e ".[ray]"')
-    if not ray.is_initialized():
-        here = Path(__file__).resolve().parent
-        # Workers import this file's module and train/common.py from this checkout (on a
-        # cluster: the same path on every node, e.g. a shared file system).
-        path = os.pathsep.join([str(here), str(here.parent / "train"),
-                                os.environ.get("PYTHONPATH", "")])
-        ray.init(address=None if address == "local" else address, include_dashboard=False,
-                 runtime_env={"env_vars": {"PYTHONPATH": path}}, log_to_driver=False)
+    """A function like :func:`run_named_trial` that returns a Ray future, and ``ray.get``."""
+    ray = common.start_ray(address, Path(__file__).resolve().parent)
     return ray.remote(num_cpus=1)(run_named_trial).remote, ray.get
 
 

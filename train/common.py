@@ -282,18 +282,7 @@ class _TrialDone(Exception):
 
 def _run_on_ray(results: dict, path: Path, todo: list) -> dict:
     """The trials ``todo`` as Ray tasks, merged into ``results`` in the serial order."""
-    try:
-        import ray
-    except ImportError:
-        sys.exit('--ray needs Ray: pip install -e ".[ray]"')
-    if not ray.is_initialized():
-        here = str(Path(__file__).resolve().parent)
-        # Workers import this module and the script from this checkout (on a cluster: the
-        # same path on every node, e.g. a shared file system).
-        python_path = os.pathsep.join([here, os.environ.get("PYTHONPATH", "")])
-        ray.init(address=None if _ray["address"] == "local" else _ray["address"],
-                 include_dashboard=False, log_to_driver=False,
-                 runtime_env={"env_vars": {"PYTHONPATH": python_path}})
+    ray = start_ray(_ray["address"])
     remote = ray.remote(num_cpus=1)(remote_trial)
     argv = _worker_argv(_ray["argv"])
     jobs = [(name, trial, remote.remote(_ray["script"], argv, name, trial, _ray["threads"]))
@@ -318,6 +307,25 @@ def _run_on_ray(results: dict, path: Path, todo: list) -> dict:
     results["seconds"] += time.perf_counter() - start
     save(path, results)
     return results
+
+
+def start_ray(address: str, *paths: Path):
+    """The ``ray`` module, connected: a local cluster (``"local"``) or the one at ``address``.
+
+    Workers import this module (and ``paths``) from this checkout: on a cluster, the same
+    path on every node (e.g. a shared file system). An initialised Ray is used as it is.
+    """
+    try:
+        import ray
+    except ImportError:
+        sys.exit('--ray needs Ray: pip install -e ".[ray]"')
+    if not ray.is_initialized():
+        here = Path(__file__).resolve().parent
+        python_path = os.pathsep.join([str(p) for p in (here, *paths)]
+                                      + [os.environ.get("PYTHONPATH", "")])
+        ray.init(address=None if address == "local" else address, include_dashboard=False,
+                 log_to_driver=False, runtime_env={"env_vars": {"PYTHONPATH": python_path}})
+    return ray
 
 
 def _worker_argv(argv: list[str]) -> list[str]:

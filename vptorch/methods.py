@@ -96,6 +96,19 @@ class REPS(SearchMethod):
         options = self.fit_options
         if options.get("prior_episodes") and options.get("prior_mean_matrix") is None:
             options = options | {"prior_mean_matrix": policy.mean_matrix}
+        new, alpha, beta = self.fit(policy, theta, weights, context, options)
+        self.info = {"eta": float(eta), "kl": float(fn.kl_to_uniform(weights)),
+                     "ess": float(fn.effective_sample_size(weights)), "alpha": alpha,
+                     "alpha_covariance": beta}
+        return new
+
+    def fit(self, policy, theta, weights, context=None, fit_options=None):
+        """The M-step: the weighted fit, within the KL bounds of ``policy``.
+
+        Returns the new policy and the step fractions (α of the mean, β of the covariance;
+        1 when unbounded). ``fit_options`` default to the method's.
+        """
+        options = self.fit_options if fit_options is None else fit_options
         mean_matrix, covariance = fn.weighted_fit(theta, weights, context, **options)
         alpha = beta = 1.0
         if self.covariance_kl_bound is not None:
@@ -106,10 +119,7 @@ class REPS(SearchMethod):
             mean_matrix, covariance, alpha = fn.kl_bounded_update(
                 policy, mean_matrix, covariance, self.kl_bound, context=context)
             beta = alpha
-        self.info = {"eta": float(eta), "kl": float(fn.kl_to_uniform(weights)),
-                     "ess": float(fn.effective_sample_size(weights)), "alpha": alpha,
-                     "alpha_covariance": beta}
-        return _refit(policy, mean_matrix, covariance, weights)
+        return _refit(policy, mean_matrix, covariance, weights), alpha, beta
 
 
 class CREPS(REPS):

@@ -374,14 +374,8 @@ class PolicySearch:
                 components.append(component)
                 lost.append(k)
                 continue
-            mean_matrix, covariance = fn.weighted_fit(theta, w, **self.fit_options)
-            if self.covariance_kl_bound is not None:
-                mean_matrix, covariance, _, _ = fn.decoupled_kl_update(
-                    component, mean_matrix, covariance, self.kl_bound, self.covariance_kl_bound)
-            elif self.kl_bound is not None:
-                mean_matrix, covariance, _ = fn.kl_bounded_update(component, mean_matrix,
-                                                                  covariance, self.kl_bound)
-            components.append(refit_policy(component, mean_matrix, covariance_matrix=covariance))
+            # The same M-step as one Gaussian's (the default REPS: a mixture takes no method=).
+            components.append(self.method.fit(component, theta, w)[0])
         logits = mass.clamp_min(torch.finfo(mass.dtype).tiny).log()
         new = MixturePolicy(logits, components)
         self.iteration += 1
