@@ -117,3 +117,47 @@ def test_session_replays_exactly(task, tmp_path):
     assert replayed.rewards == session.rewards
     torch.testing.assert_close(replayed.policy.mean_matrix, session.policy.mean_matrix,
                                rtol=0, atol=0)
+
+
+def test_tube_rings_lie_around_the_path_at_the_given_radii():
+    pytest.importorskip("viser")
+    from vptorch.teach.scene import tube
+
+    t = np.linspace(0, 1, 20)
+    centers = np.stack([t, np.sin(3 * t), 0.5 * t**2], -1)
+    radii = np.full((20, 3), 0.05)  # isotropic: every ring a circle of radius 0.05
+    vertices, faces = tube(centers, radii, sides=12)
+    rings = vertices.reshape(20, 12, 3) - centers[:, None]
+    # float32 vertices (viser sends them so): ~1e-7 m of rounding
+    np.testing.assert_allclose(np.linalg.norm(rings, axis=-1), 0.05, rtol=0, atol=1e-6)
+    tangent = np.gradient(centers, axis=0)
+    tangent /= np.linalg.norm(tangent, axis=1, keepdims=True)
+    np.testing.assert_allclose(np.einsum("tsk,tk->ts", rings, tangent), 0, atol=1e-6)
+    assert faces.shape == (2 * 19 * 12, 3) and faces.max() == 20 * 12 - 1
+    # Anisotropic radii r: along each ring direction u the distance is ‖r ⊙ u‖, the spread
+    # of a Gaussian with per-axis std r projected on u (the ellipsoid's support function).
+    r = np.array([0.01, 0.02, 0.04])
+    vertices, _ = tube(centers, np.tile(r, (20, 1)), sides=12)
+    offsets = vertices.reshape(20, 12, 3) - centers[:, None]
+    distance = np.linalg.norm(offsets, axis=-1)
+    u = offsets / distance[..., None]
+    np.testing.assert_allclose(distance, np.linalg.norm(u * r, axis=-1), rtol=0, atol=1e-6)
+
+
+def test_box_parts_leave_the_hole_open_and_close_the_lid():
+    from vptorch.envs.insertion import BoxGeometry
+
+    box = BoxGeometry()
+
+    def inside(point):
+        return any(all(abs(p - c) <= h for p, c, h in zip(point, center, half, strict=True))
+                   for center, half in box.parts())
+
+    cx, cy = box.center
+    lid_z = box.top - box.lid / 2
+    assert not inside((cx, cy, lid_z))  # the hole
+    assert not inside((cx + 0.9 * box.hole, cy - 0.9 * box.hole, lid_z))
+    assert inside((cx + 1.5 * box.hole, cy, lid_z))  # lid beside the hole
+    assert inside((cx, cy + box.half_size[1] - 0.01, lid_z))
+    assert not inside((cx, cy, box.top - box.lid - 0.01))  # the box's inside is empty
+    assert inside((cx + box.half_size[0] - 0.01, cy, 0.1))  # a wall

@@ -242,7 +242,8 @@ def tube(centers: np.ndarray, radii: np.ndarray, sides: int = TUBE_SIDES):
     """A tube mesh (vertices (T·sides, 3), faces) around a path with per-axis radii (T, 3).
 
     Each ring lies in the plane normal to the path; its radius along a direction u is
-    ‖radii ⊙ u‖ (the axis-aligned ellipsoid's extent), so a ±2σ tube of the tip.
+    ‖radii ⊙ u‖: for radii 2σ per axis, twice the std of the tip's projection on u (the
+    support function of the ±2σ ellipsoid), so a ±2σ tube of the tip.
     """
     centers = np.asarray(centers, dtype=float)
     tangent = np.gradient(centers, axis=0)
