@@ -92,6 +92,93 @@ def test_a_via_point_ten_thousand_standard_deviations_away_keeps_finite_weights(
     np.testing.assert_allclose(posterior.weights.numpy(), w, rtol=1e-6, atol=1e-300)
 
 
+def dense_uncertain_time(mixture, via, fine=4_001):
+    """Brute force for a via-point at an uncertain time, in NumPy float64: for every t of a
+    fine Simpson grid and every component, the textbook conditioning on dense M_t from
+    DMP.linear_map; the components' evidences ∫ p(t) N(y*; m_t, C_t) dt / ∫ p(t) dt, the
+    posterior weight of each original component and the whole mixture's mean and covariance."""
+    dmp = mixture.dmp
+    first = mixture.components[0]
+    lo, hi = max(0.0, via.time - 5 * via.time_std), min(dmp.duration, via.time + 5 * via.time_std)
+    t = np.linspace(lo, hi, fine)
+    prior = stats.norm.pdf(t, via.time, via.time_std)
+    simpson = np.ones(fine)
+    simpson[1:-1:2], simpson[2:-1:2] = 4, 2
+    simpson *= (t[1] - t[0]) / 3
+    M, c = dmp.linear_map(torch.tensor(t), first.y0)
+    H, c, y = M.numpy(), c.numpy(), via.position.numpy()
+    R = np.diag(via.variance.numpy())
+    log_evidence, moments = [], []
+    for comp in mixture.components:
+        mu, S = comp.mean.numpy(), comp.covariance_matrix.numpy()
+        C = H @ S @ H.transpose(0, 2, 1) + R
+        r = y - H @ mu - c
+        log_lik = -0.5 * (np.einsum("nd,nd->n", r, np.linalg.solve(C, r[..., None])[..., 0])
+                          + np.linalg.slogdet(C)[1] + len(y) * np.log(2 * np.pi))
+        top = log_lik.max()
+        log_evidence.append(top + np.log(simpson @ (prior * np.exp(log_lik - top)))
+                            - np.log(simpson @ prior))
+        gain = np.linalg.solve(C, H @ S).transpose(0, 2, 1)
+        moments.append((simpson * prior * np.exp(log_lik - top),
+                        mu + np.einsum("npd,nd->np", gain, r), S - gain @ H @ S))
+    log_w = np.log(mixture.weights.numpy()) + np.array(log_evidence)
+    w = np.exp(log_w - np.logaddexp.reduce(log_w))
+    mean = sum(wk * (q @ m) / q.sum() for wk, (q, m, _) in zip(w, moments, strict=True))
+    cov = sum(wk * (np.einsum("n,npq->pq", q, s) + np.einsum("n,np,nq->pq", q, m - mean, m - mean))
+              / q.sum() for wk, (q, m, s) in zip(w, moments, strict=True))
+    return w, np.array(log_evidence), mean, cov
+
+
+@pytest.mark.parametrize("max_components", [None, 2, 8])
+def test_a_via_point_at_an_uncertain_time_matches_the_dense_reference(max_components):
+    mixture = two_modes(np.random.default_rng(5))
+    via = ViaPoint(0.45, [0.3, -0.2], 0.05, time_std=0.08)
+    posterior = mixture.condition([via], max_components=max_components)
+    w, _, mean, cov = dense_uncertain_time(mixture, via)
+    per = 33 if max_components is None else max(1, max_components // 2)
+    assert posterior.num_components == 2 * per  # no group empty here
+    # The posterior components are component 0's groups, then component 1's.
+    origin = torch.arange(2).repeat_interleave(per)
+    sums = [posterior.weights[origin == k].sum().item() for k in (0, 1)]
+    np.testing.assert_allclose(sums, w, rtol=1e-6)
+    np.testing.assert_allclose(posterior.mean.numpy(), mean, rtol=1e-6,
+                               atol=1e-6 * np.abs(mean).max())
+    np.testing.assert_allclose(posterior.covariance_matrix.numpy(), cov, rtol=1e-6,
+                               atol=1e-6 * np.abs(cov).max())
+
+
+def test_an_uncertain_time_gives_a_single_gaussian_its_mixture_over_times():
+    """K = 1: the mixture's moments are DMPPolicy.condition's moment-matched Gaussian, its
+    weights the time posterior, and its evidence the brute-force one."""
+    mixture = two_modes(np.random.default_rng(6))
+    policy = mixture.components[0]
+    via = ViaPoint(0.6, [0.1, 0.4], 0.02, time_std=0.05)
+    single = MixturePolicy(torch.zeros(1), [policy]).condition([via])
+    matched = policy.condition([via])
+    torch.testing.assert_close(single.mean, matched.mean, rtol=1e-12, atol=1e-12)
+    torch.testing.assert_close(single.covariance_matrix, matched.covariance_matrix,
+                               rtol=1e-10, atol=1e-12)
+    times = policy.via_point_time_posterior(via)
+    torch.testing.assert_close(single.logits, times.log_weights, rtol=1e-12, atol=1e-12)
+    _, log_evidence, _, _ = dense_uncertain_time(MixturePolicy(torch.zeros(1), [policy]), via)
+    assert times.log_evidence.item() == pytest.approx(log_evidence[0], rel=1e-7)
+    # A vanishing time spread recovers the fixed-time posterior.
+    sharp = MixturePolicy(torch.zeros(1), [policy]).condition(
+        [ViaPoint(0.6, [0.1, 0.4], 0.02, time_std=1e-7)], max_components=1)
+    fixed = policy.condition([ViaPoint(0.6, [0.1, 0.4], 0.02)])
+    torch.testing.assert_close(sharp.components[0].mean, fixed.mean, rtol=1e-9, atol=1e-9)
+    torch.testing.assert_close(sharp.components[0].covariance_matrix,
+                               fixed.covariance_matrix, rtol=1e-8, atol=1e-10)
+
+
+def test_a_far_via_point_at_an_uncertain_time_keeps_finite_weights():
+    mixture = two_modes(np.random.default_rng(7))
+    far = ViaPoint(0.5, [1e4 * 30.0, 0.0], 1e-2, time_std=0.1)
+    posterior = mixture.condition([far], max_components=4)
+    assert torch.isfinite(posterior.logits).all()
+    assert posterior.weights.sum().item() == pytest.approx(1.0, abs=1e-12)
+
+
 def test_sampling_log_prob_and_moments():
     mixture = two_modes(np.random.default_rng(3))
     samples = mixture.sample((60_000,), generator=torch.Generator().manual_seed(0))
@@ -119,8 +206,9 @@ def test_bad_mixtures_are_named():
     other = DMPPolicy(a.dmp, a.mean_matrix, a.covariance_matrix, y0=torch.zeros(2))
     with pytest.raises(ValueError, match="start state"):
         MixturePolicy(torch.zeros(2), [a, other])
-    with pytest.raises(NotImplementedError, match="uncertain time"):
-        mixture.condition([ViaPoint(0.5, [0.0, 0.0], 0.1, time_std=0.1)])
+    for bad in (0, 2.5, True, -1):
+        with pytest.raises(ValueError, match="max_components must be a positive integer"):
+            mixture.condition([ViaPoint(0.5, [0.0, 0.0], 0.1)], max_components=bad)
 
 
 def obstacle_prior():
@@ -169,5 +257,40 @@ def test_em_reports_the_component_that_loses_its_support_and_per_component_keeps
     with pytest.raises(ValueError, match="mixture_update"):
         PolicySearch(MixturePolicy(torch.zeros(2), components), task, samples=10,
                      epsilon=1.0, mixture_update="nope")
-    with pytest.raises(NotImplementedError, match="checkpoints"):
-        each.state_dict()
+
+
+def test_a_mixture_search_resumes_from_its_checkpoint_exactly(tmp_path):
+    """Interrupted after 3 iterations, then resumed: the same numbers as one run of 6, with
+    a teacher whose via-point at an uncertain time splits the components mid-run (K grows
+    from 2 to 8, and the checkpoint holds whatever K there is)."""
+    from vptorch import PolicySearch, ScheduledTeacher
+
+    task, prior = obstacle_prior()
+    starts = prior.sample((2,), generator=torch.Generator().manual_seed(1004))
+    components = [DMPPolicy(task.dmp, m[:, None], scale_tril=prior.scale_tril, y0=task.y0)
+                  for m in starts]
+
+    def make(**kwargs):
+        teacher = ScheduledTeacher({2: [ViaPoint(0.5, [0.5, 0.35], 1e-3, time_std=0.1)]})
+        return PolicySearch(MixturePolicy(torch.zeros(2), components), task, samples=40,
+                            epsilon=1.0, seed=3, fit_options={"min_variance": 1e-6},
+                            teacher=teacher, max_components=8, **kwargs)
+
+    full = make()
+    full.run(6, progress=False)
+    # Each component split into at most 4 groups of its 33 time nodes (fewer where one
+    # node holds more than a quarter of the mass).
+    assert 2 < full.policy.num_components <= 8
+    assert full.history[2]["weights"] != full.history[1]["weights"]
+    path = tmp_path / "mixture.pt"
+    make().run(3, checkpoint=path, progress=False)
+    resumed = make()
+    resumed.run(6, checkpoint=path, progress=False)
+    assert resumed.history == full.history
+    assert resumed.component_rewards == full.component_rewards
+    torch.testing.assert_close(resumed.policy.logits, full.policy.logits, rtol=0, atol=0)
+    for a, b in zip(resumed.policy.components, full.policy.components, strict=True):
+        torch.testing.assert_close(a.mean, b.mean, rtol=0, atol=0)
+        torch.testing.assert_close(a.scale_tril, b.scale_tril, rtol=0, atol=0)
+    with pytest.raises(ValueError, match="MixturePolicy search only"):
+        PolicySearch(prior, task, samples=10, epsilon=1.0, max_components=4)

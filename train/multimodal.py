@@ -101,7 +101,7 @@ def main(argv=None) -> dict:
     out = Path(args.out)
     results = common.load_or_start(out, "multimodal", config, args.fresh)
     common.run_trials(results, out, methods, trials=args.trials, iterations=args.iterations,
-                      seed=args.seed, on_trial=on_trial)
+                      seed=args.seed, on_trial=on_trial, checkpoints=True)
     results["goals"] = goals(results, float(task(prior.mean[None])[0]))
     results["figure"] = {"center": task.center.tolist(), "radius": task.radius,
                          "via_point": ABOVE.position.tolist()}

@@ -19,6 +19,20 @@ Via-points y* = B Φ with rows H, offsets c and noise S (Eqs. 17, 24) condition 
 with (A_k^H, Σ_k^H) each component's posterior (Eqs. 18–21, 26–28). The weights are computed
 in log space (log-sum-exp), so a via-point far from every component does not underflow them.
 Conditioning on several via-points jointly equals conditioning on them one by one.
+
+A via-point at an uncertain time t ~ p(t) (:mod:`vptorch.timing`) has, under component k, the
+exact posterior Σ_g w_{g|k} N(θ; A_{k,g} Φ, Σ_{k,g}) over the time grid t_g, and the
+evidence p(y* | k) = ∫ p(t) N(y*; H_t μ_k + c_t, H_t Σ_k H_tᵀ + S) dt, so the posterior is
+again a mixture, of K · G components:
+
+.. math::
+
+    \log w'_{k,g} = \log w_k + \log p(y^* | k) + \log w_{g|k} - \log Z
+
+which :meth:`MixturePolicy.condition` can merge (moment matching of consecutive times) to a
+chosen count. A single :class:`~vptorch.DMPPolicy` is the case K = 1:
+``MixturePolicy(torch.zeros(1), [policy]).condition([via])`` keeps the mixture over times
+that ``policy.condition([via])`` moment-matches into one Gaussian.
 """
 
 from __future__ import annotations
@@ -30,7 +44,9 @@ import torch
 from torch.distributions import Distribution, constraints
 
 from ._checks import as_tensor, check_finite
+from .distributions import cholesky_factor
 from .policy import DMPPolicy
+from .timing import DEFAULT_NODES
 from .viapoints import ViaPoint, observation_model
 
 __all__ = ["MixturePolicy"]
@@ -188,19 +204,57 @@ class MixturePolicy(Distribution):
                        - 0.5 * len(r) * math.log(2 * math.pi))
         return torch.stack(out)
 
-    def condition(self, via_points: ViaPoint | Sequence[ViaPoint]) -> MixturePolicy:
-        """The exact posterior mixture given via-points (module docstring)."""
+    def condition(self, via_points: ViaPoint | Sequence[ViaPoint], *,
+                  max_components: int | None = None,
+                  nodes: int = DEFAULT_NODES) -> MixturePolicy:
+        """The exact posterior mixture given via-points (module docstring).
+
+        Via-points at fixed times are conditioned on jointly. Each one at an uncertain time
+        (``time_std`` or ``time_window``) then turns every component into the mixture over
+        the via-point's time of :mod:`vptorch.timing` (``nodes`` quadrature nodes, weighted
+        by the component's weight times the via-point's time-integrated marginal likelihood
+        under it). ``max_components`` caps the count: each component keeps at most
+        max(1, ``max_components`` // K) groups of consecutive times, each merged by moment
+        matching, so the mixture's mean and covariance stay exact. Without a cap every node
+        is kept (K · ``nodes`` components per uncertain via-point).
+        """
         via_points = [via_points] if isinstance(via_points, ViaPoint) else list(via_points)
+        if max_components is not None and (isinstance(max_components, bool) or int(
+                max_components) != max_components or max_components < 1):
+            raise ValueError(f"max_components must be a positive integer or None, got "
+                             f"{max_components!r}")
         if not via_points:
             return self
-        if any(v.has_uncertain_time for v in via_points):
-            raise NotImplementedError("a mixture conditions on via-points at fixed times; a "
-                                      "via-point at an uncertain time would multiply the "
-                                      "components by its time grid")
-        log_w = self.logits + self.marginal_log_likelihoods(via_points)
-        return MixturePolicy(log_w - torch.logsumexp(log_w, 0),
-                             [c.condition(via_points) for c in self.components])
+        fixed = [v for v in via_points if not v.has_uncertain_time]
+        uncertain = [v for v in via_points if v.has_uncertain_time]
+        posterior = self
+        if fixed:
+            log_w = self.logits + self.marginal_log_likelihoods(fixed)
+            posterior = MixturePolicy(log_w - torch.logsumexp(log_w, 0),
+                                      [c.condition(fixed) for c in self.components])
+        for via in uncertain:
+            posterior = posterior._condition_at_uncertain_time(via, max_components, nodes)
+        return posterior
+
+    def _condition_at_uncertain_time(self, via: ViaPoint, max_components, nodes: int):
+        # w'_{k,g} ∝ w_k p(y* | k) w_{g|k}: the component's evidence integrates over the
+        # via-point's time; w_{g|k} are its nodes' posterior weights (vptorch.timing).
+        per = int(nodes) if max_components is None else max(
+            1, int(max_components) // self.num_components)
+        logits, components = [], []
+        for log_w, component in zip(self.logits, self.components, strict=True):
+            times = component.via_point_time_posterior(via, nodes)
+            log_nodes, means, covariances = times.merged(per, component.context)
+            logits.append(log_w + times.log_evidence + log_nodes)
+            components += [component.with_parameters(m, cholesky_factor(s, "the posterior "
+                                                                          "covariance"))
+                           for m, s in zip(means, covariances, strict=True)]
+        logits = torch.cat(logits)
+        return MixturePolicy(logits - torch.logsumexp(logits, 0), components)
 
     def __repr__(self) -> str:
-        return (f"MixturePolicy(weights={[round(float(w), 4) for w in self.weights]}, "
-                f"components={self.num_components}, P={self.event_shape[0]})")
+        w = [round(float(x), 4) for x in self.weights]
+        shown = w if len(w) <= 8 else f"[{', '.join(map(str, w[:3]))}, …, " \
+            f"{', '.join(map(str, w[-2:]))}]"
+        return f"MixturePolicy(weights={shown}, components={self.num_components}, " \
+            f"P={self.event_shape[0]})"

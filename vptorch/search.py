@@ -103,6 +103,10 @@ class PolicySearch:
         Off by default: the paper's Algorithm 1 conditions the current policy as it is.
     mixture_update : {"per_component", "em"}
         How a :class:`~vptorch.MixturePolicy` learns (see :meth:`step`'s mixture path).
+    max_components : int, optional
+        For a :class:`~vptorch.MixturePolicy`: a teacher's via-point at an uncertain time
+        splits every component into one per time node; this caps the count (consecutive
+        times merged by moment matching, ``MixturePolicy.condition(max_components=)``).
     run_config : dict, optional
         JSON-serialisable description of what else defines the run (the task's settings, a
         script's options). It joins the checkpoint's fingerprint, so a checkpoint of a run
@@ -118,7 +122,8 @@ class PolicySearch:
                  fit_options: dict | None = None, seed: int = 0,
                  run_config: dict | None = None,
                  correction_radius: float | None = None,
-                 mixture_update: str = "per_component") -> None:
+                 mixture_update: str = "per_component",
+                 max_components: int | None = None) -> None:
         if not isinstance(policy, DMPPolicy | MixturePolicy):
             raise TypeError(f"policy must be a DMPPolicy or a MixturePolicy, got "
                             f"{type(policy).__name__}")
@@ -184,6 +189,9 @@ class PolicySearch:
             raise ValueError(f"mixture_update must be 'per_component' or 'em', got "
                              f"{mixture_update!r}")
         self.mixture_update = mixture_update
+        if max_components is not None and not isinstance(policy, MixturePolicy):
+            raise ValueError("max_components applies to a MixturePolicy search only")
+        self.max_components = max_components
         self.correction_radius = None if correction_radius is None else check_positive(
             correction_radius, "correction_radius")
         self.seed = int(seed)
@@ -220,6 +228,8 @@ class PolicySearch:
             "initial_policy": digest(*_parameters(self.policy)),
             "run_config": run_config,
         }
+        if self.max_components is not None:  # only when set: older fingerprints stay valid
+            fingerprint["max_components"] = self.max_components
         if self.custom_method:  # the default (REPS) keeps the fingerprint it always had
             fingerprint["method"] = {"name": getattr(self.method, "name",
                                                      type(self.method).__name__),
@@ -383,7 +393,7 @@ class PolicySearch:
         if self.teacher is not None:
             corrections = list(self.teacher.correct(new, self.iteration))
             if corrections:
-                new = new.condition(corrections)
+                new = new.condition(corrections, max_components=self.max_components)
         self.policy = new
         entry = {
             "iteration": self.iteration,
@@ -438,14 +448,20 @@ class PolicySearch:
     # ------------------------------------------------------------------ checkpoints
     def state_dict(self) -> dict:
         """Tensors and JSON only, so ``torch.load(..., weights_only=True)`` can open it."""
+        state = {"version": _CHECKPOINT_VERSION, "iteration": self.iteration}
         if isinstance(self.policy, MixturePolicy):
-            raise NotImplementedError("checkpoints of a MixturePolicy search are not "
-                                      "supported yet; run it without checkpoint=")
-        state = {
-            "version": _CHECKPOINT_VERSION,
-            "iteration": self.iteration,
-            "mean_matrix": self.policy.mean_matrix.detach().cpu(),
-            "scale_tril": self.policy._unbroadcasted_scale_tril.detach().cpu(),
+            # K may have grown since the start (a via-point at an uncertain time splits
+            # every component), so the components are stored stacked, whatever their count.
+            components = self.policy.components
+            state["logits"] = self.policy.logits.detach().cpu()
+            state["mean_matrix"] = torch.stack([c.mean_matrix for c in components]).detach().cpu()
+            state["scale_tril"] = torch.stack(
+                [c._unbroadcasted_scale_tril for c in components]).detach().cpu()
+            state["component_rewards"] = json.dumps(getattr(self, "component_rewards", None))
+        else:
+            state["mean_matrix"] = self.policy.mean_matrix.detach().cpu()
+            state["scale_tril"] = self.policy._unbroadcasted_scale_tril.detach().cpu()
+        state |= {
             "generator": self.generator.get_state(),
             "evaluation_generator": self.evaluation_generator.get_state(),
             "history": json.dumps(self.history),
@@ -478,13 +494,7 @@ class PolicySearch:
             details = "; ".join(f"{k}: checkpoint {stored.get(k)!r}, this run "
                                 f"{self.fingerprint.get(k)!r}" for k in differing)
             raise CheckpointMismatchError(f"it was written by another run ({details})")
-        old = self.policy
-        like = old.mean_matrix
-        mean_matrix = state["mean_matrix"].to(like)
-        if mean_matrix.shape != like.shape:
-            raise ValueError(f"checkpoint's mean_matrix has shape {tuple(mean_matrix.shape)}, "
-                             f"the policy {tuple(like.shape)}")
-        self.policy = refit_policy(old, mean_matrix, scale_tril=state["scale_tril"].to(like))
+        self.policy = self._policy_from_state(state)
         self.generator.set_state(state["generator"])
         self.evaluation_generator.set_state(state["evaluation_generator"])
         self.iteration = int(state["iteration"])
@@ -493,6 +503,31 @@ class PolicySearch:
                                      if k.startswith("method.")})
         if callable(getattr(self.method, "resumed", None)):
             self.method.resumed(self.policy)
+
+    def _policy_from_state(self, state: dict):
+        old = self.policy
+        mixture = isinstance(old, MixturePolicy)
+        template = old.components[0] if mixture else old
+        like = template.mean_matrix
+        mean_matrix = state["mean_matrix"].to(like)
+        scale_tril = state["scale_tril"].to(like)
+        if mixture != ("logits" in state):
+            raise ValueError("checkpoint holds a " + ("mixture" if "logits" in state else
+                             "single Gaussian") + ", the policy is not one")
+        shape = mean_matrix.shape[1:] if mixture else mean_matrix.shape
+        if shape != like.shape:
+            raise ValueError(f"checkpoint's mean_matrix has shape {tuple(shape)}, "
+                             f"the policy {tuple(like.shape)}")
+        if not mixture:
+            return refit_policy(old, mean_matrix, scale_tril=scale_tril)
+        self.component_rewards = json.loads(state["component_rewards"])
+        logits = state["logits"].to(like)
+        policy = MixturePolicy(logits, [refit_policy(template, m, scale_tril=L)
+                                        for m, L in zip(mean_matrix, scale_tril, strict=True)])
+        # The stored logits are normalised already; normalising them again could move the
+        # last digit, and a resumed run must equal an uninterrupted one exactly.
+        policy.logits = logits
+        return policy
 
     def load(self, path: str | os.PathLike) -> None:
         """Resume from the checkpoint file ``path`` (see :meth:`load_state_dict`)."""

@@ -46,7 +46,10 @@ class TimeMixture(NamedTuple):
     ``times`` (G,), ``log_weights`` (G,) normalised (log Σ exp = 0), ``mean_matrices``
     (G, P, F) and ``covariances`` (G, P, P) of the components; ``density`` (G,) is the
     posterior density of the via-point's time at the nodes (weights over quadrature weights,
-    normalised to integrate to 1), for a teacher's page to draw.
+    normalised to integrate to 1), for a teacher's page to draw. ``log_evidence`` (a scalar)
+    is the via-point's marginal likelihood under the policy,
+    log ∫ p(t) N(y*; m_t, S_t) dt with p(t) the time prior normalised on its support: what
+    a mixture of policies weighs its components by (:class:`~vptorch.MixturePolicy`).
     """
 
     times: torch.Tensor
@@ -54,6 +57,7 @@ class TimeMixture(NamedTuple):
     mean_matrices: torch.Tensor
     covariances: torch.Tensor
     density: torch.Tensor
+    log_evidence: torch.Tensor
 
     @property
     def weights(self) -> torch.Tensor:
@@ -67,6 +71,41 @@ class TimeMixture(NamedTuple):
         covariance = torch.einsum("g,gpq->pq", w, self.covariances) + torch.einsum(
             "g,gp,gq->pq", w, spread, spread)
         return mean_matrix, 0.5 * (covariance + covariance.mT)
+
+    def merged(self, count: int, context: torch.Tensor):
+        """At most ``count`` components: consecutive times merged by moment matching.
+
+        The G nodes, in time order, are cut into ``count`` groups of equal posterior mass,
+        and each group is replaced by the Gaussian with its exact moments at ``context`` Φ,
+        so the merged mixture has the same mean and covariance as the full one. ``count`` ≥
+        G keeps every node. Returns ``(log_weights (M,), mean_matrices (M, P, F),
+        covariances (M, P, P))``, M ≤ ``count``, empty groups left out.
+        """
+        count = int(count)
+        if count < 1:
+            raise ValueError(f"count must be >= 1, got {count}")
+        G = self.times.shape[0]
+        if count >= G:
+            return self.log_weights, self.mean_matrices, self.covariances
+        w = self.weights
+        centre = torch.cumsum(w, 0) - 0.5 * w  # each node's mass midpoint in [0, 1]
+        group = (centre * count).floor().long().clamp(0, count - 1)
+        used = torch.unique(group)  # sorted
+        group = torch.searchsorted(used, group)  # 0 … M − 1, consecutive
+        M = used.shape[0]
+        mass = torch.zeros(M, dtype=w.dtype, device=w.device).index_add_(0, group, w)
+        share = w / mass[group]  # the node's weight within its group
+        mean_matrices = torch.zeros((M, *self.mean_matrices.shape[1:]), dtype=w.dtype,
+                                    device=w.device).index_add_(
+            0, group, share[:, None, None] * self.mean_matrices)
+        spread = (self.mean_matrices - mean_matrices[group]) @ context  # (G, P)
+        second = self.covariances + spread[:, :, None] * spread[:, None, :]
+        covariances = torch.zeros((M, *self.covariances.shape[1:]), dtype=w.dtype,
+                                  device=w.device).index_add_(0, group,
+                                                              share[:, None, None] * second)
+        keep = mass > 0  # a group of nodes whose weights all underflowed holds nothing
+        covariances = 0.5 * (covariances + covariances.mT)
+        return mass[keep].log(), mean_matrices[keep], covariances[keep]
 
 
 def time_grid(via, duration: float, nodes: int = DEFAULT_NODES, *, dtype=torch.float64,
@@ -142,8 +181,12 @@ def uncertain_time_mixture(policy, via, nodes: int = DEFAULT_NODES) -> TimeMixtu
     log_likelihood = -0.5 * (white.squeeze(-1).pow(2).sum(-1) + d * math.log(2 * math.pi)) \
         - chol.diagonal(dim1=-2, dim2=-1).log().sum(-1)
     log_quadrature = log_quadrature.to(dtype)
-    log_w = log_quadrature + log_prior.to(dtype) + log_likelihood
+    log_prior = log_quadrature + log_prior.to(dtype)  # log ω_g p̃(t_g)
+    log_w = log_prior + log_likelihood
+    # p(y*) = ∫ p(t) N(y*; m_t, S_t) dt with p = p̃ / ∫ p̃: both integrals by the same rule.
+    log_evidence = torch.logsumexp(log_w, 0) - torch.logsumexp(log_prior, 0)
     log_w = log_w - torch.logsumexp(log_w, 0)
     density = torch.softmax(log_w - log_quadrature, 0)  # the weights over ω_g: ∝ p(t | y*)
     density = density / torch.sum(density * log_quadrature.exp())  # ∫ p(t | y*) dt = 1
-    return TimeMixture(times.to(dtype), log_w, mean_matrices, covariances, density)
+    return TimeMixture(times.to(dtype), log_w, mean_matrices, covariances, density,
+                       log_evidence)
