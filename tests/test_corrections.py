@@ -118,3 +118,97 @@ def test_policy_search_uses_the_correction_prior_for_the_teachers_via_points():
     assert miss[1.0] < miss[None]  # widened first, the correction is reached
     with pytest.raises(ValueError, match="correction_radius"):
         PolicySearch(prior, task, samples=10, epsilon=0.5, correction_radius=0.0)
+
+
+def joint_posterior_mean(policy, vias, sigma_d):
+    """E[θ | y*] under θ = μ + δ + ε, δ ~ N(0, Σ_δ), ε ~ N(0, Σ): the textbook conditioning of
+    the joint Gaussian, in NumPy, with H from DMP.linear_map."""
+    rows, offs, ys, noise = [], [], [], []
+    for via in vias:
+        M, c = policy.dmp.linear_map(torch.tensor([via.time]), policy.y0)
+        dofs = list(range(policy.dmp.num_dofs)) if via.dofs is None else via.dofs
+        rows += list(M[0, dofs].numpy())
+        offs += list(c[0, dofs].numpy())
+        ys += list(via.position.numpy())
+        noise += list(via.variance.numpy())
+    H, c, y, S = np.array(rows), np.array(offs), np.array(ys), np.diag(noise)
+    W = policy.covariance_matrix.numpy() + sigma_d
+    mu = policy.mean.numpy()
+    return mu + W @ H.T @ np.linalg.solve(H @ W @ H.T + S, y - H @ mu - c), H, S
+
+
+def test_the_deformation_prior_gives_the_models_posterior_mean_and_the_papers_covariance(rng):
+    policy = narrow_policy(rng)
+    X = rng.normal(size=(policy.dmp.num_params,) * 2)
+    sigma_d = X @ X.T / X.shape[0] + np.eye(X.shape[0])  # wider than the narrow policy
+    vias = [ViaPoint(0.4, [1.0, -0.5], 1e-4), ViaPoint(0.8, [0.3], 1e-3, dofs=[1])]
+    corrected = policy.condition(vias, deform=torch.tensor(sigma_d))
+    mean, H, S = joint_posterior_mean(policy, vias, sigma_d)
+    np.testing.assert_allclose(corrected.mean.numpy(), mean, rtol=1e-8,
+                               atol=1e-9 * np.abs(mean).max())
+    # The covariance: the paper's conditioning of the current Σ on the same rows.
+    Sigma = policy.covariance_matrix.numpy()
+    paper = Sigma - Sigma @ H.T @ np.linalg.solve(H @ Sigma @ H.T + S, H @ Sigma)
+    np.testing.assert_allclose(corrected.covariance_matrix.numpy(), paper, rtol=1e-7,
+                               atol=1e-9 * np.abs(paper).max())
+    # Limits: no deformation, or corrections on the mean, are the paper's conditioning.
+    zero = policy.condition(vias, deform=torch.zeros_like(torch.tensor(sigma_d)))
+    torch.testing.assert_close(zero.mean, policy.condition(vias).mean, rtol=1e-10, atol=1e-12)
+    _, m, _ = predictive(policy, ViaPoint(0.5, [0.0, 0.0], 1e-6))
+    on_mean = [ViaPoint(0.5, m.tolist(), 1e-6)]
+    torch.testing.assert_close(policy.condition(on_mean, deform=torch.tensor(sigma_d)).mean,
+                               policy.condition(on_mean).mean, rtol=1e-10, atol=1e-12)
+
+
+def test_the_deformation_keeps_the_trajectory_where_the_initial_policy_pinned_it(rng):
+    """Σ_δ from a prior conditioned on a via-point at t = 0.25: a correction at t = 0.75 moves
+    the mean path there, and barely at 0.25."""
+    policy = narrow_policy(rng)
+    prior = DMPPolicy.from_prior(policy.dmp, goal_variance=1.0, weight_variance=100.0,
+                                 y0=policy.y0)
+    pinned = prior.condition([ViaPoint(0.25, [0.0, 0.0], 1e-8)])
+    at = torch.tensor([0.25, 0.75])
+    before = policy.mean_trajectory(at)
+    target = (before[1] + torch.tensor([0.5, -0.5])).tolist()
+    from vptorch.corrections import deform_for
+    moved = deform_for(policy, [ViaPoint(0.75, target, 1e-4)], pinned).mean_trajectory(at)
+    shift = (moved - before).norm(dim=-1)
+    assert shift[1] > 0.3  # most of the way to the correction by the deformation alone
+    assert shift[0] < 1e-3 * shift[1]
+
+
+def test_bad_deformations_are_named(rng):
+    policy = narrow_policy(rng)
+    via = [ViaPoint(0.5, [0.0, 0.0], 1e-4)]
+    with pytest.raises(ValueError, match=r"deformation must be a covariance of shape \(18, 18\)"):
+        policy.condition(via, deform=torch.eye(3))
+    with pytest.raises(TypeError, match="deformation must be a DMPPolicy"):
+        policy.condition(via, deform="wide")
+    with pytest.raises(ValueError, match="widen= or deform="):
+        policy.condition(via, widen=1.0, deform=policy)
+    with pytest.raises(ValueError, match="correction_deformation"):
+        PolicySearch(policy, lambda th: -th.pow(2).sum(-1), samples=10, epsilon=0.5,
+                     correction_radius=1.0, correction_deformation=True)
+
+
+def test_policy_search_deforms_by_its_initial_policy():
+    dmp = DMP(1, 6)
+    prior = DMPPolicy.from_prior(dmp, goal_variance=1.0, weight_variance=100.0,
+                                 y0=torch.zeros(1))
+    times = dmp.time_grid(20)
+
+    def task(theta):
+        return -(dmp.positions(theta, times, prior.y0) - 1).pow(2).sum((-1, -2))
+
+    late = [ViaPoint(0.5, [3.0], 1e-4)]
+    search = PolicySearch(prior, task, samples=40, epsilon=0.5, seed=0,
+                          teacher=ScheduledTeacher({4: late}),
+                          fit_options={"min_variance": 1e-8}, correction_deformation=True)
+    reference = PolicySearch(prior, task, samples=40, epsilon=0.5, seed=0,
+                             fit_options={"min_variance": 1e-8})
+    search.run(4, progress=False)
+    reference.run(4, progress=False)
+    expected = reference.policy.condition(late, deform=prior)
+    torch.testing.assert_close(search.policy.mean, expected.mean, rtol=0, atol=0)
+    assert search.fingerprint["correction_deformation"] is True
+    assert "correction_deformation" not in reference.fingerprint

@@ -55,9 +55,12 @@ def test_letters_script_runs_plots_and_resumes(tmp_path):
 
 def test_letters_late_script(tmp_path):
     out = tmp_path / "late.json"
-    load("letters_late").main(["--out", str(out), *TINY, "--late", "1"])
+    load("letters_late").main(["--out", str(out), *TINY, "--late", "1",
+                               "--late-prior", "deformed"])
     results = check_results(out, "letters_late", ["all_at_start", "half_only", "late_1"])
     assert results["methods"]["late_1"]["added_at_iteration"] == 1
+    for entry in results["methods"].values():  # legibility, measured per trial
+        assert len(entry["final_iou"]) == 2 and all(0 < x < 1 for x in entry["final_iou"])
     assert (tmp_path / "late_fig6.png").exists()
 
 

@@ -5,9 +5,9 @@
 
 Every second via-point is given from the start; a scheduled teacher gives the rest after k
 iterations (methods ``late_<k>``, with ``"added_at_iteration": k``). ``--late-prior widened``
-gives them through the correction prior of :mod:`vptorch.corrections`. ``all_at_start`` gets
-every via-point at once; ``half_only`` never gets the rest (the counterfactual each jump is
-measured against).
+or ``deformed`` gives them through a correction prior of :mod:`vptorch.corrections`.
+``all_at_start`` gets every via-point at once; ``half_only`` never gets the rest (the
+counterfactual each jump is measured against).
 """
 
 from __future__ import annotations
@@ -30,9 +30,11 @@ def build_parser():
                       samples=150, quick={"trials": 4})
     p.add_argument("--late", type=int, nargs="+", default=[1, 3, 6, 9],
                    help="iterations after which the rest of the via-points arrive")
-    p.add_argument("--late-prior", choices=["policy", "widened"], default="policy",
+    p.add_argument("--late-prior", choices=["policy", "widened", "deformed"], default="policy",
                    help="policy: condition the current policy (the paper's); widened: widen "
-                        "it first where the late via-points need (vptorch.corrections)")
+                        "it first where the late via-points need; deformed: move its mean "
+                        "first by the deformation the initial policy makes most likely "
+                        "(both in vptorch.corrections)")
     p.add_argument("--late-radius", type=common.positive_float, default=1.0,
                    help="with --late-prior widened: the radius, in predictive standard "
                         "deviations, the late via-points are brought within")
@@ -55,7 +57,9 @@ def main(argv=None) -> dict:
         return PolicySearch(prior, task, samples=args.samples, epsilon=args.epsilon,
                             via_points=start, teacher=teacher,
                             fit_options={"min_variance": args.min_variance},
-                            correction_radius=radius, **common.kl_bounds(args), seed=seed)
+                            correction_radius=radius,
+                            correction_deformation=args.late_prior == "deformed",
+                            **common.kl_bounds(args), seed=seed)
 
     methods = {"all_at_start": lambda seed: search(vias, None, seed),
                "half_only": lambda seed: search(half, None, seed)}
@@ -66,6 +70,7 @@ def main(argv=None) -> dict:
     results = common.load_or_start(out, "letters_late", config, args.fresh)
 
     def on_trial(name, trial, run, entry):
+        entry.setdefault("final_iou", []).append(float(task.iou(run.policy.mean)))
         if not name.startswith("late_"):
             return
         k = int(name.split("_")[1])
@@ -93,6 +98,9 @@ def main(argv=None) -> dict:
         print(f"{name:>16}: jump when the rest arrives {gain['jump']:+.3f} (vs half_only at "
               f"that iteration {gain['over_half_only']:+.3f}); final reward minus the reward "
               f"just before them {gain['final_gain']:+.3f}")
+    for name, entry in results["methods"].items():
+        if "final_iou" in entry:
+            print(f"{name:>16}: final IoU with the word {np.mean(entry['final_iou']):.3f}")
     common.write_figures(out, args)
     return results
 

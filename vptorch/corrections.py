@@ -25,16 +25,37 @@ be χ²-distributed with R degrees of freedom, of mean R. For a radius ρ:
   λ C_t V⁻¹ C_tᵀ with C_t = Cov(y(t), y(t*)); where the policy does not correlate y(t) with
   y(t*) (away from t*), it is unchanged.
 - The mean is unchanged; conditioning on the corrections follows (Eqs. 18–21).
+
+A second correction prior models how a teacher corrects: by deforming the movement as the
+via-points they gave before allow, not by asking for a trajectory the learnt exploration
+finds unlikely. The policy's parameters are θ = μ + δ + ε, with ε ~ N(0, Σ) the policy's
+exploration and δ ~ N(0, Σ_δ) the teacher's deformation, Σ_δ the covariance of the policy
+the earlier via-points defined (the search's initial policy, which knows where the word or
+the hole is and how smooth a DMP moves). The deformation's posterior mean is
+
+.. math::
+
+    δ̂ = Σ_δ Hᵀ C^{-1} r, \qquad C = H (Σ + Σ_δ) Hᵀ + S
+
+and :func:`deform_for` moves the policy's mean by it, keeping Σ; conditioning on the
+corrections as the paper does (Eqs. 18–21) follows. The result has the exact posterior mean
+of θ under the model, μ + (Σ + Σ_δ) Hᵀ C⁻¹ r (since r − H δ̂ = (H Σ Hᵀ + S) C⁻¹ r), and the
+paper's posterior covariance of the current policy: the learnt, narrow exploration is kept
+instead of being widened where it has to be learnt again.
+
+- Σ_δ = 0, or corrections on the mean (r = 0), give the paper's conditioning exactly.
+- The trajectory at t moves by H_t Σ_δ Hᵀ C⁻¹ r before the conditioning: where the initial
+  policy pinned it (at the earlier via-points) it stays.
 """
 
 from __future__ import annotations
 
 import torch
 
-from ._checks import check_positive
+from ._checks import check_finite, check_positive
 from .viapoints import observation_model
 
-__all__ = ["widen_for", "widening_factor"]
+__all__ = ["deform_for", "widen_for", "widening_factor"]
 
 
 def widening_factor(residual: torch.Tensor, V: torch.Tensor, noise: torch.Tensor,
@@ -112,3 +133,59 @@ def widen_for(policy, via_points, radius: float):
     return type(policy)(policy.dmp, policy.mean_matrix, scale_tril=scale_tril.contiguous(),
                         y0=policy.y0, yd0=policy.yd0,
                         context=policy.context if policy.num_features > 1 else None)
+
+
+def deform_for(policy, via_points, deformation):
+    """``policy`` with its mean moved by the teacher's deformation δ̂ (module docstring).
+
+    Parameters
+    ----------
+    policy : DMPPolicy
+        Batch shape () (one context).
+    via_points : sequence of ViaPoint
+        Fixed-time via-points (fixed or contextual models, evaluated at the policy's context).
+    deformation : DMPPolicy or tensor of shape (P, P)
+        Σ_δ, or a policy whose covariance it is (the search's initial policy).
+
+    Returns
+    -------
+    DMPPolicy
+        Mean μ + δ̂ (in A's constant column), covariance Σ unchanged: condition it on
+        ``via_points`` next (``policy.condition(via_points, deform=...)`` does both).
+    """
+    if policy.batch_shape != torch.Size():
+        raise NotImplementedError("deform one policy at a time (batch shape ())")
+    if any(v.has_uncertain_time for v in via_points):
+        raise NotImplementedError("the deformation prior takes via-points at fixed times")
+    like = policy.mean_matrix
+    P = like.shape[-2]
+    if isinstance(deformation, torch.Tensor):
+        check_finite(deformation, "deformation")
+        if deformation.shape != (P, P):
+            raise ValueError(f"deformation must be a covariance of shape ({P}, {P}) or a "
+                             f"policy, got shape {tuple(deformation.shape)}")
+        sigma_d = deformation.to(like)
+    elif hasattr(deformation, "covariance_matrix"):
+        sigma_d = deformation.covariance_matrix
+        if sigma_d.shape != (P, P):
+            raise ValueError(f"deformation's policy has P = {sigma_d.shape[-1]}, this one "
+                             f"{P}")
+        sigma_d = sigma_d.to(like)
+    else:
+        raise TypeError("deformation must be a DMPPolicy or a (P, P) covariance tensor, got "
+                        f"{type(deformation).__name__}")
+    phi = policy.context
+    if float(phi[-1]) == 0.0:
+        raise ValueError("the policy's last context feature is 0: the shift has no constant "
+                         "column to go into")
+    H, offset, targets, noise = observation_model(
+        policy.dmp, via_points, policy.y0, policy.yd0, num_features=policy.num_features,
+        dtype=like.dtype, device=like.device)
+    residual = targets @ phi - (H @ policy.loc + offset)  # r = y* − (H μ + c)
+    H_d = H @ sigma_d  # H Σ_δ
+    C = H @ policy.covariance_matrix @ H.mT + H_d @ H.mT + torch.diag(noise)
+    chol = torch.linalg.cholesky(0.5 * (C + C.mT))
+    shift = H_d.mT @ torch.cholesky_solve(residual.unsqueeze(-1), chol).squeeze(-1)  # δ̂
+    mean_matrix = like.clone()
+    mean_matrix[:, -1] += shift / phi[-1]
+    return policy.with_parameters(mean_matrix, policy._unbroadcasted_scale_tril)

@@ -13,7 +13,7 @@ import torch
 from torch.distributions.utils import lazy_property
 
 from ._checks import as_tensor, check_finite, check_positive, check_shape, check_times
-from .corrections import widen_for
+from .corrections import deform_for, widen_for
 from .distributions import LinearGaussian, cholesky_factor
 from .timing import DEFAULT_NODES, uncertain_time_mixture
 from .viapoints import ViaPoint, condition_dmp, dofs_independent
@@ -97,7 +97,7 @@ class DMPPolicy(LinearGaussian):
 
     # ------------------------------------------------------------------ conditioning
     def condition(self, via_points: ViaPoint | Sequence[ViaPoint], *,
-                  widen: float | None = None) -> DMPPolicy:
+                  widen: float | None = None, deform=None) -> DMPPolicy:
         r"""The posterior policy given via-points, Eqs. (18)–(21) and (26)–(28).
 
         All via-points are conditioned on jointly, which equals conditioning on them one by
@@ -112,6 +112,10 @@ class DMPPolicy(LinearGaussian):
         policy, only in the directions that move the trajectory at the via-points, until
         they lie within ρ predictive standard deviations, then condition. For corrections
         of a policy that has already narrowed.
+
+        ``deform=`` (a policy, typically the search's initial one, or its (P, P) covariance
+        Σ_δ) is the other correction prior there: first move the mean by the deformation
+        the teacher most likely meant, keeping the learnt covariance, then condition.
         """
         via_points = [via_points] if _is_single(via_points) else list(via_points)
         if not via_points:
@@ -125,13 +129,17 @@ class DMPPolicy(LinearGaussian):
                                                              for v in others):
                 raise TypeError("via_points must be ViaPoint or CartesianViaPoint items, got "
                                 + ", ".join(sorted({type(v).__name__ for v in others})))
-            if widen is not None:
-                raise ValueError("widen= applies to ViaPoint only, not to "
+            if widen is not None or deform is not None:
+                raise ValueError("widen= and deform= apply to ViaPoint only, not to "
                                  f"{kind.__name__}")
             linear = [v for v in via_points if isinstance(v, ViaPoint)]
             return kind.condition_policy(self.condition(linear), others)
+        if widen is not None and deform is not None:
+            raise ValueError("give one correction prior: widen= or deform=, not both")
         if widen is not None:
             return widen_for(self, via_points, widen).condition(via_points)
+        if deform is not None:
+            return deform_for(self, via_points, deform).condition(via_points)
         uncertain = [v for v in via_points if isinstance(v, ViaPoint) and v.has_uncertain_time]
         if uncertain:
             # Fixed-time via-points jointly (exact), then each uncertain one in turn: its

@@ -101,6 +101,12 @@ class PolicySearch:
         the policy is first widened, only where the corrections need it, until they lie
         within this many predictive standard deviations (``condition(..., widen=ρ)``).
         Off by default: the paper's Algorithm 1 conditions the current policy as it is.
+    correction_deformation : bool
+        The teacher's corrections use the deformation prior of :mod:`vptorch.corrections`:
+        the mean first moves by the deformation the search's initial policy (the prior
+        conditioned on ``via_points``) makes most likely, the learnt covariance is kept,
+        then the corrections condition it (``condition(..., deform=initial)``). Not with
+        ``correction_radius``.
     mixture_update : {"per_component", "em"}
         How a :class:`~vptorch.MixturePolicy` learns (see :meth:`step`'s mixture path).
     max_components : int, optional
@@ -122,6 +128,7 @@ class PolicySearch:
                  fit_options: dict | None = None, seed: int = 0,
                  run_config: dict | None = None,
                  correction_radius: float | None = None,
+                 correction_deformation: bool = False,
                  mixture_update: str = "per_component",
                  max_components: int | None = None) -> None:
         if not isinstance(policy, DMPPolicy | MixturePolicy):
@@ -194,6 +201,10 @@ class PolicySearch:
         self.max_components = max_components
         self.correction_radius = None if correction_radius is None else check_positive(
             correction_radius, "correction_radius")
+        if correction_deformation and correction_radius is not None:
+            raise ValueError("give one correction prior: correction_radius or "
+                             "correction_deformation, not both")
+        self.correction_deformation = bool(correction_deformation)
         self.seed = int(seed)
         device = (policy.components[0] if isinstance(policy, MixturePolicy) else policy).loc.device
         self.generator = torch.Generator(device=device).manual_seed(self.seed)
@@ -202,6 +213,7 @@ class PolicySearch:
         if via_points:
             policy = policy.condition(list(via_points))
         self.policy = policy
+        self.initial_policy = policy  # what correction_deformation deforms by
         self.iteration = 0
         self.history: list[dict] = []
         self.fingerprint = self._fingerprint(run_config)
@@ -228,6 +240,8 @@ class PolicySearch:
             "initial_policy": digest(*_parameters(self.policy)),
             "run_config": run_config,
         }
+        if self.correction_deformation:  # only when set: older fingerprints stay valid
+            fingerprint["correction_deformation"] = True
         if self.max_components is not None:  # only when set: older fingerprints stay valid
             fingerprint["max_components"] = self.max_components
         if self.custom_method:  # the default (REPS) keeps the fingerprint it always had
@@ -319,7 +333,8 @@ class PolicySearch:
             if corrections:
                 self.policy = new
                 before_corrections = self.mean_reward()
-                new = new.condition(corrections, widen=self.correction_radius)
+                deform = self.initial_policy if self.correction_deformation else None
+                new = new.condition(corrections, widen=self.correction_radius, deform=deform)
         self.policy = new
         entry = {
             "iteration": self.iteration,
