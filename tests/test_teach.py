@@ -279,3 +279,33 @@ def test_a_correction_prior_session_replays_and_widens_only_a_narrow_policy(task
     assert not torch.equal(session.policy.covariance_matrix, plain.policy.covariance_matrix)
     replayed = TeachingSession.replay(LetterTeaching(), session.log)
     assert torch.equal(replayed.policy.mean_matrix, session.policy.mean_matrix)
+
+
+def test_a_deformation_prior_session_deforms_a_learnt_policy_and_replays(task):
+    session = TeachingSession(task, seed=2, samples=40, correction_deformation=True)
+    plain = TeachingSession(task, seed=2, samples=40)
+    taught = [{"time": v.time, "position": v.position.tolist(), "variance": 1.0}
+              for v in task.letters.via_points(30)]
+    for s in (session, plain):
+        for record in taught:
+            s.add_via_point(record)
+    # On the prior nothing is deformed: the paper's conditioning.
+    assert torch.equal(session.policy.mean_matrix, plain.policy.mean_matrix)
+    for s in (session, plain):
+        s.learn(3)
+        s.wait()
+    learnt = session.policy
+    correction = {"time": 0.5, "position": [40.0, 10.0], "variance": 0.01}
+    session.add_via_point(correction)
+    models = task.models([correction])
+    expected = learnt.condition(models, deform=task.prior.condition(task.models(taught)))
+    torch.testing.assert_close(session.policy.mean_matrix, expected.mean_matrix, rtol=0, atol=0)
+    assert not torch.equal(session.policy.mean_matrix,
+                           learnt.condition(models).mean_matrix)
+    session.undo()
+    assert torch.equal(session.policy.mean_matrix, learnt.mean_matrix)
+    session.redo()
+    replayed = TeachingSession.replay(LetterTeaching(), session.log)
+    assert torch.equal(replayed.policy.mean_matrix, session.policy.mean_matrix)
+    with pytest.raises(ValueError, match="not both"):
+        TeachingSession(task, correction_radius=1.0, correction_deformation=True)

@@ -52,6 +52,10 @@ def build_parser():
     p.add_argument("--correction-radius", type=common.positive_float, default=None,
                    help="give via-points through the correction prior (vptorch.corrections): "
                         "widen the policy until they lie within this many predictive std")
+    p.add_argument("--correction-deformation", action="store_true",
+                   help="give via-points to a learnt policy through the deformation prior "
+                        "(vptorch.corrections): move its mean as the taught via-points' prior "
+                        "deforms, keep its covariance, then condition (letters, one context)")
     p.add_argument("--log", default=None,
                    help="teaching log to write (JSON lines; default results/teach_TASK_TIME.jsonl)")
     p.add_argument("--replay", default=None, help="replay this log headless instead of serving")
@@ -195,9 +199,16 @@ def serve(args) -> None:
     samples = args.samples or (150 if insertion else 100)
     epsilon = args.epsilon or (0.5 if insertion else 1.0)
     fit_options = {"min_variance": 1e-8} if insertion else None
-    session = TeachingSession(task, seed=args.seed, samples=samples, epsilon=epsilon,
-                              fit_options=fit_options, log_path=log,
-                              correction_radius=args.correction_radius)
+    if args.correction_deformation and insertion:
+        sys.exit("error: --correction-deformation is for the letters (the arm's Cartesian "
+                 "via-points are conditioned by iteration)")
+    try:
+        session = TeachingSession(task, seed=args.seed, samples=samples, epsilon=epsilon,
+                                  fit_options=fit_options, log_path=log,
+                                  correction_radius=args.correction_radius,
+                                  correction_deformation=args.correction_deformation)
+    except ValueError as err:
+        sys.exit(f"error: {err}")
     try:
         server = serve(session, host=args.host, port=args.port)
     except OSError as err:

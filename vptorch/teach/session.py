@@ -80,6 +80,7 @@ class _Snapshot:
     history: tuple
     generator: torch.Tensor
     evaluation_generator: torch.Tensor
+    taught: tuple = ()
 
 
 @dataclass
@@ -111,13 +112,26 @@ class TeachingSession:
         the policy where they need it until they lie within this many predictive standard
         deviations). On the wide prior it changes nothing; it helps corrections of a policy
         that has narrowed.
+    correction_deformation : bool
+        Give via-points to a learnt policy through the deformation prior of
+        :mod:`vptorch.corrections` instead: its mean first moves by the deformation that the
+        prior conditioned on the via-points taught before the last learning makes most
+        likely, its covariance is kept, then the paper's conditioning. Single-context tasks;
+        not with ``correction_radius``.
     """
 
     def __init__(self, task: TeachingTask, *, seed: int = 0, samples: int = 100,
                  epsilon: float = 1.0, log_path=None, fit_options: dict | None = None,
                  evaluation_contexts: int = 16,
-                 correction_radius: float | None = None) -> None:
+                 correction_radius: float | None = None,
+                 correction_deformation: bool = False) -> None:
+        if correction_deformation and correction_radius is not None:
+            raise ValueError("give one correction prior: correction_radius or "
+                             "correction_deformation, not both")
+        if correction_deformation and task.contextual:
+            raise ValueError("correction_deformation is for single-context tasks")
         self.task = task
+        self.correction_deformation = bool(correction_deformation)
         self.seed, self.samples, self.epsilon = int(seed), int(samples), float(epsilon)
         self.fit_options = dict(fit_options or {"min_variance": 1e-6})
         self.evaluation_contexts = int(evaluation_contexts)
@@ -138,6 +152,7 @@ class TeachingSession:
         self.context: dict | None = None
         self._base = task.prior
         self._given: list[dict] = []
+        self._taught: list[dict] = []  # via-points folded into the base by learning
         self._policy = task.prior
         self.rewards: list[float] = [self._search.mean_reward()]
         self.reward_samples: list[int] = [0]
@@ -148,7 +163,9 @@ class TeachingSession:
                       "fit_options": self.fit_options,
                       "evaluation_contexts": self.evaluation_contexts,
                       "threads": torch.get_num_threads(),
-                      "correction_radius": self.correction_radius, "config": task.config()})
+                      "correction_radius": self.correction_radius,
+                      "correction_deformation": self.correction_deformation,
+                      "config": task.config()})
 
     # ------------------------------------------------------------------ public state
     @property
@@ -234,7 +251,7 @@ class TeachingSession:
             self._search.policy = self.task.prior
             self._search.iteration = 0
             self._search.history = []
-            self._base, self._given = self.task.prior, []
+            self._base, self._given, self._taught = self.task.prior, [], []
             self._policy = self.task.prior
             self.rewards, self.reward_samples = [self._search.mean_reward()], [0]
             self._record({"action": "reset"})
@@ -315,7 +332,8 @@ class TeachingSession:
         session = cls(task, seed=start["seed"], samples=start["samples"],
                       epsilon=start["epsilon"], fit_options=start["fit_options"],
                       evaluation_contexts=start["evaluation_contexts"], log_path=log_path,
-                      correction_radius=start.get("correction_radius"))
+                      correction_radius=start.get("correction_radius"),
+                      correction_deformation=start.get("correction_deformation", False))
         for i, entry in enumerate(entries[1:], start=1):
             action = entry.get("action")
             before = session.policy
@@ -416,8 +434,13 @@ class TeachingSession:
         try:
             with warnings.catch_warnings(record=True) as caught:
                 warnings.simplefilter("always", RuntimeWarning)
+                deform = None
+                if self.correction_deformation and self._base is not self.task.prior:
+                    # Σ_δ: the prior as the via-points taught before the last learning left it.
+                    taught = self.task.models(self._taught)
+                    deform = self.task.prior.condition(taught) if taught else self.task.prior
                 policy = self._base.condition(self.task.models(given),
-                                              widen=self.correction_radius)
+                                              widen=self.correction_radius, deform=deform)
         except ValueError as err:
             raise TeachingError(f"the via-point cannot be conditioned on: {err}",
                                 "position") from err
@@ -434,6 +457,7 @@ class TeachingSession:
         """One policy-search iteration from the current policy; the base moves with it."""
         self._search.policy = self._policy
         entry = self._search.step()
+        self._taught = self._taught + self._given
         self._base, self._given = self._search.policy, []
         self._policy = self._base
         self.rewards.append(entry["reward"])
@@ -479,11 +503,12 @@ class TeachingSession:
         s = self._search
         return _Snapshot(self._base, self._policy, tuple(self._given), s.iteration,
                          tuple(self.rewards), tuple(self.reward_samples), tuple(s.history),
-                         s.generator.get_state(), s.evaluation_generator.get_state())
+                         s.generator.get_state(), s.evaluation_generator.get_state(),
+                         tuple(self._taught))
 
     def _restore(self, snap: _Snapshot) -> None:
         s = self._search
-        self._base, self._given = snap.base, list(snap.given)
+        self._base, self._given, self._taught = snap.base, list(snap.given), list(snap.taught)
         self._policy = snap.policy
         s.policy, s.iteration, s.history = self._policy, snap.iteration, list(snap.history)
         s.generator.set_state(snap.generator)
