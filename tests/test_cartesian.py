@@ -245,8 +245,9 @@ def test_bad_uses_are_refused(kin, prior):
         CartesianViaPoint(0.5, HOLE, 1e-4, "arm")
     with pytest.raises(ValueError, match="outside the movement"):
         prior.condition(CartesianViaPoint(2.0, HOLE, 1e-4, kin))
-    with pytest.raises(ValueError, match="widen= applies to ViaPoint only"):
-        prior.condition([via], widen=1.0)
+    for prior_option in ({"widen": 1.0}, {"deform": prior}):
+        with pytest.raises(ValueError, match="widen= and deform= apply to ViaPoint only"):
+            prior.condition([via], **prior_option)
     with pytest.raises(ValueError, match="joints"):
         small = DMPPolicy.from_prior(DMP(2, 4), goal_variance=1.0, weight_variance=1.0,
                                      y0=torch.zeros(2))

@@ -53,6 +53,16 @@ def test_letters_script_runs_plots_and_resumes(tmp_path):
     assert again["seconds"] - seconds < 1.0
 
 
+def test_letters_script_takes_another_method(tmp_path):
+    out = tmp_path / "pibb.json"
+    results = load("letters").main(["--out", str(out), *TINY, "--method", "pibb", "--no-plot"])
+    assert results["config"]["method"] == "pibb"
+    check_results(out, "letters", ["via_points", "demonstration"])
+    # REPS, the default, keeps the config the runs before --method wrote.
+    assert "method" not in load("letters").main(["--out", str(tmp_path / "reps.json"), *TINY,
+                                                 "--no-plot"])["config"]
+
+
 def test_letters_late_script(tmp_path):
     out = tmp_path / "late.json"
     load("letters_late").main(["--out", str(out), *TINY, "--late", "1",

@@ -24,12 +24,17 @@ import common  # noqa: E402
 from vptorch import DMPPolicy, PolicySearch, ViaPoint  # noqa: E402
 from vptorch.envs import LetterTask  # noqa: E402
 from vptorch.envs.letters import PAPER_GOAL_VARIANCE, PAPER_WEIGHT_VARIANCE  # noqa: E402
+from vptorch.methods import CMAES, PIBB  # noqa: E402
 
 
 def build_parser():
     p = common.parser(__doc__, out="results/letters.json", trials=30, iterations=13,
                       samples=150, quick={"trials": 5})
     common.add_letter_options(p)
+    p.add_argument("--method", choices=["reps", "pibb", "cmaes"], default="reps",
+                   help="the policy search (vptorch.methods): the paper's REPS (--epsilon, "
+                        "--kl-bound, --min-variance apply), or PI^BB or pycma's CMA-ES with "
+                        "their defaults")
     p.add_argument("--font", default="cursive", help="a Hershey font of hershey-fonts")
     p.add_argument("--demo-noise", type=float, default=1.5, help="demonstration noise, pixels")
     p.add_argument("--via-time-std", type=float, default=0.0,
@@ -73,6 +78,8 @@ def initial_policies(task: LetterTask, args):
 def main(argv=None) -> dict:
     args = common.parse(build_parser(), argv)
     config = {k: v for k, v in vars(args).items() if k not in ("out", "fresh", "no_plot")}
+    if args.method == "reps":  # the runs from before --method existed keep their config
+        del config["method"]
     task = LetterTask(args.word, font=args.font, reward=args.reward)
     starts, vias, demo = initial_policies(task, args)
     out = Path(args.out)
@@ -84,6 +91,11 @@ def main(argv=None) -> dict:
 
     def method(name):
         policy, _ = starts[name]
+        if args.method != "reps":
+            search_method = {"pibb": PIBB, "cmaes": CMAES}[args.method]
+            return lambda seed: PolicySearch(policy, task, samples=args.samples,
+                                             method=search_method(),
+                                             via_points=vias_of(name, seed), seed=seed)
         return lambda seed: PolicySearch(
             policy, task, samples=args.samples, epsilon=args.epsilon,
             via_points=vias_of(name, seed), fit_options={"min_variance": args.min_variance},
