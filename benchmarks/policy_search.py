@@ -68,6 +68,10 @@ class Task:
         """Reward of the mean policy."""
         return float(self.reward(policy.mean_matrix[..., -1][None])[0])
 
+    def measures(self, policy) -> dict:
+        """Per-trial figures of the final policy besides its reward (stored per trial)."""
+        return {}
+
 
 class Viapoint(Task):
     """dmpbbo's via-point task with our DMP."""
@@ -153,6 +157,9 @@ class Letters(Task):
     def reward(self, theta, context=None):
         return self.task(theta)
 
+    def measures(self, policy) -> dict:
+        return {"final_iou": float(self.task.iou(policy.mean))}  # legibility, as train/letters
+
 
 class Insertion(Task):
     name = "insertion"
@@ -210,7 +217,8 @@ def configurations(task: Task, methods) -> list[tuple[str, str, bool]]:
 
 
 def run_trial(task: Task, method: str, via: bool, seed: int):
-    """(curve, seconds, history) of one trial: the reward of the mean after each update."""
+    """(curve, seconds, history, measures) of one trial: the reward of the mean after each
+    update, and the task's :meth:`Task.measures` of the final policy."""
     contextual_method = method.startswith("creps")
     prior = task.prior
     if task.contextual and not contextual_method:
@@ -232,7 +240,7 @@ def run_trial(task: Task, method: str, via: bool, seed: int):
     for _ in range(task.updates):
         search.step()
         curve.append(task.evaluate(search.policy))
-    return curve, time.perf_counter() - start, search.history
+    return curve, time.perf_counter() - start, search.history, task.measures(search.policy)
 
 
 _TASKS: dict = {}
@@ -269,8 +277,9 @@ def table(results: dict) -> str:
             reached = (f"{int(np.median(hits))} (median, {len(hits)} / {len(finals)} reach "
                        f"{entry['threshold']:g})") if hits else \
                 f"never ({entry['threshold']:g})"
-            lines.append(f"| {task_name} | {name} | {finals.mean():.4g} ± {finals.std():.2g} | "
-                         f"{reached} | {np.mean(m['seconds']):.2f} s |")
+            iou = f" (IoU {np.mean(m['final_iou']):.3f})" if "final_iou" in m else ""
+            lines.append(f"| {task_name} | {name} | {finals.mean():.4g} ± {finals.std():.2g}"
+                         f"{iou} | {reached} | {np.mean(m['seconds']):.2f} s |")
     return "\n".join(lines)
 
 
@@ -368,7 +377,9 @@ def main(argv=None) -> dict:
                 job = submit(task_name, task.updates, method, via, args.seed + trial)
                 todo.append((task_name, task.samples, task.threshold, name, trial, m, job))
     for task_name, samples, threshold, name, trial, m, job in todo:
-        curve, seconds, history = get(job)
+        curve, seconds, history, measures = get(job)
+        for key, value in measures.items():
+            m.setdefault(key, []).append(value)
         m["rewards"].append(curve)
         m["seconds"].append(seconds)
         m["episodes_to_threshold"].append(episodes_to(curve, samples, threshold))

@@ -94,7 +94,8 @@ def test_the_factor_matches_a_brute_force_scan():
         pytest.approx(target, rel=1e-9)
 
 
-def test_policy_search_uses_the_correction_prior_for_the_teachers_via_points():
+def one_dof_search_problem():
+    """A 1-DoF prior, a task (track y = 1) and a late correction far from it (y = 3)."""
     dmp = DMP(1, 6)
     prior = DMPPolicy.from_prior(dmp, goal_variance=1.0, weight_variance=100.0,
                                  y0=torch.zeros(1))
@@ -103,7 +104,11 @@ def test_policy_search_uses_the_correction_prior_for_the_teachers_via_points():
     def task(theta):
         return -(dmp.positions(theta, times, prior.y0) - 1).pow(2).sum((-1, -2))
 
-    late = [ViaPoint(0.5, [3.0], 1e-4)]
+    return prior, task, [ViaPoint(0.5, [3.0], 1e-4)]
+
+
+def test_policy_search_uses_the_correction_prior_for_the_teachers_via_points():
+    prior, task, late = one_dof_search_problem()
     runs = {radius: PolicySearch(prior, task, samples=40, epsilon=0.5, seed=0,
                                  teacher=ScheduledTeacher({4: late}),
                                  fit_options={"min_variance": 1e-8},
@@ -192,15 +197,7 @@ def test_bad_deformations_are_named(rng):
 
 
 def test_policy_search_deforms_by_its_initial_policy():
-    dmp = DMP(1, 6)
-    prior = DMPPolicy.from_prior(dmp, goal_variance=1.0, weight_variance=100.0,
-                                 y0=torch.zeros(1))
-    times = dmp.time_grid(20)
-
-    def task(theta):
-        return -(dmp.positions(theta, times, prior.y0) - 1).pow(2).sum((-1, -2))
-
-    late = [ViaPoint(0.5, [3.0], 1e-4)]
+    prior, task, late = one_dof_search_problem()
     search = PolicySearch(prior, task, samples=40, epsilon=0.5, seed=0,
                           teacher=ScheduledTeacher({4: late}),
                           fit_options={"min_variance": 1e-8}, correction_deformation=True)

@@ -52,6 +52,15 @@ def test_smoke_run_writes_the_schema_the_table_and_resumes(tmp_path):
     assert again["tasks"] == results["tasks"]
 
 
+def test_letters_trials_measure_legibility(tmp_path):
+    out = tmp_path / "letters.json"
+    results = load_suite().main(["--tasks", "letters", "--methods", "pibb", "--trials", "1",
+                                 "--budget", "1", "--no-plot", "--out", str(out)])
+    for m in results["tasks"]["letters"]["methods"].values():
+        assert len(m["final_iou"]) == 1 and 0 < m["final_iou"][0] < 1
+    assert "(IoU 0." in out.with_suffix(".md").read_text()
+
+
 def test_csv_logger_logs_every_iteration(tmp_path):
     suite = load_suite()
     out = tmp_path / "ps.json"

@@ -71,7 +71,7 @@ def test_letters_late_script(tmp_path):
     assert results["methods"]["late_1"]["added_at_iteration"] == 1
     for entry in results["methods"].values():  # legibility, measured per trial
         assert len(entry["final_iou"]) == 2 and all(0 < x < 1 for x in entry["final_iou"])
-    assert (tmp_path / "late_fig6.png").exists()
+    assert (tmp_path / "late_fig6.png").exists() and (tmp_path / "late_words.png").exists()
 
 
 def test_letters_contextual_script(tmp_path):

@@ -71,6 +71,8 @@ def main(argv=None) -> dict:
 
     def on_trial(name, trial, run, entry):
         entry.setdefault("final_iou", []).append(float(task.iou(run.policy.mean)))
+        if trial == 0:  # the word it ends with, for the figure of every method's
+            entry["final_path"] = run.policy.mean_trajectory(task.times).tolist()
         if not name.startswith("late_"):
             return
         k = int(name.split("_")[1])

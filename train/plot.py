@@ -116,12 +116,28 @@ def plot_late(results: dict, stem: Path) -> list[Path]:
     labels |= {"all_at_start": "all at start", "half_only": "half only, never the rest"}
     _curves(ax, results, names, labels)
     config = results.get("config", {})
-    prior = (f", widened first (ρ = {config.get('late_radius')})"
-             if config.get("late_prior") == "widened" else "")
+    prior = {"widened": f", widened first (ρ = {config.get('late_radius')})",
+             "deformed": ", deformed first"}.get(config.get("late_prior"), "")
     ax.set_title(f"Fig 6: the rest of the via-points added after k iterations{prior}\n"
                  f"reward '{config.get('reward', 'paper')}'")
     fig6 = _save(fig, stem, "_fig6.png")
-    return [fig5, fig6]
+    written = [fig5, fig6]
+    finals = [n for n in names if "final_path" in methods[n]]
+    if finals:  # the word each method ends with (runs from before it was stored have none)
+        columns = 3
+        rows = -(-len(finals) // columns)
+        fig, axes = plt.subplots(rows, columns, figsize=(12, 2.6 * rows), constrained_layout=True,
+                                 squeeze=False)
+        for ax, name in zip(axes.flat, finals, strict=False):
+            entry = methods[name]
+            _show_word(ax, figure, f"{labels.get(name, name)}: IoU {entry['final_iou'][0]:.2f}")
+            path = np.asarray(entry["final_path"])
+            ax.plot(path[:, 0], path[:, 1], color=COLORS[0], lw=1.2)
+        for ax in axes.flat[len(finals):]:
+            ax.axis("off")
+        fig.suptitle(f"The final mean policy of every method (trial 0){prior}")
+        written.append(_save(fig, stem, "_words.png"))
+    return written
 
 
 def plot_contextual(results: dict, stem: Path) -> list[Path]:

@@ -91,6 +91,20 @@ def widening_factor(residual: torch.Tensor, V: torch.Tensor, noise: torch.Tensor
     return hi
 
 
+def _innovation(policy, via_points, what: str):
+    """(H (R, P), r = y* − (H μ + c) (R,), S (R,)) of fixed-time via-points at the policy's
+    context, for a policy of batch shape ()."""
+    if policy.batch_shape != torch.Size():
+        raise NotImplementedError(f"{what} one policy at a time (batch shape ())")
+    if any(v.has_uncertain_time for v in via_points):
+        raise NotImplementedError("the correction priors take via-points at fixed times")
+    like = policy.mean_matrix
+    H, offset, targets, noise = observation_model(
+        policy.dmp, via_points, policy.y0, policy.yd0, num_features=policy.num_features,
+        dtype=like.dtype, device=like.device)
+    return H, targets @ policy.context - (H @ policy.loc + offset), noise
+
+
 def widen_for(policy, via_points, radius: float):
     """``policy`` widened (module docstring) so that ``via_points`` lie within ``radius``
     predictive standard deviations; the same policy if they already do.
@@ -105,19 +119,10 @@ def widen_for(policy, via_points, radius: float):
         ρ > 0, in predictive standard deviations per observed row (d² ≤ ρ² R).
     """
     radius = check_positive(radius, "radius")
-    if policy.batch_shape != torch.Size():
-        raise NotImplementedError("widen one policy at a time (batch shape ())")
-    if any(v.has_uncertain_time for v in via_points):
-        raise NotImplementedError("the correction prior takes via-points at fixed times")
-    like = policy.mean_matrix
-    H, offset, targets, noise = observation_model(
-        policy.dmp, via_points, policy.y0, policy.yd0, num_features=policy.num_features,
-        dtype=like.dtype, device=like.device)
-    phi = policy.context
+    H, residual, noise = _innovation(policy, via_points, "widen")
     L = policy._unbroadcasted_scale_tril
     HL = H @ L
     V = HL @ HL.mT
-    residual = targets @ phi - (H @ policy.loc + offset)
     lam = widening_factor(residual, V, noise, radius)
     if lam == 0.0:
         return policy
@@ -140,10 +145,8 @@ def deform_for(policy, via_points, deformation):
 
     Parameters
     ----------
-    policy : DMPPolicy
-        Batch shape () (one context).
-    via_points : sequence of ViaPoint
-        Fixed-time via-points (fixed or contextual models, evaluated at the policy's context).
+    policy, via_points
+        As for :func:`widen_for`.
     deformation : DMPPolicy or tensor of shape (P, P)
         Σ_δ, or a policy whose covariance it is (the search's initial policy).
 
@@ -153,10 +156,6 @@ def deform_for(policy, via_points, deformation):
         Mean μ + δ̂ (in A's constant column), covariance Σ unchanged: condition it on
         ``via_points`` next (``policy.condition(via_points, deform=...)`` does both).
     """
-    if policy.batch_shape != torch.Size():
-        raise NotImplementedError("deform one policy at a time (batch shape ())")
-    if any(v.has_uncertain_time for v in via_points):
-        raise NotImplementedError("the deformation prior takes via-points at fixed times")
     like = policy.mean_matrix
     P = like.shape[-2]
     if isinstance(deformation, torch.Tensor):
@@ -174,14 +173,11 @@ def deform_for(policy, via_points, deformation):
     else:
         raise TypeError("deformation must be a DMPPolicy or a (P, P) covariance tensor, got "
                         f"{type(deformation).__name__}")
+    H, residual, noise = _innovation(policy, via_points, "deform")
     phi = policy.context
     if float(phi[-1]) == 0.0:
         raise ValueError("the policy's last context feature is 0: the shift has no constant "
                          "column to go into")
-    H, offset, targets, noise = observation_model(
-        policy.dmp, via_points, policy.y0, policy.yd0, num_features=policy.num_features,
-        dtype=like.dtype, device=like.device)
-    residual = targets @ phi - (H @ policy.loc + offset)  # r = y* − (H μ + c)
     H_d = H @ sigma_d  # H Σ_δ
     C = H @ policy.covariance_matrix @ H.mT + H_d @ H.mT + torch.diag(noise)
     chol = torch.linalg.cholesky(0.5 * (C + C.mT))
