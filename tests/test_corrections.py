@@ -187,6 +187,10 @@ def test_bad_deformations_are_named(rng):
     via = [ViaPoint(0.5, [0.0, 0.0], 1e-4)]
     with pytest.raises(ValueError, match=r"deformation must be a covariance of shape \(18, 18\)"):
         policy.condition(via, deform=torch.eye(3))
+    with pytest.raises(ValueError, match="positive semi-definite"):
+        policy.condition(via, deform=-1e3 * torch.eye(18, dtype=torch.float64))
+    with pytest.raises(ValueError, match="deformation must be finite"):
+        policy.condition(via, deform=torch.full((18, 18), float("nan"), dtype=torch.float64))
     with pytest.raises(TypeError, match="deformation must be a DMPPolicy"):
         policy.condition(via, deform="wide")
     with pytest.raises(ValueError, match="widen= or deform="):

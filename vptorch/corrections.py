@@ -180,7 +180,10 @@ def deform_for(policy, via_points, deformation):
                          "column to go into")
     H_d = H @ sigma_d  # H Σ_δ
     C = H @ policy.covariance_matrix @ H.mT + H_d @ H.mT + torch.diag(noise)
-    chol = torch.linalg.cholesky(0.5 * (C + C.mT))
+    chol, info = torch.linalg.cholesky_ex(0.5 * (C + C.mT))
+    if bool(info != 0):
+        raise ValueError("deformation must be a positive semi-definite covariance: "
+                         "H (Σ + Σ_δ) Hᵀ + S is not positive definite")
     shift = H_d.mT @ torch.cholesky_solve(residual.unsqueeze(-1), chol).squeeze(-1)  # δ̂
     mean_matrix = like.clone()
     mean_matrix[:, -1] += shift / phi[-1]

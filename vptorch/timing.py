@@ -126,6 +126,9 @@ def time_grid(via, duration: float, nodes: int = DEFAULT_NODES, *, dtype=torch.f
         if lo >= hi:
             raise ValueError(f"the via-point's time {via.time} ± {via.time_std} lies outside "
                              f"the movement [0, {duration}]")
+    if isinstance(nodes, bool) or not isinstance(nodes, int | np.integer) or nodes < 1:
+        raise ValueError(f"nodes must be a positive integer (quadrature nodes in time), got "
+                         f"{nodes!r}")
     x, w = np.polynomial.legendre.leggauss(int(nodes))
     times = torch.as_tensor(lo + (hi - lo) * (x + 1) / 2, dtype=dtype, device=device)
     log_quadrature = torch.as_tensor(np.log(w * (hi - lo) / 2), dtype=dtype, device=device)
