@@ -294,3 +294,9 @@ def test_a_mixture_search_resumes_from_its_checkpoint_exactly(tmp_path):
         torch.testing.assert_close(a.scale_tril, b.scale_tril, rtol=0, atol=0)
     with pytest.raises(ValueError, match="MixturePolicy search only"):
         PolicySearch(prior, task, samples=10, epsilon=1.0, max_components=4)
+    with pytest.raises(ValueError, match="max_components must be a positive integer"):
+        PolicySearch(MixturePolicy(torch.zeros(2), components), task, samples=10,
+                     epsilon=1.0, max_components=0)
+    with pytest.raises(ValueError, match="single Gaussian's search"):
+        PolicySearch(MixturePolicy(torch.zeros(2), components), task, samples=10,
+                     epsilon=1.0, correction_deformation=True)

@@ -198,6 +198,15 @@ class PolicySearch:
         self.mixture_update = mixture_update
         if max_components is not None and not isinstance(policy, MixturePolicy):
             raise ValueError("max_components applies to a MixturePolicy search only")
+        if max_components is not None and (isinstance(max_components, bool) or not isinstance(
+                max_components, int) or max_components < 1):
+            raise ValueError(f"max_components must be a positive integer or None, got "
+                             f"{max_components!r}")
+        if isinstance(policy, MixturePolicy) and (correction_radius is not None
+                                                  or correction_deformation):
+            raise ValueError("correction_radius and correction_deformation apply to a single "
+                             "Gaussian's search; a MixturePolicy's corrections re-weigh its "
+                             "components")
         self.max_components = max_components
         self.correction_radius = None if correction_radius is None else check_positive(
             correction_radius, "correction_radius")
