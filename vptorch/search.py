@@ -113,6 +113,8 @@ class PolicySearch:
         For a :class:`~vptorch.MixturePolicy`: a teacher's via-point at an uncertain time
         splits every component into one per time node; this caps the count (consecutive
         times merged by moment matching, ``MixturePolicy.condition(max_components=)``).
+        Without it a 2-component search becomes 66 components, and as every component
+        draws at least 2 episodes per iteration, an iteration then takes at least 132.
     run_config : dict, optional
         JSON-serialisable description of what else defines the run (the task's settings, a
         script's options). It joins the checkpoint's fingerprint, so a checkpoint of a run
