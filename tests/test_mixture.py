@@ -207,7 +207,7 @@ def test_bad_mixtures_are_named():
     with pytest.raises(ValueError, match="start state"):
         MixturePolicy(torch.zeros(2), [a, other])
     for bad in (0, 2.5, True, -1):
-        with pytest.raises(ValueError, match="max_components must be a positive integer"):
+        with pytest.raises(ValueError, match="max_components must be an integer >= 1"):
             mixture.condition([ViaPoint(0.5, [0.0, 0.0], 0.1)], max_components=bad)
 
 
@@ -294,7 +294,7 @@ def test_a_mixture_search_resumes_from_its_checkpoint_exactly(tmp_path):
         torch.testing.assert_close(a.scale_tril, b.scale_tril, rtol=0, atol=0)
     with pytest.raises(ValueError, match="MixturePolicy search only"):
         PolicySearch(prior, task, samples=10, epsilon=1.0, max_components=4)
-    with pytest.raises(ValueError, match="max_components must be a positive integer"):
+    with pytest.raises(ValueError, match="max_components must be an integer >= 1"):
         PolicySearch(MixturePolicy(torch.zeros(2), components), task, samples=10,
                      epsilon=1.0, max_components=0)
     with pytest.raises(ValueError, match="single Gaussian's search"):

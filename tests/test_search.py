@@ -333,3 +333,15 @@ def test_tasks_and_context_samplers_of_the_wrong_form_are_named():
     with pytest.raises(ValueError, match="max_corrections must be an integer >= 1"):
         SimulatedTeacher(torch.linspace(0, 1, 5), torch.zeros(5, 7), variance=1.0,
                          threshold=0.1, max_corrections=0)
+
+
+@pytest.mark.parametrize("value", [True, 2.5, float("nan"), float("inf"), "3", 0, None])
+def test_counts_must_be_integers_wherever_they_enter(value):
+    """One check (vptorch._checks.check_count) behind every count: the same message each."""
+    with pytest.raises(ValueError, match="samples must be an integer >= 2"):
+        PolicySearch(prior7(), quadratic, samples=value, epsilon=0.5)
+    with pytest.raises(ValueError, match="max_corrections must be an integer >= 1"):
+        SimulatedTeacher(torch.linspace(0, 1, 5), torch.zeros(5, 7), variance=1e-4,
+                         threshold=0.1, max_corrections=value)
+    # Integral numbers of any type are counts.
+    PolicySearch(prior7(), quadratic, samples=10.0, epsilon=0.5)

@@ -134,7 +134,7 @@ def test_bad_timings_are_named():
     with pytest.raises(ValueError, match="time_std or time_window"):
         policy.via_point_time_posterior(ViaPoint(0.5, [1.0, 1.0], 0.1))
     for nodes in (0, 2.5, True, "33"):
-        with pytest.raises(ValueError, match="nodes must be a positive integer"):
+        with pytest.raises(ValueError, match="nodes must be an integer >= 1"):
             policy.via_point_time_posterior(ViaPoint(0.5, [1.0, 1.0], 0.1, time_std=0.1),
                                             nodes=nodes)
     assert math.isfinite(policy.condition([ViaPoint(0.5, [1e4, 1e4], 0.1, time_std=0.1)])

@@ -13,6 +13,7 @@ import torch
 
 __all__ = [
     "as_tensor",
+    "check_count",
     "check_finite",
     "check_positive",
     "check_shape",
@@ -51,6 +52,21 @@ def check_finite(tensor: torch.Tensor, name: str) -> torch.Tensor:
     ):
         raise ValueError(f"{name} must be finite, got NaN or Inf entries")
     return tensor
+
+
+def check_count(value, name: str, minimum: int = 1) -> int:
+    """``value`` as an ``int``, or a ``ValueError`` unless it is an integer >= ``minimum``.
+
+    Integral values of any numeric type pass (3, 3.0, a NumPy or one-element torch integer);
+    ``True``, 2.5, NaN and strings do not.
+    """
+    try:
+        count = int(value)
+    except (TypeError, ValueError, OverflowError):
+        count = None
+    if isinstance(value, bool) or count is None or bool(count != value) or count < minimum:
+        raise ValueError(f"{name} must be an integer >= {minimum}, got {value!r}")
+    return count
 
 
 def check_positive(value: float, name: str, *, allow_zero: bool = False) -> float:

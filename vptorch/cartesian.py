@@ -58,7 +58,7 @@ from typing import NamedTuple
 import pytorch_kinematics as pk
 import torch
 
-from ._checks import as_tensor, check_finite, check_positive
+from ._checks import as_tensor, check_count, check_finite, check_positive
 from .viapoints import condition_gaussian
 
 __all__ = ["CartesianFit", "CartesianViaPoint", "condition_cartesian"]
@@ -177,9 +177,7 @@ def condition_cartesian(policy, via_points, *, max_iterations: int = 20,
     via_points = [via_points] if isinstance(via_points, CartesianViaPoint) else list(via_points)
     if not via_points or not all(isinstance(v, CartesianViaPoint) for v in via_points):
         raise TypeError("via_points must be a non-empty sequence of CartesianViaPoint")
-    if isinstance(max_iterations, bool) or int(max_iterations) != max_iterations or \
-            max_iterations < 1:
-        raise ValueError(f"max_iterations must be an integer >= 1, got {max_iterations!r}")
+    check_count(max_iterations, "max_iterations")
     tolerance = check_positive(tolerance, "tolerance")
     if policy.batch_shape != torch.Size():
         raise ValueError("condition_cartesian needs an unbatched policy (batch_shape ()), got "

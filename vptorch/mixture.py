@@ -43,7 +43,7 @@ from collections.abc import Sequence
 import torch
 from torch.distributions import Distribution, constraints
 
-from ._checks import as_tensor, check_finite
+from ._checks import as_tensor, check_count, check_finite
 from .distributions import cholesky_factor
 from .policy import DMPPolicy
 from .timing import DEFAULT_NODES
@@ -219,10 +219,9 @@ class MixturePolicy(Distribution):
         is kept (K · ``nodes`` components per uncertain via-point).
         """
         via_points = [via_points] if isinstance(via_points, ViaPoint) else list(via_points)
-        if max_components is not None and (isinstance(max_components, bool) or int(
-                max_components) != max_components or max_components < 1):
-            raise ValueError(f"max_components must be a positive integer or None, got "
-                             f"{max_components!r}")
+        nodes = check_count(nodes, "nodes")
+        if max_components is not None:
+            max_components = check_count(max_components, "max_components")
         if not via_points:
             return self
         fixed = [v for v in via_points if not v.has_uncertain_time]
@@ -239,8 +238,7 @@ class MixturePolicy(Distribution):
     def _condition_at_uncertain_time(self, via: ViaPoint, max_components, nodes: int):
         # w'_{k,g} ∝ w_k p(y* | k) w_{g|k}: the component's evidence integrates over the
         # via-point's time; w_{g|k} are its nodes' posterior weights (vptorch.timing).
-        per = int(nodes) if max_components is None else max(
-            1, int(max_components) // self.num_components)
+        per = nodes if max_components is None else max(1, max_components // self.num_components)
         logits, components = [], []
         for log_w, component in zip(self.logits, self.components, strict=True):
             times = component.via_point_time_posterior(via, nodes)

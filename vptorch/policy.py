@@ -12,7 +12,7 @@ from collections.abc import Sequence
 import torch
 from torch.distributions.utils import lazy_property
 
-from ._checks import as_tensor, check_finite, check_positive, check_shape, check_times
+from ._checks import as_tensor, check_count, check_finite, check_positive, check_shape, check_times
 from .corrections import deform_for, widen_for
 from .distributions import LinearGaussian, cholesky_factor
 from .timing import DEFAULT_NODES, uncertain_time_mixture
@@ -84,9 +84,7 @@ class DMPPolicy(LinearGaussian):
                 raise ValueError(f"goal_mean must have shape ({dmp.num_dofs},), got "
                                  f"{tuple(goal_mean.shape)}")
             mean[:, 0] = goal_mean
-        if isinstance(num_features, bool) or int(num_features) != num_features or \
-                num_features < 1:
-            raise ValueError(f"num_features must be an integer >= 1, got {num_features!r}")
+        check_count(num_features, "num_features")
         mean_matrix = torch.zeros(dmp.num_params, num_features, dtype=dtype, device=device)
         mean_matrix[:, -1] = mean.reshape(-1)
         return cls(dmp, mean_matrix, scale_tril=torch.diag(variances.reshape(-1).sqrt()),

@@ -29,7 +29,7 @@ from pathlib import Path
 
 import torch
 
-from ._checks import check_positive
+from ._checks import check_count, check_positive
 from .methods import CREPS, REPS
 from .mixture import MixturePolicy
 from .objectives import functional as fn
@@ -141,8 +141,7 @@ class PolicySearch:
         if not callable(task):
             raise TypeError(f"task must be callable as task(theta[, context]), got "
                             f"{type(task).__name__}")
-        if isinstance(samples, bool) or int(samples) != samples or int(samples) < 2:
-            raise ValueError(f"samples must be an integer >= 2 per iteration, got {samples!r}")
+        check_count(samples, "samples", minimum=2)
         features = policy.components[0].num_features if isinstance(policy, MixturePolicy) \
             else policy.num_features
         if contexts is None and features != 1:
@@ -150,11 +149,8 @@ class PolicySearch:
                 f"the policy has F = {features} context features: pass "
                 "contexts=lambda n, generator: phi (n, F) to sample them"
             )
-        if contexts is not None and (isinstance(evaluation_contexts, bool)
-                                     or int(evaluation_contexts) != evaluation_contexts
-                                     or int(evaluation_contexts) < 1):
-            raise ValueError(f"evaluation_contexts must be an integer >= 1, got "
-                             f"{evaluation_contexts!r}")
+        if contexts is not None:
+            check_count(evaluation_contexts, "evaluation_contexts")
         if teacher is not None and not callable(getattr(teacher, "correct", None)):
             raise TypeError("teacher must have a correct(policy, iteration) method")
         self.task = task
@@ -200,10 +196,8 @@ class PolicySearch:
         self.mixture_update = mixture_update
         if max_components is not None and not isinstance(policy, MixturePolicy):
             raise ValueError("max_components applies to a MixturePolicy search only")
-        if max_components is not None and (isinstance(max_components, bool) or not isinstance(
-                max_components, int) or max_components < 1):
-            raise ValueError(f"max_components must be a positive integer or None, got "
-                             f"{max_components!r}")
+        if max_components is not None:
+            max_components = check_count(max_components, "max_components")
         if isinstance(policy, MixturePolicy) and (correction_radius is not None
                                                   or correction_deformation):
             raise ValueError("correction_radius and correction_deformation apply to a single "

@@ -11,7 +11,7 @@ from typing import Protocol, runtime_checkable
 
 import torch
 
-from ._checks import as_tensor, check_finite, check_positive, check_times
+from ._checks import as_tensor, check_count, check_finite, check_positive, check_times
 from .viapoints import ViaPoint
 
 __all__ = ["ScheduledTeacher", "SimulatedTeacher", "Teacher"]
@@ -77,11 +77,8 @@ class SimulatedTeacher:
         self.reference = reference
         self.variance = check_positive(variance, "variance")
         self.threshold = check_positive(threshold, "threshold", allow_zero=True)
-        for name, value in (("max_corrections", max_corrections), ("every", every)):
-            if isinstance(value, bool) or int(value) != value or int(value) < 1:
-                raise ValueError(f"{name} must be an integer >= 1, got {value!r}")
-        self.max_corrections = int(max_corrections)
-        self.every = int(every)
+        self.max_corrections = check_count(max_corrections, "max_corrections")
+        self.every = check_count(every, "every")
 
     def deviation(self, policy) -> torch.Tensor:
         """Distance of the mean trajectory from the reference at each watched time, (T,)."""

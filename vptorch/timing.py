@@ -34,6 +34,8 @@ from typing import NamedTuple
 import numpy as np
 import torch
 
+from ._checks import check_count
+
 __all__ = ["TimeMixture", "time_grid", "uncertain_time_mixture"]
 
 DEFAULT_NODES = 33
@@ -126,10 +128,7 @@ def time_grid(via, duration: float, nodes: int = DEFAULT_NODES, *, dtype=torch.f
         if lo >= hi:
             raise ValueError(f"the via-point's time {via.time} ± {via.time_std} lies outside "
                              f"the movement [0, {duration}]")
-    if isinstance(nodes, bool) or not isinstance(nodes, int | np.integer) or nodes < 1:
-        raise ValueError(f"nodes must be a positive integer (quadrature nodes in time), got "
-                         f"{nodes!r}")
-    x, w = np.polynomial.legendre.leggauss(int(nodes))
+    x, w = np.polynomial.legendre.leggauss(check_count(nodes, "nodes"))
     times = torch.as_tensor(lo + (hi - lo) * (x + 1) / 2, dtype=dtype, device=device)
     log_quadrature = torch.as_tensor(np.log(w * (hi - lo) / 2), dtype=dtype, device=device)
     if via.time_std is None:  # uniform on the window

@@ -33,7 +33,7 @@ import mujoco.rollout
 import numpy as np
 import torch
 
-from .._checks import check_positive
+from .._checks import check_count, check_positive
 from ..dmp import DMP
 from ..kinematics import ArmKinematics, model_path
 
@@ -167,8 +167,7 @@ class InsertionTask:
         check_positive(timestep, "timestep")
         if duration / timestep < 1:
             raise ValueError(f"timestep = {timestep} s must not exceed duration = {duration} s")
-        if isinstance(threads, bool) or int(threads) != threads or threads < 1:
-            raise ValueError(f"threads must be an integer >= 1, got {threads!r}")
+        check_count(threads, "threads")
         self.box = box
         self.model = build_model(box, timestep=timestep)
         self.threads = int(threads)
