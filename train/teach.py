@@ -108,31 +108,38 @@ def replay(args) -> dict:
 
     session = TeachingSession.replay(task, entries, on_action=on_action)
     final = session.policy
-    results = {
-        "experiment": "teach_letters",
-        "config": {"log": str(log), **{k: v for k, v in start.items() if k != "action"}},
+    iou = float(letters.iou(final.mean))
+    results = _replay_results("teach_letters", log, entries, session, final_iou=[iou])
+    results["figure"] = {"target": common.image_rows(letters.target),
+                         "initial_path": task.prior.mean_trajectory(times).tolist(),
+                         "final_path": final.mean_trajectory(times).tolist(),
+                         "corrections": corrections}
+    return _save(args, log, results, entries, session, len(corrections),
+                 f", IoU with the word {iou:.3f}")
+
+
+def _replay_results(experiment: str, log: Path, entries: list, session, **teacher) -> dict:
+    """What every replay's results JSON holds: the log's settings, the teacher's reward
+    curve (with ``teacher``'s extra fields) and a digest of the final policy."""
+    final = session.policy
+    return {
+        "experiment": experiment,
+        "config": {"log": str(log), **{k: v for k, v in entries[0].items() if k != "action"}},
         "methods": {"teacher": {"samples": session.reward_samples,
-                                "rewards": [session.rewards],
-                                "final_iou": [float(letters.iou(final.mean))]}},
-        "figure": {"target": common.image_rows(letters.target),
-                   "initial_path": task.prior.mean_trajectory(times).tolist(),
-                   "final_path": final.mean_trajectory(times).tolist(),
-                   "corrections": corrections},
+                                "rewards": [session.rewards], **teacher}},
         "digest": {"mean_matrix": final.mean_matrix.flatten().tolist()[:4],
                    "iterations": session.iteration},
     }
-    return _save(args, log, results,
-                 f"replayed {len(entries)} actions: {session.iteration} iterations, "
-                 f"{len(corrections)} via-points; reward of the mean "
-                 f"{session.rewards[0]:.4g} -> {session.rewards[-1]:.4g}, IoU with the word "
-                 f"{results['methods']['teacher']['final_iou'][0]:.3f}")
 
 
-def _save(args, log: Path, results: dict, summary: str) -> dict:
+def _save(args, log: Path, results: dict, entries: list, session, via_points: int,
+          unit: str) -> dict:
     """Write a replay's results JSON (beside the log unless --out), say so, draw it."""
     out = Path(args.out) if args.out else log.with_suffix(".json")
     common.save(out, results)
-    print(summary)
+    print(f"replayed {len(entries)} actions: {session.iteration} iterations, {via_points} "
+          f"via-points; reward of the mean {session.rewards[0]:.4g} -> "
+          f"{session.rewards[-1]:.4g}{unit}")
     print(f"results: {out}")
     if not args.no_plot:
         from plot import plot_results
@@ -156,28 +163,17 @@ def replay_insertion(args, log: Path, entries: list) -> dict:
     initial = insertion.rollout(task.prior.mean[None])
     distance = float(insertion.distance(rollout.tip)[0])
     closest = int((rollout.tip[0] - insertion.goal).norm(dim=-1).argmin())
-    start = entries[0]
-    results = {
-        "experiment": "teach_insertion",
-        "config": {"log": str(log), **{k: v for k, v in start.items() if k != "action"}},
-        "methods": {"teacher": {"samples": session.reward_samples,
-                                "rewards": [session.rewards],
-                                "final_distance": [distance],
-                                "tip_path": rollout.tip[0, ::5].tolist(),
-                                "arm_pose": insertion.joint_paths(final.mean[None])[
-                                    0, closest].tolist()},
-                    "prior": {"samples": [0], "rewards": [[session.rewards[0]]],
-                              "tip_path": initial.tip[0, ::5].tolist()}},
-        "via_points": [e["request"] for e in entries if e.get("action") == "via_point"],
-        "scene": {"box": dataclasses.asdict(insertion.box), "goal": insertion.goal.tolist()},
-        "digest": {"mean_matrix": final.mean_matrix.flatten().tolist()[:4],
-                   "iterations": session.iteration},
-    }
-    return _save(args, log, results,
-                 f"replayed {len(entries)} actions: {session.iteration} iterations, "
-                 f"{len(results['via_points'])} via-points; reward of the mean "
-                 f"{session.rewards[0]:.4g} -> {session.rewards[-1]:.4g} cm², the tip ends "
-                 f"{100 * distance:.2f} cm from the goal")
+    results = _replay_results(
+        "teach_insertion", log, entries, session, final_distance=[distance],
+        tip_path=rollout.tip[0, ::5].tolist(),
+        arm_pose=insertion.joint_paths(final.mean[None])[0, closest].tolist())
+    results["methods"]["prior"] = {"samples": [0], "rewards": [[session.rewards[0]]],
+                                   "tip_path": initial.tip[0, ::5].tolist()}
+    results["via_points"] = [e["request"] for e in entries if e.get("action") == "via_point"]
+    results["scene"] = {"box": dataclasses.asdict(insertion.box),
+                        "goal": insertion.goal.tolist()}
+    return _save(args, log, results, entries, session, len(results["via_points"]),
+                 f" cm², the tip ends {100 * distance:.2f} cm from the goal")
 
 
 def plot_log(log) -> list:
