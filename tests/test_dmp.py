@@ -168,6 +168,30 @@ def test_recent_start_state_is_recognised_only_while_unchanged():
         dmp.positions(theta, times, torch.tensor([float("nan"), 0.0]))
 
 
+def test_broadcast_start_state_follows_the_batch_the_start_and_the_dtype():
+    # positions keeps the start state broadcast to the last batch: a new batch shape, a start
+    # changed in place or another dtype must each be seen (a stale copy is off by O(1)).
+    dmp, fresh = DMP(2, 3), DMP(2, 3)
+    times = torch.linspace(0, 1, 7, dtype=torch.float64)
+    y0 = torch.tensor([0.5, -1.0], dtype=torch.float64)
+    generator = torch.Generator().manual_seed(0)
+    for batch in [(4,), (3,), (2, 3), (4,)]:
+        theta = torch.randn(*batch, dmp.num_params, dtype=torch.float64, generator=generator)
+        got = dmp.positions(theta, times, y0)
+        one_by_one = torch.stack([fresh.positions(t, times, y0.clone())
+                                  for t in theta.reshape(-1, dmp.num_params)])
+        torch.testing.assert_close(got, one_by_one.reshape(got.shape), rtol=1e-12, atol=1e-12)
+    y0.add_(2.0)
+    torch.testing.assert_close(dmp.positions(theta, times, y0),
+                               fresh.positions(theta, times, y0.clone()), rtol=1e-12, atol=1e-12)
+    single = dmp.positions(theta.float(), times, y0)
+    assert single.dtype == torch.float32
+    torch.testing.assert_close(single, fresh.positions(theta, times, y0).float())
+    # A start that needs a gradient is not kept, and its gradient is the closed form's.
+    start = y0.clone().requires_grad_()
+    assert torch.autograd.gradcheck(lambda s: dmp.positions(theta, times, s), (start,))
+
+
 def test_dmp_pickles_after_use():
     import pickle
 

@@ -33,7 +33,7 @@ from __future__ import annotations
 import math
 import weakref
 from collections import OrderedDict
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 import torch
@@ -44,6 +44,8 @@ from ._quadrature import affine_rows
 __all__ = ["DMP"]
 
 _CACHE_BYTES = 64 * 2**20  # cached grids are evicted, oldest first, beyond this
+_FLOATS = (torch.float64, torch.float32, torch.float16, torch.bfloat16)
+_EXPANDED_NUMEL = 2**18  # larger broadcast start states are not kept (2 MiB in float64)
 
 
 @dataclass(frozen=True)
@@ -55,6 +57,14 @@ class _Grid:
     """
 
     affine: torch.Tensor
+    transposed: dict = field(default_factory=dict)  # dtype -> affine.mT in that dtype
+
+    def rows_t(self, dtype: torch.dtype) -> torch.Tensor:
+        """``affine`` as (K + 3, T) in ``dtype``: the right operand of the GEMM, kept."""
+        rows = self.transposed.get(dtype)
+        if rows is None:
+            rows = self.transposed.setdefault(dtype, self.affine.to(dtype).mT)
+        return rows
 
     @property
     def block(self) -> torch.Tensor:
@@ -149,6 +159,7 @@ class DMP:
         self._cache: OrderedDict[tuple, _Grid] = OrderedDict()
         self._recent = None  # (times' mark, (derivative, device), grid)
         self._recent_start = None  # ((dtype, device), y0's mark, ẏ0's mark, (…, D, 2))
+        self._recent_expanded = None  # (starts, batch shape, starts broadcast to it)
 
     # ------------------------------------------------------------------ properties
     num_dofs = property(lambda self: self._num_dofs, doc="D, the number of DoFs.")
@@ -212,7 +223,8 @@ class DMP:
 
     def __getstate__(self) -> dict:
         # The identity caches hold weak references, which do not pickle; they refill.
-        return {**self.__dict__, "_recent": None, "_recent_start": None}
+        return {**self.__dict__, "_recent": None, "_recent_start": None,
+                "_recent_expanded": None}
 
     # ------------------------------------------------------------------ closed form
     def _recent_grid(self, times, derivative: int, device) -> _Grid | None:
@@ -318,21 +330,22 @@ class DMP:
         Differentiable in ``theta``, ``y0`` and ``yd0``.
         """
         theta = self.check_theta(theta)
-        derivative = _check_derivative(derivative)
+        if derivative not in (0, 1, 2):
+            _check_derivative(derivative)
         grid = self._recent_grid(times, derivative, theta.device)
         if grid is None:
             times_checked = check_times(times, device=theta.device)
             grid = self._grid(times_checked, derivative)
             self._remember(times, derivative, theta.device, grid)
         starts = self._start_columns(y0, yd0, theta)  # (…, D, 2)
-        blocks = theta.unflatten(-1, (self.num_dofs, self.num_basis + 1))  # (…, D, K + 1)
+        blocks = theta.unflatten(-1, (self._num_dofs, self._num_basis + 1))  # (…, D, K + 1)
         batch = _batch_shape(blocks.shape[:-2], starts.shape[:-2])
+        if blocks.shape[:-2] != batch:
+            blocks = blocks.expand(*batch, *blocks.shape[-2:])
         # y_j(t) = m_t θ_j + c_t (y0_j, ẏ0_j): the start state rides along as two more
         # columns, so one GEMM does it all (a separate broadcast add costs as much again).
-        augmented = torch.cat([blocks.expand(*batch, *blocks.shape[-2:]),
-                               starts.expand(*batch, *starts.shape[-2:])], -1)
-        y = torch.matmul(augmented, grid.affine.to(theta.dtype).mT)  # (…, D, T)
-        return y.mT  # (…, T, D)
+        augmented = torch.cat([blocks, self._expanded_starts(starts, batch)], -1)
+        return torch.matmul(augmented, grid.rows_t(theta.dtype)).mT  # (…, D, T) → (…, T, D)
 
     def positions(self, theta, times, y0, yd0=None) -> torch.Tensor:
         """Positions y(t) of shape (…, T, D) for θ of shape (…, P); see :meth:`trajectory`."""
@@ -349,8 +362,10 @@ class DMP:
     # ------------------------------------------------------------------ helpers
     def check_theta(self, theta) -> torch.Tensor:
         """Validate θ of shape (…, P) and return it as a floating tensor."""
-        theta = as_tensor(theta, "theta")
-        check_shape(theta, "theta", [self.num_params])
+        if not (type(theta) is torch.Tensor and theta.dtype in _FLOATS and theta.dim()
+                and theta.shape[-1] == self.num_params):  # the hot loop's case skips these
+            theta = as_tensor(theta, "theta")
+            check_shape(theta, "theta", [self.num_params])
         # Always on (one reduction, ~3 µs here): not tied to torch.distributions'
         # validate_args default, which importing torchrl.modules turns off process-wide.
         return check_finite(theta, "theta")
@@ -384,6 +399,22 @@ class DMP:
         if all(isinstance(x, torch.Tensor) and not x.requires_grad for x in given):
             self._recent_start = (key, _mark(y0), None if yd0 is None else _mark(yd0), starts)
         return starts
+
+    def _expanded_starts(self, starts: torch.Tensor, batch: torch.Size) -> torch.Tensor:
+        """``starts`` (…, D, 2) broadcast to ``batch`` as a contiguous tensor.
+
+        ``cat`` with a stride-0 operand takes a slow path (12 µs against 5 µs for 150 × 7 × 2
+        here); the hot loop repeats one start state and one batch, so the copy is kept.
+        """
+        recent = self._recent_expanded
+        if recent is not None and recent[0] is starts and recent[1] == batch:
+            return recent[2]
+        expanded = starts.expand(*batch, *starts.shape[-2:])
+        if starts.requires_grad or expanded.numel() > _EXPANDED_NUMEL:
+            return expanded
+        expanded = expanded.contiguous()
+        self._recent_expanded = (starts, batch, expanded)
+        return expanded
 
     def _start_state(self, y0, yd0, like: torch.Tensor):
         y0 = as_tensor(y0, "y0", device=like.device)
