@@ -103,7 +103,10 @@ def reps_weights(rewards, epsilon: float, *, tol: float = 1e-10, max_iter: int =
     # memory, since torch's per-call overhead is most of the cost on 150 numbers.
     on_cpu = rewards.device.type == "cpu"
     xp = np if on_cpu else torch
-    r = rewards.detach().to(torch.float64)
+    total_of = np.add.reduce if on_cpu else torch.sum  # ndarray.sum's own reduction, unwrapped
+    r = rewards.detach()
+    if r.dtype != torch.float64:
+        r = r.to(torch.float64)
     r = r.numpy() if on_cpu else r
     shifted = r - r.max()
     spread = float(-shifted.min())
@@ -116,22 +119,27 @@ def reps_weights(rewards, epsilon: float, *, tol: float = 1e-10, max_iter: int =
     values = shifted / spread
     log_n = math.log(n)
 
-    def kl_and_slope(x: float):
+    def kl_at(x: float):
         a = values * math.exp(-x)  # R / η with η = spread · e^x
         w = xp.exp(a)
-        total = float(w.sum())  # >= 1: the best episode has a = 0
-        w = w / total
+        total = float(total_of(w))  # >= 1: the best episode has a = 0
+        w /= total
         mean = float(w @ a)
-        kl = mean - math.log(total) + log_n
-        return kl, float(w @ (a - mean) ** 2), w  # dKL/dx = -Var_d(a)
+        return mean - math.log(total) + log_n, w, a, mean
+
+    def slope(w, a, mean: float) -> float:  # dKL/dx = -Var_d(a)
+        a -= mean
+        a *= a
+        return float(w @ a)
 
     lo, hi = -math.inf, math.inf  # KL(lo) > ε > KL(hi); KL falls as x grows
     x = 0.0
     for _ in range(max_iter):
-        kl, var, w = kl_and_slope(x)
+        kl, w, a, mean = kl_at(x)
         gap = kl - epsilon
         if abs(gap) <= tol:
             break
+        var = slope(w, a, mean)  # only when a step follows
         if gap > 0:
             lo = x
         else:
@@ -144,15 +152,17 @@ def reps_weights(rewards, epsilon: float, *, tol: float = 1e-10, max_iter: int =
                 1.0 if gap > 0 else -1.0)
         x = x_new
     else:
-        kl, _, w = kl_and_slope(x)
+        kl, w, _, _ = kl_at(x)
         if abs(kl - epsilon) > tol:
             warnings.warn(
                 f"reps_weights did not converge in max_iter={max_iter} Newton steps: "
                 f"|KL(d || uniform) - epsilon| = {abs(kl - epsilon):.3g} > tol = {tol:g}",
                 RuntimeWarning, stacklevel=2)
     eta = spread * math.exp(x)
-    weights = torch.as_tensor(w, device=rewards.device).to(rewards.dtype)
-    return weights, rewards.new_tensor(eta)
+    weights = torch.from_numpy(w) if on_cpu else w  # float64, on the rewards' device
+    if weights.dtype != rewards.dtype:
+        weights = weights.to(rewards.dtype)
+    return weights, torch.scalar_tensor(eta, dtype=rewards.dtype, device=rewards.device)
 
 
 def creps_dual(eta, v, rewards, features, epsilon):
