@@ -319,6 +319,16 @@ def test_via_points_inconsistent_with_policy():
         prior.condition([(0.5, [1.0, 1.0])])
     with pytest.raises(TypeError, match="via_points"):
         observation_model(dmp, [(0.5, 1.0)], torch.zeros(2))
+    # Among good ones, the bad item is found and named by its index.
+    good = [ViaPoint(t, [0.1, 0.2], 0.1) for t in (0.2, 0.4)]
+    with pytest.raises(ValueError, match=r"via_points\[2\] observes 3 DoFs"):
+        prior.condition(good + [ViaPoint(0.5, [1.0, 1.0, 1.0], 0.1)])
+    with pytest.raises(ValueError, match=r"via_points\[2\]\.dofs = \[5\]"):
+        prior.condition(good + [ViaPoint(0.5, [1.0], 0.1, dofs=[5])])
+    with pytest.raises(TypeError, match="got tuple"):
+        prior.condition([good[0], (0.5, [1.0, 1.0]), good[1]])
+    with pytest.raises(ValueError, match=r"via_points\[1\]\.time = 2.0"):
+        prior.condition([good[0], ViaPoint(2.0, [1.0, 1.0], 0.1), good[1]])
 
 
 def test_gradcheck_with_fewer_observed_rows_than_context_features(rng):

@@ -35,9 +35,11 @@ gave; give such corrections a larger σ_y.
 from __future__ import annotations
 
 import functools
+import operator
 from collections.abc import Sequence
 from typing import NamedTuple
 
+import numpy as np
 import torch
 
 from ._checks import as_tensor, check_finite, check_positive
@@ -273,29 +275,41 @@ def _stack(dmp, via_points, starts: torch.Tensor, num_features: int,
     D, width = dmp.num_dofs, dmp.num_basis + 1
     dtype, device = like.dtype, like.device
     limit = dmp.duration * (1 + 1e-12)
-    # Checks over the whole list at once (comprehensions, not a loop of branches): the
+    # Checks over the whole list at once, with C-level callables (map of type or
+    # attrgetter is several times cheaper per item than a generator expression): the
     # per-item loop was a sixth of conditioning on 50 via-points. A failing check is then
     # located and named item by item.
-    if not all(isinstance(v, ViaPoint) for v in via_points):
-        i = next(i for i, v in enumerate(via_points) if not isinstance(v, ViaPoint))
-        raise TypeError(f"via_points must be a sequence of ViaPoint, item {i} is "
-                        f"{type(via_points[i]).__name__}")
-    times = [v.time for v in via_points]
-    derivatives = [v.derivative for v in via_points]
+    if set(map(type, via_points)) != {ViaPoint}:  # subclasses are welcome too
+        i = next((i for i, v in enumerate(via_points) if not isinstance(v, ViaPoint)), None)
+        if i is not None:
+            raise TypeError(f"via_points must be a sequence of ViaPoint, item {i} is "
+                            f"{type(via_points[i]).__name__}")
+    times = list(map(_TIME, via_points))
+    derivatives = list(map(_DERIVATIVE, via_points))
     if max(times) > limit:
         i = next(i for i, t in enumerate(times) if t > limit)
         raise ValueError(f"via_points[{i}].time = {times[i]} is outside the movement "
                          f"[0, {dmp.duration}]")
-    every_dof = all(v.dofs is None for v in via_points)
-    sizes = [v.position.shape[0] for v in via_points]
-    if not every_dof or any(n != D for n in sizes):  # the common case skips this loop
+    every_dof = list(map(_DOFS, via_points)).count(None) == len(via_points)
+    positions = list(map(_POSITION, via_points))
+    fixed = None  # (n, D): every via-point a fixed target on all D DoFs, the common case
+    if every_dof:
+        try:
+            fixed = torch.stack(positions)  # fails unless all have one shape
+        except RuntimeError:
+            fixed = None
+        if fixed is not None and fixed.shape != (len(positions), D):
+            fixed = None
+    sizes = None
+    if fixed is None:  # subsets of DoFs, via-point models, or an error to name
+        sizes = [p.shape[0] for p in positions]
         for i, via in enumerate(via_points):
             if via.dofs is None and sizes[i] != D:
                 raise ValueError(f"via_points[{i}] observes {sizes[i]} DoFs but dofs is not "
                                  f"given and the DMP has D = {D}")
             if via.dofs is not None and max(via.dofs) >= D:
                 raise ValueError(f"via_points[{i}].dofs = {via.dofs} must be < D = {D}")
-    contextual = any(v.position.dim() == 2 for v in via_points)
+    contextual = fixed is None and any(p.dim() == 2 for p in positions)
 
     if len(set(derivatives)) == 1:
         affine = _affine_rows(dmp, times, derivatives[0], device)
@@ -319,18 +333,24 @@ def _stack(dmp, via_points, starts: torch.Tensor, num_features: int,
     if contextual:
         targets = torch.cat([v.target_model(num_features) for v in via_points])
     else:  # fixed points: B = (0 … 0 y*) without a matrix per via-point
-        targets = torch.cat([v.position for v in via_points]).unsqueeze(-1)
+        targets = (fixed.reshape(-1) if fixed is not None else torch.cat(positions)).unsqueeze(-1)
         if num_features > 1:
             targets = torch.nn.functional.pad(targets, (num_features - 1, 0))
-    noise = torch.cat([v.variance for v in via_points])
+    noise = torch.cat(list(map(_VARIANCE, via_points)))
     return _Stack(affine, dofs, via_index, offset, targets.to(dtype=dtype, device=device),
                   noise.to(dtype=dtype, device=device))
 
 
+_TIME, _DERIVATIVE, _DOFS, _POSITION, _VARIANCE = map(
+    operator.attrgetter, ("time", "derivative", "dofs", "position", "variance"))
+
+
 def _affine_rows(dmp, times: list[float], derivative: int, device) -> torch.Tensor:
     """[m_t, e_t] (n, K + 3) at via-point times (validated by ViaPoint), from the DMP's cache."""
-    grid_times = torch.tensor(times, dtype=torch.float64, device=device)
-    if all(a < b for a, b in zip(times, times[1:], strict=False)):
+    grid_times = torch.from_numpy(np.array(times, dtype=np.float64))  # 3x torch.tensor's speed
+    if device.type != "cpu":
+        grid_times = grid_times.to(device)
+    if all(map(operator.lt, times, times[1:])):
         return dmp.affine_rows(grid_times, derivative)  # already the distinct times, in order
     # One map over the distinct times; a repeated set of via-points hits the DMP's cache.
     unique_times, where = torch.unique(grid_times, return_inverse=True)
