@@ -21,6 +21,30 @@ def timeit(fn, *, number: int = 20, repeat: int = 7) -> float:
     return best
 
 
+def timeit_pair(fn, baseline, *, number: int = 20, repeat: int = 15) -> tuple[float, float]:
+    """Best mean times (seconds) of ``fn`` and ``baseline``, measured in alternating rounds.
+
+    On a shared VM the speed drifts over seconds; timing the two one after the other lets
+    the drift into their ratio (±30 % here). Alternating rounds expose both to the same
+    conditions, and the best round of each is the figure least disturbed by neighbours.
+    """
+    fn()
+    baseline()
+    best_fn = best_base = float("inf")
+    for _ in range(repeat):
+        for which in (0, 1):
+            call = fn if which == 0 else baseline
+            start = time.perf_counter()
+            for _ in range(number):
+                call()
+            elapsed = (time.perf_counter() - start) / number
+            if which == 0:
+                best_fn = min(best_fn, elapsed)
+            else:
+                best_base = min(best_base, elapsed)
+    return best_fn, best_base
+
+
 def set_threads(description: str) -> int:
     """Parse the benchmarks' one option, ``--threads N`` (default 1), and use N threads."""
     parser = argparse.ArgumentParser(description=description)

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import numpy as np
 import torch
-from _timing import header, report, set_threads, timeit
+from _timing import header, report, set_threads, timeit, timeit_pair
 
 from vptorch import DMP, DMPPolicy, ViaPoint, observation_model
 from vptorch.dmp import _nbytes
@@ -42,10 +42,10 @@ def main() -> None:
     theta = torch.randn(150, dmp.num_params, dtype=torch.float64) * 50
     y0 = torch.zeros(7, dtype=torch.float64)
     dmp.positions(theta, times, y0)  # fill the cache
-    t_pos = timeit(lambda: dmp.positions(theta, times, y0), number=200)
     block_t = dmp.basis_map(times).T.contiguous()
     flat = theta.reshape(150 * 7, 7)
-    t_gemm = timeit(lambda: flat @ block_t, number=200)
+    t_pos, t_gemm = timeit_pair(lambda: dmp.positions(theta, times, y0), lambda: flat @ block_t,
+                                number=100, repeat=30)
     t_euler = timeit(lambda: euler_rollout(dmp, theta, y0, 1.0, 1e-3), number=1, repeat=3)
     report("bare GEMM of the same shape", t_gemm)
     report("positions (cached grid)", t_pos, baseline=t_gemm, baseline_name="GEMM",
@@ -76,7 +76,6 @@ def main() -> None:
                                  y0=torch.zeros(2, dtype=torch.float64))
     ts = np.linspace(0.02, 1.0, 50)
     vias = [ViaPoint(t, [np.sin(6 * t), np.cos(3 * t)], 1e-4) for t in ts]
-    t_joint = timeit(lambda: prior.condition(vias), number=50)
 
     def one_by_one_dense():
         cov = prior.covariance_matrix.clone()
@@ -103,7 +102,8 @@ def main() -> None:
         mean = prior.mean + gain.T @ (B[:, -1] - c - H @ prior.mean)
         return mean, S - HS.T @ gain
 
-    t_one_shot = timeit(one_shot_dense, number=50)
+    t_joint, t_one_shot = timeit_pair(lambda: prior.condition(vias), one_shot_dense,
+                                      number=20, repeat=30)
     report("one shot, dense Cholesky of H Σ Hᵀ + S", t_one_shot)
     mean_1, cov_1 = one_shot_dense()
     posterior = prior.condition(vias)
@@ -125,8 +125,8 @@ def main() -> None:
     policy = prior.condition(vias[::5])  # a taught policy, as a correction would meet it
     fixed_via = ViaPoint(0.5, [0.2, 0.3], 1e-2)
     blurred_via = ViaPoint(0.5, [0.2, 0.3], 1e-2, time_std=0.05)
-    t_fixed = timeit(lambda: policy.condition([fixed_via]), number=50)
-    t_blurred = timeit(lambda: policy.condition([blurred_via]), number=20)
+    t_blurred, t_fixed = timeit_pair(lambda: policy.condition([blurred_via]),
+                                     lambda: policy.condition([fixed_via]), number=10, repeat=20)
     report("fixed time", t_fixed)
     report("time ~ N(0.5, 0.05²), 33 Gauss-Legendre nodes", t_blurred, baseline=t_fixed,
            baseline_name="fixed time", target="<= 10x the fixed time")

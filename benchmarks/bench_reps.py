@@ -10,7 +10,7 @@ import math
 
 import numpy as np
 import torch
-from _timing import header, report, set_threads, timeit
+from _timing import header, report, set_threads, timeit, timeit_pair
 from scipy.optimize import minimize, minimize_scalar
 
 from vptorch import DMP, DMPPolicy, LinearGaussian, PolicySearch
@@ -119,9 +119,10 @@ def main() -> None:
 
     w_fixed = torch.full((150,), 1 / 150, dtype=torch.float64)
     centred = theta - w_fixed @ theta
-    t_scatter = timeit(lambda: (centred.T * w_fixed) @ centred, number=500)
+    t_update, t_scatter = timeit_pair(update, lambda: (centred.T * w_fixed) @ centred,
+                                      number=100, repeat=20)
     report("weighted scatter (R - m)ᵀ D (R - m), 150 x 49", t_scatter)
-    report("whole REPS update (dual + weighted fit, 49 dims)", timeit(update, number=200),
+    report("whole REPS update (dual + weighted fit, 49 dims)", t_update,
            baseline=t_scatter, baseline_name="the scatter", target="<= 5x the scatter")
 
     header("Contextual REPS dual, N = 150, F = 5")
