@@ -82,6 +82,36 @@ def test_joint_equals_sequential_and_a_via_point_picks_a_mode():
         float(torch.exp(chosen.logits[1] - chosen.logits[0])), rel=1e-12)
 
 
+def test_a_fallback_component_is_exact_and_takes_the_weight_only_when_nothing_else_explains():
+    mixture = two_modes(np.random.default_rng(0))
+    prior = DMPPolicy.from_prior(mixture.dmp, goal_variance=4.0, weight_variance=400.0,
+                                 y0=mixture.components[0].y0)
+    lam = 0.01
+    # The reference: the same K + 1 components with weights (1 - λ) w_k and λ, in NumPy.
+    w = np.exp(mixture.logits.numpy())
+    widened = MixturePolicy(torch.tensor(np.log(np.r_[(1 - lam) * w, lam])),
+                            [*mixture.components, prior])
+    near = [ViaPoint(0.5, [-0.67, -1.27], 0.01)]  # on component 0's mean path
+    far = [ViaPoint(0.5, [0.7, 4.0], 0.01)]  # > 10 σ from both, 2 σ from the prior
+    for vias, fallback_share in ((near, (0, 1e-2)), (far, (0.99, 1))):
+        posterior = mixture.condition(vias, fallback=prior, fallback_weight=lam)
+        w_ref, means, covs = dense(widened, vias)
+        np.testing.assert_allclose(posterior.weights.numpy(), w_ref, rtol=1e-9, atol=1e-15)
+        for k, comp in enumerate(posterior.components):
+            np.testing.assert_allclose(comp.mean.numpy(), means[k], rtol=1e-9, atol=1e-12)
+            np.testing.assert_allclose(comp.covariance_matrix.numpy(), covs[k], rtol=1e-8,
+                                       atol=1e-12)
+        assert fallback_share[0] <= posterior.weights[-1] <= fallback_share[1]
+    # Without a fallback the far via-point can only pick the less unlikely component.
+    assert mixture.condition(far).num_components == 2
+    with pytest.raises(ValueError, match="weight"):
+        mixture.with_component(prior, 1.0)
+    with pytest.raises(ValueError, match="weight"):
+        mixture.condition(far, fallback=prior, fallback_weight=0.0)
+    with pytest.raises(TypeError, match="fallback"):
+        mixture.condition(far, fallback=mixture)
+
+
 def test_a_via_point_ten_thousand_standard_deviations_away_keeps_finite_weights():
     mixture = two_modes(np.random.default_rng(2))
     far = ViaPoint(0.5, [1e4 * 30.0, 0.0], 1e-2)  # far outside both predictive spreads
@@ -300,3 +330,50 @@ def test_a_mixture_search_resumes_from_its_checkpoint_exactly(tmp_path):
     with pytest.raises(ValueError, match="single Gaussian's search"):
         PolicySearch(MixturePolicy(torch.zeros(2), components), task, samples=10,
                      epsilon=1.0, correction_deformation=True)
+
+
+def test_a_search_with_a_fallback_learns_the_solution_no_component_had(tmp_path):
+    """Both components pass below the disc; the teacher points above. Without a fallback
+    the via-point can only re-weigh the two below; with the prior as fallback, the prior
+    conditioned on it takes the weight, and only it is refined afterwards."""
+    from vptorch import CheckpointMismatchError, PolicySearch, ScheduledTeacher
+
+    task, prior = obstacle_prior()
+    below = prior.condition([ViaPoint(0.5, [0.5, -0.35], 1e-4)])
+    narrow = [DMPPolicy(task.dmp, below.mean_matrix + 0.01 * k, scale_tril=0.05 *
+                        below.scale_tril, y0=task.y0) for k in range(2)]
+    assert all(task.side(c.mean[None]).item() == -1 for c in narrow)
+    above = ViaPoint(0.5, [0.5, 0.35], 1e-3)
+
+    def make(**kwargs):
+        return PolicySearch(MixturePolicy(torch.zeros(2), narrow), task, samples=30,
+                            epsilon=1.0, seed=5, fit_options={"min_variance": 1e-6},
+                            teacher=ScheduledTeacher({1: [above]}), **kwargs)
+
+    plain = make()
+    plain.run(3, progress=False)
+    assert plain.policy.num_components == 2
+    assert all(task.side(c.mean[None]).item() == -1 for c in plain.policy.components)
+    path = tmp_path / "fallback.pt"
+    rescued = make(correction_fallback=prior)
+    rescued.run(3, checkpoint=path, progress=False)
+    policy = rescued.policy
+    assert policy.num_components == 3 and policy.weights[-1] >= 0.99
+    assert task.side(policy.components[-1].mean[None]).item() == 1
+    after = rescued.history[1]["weights"]
+    assert after[-1] >= 0.99  # right after the via-point, before any learning
+    # The components below were not refined after the via-point (too few episodes).
+    assert all(set(h["lost_support"]) >= {0, 1} for h in rescued.history[2:])
+    with pytest.raises(CheckpointMismatchError, match="correction_fallback"):
+        make().run(4, checkpoint=path, progress=False)
+    # A correction that a component explains adds no component.
+    explained = make(correction_fallback=prior)
+    explained.teacher = ScheduledTeacher({1: [ViaPoint(0.5, [0.5, -0.35], 1e-3)]})
+    explained.run(2, progress=False)
+    assert explained.policy.num_components == 2
+    with pytest.raises(ValueError, match="MixturePolicy search only"):
+        PolicySearch(prior, task, samples=10, epsilon=1.0, correction_fallback=prior)
+    with pytest.raises(TypeError, match="correction_fallback must be a DMPPolicy"):
+        make(correction_fallback=MixturePolicy(torch.zeros(2), narrow))
+    with pytest.raises(ValueError, match="weight must be in"):
+        make(correction_fallback=prior, correction_fallback_weight=1.5)

@@ -33,6 +33,21 @@ which :meth:`MixturePolicy.condition` can merge (moment matching of consecutive 
 chosen count. A single :class:`~vptorch.DMPPolicy` is the case K = 1:
 ``MixturePolicy(torch.zeros(1), [policy]).condition([via])`` keeps the mixture over times
 that ``policy.condition([via])`` moment-matches into one Gaussian.
+
+A via-point on a solution that no component has (every component has narrowed on the other
+side of an obstacle) can only re-weigh the components it is far from. A model of a teacher who
+may mean a new solution is a fallback component π₀ (typically the search's prior) of small
+weight λ, added before conditioning:
+
+.. math::
+
+    p'(θ) = (1 - λ) \sum_k w_k N(θ; A_k Φ, Σ_k) + λ\, π_0(θ), \qquad
+    w'_0 ∝ λ\, N(y*; H A_0 Φ + c,\; H Σ_0 Hᵀ + S)
+
+conditioned exactly like any mixture (``condition(..., fallback=π₀, fallback_weight=λ)``). The
+wide prior's evidence is modest everywhere, a narrow component's is large near its mean and
+vanishes away from it, so the fallback takes the weight only when the via-point is far from
+every component, and then it is the prior conditioned on the via-point.
 """
 
 from __future__ import annotations
@@ -43,7 +58,7 @@ from collections.abc import Sequence
 import torch
 from torch.distributions import Distribution, constraints
 
-from ._checks import as_tensor, check_count, check_finite
+from ._checks import as_tensor, check_count, check_finite, check_positive
 from .distributions import cholesky_factor
 from .policy import DMPPolicy
 from .timing import DEFAULT_NODES
@@ -204,9 +219,22 @@ class MixturePolicy(Distribution):
                        - 0.5 * len(r) * math.log(2 * math.pi))
         return torch.stack(out)
 
+    def with_component(self, component: DMPPolicy, weight: float) -> MixturePolicy:
+        """This mixture and one more component of mixing weight ``weight`` in (0, 1).
+
+        The others keep their proportions, scaled by 1 − ``weight``; ``component`` is last.
+        """
+        weight = check_positive(weight, "weight")
+        if not weight < 1:
+            raise ValueError(f"weight must be in (0, 1), got {weight}")
+        logits = torch.cat([self.logits + math.log1p(-weight),
+                            self.logits.new_tensor([math.log(weight)])])
+        return MixturePolicy(logits, [*self.components, component])
+
     def condition(self, via_points: ViaPoint | Sequence[ViaPoint], *,
                   max_components: int | None = None,
-                  nodes: int = DEFAULT_NODES) -> MixturePolicy:
+                  nodes: int = DEFAULT_NODES, fallback: DMPPolicy | None = None,
+                  fallback_weight: float = 0.01) -> MixturePolicy:
         """The exact posterior mixture given via-points (module docstring).
 
         Via-points at fixed times are conditioned on jointly. Each one at an uncertain time
@@ -217,13 +245,23 @@ class MixturePolicy(Distribution):
         max(1, ``max_components`` // K) groups of consecutive times, each merged by moment
         matching, so the mixture's mean and covariance stay exact. Without a cap every node
         is kept (K · ``nodes`` components per uncertain via-point).
+
+        ``fallback`` (a :class:`~vptorch.DMPPolicy`, typically the prior the components
+        started from) models a teacher who may mean a solution no component has: it joins
+        as one more component of weight ``fallback_weight`` before conditioning (module
+        docstring), and is the last component of the result.
         """
         via_points = [via_points] if isinstance(via_points, ViaPoint) else list(via_points)
         nodes = check_count(nodes, "nodes")
         if max_components is not None:
             max_components = check_count(max_components, "max_components")
+        if fallback is not None and not isinstance(fallback, DMPPolicy):
+            raise TypeError(f"fallback must be a DMPPolicy, got {type(fallback).__name__}")
         if not via_points:
             return self
+        if fallback is not None:
+            return self.with_component(fallback, fallback_weight).condition(
+                via_points, max_components=max_components, nodes=nodes)
         fixed = [v for v in via_points if not v.has_uncertain_time]
         uncertain = [v for v in via_points if v.has_uncertain_time]
         posterior = self

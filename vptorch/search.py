@@ -109,6 +109,17 @@ class PolicySearch:
         ``correction_radius``.
     mixture_update : {"per_component", "em"}
         How a :class:`~vptorch.MixturePolicy` learns (see :meth:`step`'s mixture path).
+    correction_fallback : DMPPolicy, optional
+        For a :class:`~vptorch.MixturePolicy`: the teacher may mean a solution that no
+        component has. Each correction then conditions the mixture with this policy
+        (typically the prior the components started from) added as one more component of
+        weight ``correction_fallback_weight`` (``MixturePolicy.condition(fallback=)``): it
+        takes the weight when the corrections are far from every component. It is kept
+        only if it takes at least 1e-6 of the weight; otherwise the posterior without it is
+        used (they differ by less than that in total variation), so corrections that a
+        component explains add no component.
+    correction_fallback_weight : float
+        λ in (0, 1), the prior weight of that fallback (default 0.01).
     max_components : int, optional
         For a :class:`~vptorch.MixturePolicy`: a teacher's via-point at an uncertain time
         splits every component into one per time node; this caps the count (consecutive
@@ -132,7 +143,9 @@ class PolicySearch:
                  correction_radius: float | None = None,
                  correction_deformation: bool = False,
                  mixture_update: str = "per_component",
-                 max_components: int | None = None) -> None:
+                 max_components: int | None = None,
+                 correction_fallback: DMPPolicy | None = None,
+                 correction_fallback_weight: float = 0.01) -> None:
         if not isinstance(policy, DMPPolicy | MixturePolicy):
             raise TypeError(f"policy must be a DMPPolicy or a MixturePolicy, got "
                             f"{type(policy).__name__}")
@@ -204,6 +217,18 @@ class PolicySearch:
                              "Gaussian's search; a MixturePolicy's corrections re-weigh its "
                              "components")
         self.max_components = max_components
+        if correction_fallback is not None:
+            if not isinstance(policy, MixturePolicy):
+                raise ValueError("correction_fallback applies to a MixturePolicy search only; "
+                                 "a single Gaussian's corrections take correction_radius or "
+                                 "correction_deformation")
+            if not isinstance(correction_fallback, DMPPolicy):
+                raise TypeError(f"correction_fallback must be a DMPPolicy, got "
+                                f"{type(correction_fallback).__name__}")
+            # Validates λ and that the fallback fits the components (DMP, start, shapes).
+            policy.with_component(correction_fallback, correction_fallback_weight)
+        self.correction_fallback = correction_fallback
+        self.correction_fallback_weight = float(correction_fallback_weight)
         self.correction_radius = None if correction_radius is None else check_positive(
             correction_radius, "correction_radius")
         if correction_deformation and correction_radius is not None:
@@ -249,6 +274,10 @@ class PolicySearch:
             fingerprint["correction_deformation"] = True
         if self.max_components is not None:  # only when set: older fingerprints stay valid
             fingerprint["max_components"] = self.max_components
+        if self.correction_fallback is not None:  # only when set, as above
+            fingerprint["correction_fallback"] = {
+                "weight": self.correction_fallback_weight,
+                "policy": digest(*_parameters(self.correction_fallback))}
         if self.custom_method:  # the default (REPS) keeps the fingerprint it always had
             fingerprint["method"] = {"name": getattr(self.method, "name",
                                                      type(self.method).__name__),
@@ -413,7 +442,7 @@ class PolicySearch:
         if self.teacher is not None:
             corrections = list(self.teacher.correct(new, self.iteration))
             if corrections:
-                new = new.condition(corrections, max_components=self.max_components)
+                new = self._condition_mixture(new, corrections)
         self.policy = new
         entry = {
             "iteration": self.iteration,
@@ -431,6 +460,18 @@ class PolicySearch:
         }
         self.history.append(entry)
         return entry
+
+    def _condition_mixture(self, mixture: MixturePolicy, corrections) -> MixturePolicy:
+        """The teacher's corrections on a mixture, with the fallback component if one is set."""
+        posterior = mixture.condition(corrections, max_components=self.max_components)
+        if self.correction_fallback is None:
+            return posterior
+        widened = mixture.condition(corrections, max_components=self.max_components,
+                                    fallback=self.correction_fallback,
+                                    fallback_weight=self.correction_fallback_weight)
+        # The fallback's posterior components come last (several for an uncertain time).
+        added = widened.num_components - posterior.num_components
+        return widened if float(widened.weights[-added:].sum()) >= 1e-6 else posterior
 
     # ------------------------------------------------------------------ runs
     def run(self, iterations: int, *, checkpoint: str | os.PathLike | None = None,
