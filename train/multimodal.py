@@ -10,6 +10,12 @@ Methods (``vptorch.envs.ObstacleTask``: pass a disc above or below):
 - ``mixture_via_point``: the same, and after ``--via-after`` iterations the teacher gives one
   via-point above the obstacle; its marginal likelihoods move the weight to the upper
   solution, and learning goes on.
+- ``mixture_via_point_fallback``: the same, with the prior as a fallback component of weight
+  0.01 (``PolicySearch(correction_fallback=prior)``): when no component passes above, the
+  via-point is explained by the prior conditioned on it instead.
+- ``mixture_window_via_point`` and ``mixture_window_via_point_fallback``: the two above with
+  the teacher's point at an uncertain time, uniform on [0.2, 0.8] s ("over here, somewhere in
+  the middle"; each component moment-matched over the time, ``max_components=4``).
 
 Per trial: the side each component's mean passes on, the components' rewards and weights,
 and for ``mixture_via_point`` the weight on the upper side after the via-point and how far
@@ -31,6 +37,7 @@ from vptorch import DMPPolicy, MixturePolicy, PolicySearch, ScheduledTeacher, Vi
 from vptorch.envs import ObstacleTask  # noqa: E402
 
 ABOVE = ViaPoint(0.5, [0.5, 0.35], 1e-3)  # the teacher: "go over it"
+ABOVE_SOMETIME = ViaPoint(0.5, [0.5, 0.35], 1e-3, time_window=(0.2, 0.8))  # ... not saying when
 
 
 def build_parser():
@@ -69,6 +76,17 @@ def main(argv=None) -> dict:
         "mixture_via_point": lambda seed: PolicySearch(
             mixture(seed), task, samples=args.samples, epsilon=args.epsilon, fit_options=fit,
             teacher=ScheduledTeacher({via_k: [ABOVE]}), seed=seed),
+        "mixture_via_point_fallback": lambda seed: PolicySearch(
+            mixture(seed), task, samples=args.samples, epsilon=args.epsilon, fit_options=fit,
+            teacher=ScheduledTeacher({via_k: [ABOVE]}), seed=seed,
+            correction_fallback=prior, correction_fallback_weight=0.01),
+        "mixture_window_via_point": lambda seed: PolicySearch(
+            mixture(seed), task, samples=args.samples, epsilon=args.epsilon, fit_options=fit,
+            teacher=ScheduledTeacher({via_k: [ABOVE_SOMETIME]}), seed=seed, max_components=4),
+        "mixture_window_via_point_fallback": lambda seed: PolicySearch(
+            mixture(seed), task, samples=args.samples, epsilon=args.epsilon, fit_options=fit,
+            teacher=ScheduledTeacher({via_k: [ABOVE_SOMETIME]}), seed=seed, max_components=4,
+            correction_fallback=prior, correction_fallback_weight=0.01),
     }
 
     def on_trial(name, trial, search, entry):
@@ -84,7 +102,8 @@ def main(argv=None) -> dict:
             [search.rewards[0]] + [max(h["component_rewards"]) for h in search.history[1:]])
         entry.setdefault("component_rewards", []).append(search.component_rewards)
         entry.setdefault("weights", []).append(policy.weights.tolist())
-        if name == "mixture_via_point":
+        taught = name != "mixture" and name.startswith("mixture")
+        if taught:
             after = search.history[via_k]["weights"]
             entry.setdefault("upper_weight_after_via_point", []).append(
                 sum(w for w, s in zip(after, sides, strict=True) if s > 0))
@@ -92,6 +111,21 @@ def main(argv=None) -> dict:
             lower = {k for k, s in enumerate(sides) if s < 0}
             updated = any(lower - set(h["lost_support"]) for h in search.history[via_k + 1:])
             entry.setdefault("lower_updated_after_via_point", []).append(updated)
+        if name.endswith("_fallback"):
+            used = policy.num_components > args.components  # the fallback was kept
+            entry.setdefault("fallback_weight_after_via_point", []).append(
+                search.history[via_k]["weights"][-1] if used else 0.0)
+            entry.setdefault("fallback_used", []).append(used)
+            # For the figure: the first trial in which no learnt component passes above
+            # and the fallback took the weight (the learnt ones are not updated afterwards).
+            rescued = used and all(x < 0 for x in sides[:-1]) and \
+                search.history[via_k]["weights"][-1] >= 0.5
+            if rescued and "rescue" not in entry:
+                entry["rescue"] = {
+                    "trial": trial, "weights": policy.weights.tolist(),
+                    "mean_paths": [task.paths(c.mean).tolist() for c in policy.components],
+                    "std_paths": [c.trajectory_moments(task.times)[1].diagonal(
+                        dim1=-2, dim2=-1).sqrt().tolist() for c in policy.components]}
         if trial == 0:
             entry["mean_paths"] = [task.paths(c.mean).tolist() for c in policy.components]
             entry["std_paths"] = [c.trajectory_moments(task.times)[1].diagonal(
@@ -127,11 +161,15 @@ def goals(results: dict, prior_reward: float) -> dict:
                 if w >= 0.1 and r >= max(rewards) - 0.1 * abs(prior_reward)]
         kept.append(1 in good and -1 in good)
     out["mixture_keeps_both_solutions"] = float(np.mean(kept))
-    upper = np.asarray(m["mixture_via_point"]["upper_weight_after_via_point"])
-    out["via_point_upper_weight_min"] = float(upper.min())
-    out["via_point_upper_weight_0.99_share"] = float(np.mean(upper >= 0.99))
-    out["lower_components_updated_after_via_point"] = float(np.mean(
-        m["mixture_via_point"]["lower_updated_after_via_point"]))
+    for name in m:
+        if not (name != "mixture" and name.startswith("mixture")):
+            continue
+        suffix = name.removeprefix("mixture").replace("_via_point", "")  # "", "_window", …
+        upper = np.asarray(m[name]["upper_weight_after_via_point"])
+        out[f"via_point_upper_weight_min{suffix}"] = float(upper.min())
+        out[f"via_point_upper_weight_0.99_share{suffix}"] = float(np.mean(upper >= 0.99))
+        out[f"lower_components_updated_after_via_point{suffix}"] = float(np.mean(
+            m[name]["lower_updated_after_via_point"]))
     return out
 
 

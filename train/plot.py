@@ -289,11 +289,17 @@ def plot_multimodal(results: dict, stem: Path) -> list[Path]:
     """Both solutions with ±2σ (mixture, trial 0), the via-point's choice, the curves."""
     fig = results["figure"]
     methods = results["methods"]
-    figure, axes = plt.subplots(1, 3, figsize=(15, 4), constrained_layout=True)
-    for ax, name, title in ((axes[0], "mixture", "mixture: the components after learning"),
-                            (axes[1], "mixture_via_point", "the via-point picks the upper one")):
-        entry = methods[name]
-        weights = entry["weights"][0]
+    rescue = methods.get("mixture_window_via_point_fallback", {}).get("rescue")
+    panels = [("mixture", "mixture: the components after learning"),
+              ("mixture_via_point", "the via-point picks the upper one")]
+    if rescue is not None:
+        panels.append(("rescue", f"none above (trial {rescue['trial']}): the fallback, "
+                                 "via-point at t ∈ [0.2, 0.8]"))
+    figure, axes = plt.subplots(1, len(panels) + 1, figsize=(5 * len(panels) + 5, 4),
+                                constrained_layout=True)
+    for ax, (name, title) in zip(axes, panels, strict=False):
+        entry = rescue if name == "rescue" else methods[name]
+        weights = entry["weights"] if name == "rescue" else entry["weights"][0]
         for k, (path, std) in enumerate(zip(entry["mean_paths"], entry["std_paths"],
                                             strict=True)):
             path, std = np.asarray(path), np.asarray(std)
@@ -303,25 +309,31 @@ def plot_multimodal(results: dict, stem: Path) -> list[Path]:
             ax.plot(path[:, 0], path[:, 1], color=color, lw=1.5 + 2.5 * weights[k],
                     label=f"component {k}, weight {weights[k]:.2f}")
         ax.add_patch(plt.Circle(fig["center"], fig["radius"], color="0.5", alpha=0.6))
-        if name == "mixture_via_point":
+        if name != "mixture":
             ax.plot(*fig["via_point"], "k*", ms=12, label="via-point")
         ax.set(title=title, xlabel="x", ylabel="y", aspect="equal", xlim=(-0.1, 1.1),
                ylim=(-0.6, 0.6))
         ax.legend(fontsize=7, loc="lower right")
     weights = np.asarray(methods["mixture_via_point"]["weights_over_iterations"])
     for k in range(weights.shape[1]):
-        axes[2].plot(np.arange(1, len(weights) + 1), weights[:, k], color=COLORS[k],
-                     label=f"component {k}")
-    axes[2].axvline(results["config"]["via_after"], color="k", ls="--", lw=0.8)
-    axes[2].set(title="weights over iterations (via-point at the dashed line)",
-                xlabel="iteration", ylabel="weight", ylim=(-0.05, 1.05))
-    axes[2].legend(fontsize=7)
+        axes[-1].plot(np.arange(1, len(weights) + 1), weights[:, k], color=COLORS[k],
+                      label=f"component {k}")
+    axes[-1].axvline(results["config"]["via_after"], color="k", ls="--", lw=0.8)
+    axes[-1].set(title="weights over iterations, trial 0 (via-point at the dashed line)",
+                 xlabel="iteration", ylabel="weight", ylim=(-0.05, 1.05))
+    axes[-1].legend(fontsize=7)
     out = _save(figure, stem, "_modes.png")
     curve, ax = plt.subplots(figsize=(7, 4.5), constrained_layout=True)
     for i, (name, key, label) in enumerate((
             ("single", "rewards", "one Gaussian (REPS): its mean"),
             ("mixture", "best_component_rewards", "mixture: its best component's mean"),
-            ("mixture_via_point", "rewards", "mixture + via-point: its heaviest component"))):
+            ("mixture_via_point", "rewards", "mixture + via-point: its heaviest component"),
+            ("mixture_via_point_fallback", "rewards", "the same, the prior as fallback"),
+            ("mixture_window_via_point", "rewards", "via-point at t ∈ [0.2, 0.8]"),
+            ("mixture_window_via_point_fallback", "rewards",
+             "via-point at t ∈ [0.2, 0.8], the prior as fallback"))):
+        if name not in methods:  # results written before the fallback existed
+            continue
         entry = methods[name]
         R, x = -np.asarray(entry[key]), np.asarray(entry["samples"])
         # Median and quartiles: rewards span decades and are skewed (a ± std band would
