@@ -126,7 +126,8 @@ def plot_late(results: dict, stem: Path) -> list[Path]:
     if finals:  # the word each method ends with (runs from before it was stored have none)
         columns = 3
         rows = -(-len(finals) // columns)
-        fig, axes = plt.subplots(rows, columns, figsize=(12, 2.6 * rows), constrained_layout=True,
+        fig, axes = plt.subplots(rows, columns, figsize=(12, 2.1 * rows + 0.4),
+                                 constrained_layout=True,
                                  squeeze=False)
         for ax, name in zip(axes.flat, finals, strict=False):
             entry = methods[name]
