@@ -106,8 +106,10 @@ def test_a_fallback_component_is_exact_and_takes_the_weight_only_when_nothing_el
     assert mixture.condition(far).num_components == 2
     with pytest.raises(ValueError, match="weight"):
         mixture.with_component(prior, 1.0)
-    with pytest.raises(ValueError, match="weight"):
+    with pytest.raises(ValueError, match="fallback_weight must be finite and > 0"):
         mixture.condition(far, fallback=prior, fallback_weight=0.0)
+    with pytest.raises(TypeError, match="fallback_weight must be a real number"):
+        mixture.condition(far, fallback=prior, fallback_weight="a little")
     with pytest.raises(TypeError, match="fallback"):
         mixture.condition(far, fallback=mixture)
 
@@ -375,5 +377,8 @@ def test_a_search_with_a_fallback_learns_the_solution_no_component_had(tmp_path)
         PolicySearch(prior, task, samples=10, epsilon=1.0, correction_fallback=prior)
     with pytest.raises(TypeError, match="correction_fallback must be a DMPPolicy"):
         make(correction_fallback=MixturePolicy(torch.zeros(2), narrow))
-    with pytest.raises(ValueError, match="weight must be in"):
+    with pytest.raises(ValueError, match=r"correction_fallback_weight must be in \(0, 1\)"):
         make(correction_fallback=prior, correction_fallback_weight=1.5)
+    with pytest.raises(ValueError, match="components\\[2\\] starts elsewhere"):
+        make(correction_fallback=DMPPolicy.from_prior(task.dmp, goal_variance=1.0,
+                                                      weight_variance=1.0, y0=[0.3, 0.3]))

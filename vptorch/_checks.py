@@ -15,6 +15,7 @@ __all__ = [
     "as_tensor",
     "check_count",
     "check_finite",
+    "check_fraction",
     "check_positive",
     "check_shape",
     "check_times",
@@ -79,6 +80,14 @@ def check_positive(value: float, name: str, *, allow_zero: bool = False) -> floa
     if not (math.isfinite(value) and ok):
         bound = ">= 0" if allow_zero else "> 0"
         raise ValueError(f"{name} must be finite and {bound}, got {value}")
+    return value
+
+
+def check_fraction(value, name: str) -> float:
+    """``value`` as a float, or an error unless it is a real number strictly in (0, 1)."""
+    value = check_positive(value, name)
+    if not value < 1:
+        raise ValueError(f"{name} must be in (0, 1), got {value}")
     return value
 
 

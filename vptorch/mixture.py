@@ -58,7 +58,7 @@ from collections.abc import Sequence
 import torch
 from torch.distributions import Distribution, constraints
 
-from ._checks import as_tensor, check_count, check_finite, check_positive
+from ._checks import as_tensor, check_count, check_finite, check_fraction
 from .distributions import cholesky_factor
 from .policy import DMPPolicy
 from .timing import DEFAULT_NODES
@@ -224,9 +224,7 @@ class MixturePolicy(Distribution):
 
         The others keep their proportions, scaled by 1 − ``weight``; ``component`` is last.
         """
-        weight = check_positive(weight, "weight")
-        if not weight < 1:
-            raise ValueError(f"weight must be in (0, 1), got {weight}")
+        weight = check_fraction(weight, "weight")
         logits = torch.cat([self.logits + math.log1p(-weight),
                             self.logits.new_tensor([math.log(weight)])])
         return MixturePolicy(logits, [*self.components, component])
@@ -257,6 +255,8 @@ class MixturePolicy(Distribution):
             max_components = check_count(max_components, "max_components")
         if fallback is not None and not isinstance(fallback, DMPPolicy):
             raise TypeError(f"fallback must be a DMPPolicy, got {type(fallback).__name__}")
+        if fallback is not None:
+            fallback_weight = check_fraction(fallback_weight, "fallback_weight")
         if not via_points:
             return self
         if fallback is not None:

@@ -29,7 +29,7 @@ from pathlib import Path
 
 import torch
 
-from ._checks import check_count, check_positive
+from ._checks import check_count, check_fraction, check_positive
 from .methods import CREPS, REPS
 from .mixture import MixturePolicy
 from .objectives import functional as fn
@@ -225,7 +225,9 @@ class PolicySearch:
             if not isinstance(correction_fallback, DMPPolicy):
                 raise TypeError(f"correction_fallback must be a DMPPolicy, got "
                                 f"{type(correction_fallback).__name__}")
-            # Validates λ and that the fallback fits the components (DMP, start, shapes).
+            correction_fallback_weight = check_fraction(correction_fallback_weight,
+                                                        "correction_fallback_weight")
+            # Checks that the fallback fits the components (DMP, start state, shapes).
             policy.with_component(correction_fallback, correction_fallback_weight)
         self.correction_fallback = correction_fallback
         self.correction_fallback_weight = float(correction_fallback_weight)
