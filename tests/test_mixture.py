@@ -50,16 +50,21 @@ def dense(mixture, vias):
     return np.exp(log_w - np.logaddexp.reduce(log_w)), means, covs
 
 
+def assert_matches_dense(posterior, prior_mixture, vias, *, covariance_rtol=1e-9):
+    """``posterior`` against :func:`dense` conditioning of ``prior_mixture`` on ``vias``."""
+    w, means, covs = dense(prior_mixture, vias)
+    np.testing.assert_allclose(posterior.weights.numpy(), w, rtol=1e-9, atol=1e-15)
+    for k, comp in enumerate(posterior.components):
+        np.testing.assert_allclose(comp.mean.numpy(), means[k], rtol=1e-9, atol=1e-12)
+        np.testing.assert_allclose(comp.covariance_matrix.numpy(), covs[k],
+                                   rtol=covariance_rtol, atol=1e-12)
+
+
 def test_conditioning_matches_the_dense_reference():
     mixture = two_modes(np.random.default_rng(0))
     vias = [ViaPoint(0.4, [0.5, -0.3], 0.05), ViaPoint(0.8, [1.0], 0.02, dofs=[1])]
     posterior = mixture.condition(vias)
-    w, means, covs = dense(mixture, vias)
-    np.testing.assert_allclose(posterior.weights.numpy(), w, rtol=1e-9, atol=1e-15)
-    for k, comp in enumerate(posterior.components):
-        np.testing.assert_allclose(comp.mean.numpy(), means[k], rtol=1e-9, atol=1e-12)
-        np.testing.assert_allclose(comp.covariance_matrix.numpy(), covs[k], rtol=1e-9,
-                                   atol=1e-12)
+    assert_matches_dense(posterior, mixture, vias)
 
 
 def test_joint_equals_sequential_and_a_via_point_picks_a_mode():
@@ -95,12 +100,7 @@ def test_a_fallback_component_is_exact_and_takes_the_weight_only_when_nothing_el
     far = [ViaPoint(0.5, [0.7, 4.0], 0.01)]  # > 10 σ from both, 2 σ from the prior
     for vias, fallback_share in ((near, (0, 1e-2)), (far, (0.99, 1))):
         posterior = mixture.condition(vias, fallback=prior, fallback_weight=lam)
-        w_ref, means, covs = dense(widened, vias)
-        np.testing.assert_allclose(posterior.weights.numpy(), w_ref, rtol=1e-9, atol=1e-15)
-        for k, comp in enumerate(posterior.components):
-            np.testing.assert_allclose(comp.mean.numpy(), means[k], rtol=1e-9, atol=1e-12)
-            np.testing.assert_allclose(comp.covariance_matrix.numpy(), covs[k], rtol=1e-8,
-                                       atol=1e-12)
+        assert_matches_dense(posterior, widened, vias, covariance_rtol=1e-8)
         assert fallback_share[0] <= posterior.weights[-1] <= fallback_share[1]
     # Without a fallback the far via-point can only pick the less unlikely component.
     assert mixture.condition(far).num_components == 2
