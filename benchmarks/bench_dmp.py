@@ -50,6 +50,15 @@ def main() -> None:
     report("bare GEMM of the same shape", t_gemm)
     report("positions (cached grid)", t_pos, baseline=t_gemm, baseline_name="GEMM",
            target="<= 1.5x the time of the GEMM")
+    # The GEMM positions itself runs: θ with the start state (y0, ẏ0) as 2 more columns.
+    augmented = torch.cat([theta.unflatten(-1, (7, 7)), torch.zeros(150, 7, 2,
+                                                                   dtype=torch.float64)], -1)
+    rows_t = dmp.affine_rows(times).mT
+    t_pos_9, t_gemm_9 = timeit_pair(lambda: dmp.positions(theta, times, y0),
+                                    lambda: augmented @ rows_t, number=100, repeat=30)
+    report("  (its own 9-column GEMM, for the overhead)", t_gemm_9)
+    report("  positions against that GEMM", t_pos_9, baseline=t_gemm_9,
+           baseline_name="9-column GEMM")
     report("batched torch Euler roll-out, dt = 1 ms", t_euler)
     print(f"   closed form vs Euler: {t_euler / t_pos:.0f}x faster (target >= 50x)")
     y_exact = dmp.positions(theta, times, y0)
