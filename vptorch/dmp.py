@@ -330,8 +330,8 @@ class DMP:
         Differentiable in ``theta``, ``y0`` and ``yd0``.
         """
         theta = self.check_theta(theta)
-        if derivative not in (0, 1, 2):
-            _check_derivative(derivative)
+        if type(derivative) is not int or not 0 <= derivative <= 2:  # else already valid
+            derivative = _check_derivative(derivative)
         grid = self._recent_grid(times, derivative, theta.device)
         if grid is None:
             times_checked = check_times(times, device=theta.device)
