@@ -40,17 +40,23 @@ def _show_word(ax, figure, title):
            ylim=(target.shape[0] - 0.5, -0.5))
 
 
-def _curves(ax, results, names=None, labels=None):
+def _curves(ax, results, names=None, labels=None, *, quartiles: bool = False):
+    """Each method's reward curve: mean ± std over trials, or median and quartiles (for
+    skewed rewards on a log axis, where a ± std band can cross into rewards no run had)."""
     for i, name in enumerate(names or results["methods"]):
         entry = results["methods"].get(name)
         if entry is None:  # a run of some methods only (e.g. --methods)
             continue
         R = np.asarray(entry["rewards"])
         x = np.asarray(entry["samples"])
-        mean, std = R.mean(0), R.std(0)
+        if quartiles:
+            low, middle, high = np.percentile(R, [25, 50, 75], axis=0)
+        else:
+            middle, std = R.mean(0), R.std(0)
+            low, high = middle - std, middle + std
         label = (labels or {}).get(name, name.replace("_", " "))
-        ax.plot(x, mean, color=COLORS[i % len(COLORS)], label=f"{label} ({len(R)} trials)")
-        ax.fill_between(x, mean - std, mean + std, color=COLORS[i % len(COLORS)], alpha=0.2)
+        ax.plot(x, middle, color=COLORS[i % len(COLORS)], label=f"{label} ({len(R)} trials)")
+        ax.fill_between(x, low, high, color=COLORS[i % len(COLORS)], alpha=0.2)
     ax.set(xlabel="samples", ylabel="reward of the mean policy")
     ax.grid(alpha=0.3)
     ax.legend()
@@ -190,10 +196,10 @@ def plot_insertion(results: dict, stem: Path) -> list[Path]:
                                                     if kind == "cartesian" else "joint angles")
                            + ")",
              "via_points_position": "with the via-point (tip position only)",
-             "no_via_points": "without"})
+             "no_via_points": "without"}, quartiles=True)
     ax.set_yscale("symlog", linthresh=10)  # the paper's axis: linear in [-10, 10], log outside
     ax.set(ylabel="reward of the mean policy [−cm²]")
-    ax.set_title("Fig 2: peg insertion (mean ± std over trials)")
+    ax.set_title("Fig 2: peg insertion (median and quartiles over trials)")
     fig2 = _save(fig, stem, "_fig2.png")
 
     scene = results["scene"]
@@ -230,21 +236,26 @@ def _render_insertion(results: dict, stem: Path, title: str | None = None) -> Pa
     names = [n for n in ("via_points", "no_via_points") if "tip_path" in methods.get(n, {})]
     paths = [methods[n]["tip_path"] for n in names]
     colors = [matplotlib.colors.to_rgba(COLORS[i]) for i in range(len(names))]
+    # Two cameras: a path in front of the box seems to cross it from one side alone.
+    views = (("from the side", {}),
+             ("from above", {"elevation": -85.0, "azimuth": 135.0, "distance": 2.2}))
     try:
-        image = render_insertion(results["scene"]["box"], pose, paths, colors=colors,
-                                 width=640, height=480)
+        images = [render_insertion(results["scene"]["box"], pose, paths, colors=colors,
+                                   width=640, height=480, **camera) for _, camera in views]
     except RuntimeError as err:
         print(f"no MuJoCo rendering: {err}", file=sys.stderr)
         return None
-    fig, ax = plt.subplots(figsize=(6.4, 5.0), constrained_layout=True)
-    ax.imshow(image)
+    fig, axes = plt.subplots(1, 2, figsize=(12.8, 5.0), constrained_layout=True)
+    for ax, image, (view, _) in zip(axes, images, views, strict=True):
+        ax.imshow(image)
+        ax.set(xticks=[], yticks=[], xlabel=view)
     if title is None:  # name only the paths drawn (a via-point-only run has no orange one)
         drawn = ", ".join(f"{colour} {label}" for colour, label, name in (
             ("blue", "with the via-point", "via_points"),
             ("orange", "without", "no_via_points")) if name in names)
         title = (f"arm at its closest approach (with the via-point, trial 0)\n"
                  f"final tip paths: {drawn}")
-    ax.set(xticks=[], yticks=[], title=title)
+    fig.suptitle(title)
     return _save(fig, stem, "_render.png", dpi=100)
 
 
