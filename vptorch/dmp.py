@@ -453,7 +453,9 @@ def _batch_shape(a: torch.Size, b: torch.Size) -> torch.Size:
 
 
 def _nbytes(grid: _Grid) -> int:
-    return grid.affine.numel() * grid.affine.element_size()
+    # The kept GEMM operands in other dtypes count too (the float64 one is a view of affine).
+    copies = [t for t in grid.transposed.values() if t.data_ptr() != grid.affine.data_ptr()]
+    return sum(t.numel() * t.element_size() for t in (grid.affine, *copies))
 
 
 def _check_derivative(derivative) -> int:
