@@ -161,3 +161,42 @@ def test_box_parts_leave_the_hole_open_and_close_the_lid():
     assert inside((cx, cy + box.half_size[1] - 0.01, lid_z))
     assert not inside((cx, cy, box.top - box.lid - 0.01))  # the box's inside is empty
     assert inside((cx + box.half_size[0] - 0.01, cy, 0.1))  # a wall
+
+
+def test_the_scene_redraws_from_several_threads_at_once():
+    """A button's redraw (viser's handler thread) and the poller's may run together; each
+    replaces the same named nodes, and viser refuses to touch a node another thread just
+    removed: redraws are serialised."""
+    pytest.importorskip("viser")
+    pytest.importorskip("yourdfpy")
+    import socket
+    import threading
+
+    from vptorch.teach.scene import InsertionScene
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    session = TeachingSession(InsertionTeaching(threads=1), seed=0, samples=10, epsilon=0.5)
+    scene = InsertionScene(session, port=port, poll=0.01)
+    errors = []
+    state = session.state()
+
+    def redraw_many():
+        for _ in range(100):
+            try:
+                scene._redraw(state)
+            except Exception as err:  # noqa: BLE001 - any failure is the finding
+                errors.append(err)
+
+    try:
+        threads = [threading.Thread(target=redraw_many) for _ in range(4)]
+        for t in threads:
+            t.start()
+        for t in threads:
+            t.join()
+        assert errors == []
+        assert scene._poller.is_alive()
+    finally:
+        scene.stop()
+        session.close()

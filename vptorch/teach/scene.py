@@ -55,6 +55,10 @@ class InsertionScene:
         self.message = ""
         self._drawn = None
         self._lock = threading.Lock()
+        # viser's handler threads (buttons, the slider) and the poller all draw; each redraw
+        # replaces the same named nodes, and a node that another thread has just replaced
+        # cannot be touched, so drawing is serialised (re-entrant: a redraw places the marker).
+        self._drawing = threading.RLock()
         self._stop = threading.Event()
         self._build_scene()
         self._build_panel()
@@ -176,11 +180,18 @@ class InsertionScene:
     # ------------------------------------------------------------------ drawing
     def _poll(self, interval: float) -> None:
         while not self._stop.wait(interval):
-            state = self.session.state()
-            if _drawn_key(state) != self._drawn:
-                self._redraw(state)
+            try:
+                state = self.session.state()
+                if _drawn_key(state) != self._drawn:
+                    self._redraw(state)
+            except Exception as err:  # noqa: BLE001 - a failed redraw must not end polling
+                self.message = f"⚠ redraw failed: {type(err).__name__}: {err}"
 
     def _redraw(self, state: dict) -> None:
+        with self._drawing:
+            self._draw(state)
+
+    def _draw(self, state: dict) -> None:
         scene = self.server.scene
         mean = np.asarray(state["tip_mean"])
         std = np.asarray(state["tip_std"])
@@ -212,6 +223,10 @@ class InsertionScene:
 
     def _place_marker(self, state: dict, *, move_gizmo: bool) -> None:
         """The marker and the arm at the slider's time (linear between display times)."""
+        with self._drawing:
+            self._place(state, move_gizmo=move_gizmo)
+
+    def _place(self, state: dict, *, move_gizmo: bool) -> None:
         times = np.asarray(state["times"])
         t = float(self.time_slider.value)
         mean = np.asarray(state["tip_mean"])
