@@ -40,23 +40,27 @@ def _show_word(ax, figure, title):
            ylim=(target.shape[0] - 0.5, -0.5))
 
 
+def _band(ax, x, R, color, label: str, *, quartiles: bool = False) -> None:
+    """Curves R (trials, points) at x: mean ± std, or median and quartiles (for skewed
+    rewards on a log axis, where a ± std band can cross into rewards no run had)."""
+    if quartiles:
+        low, middle, high = np.percentile(R, [25, 50, 75], axis=0)
+    else:
+        middle, std = R.mean(0), R.std(0)
+        low, high = middle - std, middle + std
+    ax.plot(x, middle, color=color, label=f"{label} ({len(R)} trials)")
+    ax.fill_between(x, low, high, color=color, alpha=0.2)
+
+
 def _curves(ax, results, names=None, labels=None, *, quartiles: bool = False):
-    """Each method's reward curve: mean ± std over trials, or median and quartiles (for
-    skewed rewards on a log axis, where a ± std band can cross into rewards no run had)."""
+    """Each method's reward curve over trials (see :func:`_band`)."""
     for i, name in enumerate(names or results["methods"]):
         entry = results["methods"].get(name)
         if entry is None:  # a run of some methods only (e.g. --methods)
             continue
-        R = np.asarray(entry["rewards"])
-        x = np.asarray(entry["samples"])
-        if quartiles:
-            low, middle, high = np.percentile(R, [25, 50, 75], axis=0)
-        else:
-            middle, std = R.mean(0), R.std(0)
-            low, high = middle - std, middle + std
         label = (labels or {}).get(name, name.replace("_", " "))
-        ax.plot(x, middle, color=COLORS[i % len(COLORS)], label=f"{label} ({len(R)} trials)")
-        ax.fill_between(x, low, high, color=COLORS[i % len(COLORS)], alpha=0.2)
+        _band(ax, np.asarray(entry["samples"]), np.asarray(entry["rewards"]),
+              COLORS[i % len(COLORS)], label, quartiles=quartiles)
     ax.set(xlabel="samples", ylabel="reward of the mean policy")
     ax.grid(alpha=0.3)
     ax.legend()
@@ -347,12 +351,9 @@ def plot_multimodal(results: dict, stem: Path) -> list[Path]:
         if name not in methods:  # results written before the fallback existed
             continue
         entry = methods[name]
-        R, x = -np.asarray(entry[key]), np.asarray(entry["samples"])
-        # Median and quartiles: rewards span decades and are skewed (a ± std band would
-        # cross zero, a reward no policy has).
-        lo, mid, hi = np.percentile(R, [25, 50, 75], axis=0)
-        ax.plot(x, mid, color=COLORS[i], label=f"{label} ({len(R)} trials)")
-        ax.fill_between(x, lo, hi, color=COLORS[i], alpha=0.2)
+        # −reward spans decades on a log axis: median and quartiles.
+        _band(ax, np.asarray(entry["samples"]), -np.asarray(entry[key]), COLORS[i], label,
+              quartiles=True)
     ax.set(yscale="log", xlabel="samples", ylabel="−reward (log; lower is better)",
            title="median and quartiles over trials")
     ax.grid(alpha=0.3)
