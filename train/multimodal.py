@@ -102,8 +102,7 @@ def main(argv=None) -> dict:
             [search.rewards[0]] + [max(h["component_rewards"]) for h in search.history[1:]])
         entry.setdefault("component_rewards", []).append(search.component_rewards)
         entry.setdefault("weights", []).append(policy.weights.tolist())
-        taught = name != "mixture" and name.startswith("mixture")
-        if taught:
+        if is_taught(name):
             after = search.history[via_k]["weights"]
             entry.setdefault("upper_weight_after_via_point", []).append(
                 sum(w for w, s in zip(after, sides, strict=True) if s > 0))
@@ -147,6 +146,11 @@ def main(argv=None) -> dict:
     return results
 
 
+def is_taught(method: str) -> bool:
+    """Whether the method's mixture gets the teacher's via-point (the mixture_*via_point*)."""
+    return "via_point" in method
+
+
 def goals(results: dict, prior_reward: float) -> dict:
     """The issue's measures: how often a single Gaussian ends between the modes (in the
     disc), how often the mixture keeps both solutions (a component on each side, each with
@@ -161,9 +165,7 @@ def goals(results: dict, prior_reward: float) -> dict:
                 if w >= 0.1 and r >= max(rewards) - 0.1 * abs(prior_reward)]
         kept.append(1 in good and -1 in good)
     out["mixture_keeps_both_solutions"] = float(np.mean(kept))
-    for name in m:
-        if not (name != "mixture" and name.startswith("mixture")):
-            continue
+    for name in filter(is_taught, m):
         suffix = name.removeprefix("mixture").replace("_via_point", "")  # "", "_window", …
         upper = np.asarray(m[name]["upper_weight_after_via_point"])
         out[f"via_point_upper_weight_min{suffix}"] = float(upper.min())
