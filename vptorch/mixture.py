@@ -62,7 +62,7 @@ from ._checks import as_tensor, check_count, check_finite, check_fraction
 from .distributions import cholesky_factor
 from .policy import DMPPolicy
 from .timing import DEFAULT_NODES
-from .viapoints import ViaPoint, observation_model
+from .viapoints import ViaPoint, observation_model, split_by_timing
 
 __all__ = ["MixturePolicy"]
 
@@ -253,17 +253,16 @@ class MixturePolicy(Distribution):
         nodes = check_count(nodes, "nodes")
         if max_components is not None:
             max_components = check_count(max_components, "max_components")
-        if fallback is not None and not isinstance(fallback, DMPPolicy):
-            raise TypeError(f"fallback must be a DMPPolicy, got {type(fallback).__name__}")
         if fallback is not None:
+            if not isinstance(fallback, DMPPolicy):
+                raise TypeError(f"fallback must be a DMPPolicy, got {type(fallback).__name__}")
             fallback_weight = check_fraction(fallback_weight, "fallback_weight")
         if not via_points:
             return self
         if fallback is not None:
             return self.with_component(fallback, fallback_weight).condition(
                 via_points, max_components=max_components, nodes=nodes)
-        fixed = [v for v in via_points if not v.has_uncertain_time]
-        uncertain = [v for v in via_points if v.has_uncertain_time]
+        fixed, uncertain = split_by_timing(via_points)
         posterior = self
         if fixed:
             log_w = self.logits + self.marginal_log_likelihoods(fixed)

@@ -7,7 +7,6 @@ policy exactly (see :mod:`vptorch.viapoints`).
 
 from __future__ import annotations
 
-import operator
 from collections.abc import Sequence
 
 import torch
@@ -17,7 +16,7 @@ from ._checks import as_tensor, check_count, check_finite, check_positive, check
 from .corrections import deform_for, widen_for
 from .distributions import LinearGaussian, cholesky_factor
 from .timing import DEFAULT_NODES, uncertain_time_mixture
-from .viapoints import ViaPoint, condition_dmp, dofs_independent
+from .viapoints import ViaPoint, condition_dmp, dofs_independent, split_by_timing
 
 __all__ = ["DMPPolicy"]
 
@@ -140,13 +139,11 @@ class DMPPolicy(LinearGaussian):
             return widen_for(self, via_points, widen).condition(via_points)
         if deform is not None:
             return deform_for(self, via_points, deform).condition(via_points)
-        uncertain = [] if _all_fixed_times(via_points) else [
-            v for v in via_points if v.has_uncertain_time]  # all ViaPoint by now
+        fixed, uncertain = split_by_timing(via_points)  # all ViaPoint by now
         if uncertain:
             # Fixed-time via-points jointly (exact), then each uncertain one in turn: its
             # exact posterior is a mixture over times, replaced by its moments (see
             # vptorch.timing). Several uncertain ones in one call are thus each moment-matched.
-            fixed = [v for v in via_points if not v.has_uncertain_time]
             posterior = self.condition(fixed) if fixed else self
             for via in uncertain:
                 mean_matrix, covariance = uncertain_time_mixture(posterior, via).moments(
@@ -204,16 +201,6 @@ class DMPPolicy(LinearGaussian):
         """Trajectories of sampled θ: shape ``sample_shape + batch + (T, D)``."""
         theta = self.sample(sample_shape, generator=generator)
         return self.dmp.trajectory(theta, times, self.y0, self.yd0, derivative)
-
-
-_TIME_STD, _TIME_WINDOW = operator.attrgetter("time_std"), operator.attrgetter("time_window")
-
-
-def _all_fixed_times(via_points) -> bool:
-    """Whether no via-point has an uncertain time (C-level passes: cheap at 50 via-points)."""
-    n = len(via_points)
-    return (list(map(_TIME_STD, via_points)).count(None) == n
-            and list(map(_TIME_WINDOW, via_points)).count(None) == n)
 
 
 def _is_single(via_points) -> bool:

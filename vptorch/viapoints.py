@@ -341,8 +341,23 @@ def _stack(dmp, via_points, starts: torch.Tensor, num_features: int,
                   noise.to(dtype=dtype, device=device))
 
 
-_TIME, _DERIVATIVE, _DOFS, _POSITION, _VARIANCE = map(
-    operator.attrgetter, ("time", "derivative", "dofs", "position", "variance"))
+_TIME, _DERIVATIVE, _DOFS, _POSITION, _VARIANCE, _TIME_STD, _TIME_WINDOW = map(
+    operator.attrgetter,
+    ("time", "derivative", "dofs", "position", "variance", "time_std", "time_window"))
+
+
+def split_by_timing(via_points: Sequence[ViaPoint]) -> tuple[list, list]:
+    """(at fixed times, at uncertain times) of ``via_points``, each in the given order.
+
+    The common case, every time fixed, is told by C-level passes (cheap at 50 via-points).
+    """
+    via_points = list(via_points)
+    n = len(via_points)
+    if (list(map(_TIME_STD, via_points)).count(None) == n
+            and list(map(_TIME_WINDOW, via_points)).count(None) == n):
+        return via_points, []
+    return ([v for v in via_points if not v.has_uncertain_time],
+            [v for v in via_points if v.has_uncertain_time])
 
 
 def _affine_rows(dmp, times: list[float], derivative: int, device) -> torch.Tensor:
