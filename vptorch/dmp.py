@@ -44,7 +44,6 @@ from ._quadrature import affine_rows
 __all__ = ["DMP"]
 
 _CACHE_BYTES = 64 * 2**20  # cached grids are evicted, oldest first, beyond this
-_FLOATS = (torch.float64, torch.float32, torch.float16, torch.bfloat16)
 _EXPANDED_NUMEL = 2**18  # larger broadcast start states are not kept (2 MiB in float64)
 
 
@@ -362,7 +361,7 @@ class DMP:
     # ------------------------------------------------------------------ helpers
     def check_theta(self, theta) -> torch.Tensor:
         """Validate θ of shape (…, P) and return it as a floating tensor."""
-        if not (type(theta) is torch.Tensor and theta.dtype in _FLOATS and theta.dim()
+        if not (type(theta) is torch.Tensor and theta.is_floating_point() and theta.dim()
                 and theta.shape[-1] == self.num_params):  # the hot loop's case skips these
             theta = as_tensor(theta, "theta")
             check_shape(theta, "theta", [self.num_params])

@@ -471,6 +471,8 @@ class PolicySearch:
         widened = mixture.condition(corrections, max_components=self.max_components,
                                     fallback=self.correction_fallback,
                                     fallback_weight=self.correction_fallback_weight)
+        # Both are conditioned: the one without the fallback is not the other minus its last
+        # components, as max_components splits each component by the count K (K + 1 here).
         # The fallback's posterior components come last (several for an uncertain time).
         added = widened.num_components - posterior.num_components
         return widened if float(widened.weights[-added:].sum()) >= 1e-6 else posterior
