@@ -228,6 +228,40 @@ def test_sampling_log_prob_and_moments():
     assert mixture.has_rsample is False
 
 
+def test_an_expanded_mixture_is_the_same_mixture_for_every_member():
+    mixture = two_modes(np.random.default_rng(5))
+    P = mixture.event_shape[0]
+    batch = mixture.expand((3, 2))
+    assert batch.batch_shape == (3, 2) and batch.expand(()).batch_shape == ()
+    assert batch.mean.shape == (3, 2, P) and batch.variance.shape == (3, 2, P)
+    samples = batch.sample((20_000,), generator=torch.Generator().manual_seed(1))
+    assert samples.shape == (20_000, 3, 2, P)
+    assert_sample_moments(samples, batch.mean, batch.covariance_matrix)
+    # Members draw independently: the first entry of two members is uncorrelated.
+    a, b = samples[:, 0, 0, 0], samples[:, 2, 1, 0]
+    assert abs(float(torch.corrcoef(torch.stack([a, b]))[0, 1])) < 5 / 20_000**0.5
+    theta = samples[:4, :1, :1]  # (4, 1, 1, P) broadcast against the batch
+    ref = np.logaddexp.reduce([np.log(w) + stats.multivariate_normal(
+        c.mean.numpy(), c.covariance_matrix.numpy()).logpdf(theta[:, 0, 0].numpy())
+        for w, c in zip(mixture.weights.numpy(), mixture.components, strict=True)], axis=0)
+    got = batch.log_prob(theta)
+    assert got.shape == (4, 3, 2)
+    np.testing.assert_allclose(got.numpy(), np.broadcast_to(ref[:, None, None], (4, 3, 2)),
+                               rtol=1e-10)
+    assert batch.log_prob(theta[0, 0, 0]).shape == (3, 2)
+    with pytest.raises(ValueError, match="broadcast"):
+        batch.log_prob(torch.zeros(4, P, dtype=torch.float64))
+    # Conditioning gives every member the one exact posterior.
+    vias = [ViaPoint(0.4, [0.3, -0.2], 1e-2)]
+    posterior = batch.condition(vias)
+    assert posterior.batch_shape == (3, 2)
+    assert_matches_dense(posterior, mixture, vias)
+    mean, cov = posterior.trajectory_moments(torch.linspace(0, 1, 5))
+    assert mean.shape == (3, 2, 5, 2) and cov.shape == (3, 2, 5, 2, 2)
+    with pytest.raises(NotImplementedError, match="discrete"):
+        batch.rsample()
+
+
 def test_bad_mixtures_are_named():
     mixture = two_modes(np.random.default_rng(4))
     a, b = mixture.components

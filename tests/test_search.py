@@ -204,6 +204,17 @@ def test_bad_tasks_and_options():
                  fit_options={"min_variance": 1e-6}).run(1, progress=False)
     with pytest.raises(ValueError, match="epsilon"):
         PolicySearch(prior7(), quadratic, samples=10, epsilon=0.0)
+    for not_a_number in ("0.5", True):  # float() takes both; a bound must be a number
+        with pytest.raises(TypeError, match="epsilon must be a real number"):
+            PolicySearch(prior7(), quadratic, samples=10, epsilon=not_a_number)
+    with pytest.raises(ValueError, match=r"one policy \(batch shape \(\)\), got batch shape "
+                                         r"\(3,\)"):
+        PolicySearch(prior7().expand((3,)), quadratic, samples=10, epsilon=0.5)
+    search = PolicySearch(prior7(), quadratic, samples=10, epsilon=0.5)
+    for count in (-1, 2.5, "3"):
+        with pytest.raises(ValueError, match="iterations must be an integer >= 0"):
+            search.run(count, progress=False)
+    assert search.iteration == 0 and not search.history  # nothing ran
     with pytest.raises(TypeError, match="teacher"):
         PolicySearch(prior7(), quadratic, samples=10, epsilon=0.5, teacher=object())
     with pytest.raises(ValueError, match="schedule"):

@@ -191,6 +191,32 @@ def _box_edges(ax, box):
             top, color="k", lw=1.2)
 
 
+def _label_symlog_axis(ax, min_gap: float = 0.045) -> None:
+    """Plain-number ticks at 1-2-5 steps on a negative symlog axis.
+
+    Its own locator labels decades only: a run from −70 to −1 showed one tick (−10¹). Ticks
+    closer than ``min_gap`` of the axis height to a kept one are dropped, decades and 0
+    kept first (on a wide axis the linear part |y| < 10 is thin, and −1 would sit on 0).
+    """
+    lo, hi = ax.get_ylim()
+    nice = [-m * 10**e for e in range(6, 0, -1) for m in (5, 2, 1)] + [-5, -1, 0]
+    candidates = [t for t in nice if lo <= t <= hi]
+    to_axes = ax.transScale + ax.transLimits  # data → axes fraction, for y
+    height = {t: to_axes.transform((0, t))[1] for t in candidates}
+
+    def priority(t):
+        decade = t == 0 or abs(t) >= 10 and float(f"{abs(t):.0e}"[0]) == 1
+        return (0 if decade else 1 if abs(t) in (5, 50, 500, 5000, 50000) else 2, abs(t))
+
+    kept = []
+    for t in sorted(candidates, key=priority):
+        if all(abs(height[t] - height[k]) >= min_gap for k in kept):
+            kept.append(t)
+    kept.sort()
+    ax.set_yticks(kept, [f"{t:g}".replace("-", "\N{MINUS SIGN}") for t in kept])
+    ax.set_ylim(lo, hi)
+
+
 def plot_insertion(results: dict, stem: Path) -> list[Path]:
     fig, ax = plt.subplots(figsize=(7, 4.5), constrained_layout=True)
     kind = results["config"].get("via_point", "joint")
@@ -202,6 +228,7 @@ def plot_insertion(results: dict, stem: Path) -> list[Path]:
              "via_points_position": "with the via-point (tip position only)",
              "no_via_points": "without"}, quartiles=True)
     ax.set_yscale("symlog", linthresh=10)  # the paper's axis: linear in [-10, 10], log outside
+    _label_symlog_axis(ax)
     ax.set(ylabel="reward of the mean policy [−cm²]")
     ax.set_title("Fig 2: peg insertion (median and quartiles over trials)")
     fig2 = _save(fig, stem, "_fig2.png")

@@ -71,7 +71,13 @@ def check_count(value, name: str, minimum: int = 1) -> int:
 
 
 def check_positive(value: float, name: str, *, allow_zero: bool = False) -> float:
-    """Raise ``ValueError`` unless ``value`` is a finite (strictly) positive number."""
+    """Raise ``ValueError`` unless ``value`` is a finite (strictly) positive number.
+
+    Strings and booleans are not numbers here, though ``float`` takes them: ``"0.5"`` from
+    an unparsed config or ``True`` for a flag is a caller's mistake, not a bound of 0.5 or 1.
+    """
+    if isinstance(value, (str, bytes, bool)):
+        raise TypeError(f"{name} must be a real number, got {type(value).__name__} {value!r}")
     try:
         value = float(value)
     except (TypeError, ValueError) as err:

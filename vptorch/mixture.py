@@ -80,6 +80,11 @@ class MixturePolicy(Distribution):
     ``sample`` draws a component, then θ from it; there is no ``rsample`` (the choice of
     component is discrete). ``mean`` and ``covariance_matrix`` are the mixture's exact moments.
 
+    ``expand(batch_shape)`` gives the same mixture for every member of a batch, as torch's
+    ``expand`` does for unbatched parameters: ``sample``, ``log_prob``, the moments,
+    ``trajectory_moments`` and ``condition`` follow the batch shape, while the per-component
+    ``logits``, ``weights``, ``components`` and ``marginal_log_likelihoods`` stay shared (K,).
+
     Examples
     --------
     >>> left, right = prior.condition([via_left]), prior.condition([via_right])
@@ -143,7 +148,7 @@ class MixturePolicy(Distribution):
     @property
     def mean(self) -> torch.Tensor:
         means, _ = self._stacked()
-        return self.weights @ means
+        return self._batched(self.weights @ means, 1)
 
     @property
     def covariance_matrix(self) -> torch.Tensor:
@@ -151,22 +156,36 @@ class MixturePolicy(Distribution):
         means, covariances = self._stacked()
         w = self.weights
         spread = means - w @ means
-        return torch.einsum("k,kpq->pq", w, covariances) + torch.einsum(
-            "k,kp,kq->pq", w, spread, spread)
+        return self._batched(torch.einsum("k,kpq->pq", w, covariances) + torch.einsum(
+            "k,kp,kq->pq", w, spread, spread), 2)
 
     @property
     def variance(self) -> torch.Tensor:
-        return self.covariance_matrix.diagonal()
+        return self.covariance_matrix.diagonal(dim1=-2, dim2=-1)
 
     def expand(self, batch_shape, _instance=None):
-        if torch.Size(batch_shape) != torch.Size():
-            raise NotImplementedError("MixturePolicy has batch shape (); condition or sample "
-                                      "it per context")
-        return self
+        """This mixture for every member of ``batch_shape`` (its parameters are shared)."""
+        batch_shape = torch.Size(batch_shape)
+        new = self._get_checked_instance(MixturePolicy, _instance)
+        new.logits, new.components = self.logits, self.components
+        Distribution.__init__(new, batch_shape, self.event_shape, validate_args=False)
+        new._validate_args = self._validate_args
+        return new
+
+    def _unexpanded(self) -> MixturePolicy:
+        """The mixture of batch shape (), whose parameters an expanded one shares."""
+        return self if not self.batch_shape else self.expand(torch.Size())
+
+    def _batched(self, value: torch.Tensor, event_dims: int) -> torch.Tensor:
+        """``value`` of one mixture (its last ``event_dims`` dims) broadcast to the batch."""
+        if not self.batch_shape:
+            return value
+        return value.expand(self.batch_shape + value.shape[value.dim() - event_dims:])
 
     def sample(self, sample_shape=torch.Size(), generator: torch.Generator | None = None):
-        """θ of shape ``sample_shape + (P,)``: a component per draw, then θ from it."""
-        shape = torch.Size(sample_shape)
+        """θ of shape ``sample_shape + batch_shape + (P,)``: a component per draw, then θ
+        from it (the members of an expanded mixture draw independently)."""
+        shape = torch.Size(sample_shape) + self.batch_shape
         n = shape.numel()
         with torch.no_grad():
             choice = torch.multinomial(self.weights, max(n, 1), replacement=True,
@@ -177,9 +196,26 @@ class MixturePolicy(Distribution):
         return theta.reshape(shape + self.event_shape)
 
     def log_prob(self, value) -> torch.Tensor:
-        """log Σ_k w_k N(θ; μ_k, Σ_k), shape of ``value`` without its last dimension."""
+        """log Σ_k w_k N(θ; μ_k, Σ_k), of shape ``value.shape[:-1]`` broadcast with the
+        batch shape."""
+        if self._validate_args:
+            self._validate_sample(value)
         per = torch.stack([c.log_prob(value) for c in self.components], -1)
-        return torch.logsumexp(per + self.logits, -1)
+        out = torch.logsumexp(per + self.logits, -1)
+        if self.batch_shape:  # checked whatever validate_args says: a wrong shape is no density
+            try:
+                shape = torch.broadcast_shapes(out.shape, self.batch_shape)
+            except RuntimeError:
+                raise ValueError(f"value of shape {tuple(value.shape)} does not broadcast with "
+                                 f"batch_shape + event_shape = "
+                                 f"{tuple(self.batch_shape + self.event_shape)}") from None
+            out = out.expand(shape)
+        return out
+
+    def rsample(self, sample_shape=torch.Size()):
+        raise NotImplementedError("MixturePolicy has no rsample: the choice of a component is "
+                                  "discrete, so a draw is not a differentiable function of "
+                                  "the parameters (use sample, or log_prob for a score)")
 
     def entropy(self):
         raise NotImplementedError("a Gaussian mixture's entropy has no closed form")
@@ -191,14 +227,14 @@ class MixturePolicy(Distribution):
         return torch.stack([m for m, _ in moments]), torch.stack([s for _, s in moments])
 
     def trajectory_moments(self, times, derivative: int = 0):
-        """The mixture's mean (T, D) and covariance (T, D, D) of y(t), exact."""
+        """The mixture's mean (…, T, D) and covariance (…, T, D, D) of y(t), exact."""
         means, covariances = self.component_trajectory_moments(times, derivative)
         w = self.weights
         mean = torch.einsum("k,ktd->td", w, means)
         spread = means - mean
         covariance = torch.einsum("k,ktde->tde", w, covariances) + torch.einsum(
             "k,ktd,kte->tde", w, spread, spread)
-        return mean, covariance
+        return self._batched(mean, 2), self._batched(covariance, 3)
 
     # ------------------------------------------------------------------ conditioning
     def marginal_log_likelihoods(self, via_points: Sequence[ViaPoint]) -> torch.Tensor:
@@ -227,7 +263,7 @@ class MixturePolicy(Distribution):
         weight = check_fraction(weight, "weight")
         logits = torch.cat([self.logits + math.log1p(-weight),
                             self.logits.new_tensor([math.log(weight)])])
-        return MixturePolicy(logits, [*self.components, component])
+        return MixturePolicy(logits, [*self.components, component]).expand(self.batch_shape)
 
     def condition(self, via_points: ViaPoint | Sequence[ViaPoint], *,
                   max_components: int | None = None,
@@ -259,6 +295,10 @@ class MixturePolicy(Distribution):
             fallback_weight = check_fraction(fallback_weight, "fallback_weight")
         if not via_points:
             return self
+        if self.batch_shape:  # one posterior, shared by the whole batch again
+            return self._unexpanded().condition(
+                via_points, max_components=max_components, nodes=nodes, fallback=fallback,
+                fallback_weight=fallback_weight).expand(self.batch_shape)
         if fallback is not None:
             return self.with_component(fallback, fallback_weight).condition(
                 via_points, max_components=max_components, nodes=nodes)
@@ -291,5 +331,6 @@ class MixturePolicy(Distribution):
         w = [round(float(x), 4) for x in self.weights]
         shown = w if len(w) <= 8 else f"[{', '.join(map(str, w[:3]))}, …, " \
             f"{', '.join(map(str, w[-2:]))}]"
+        batch = f", batch_shape={tuple(self.batch_shape)}" if self.batch_shape else ""
         return f"MixturePolicy(weights={shown}, components={self.num_components}, " \
-            f"P={self.event_shape[0]})"
+            f"P={self.event_shape[0]}{batch})"

@@ -149,6 +149,10 @@ class PolicySearch:
         if not isinstance(policy, DMPPolicy | MixturePolicy):
             raise TypeError(f"policy must be a DMPPolicy or a MixturePolicy, got "
                             f"{type(policy).__name__}")
+        if policy.batch_shape != torch.Size():
+            raise ValueError(f"policy must be one policy (batch shape ()), got batch shape "
+                             f"{tuple(policy.batch_shape)}; the search samples its own "
+                             "episodes (samples=) and contexts (contexts=)")
         if isinstance(policy, MixturePolicy) and contexts is not None:
             raise NotImplementedError("a MixturePolicy searches one context (no contexts=)")
         if not callable(task):
@@ -485,6 +489,7 @@ class PolicySearch:
         The checkpoint is rewritten after every iteration, so an interrupted run (Ctrl-C, a
         killed job) continues where it stopped with the same numbers.
         """
+        iterations = check_count(iterations, "iterations", minimum=0)
         if checkpoint is not None and Path(checkpoint).exists():
             self.load(checkpoint)
             if self.iteration > iterations:

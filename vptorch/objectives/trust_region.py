@@ -47,7 +47,8 @@ class _KLSplit:
         step = mean_matrix - old_A
         shift = step if context is None else step @ context.T  # Δμ at α = 1, (P, N)
         whitened = torch.linalg.solve_triangular(old_L, shift, upper=False)
-        self.mean_at_one = 0.5 * float(whitened.pow(2).sum(0).mean())
+        # A number for the step-size search (α is not differentiated); detach says so.
+        self.mean_at_one = 0.5 * float(whitened.pow(2).sum(0).mean().detach())
         half = torch.linalg.solve_triangular(old_L, covariance_matrix, upper=False)
         lam = torch.linalg.eigvalsh(torch.linalg.solve_triangular(old_L, half.mT, upper=False))
         self._gap = lam.clamp_min(torch.finfo(lam.dtype).tiny) - 1
