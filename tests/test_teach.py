@@ -118,6 +118,18 @@ BAD_REQUESTS = [
     ("/api/via-points", b'{"time": 0.5, "position": [1], "variance": 1, "dofs": [2]}', "dofs"),
     ("/api/via-points", b'{"time": 0.5, "position": [1, 2], "variance": 1, "context": '
                         b'{"rotation": 0, "scale_x": 1, "scale_y": 1}}', "context"),
+    ("/api/via-points", b'{"time": 0.5, "position": [1, 2], "variance": 1, "time_std": 0}',
+     "time_std"),
+    ("/api/via-points", b'{"time": 0.5, "position": [1, 2], "variance": 1, "time_std": "a"}',
+     "time_std"),
+    ("/api/via-points", b'{"time": 0.5, "position": [1, 2], "variance": 1, "time_std": 5}',
+     "time_std"),
+    ("/api/via-points", b'{"time": 0.5, "position": [1, 2], "variance": 1, '
+                        b'"time_window": [0.6, 0.2]}', "time_window"),
+    ("/api/via-points", b'{"time": 0.5, "position": [1, 2], "variance": 1, '
+                        b'"time_window": 0.2}', "time_window"),
+    ("/api/via-points", b'{"time": 0.5, "position": [1, 2], "variance": 1, "time_std": 0.1, '
+                        b'"time_window": [0.2, 0.6]}', "time_window"),
     ("/api/undo", b"", "undo"),
     ("/api/redo", b"", "redo"),
     ("/api/undo", b'{"x": 1}', "body"),
@@ -219,6 +231,37 @@ def test_replay_ends_at_the_live_session_to_the_last_digit(studio, task, tmp_pat
     assert torch.equal(replayed.policy.scale_tril, live.scale_tril)
     assert replayed.rewards == studio.session.rewards
     assert replayed.iteration == studio.session.iteration == 5
+
+
+def test_a_via_point_at_an_uncertain_time_replays_and_reports_when(task):
+    session = TeachingSession(task, seed=4, samples=40)
+    taught = task.letters.via_points(30)
+    for via in taught[:12] + taught[13:]:
+        session.add_via_point({"time": via.time, "position": via.position.tolist(),
+                               "variance": 1.0})
+    # The 13th point of the word, its time given 0.03 s late and ± 0.05 s unsure.
+    truth = taught[12]
+    session.add_via_point({"time": truth.time + 0.03, "position": truth.position.tolist(),
+                           "variance": 1.0, "time_std": 0.05})
+    session.add_via_point({"time": 0.0, "position": taught[0].position.tolist(),
+                           "variance": 1.0, "time_window": [0.0, 0.1]})
+    (shown, window) = [v for v in session.state()["via_points"] if "time_posterior" in v]
+    # The posterior's mean time falls back towards the word's own time of that point.
+    assert abs(shown["time_posterior"]["mean_time"] - truth.time) < 0.015
+    assert window["time_posterior"]["times"][0] >= 0.0
+    assert window["time_posterior"]["times"][-1] <= 0.1
+    session.learn(2)
+    session.wait()
+    replayed = TeachingSession.replay(LetterTeaching(), session.log)
+    assert torch.equal(replayed.policy.mean_matrix, session.policy.mean_matrix)
+    assert replayed.rewards == session.rewards
+    # Not with a correction prior (those take fixed times), nor in a contextual session.
+    for other, field in ((TeachingSession(task, correction_radius=1.0), "time_std"),
+                         (TeachingSession(LetterTeaching(contextual=True)), "time_std")):
+        with pytest.raises(TeachingError, match="time_std") as err:
+            other.add_via_point({"time": 0.5, "position": [40.0, 10.0], "variance": 1.0,
+                                 "time_std": 0.05})
+        assert err.value.field == field and other.via_points == []
 
 
 def test_the_log_file_is_written_as_it_grows(task, tmp_path):

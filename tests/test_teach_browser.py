@@ -130,3 +130,66 @@ def test_a_bad_request_from_the_page_shows_the_error_and_keeps_the_state(browser
     assert "nothing to undo" in page.inner_text("#error")
     assert page.evaluate("window.studio.state().iteration") == 0
     page.close()
+
+
+ORANGE_PIXELS = """() => {
+  const c = document.getElementById("canvas");
+  const data = c.getContext("2d").getImageData(0, 0, c.width, c.height).data;
+  let n = 0;  // the time posterior's dots (#f08c00); the via-point's red has g < 90
+  for (let i = 0; i < data.length; i += 4)
+    if (data[i] > 200 && data[i + 1] > 90 && data[i + 1] < 190 && data[i + 2] < 90) n++;
+  return n;
+}"""
+
+
+def test_a_via_point_at_an_uncertain_time_shows_when_the_pen_passes_it(browser, studio):
+    """29 of the paper's 30 via-points taught, the 13th dragged from the page: at an exact
+    time, then unsure when (± 0.05 s). Writes results/teach_letters_uncertain_time.png."""
+    from vptorch import ViaPoint
+
+    task, server = studio
+    taught = task.letters.via_points(30)
+    others = taught[:12] + taught[13:]
+    for via in others:
+        server.session.add_via_point({"time": via.time, "position": via.position.tolist(),
+                                      "variance": 1.0})
+    page = open_page(browser, server)
+    assert "exact" in page.inner_text("#timing-value")
+    word = taught[12]
+    state = page.evaluate("window.studio.state()")
+    index = min(range(len(state["times"])), key=lambda i: abs(state["times"][i] - word.time))
+    grabbed = page.evaluate(f"window.studio.pagePoint(window.studio.state().mean[{index}])")
+    target = page.evaluate(f"window.studio.pagePoint({word.position.tolist()})")
+    drag(page, grabbed, target)
+    page.wait_for_function("window.studio.state().via_points.length === 30")
+    exact_orange = page.evaluate(ORANGE_PIXELS)
+    page.click("#undo")
+    page.wait_for_function("window.studio.state().via_points.length === 29")
+    page.fill("#timing", "0.05")
+    page.dispatch_event("#timing", "input")
+    assert "± 0.05 s" in page.inner_text("#timing-value")
+    drag(page, grabbed, target)
+    page.wait_for_function("window.studio.state().via_points.length === 30")
+    via = page.evaluate("window.studio.state().via_points")[-1]
+    assert via["time_std"] == pytest.approx(0.05)
+    # The posterior over when is the library's: the policy taught the 29 others, this one.
+    given = ViaPoint(via["time"], via["position"], via["variance"], time_std=0.05)
+    before = task.prior.condition(others)
+    direct = before.via_point_time_posterior(given)
+    posterior = via["time_posterior"]
+    times, density = torch.tensor(posterior["times"]), torch.tensor(posterior["density"])
+    torch.testing.assert_close(times, direct.times, rtol=0, atol=1e-6)
+    torch.testing.assert_close(density, direct.density, rtol=0, atol=1e-5)
+    assert posterior["mean_time"] == pytest.approx(float(direct.weights @ direct.times),
+                                                   abs=1e-6)
+    # The session conditioned on all 30 as the library does (to rounding: joint vs in turn).
+    torch.testing.assert_close(server.session.policy.mean_matrix,
+                               task.prior.condition([*others, given]).mean_matrix,
+                               rtol=1e-9, atol=1e-9)
+    # And the page draws it: orange dots along the mean path, none for the exact time.
+    uncertain_orange = page.evaluate(ORANGE_PIXELS)
+    print(f"orange pixels: exact {exact_orange}, uncertain {uncertain_orange}")
+    assert exact_orange < 5 < 20 < uncertain_orange, (exact_orange, uncertain_orange)
+    RESULTS.mkdir(exist_ok=True)
+    page.screenshot(path=str(RESULTS / "teach_letters_uncertain_time.png"))
+    page.close()

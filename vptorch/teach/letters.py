@@ -28,7 +28,7 @@ from ..envs.letters import PAPER_GOAL_VARIANCE, PAPER_WEIGHT_VARIANCE, LetterTas
 from ..envs.letters import context_features as letter_features
 from ..policy import DMPPolicy
 from ..viapoints import ViaPoint
-from .session import TeachingError
+from .session import TeachingError, check_number
 
 __all__ = ["LetterTeaching"]
 
@@ -51,6 +51,9 @@ class LetterTeaching:
 
     name = "letters"
     position_size = 2
+    # A teacher who knows where but not when (issue #17): t* ~ N(time, time_std²) on the
+    # movement, or uniform on time_window = [t0, t1].
+    via_point_fields = ("time_std", "time_window")
 
     def __init__(self, word: str = "robot", *, font: str = "cursive", reward: str = "paper",
                  contextual: bool = False, display_steps: int = 150,
@@ -100,10 +103,39 @@ class LetterTeaching:
         return letter_features(math.radians(values["rotation"]), values["scale_x"],
                                values["scale_y"])
 
+    def check_via_point_fields(self, request: dict) -> dict:
+        """Validate an uncertain time (``time_std`` or ``time_window``): the record's extras."""
+        std, window = request.get("time_std"), request.get("time_window")
+        if std is None and window is None:
+            return {}
+        field = "time_std" if std is not None else "time_window"
+        if std is not None and window is not None:
+            raise TeachingError("give time_std or time_window, not both", "time_window")
+        if self.contextual:
+            raise TeachingError(f"{field}: an uncertain time is for single-context sessions "
+                                "(a contextual via-point's models are grouped by its time)",
+                                field)
+        if std is not None:
+            std = check_number(std, "time_std")
+            if not 0 < std <= self.duration:
+                raise TeachingError(f"time_std must be in (0, {self.duration}] s, got {std}",
+                                    "time_std")
+            return {"time_std": std}
+        if not isinstance(window, list) or len(window) != 2:
+            raise TeachingError("time_window must be [t0, t1] (seconds)", "time_window")
+        t0, t1 = (check_number(t, "time_window") for t in window)
+        if not 0 <= t0 < t1 <= self.duration:
+            raise TeachingError(f"time_window must have 0 <= t0 < t1 <= {self.duration}, got "
+                                f"{window}", "time_window")
+        return {"time_window": [t0, t1]}
+
     def models(self, given) -> list[ViaPoint]:
         """The via-points (or via-point models) that the given records stand for."""
         if not self.contextual:
-            return [ViaPoint(g["time"], g["position"], g["variance"], dofs=g.get("dofs"))
+            return [ViaPoint(g["time"], g["position"], g["variance"], dofs=g.get("dofs"),
+                             time_std=g.get("time_std"),
+                             time_window=None if "time_window" not in g else
+                             tuple(g["time_window"]))
                     for g in given]
         by_time = defaultdict(list)
         for g in given:

@@ -154,6 +154,7 @@ class TeachingSession:
         self._given: list[dict] = []
         self._taught: list[dict] = []  # via-points folded into the base by learning
         self._policy = task.prior
+        self._time_posteriors = None  # (base, given, {index: posterior}) for the page
         self.rewards: list[float] = [self._search.mean_reward()]
         self.reward_samples: list[int] = [0]
         if log_path is not None:
@@ -195,7 +196,7 @@ class TeachingSession:
                 "contextual": self.task.contextual,
                 "duration": self.task.duration,
                 **picture,
-                "via_points": [{k: v[k] for k in v if k != "dofs"} for v in self._given],
+                "via_points": self._shown_via_points(),
                 "pending": len(self._pending),
                 "context": self.context,
                 "iteration": self.iteration,
@@ -367,6 +368,30 @@ class TeachingSession:
             return [json.loads(line) for line in f if line.strip()]
 
     # ------------------------------------------------------------------ internals
+    def _shown_via_points(self) -> list[dict]:
+        """The given via-points for the page; one at an uncertain time has its
+        ``time_posterior`` {times, density, mean_time}: when the policy, conditioned on the other
+        via-points, has the pen pass it (what :meth:`DMPPolicy.via_point_time_posterior`
+        reports). Recomputed only when the base policy or the via-points change."""
+        shown = [{k: v[k] for k in v if k != "dofs"} for v in self._given]
+        if not any("time_std" in v or "time_window" in v for v in self._given):
+            return shown
+        cached = self._time_posteriors
+        if cached is None or cached[0] is not self._base or cached[1] is not self._given:
+            models = self.task.models(self._given)
+            posteriors = {}
+            for i, record in enumerate(self._given):
+                if "time_std" in record or "time_window" in record:
+                    others = models[:i] + models[i + 1:]
+                    before = self._base.condition(others) if others else self._base
+                    at = before.via_point_time_posterior(models[i])
+                    posteriors[i] = {"times": _rounded(at.times), "density": _rounded(at.density),
+                                     "mean_time": round(float(at.weights @ at.times), 6)}
+            self._time_posteriors = cached = (self._base, self._given, posteriors)
+        for i, posterior in cached[2].items():
+            shown[i]["time_posterior"] = posterior
+        return shown
+
     def _check_via_point(self, request) -> dict:
         if not isinstance(request, dict):
             raise TeachingError("the body must be a JSON object {time, position, variance}",
@@ -413,6 +438,10 @@ class TeachingSession:
         record = {"time": t, "position": position, "variance": variance}
         if task_fields:
             record.update(self.task.check_via_point_fields(request))
+        uncertain = next((k for k in ("time_std", "time_window") if k in record), None)
+        if uncertain and (self.correction_radius is not None or self.correction_deformation):
+            raise TeachingError(f"{uncertain}: the correction priors take via-points at fixed "
+                                "times; start the studio without one", uncertain)
         if dofs is not None:
             record["dofs"] = dofs
         if self.task.contextual:
@@ -520,6 +549,10 @@ class TeachingSession:
         if self._log_file is not None:
             self._log_file.write(json.dumps(entry) + "\n")
             self._log_file.flush()
+
+
+def _rounded(tensor: torch.Tensor, digits: int = 6) -> list:
+    return torch.round(tensor.detach().to(torch.float64), decimals=digits).tolist()
 
 
 def check_number(value, name: str) -> float:

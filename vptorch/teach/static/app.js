@@ -24,6 +24,7 @@ window.studio = {
 };
 
 function variance() { return Math.pow(10, parseFloat($("variance").value)); }
+function timeStd() { return parseFloat($("timing").value); }  // 0: the grabbed time exactly
 
 function layout() {
   const { width, height } = state.canvas;
@@ -71,13 +72,26 @@ function draw() {
   for (const path of state.samples) polyline(path, "rgba(80, 130, 215, 0.5)", 1);
   polyline(state.mean, "#173f8a", 2.5);
   ctx.restore();
-  // via-points with their times
+  // via-points with their times; one at an uncertain time also shows its time posterior:
+  // dots on the mean path at the posterior's nodes, the more opaque the likelier that moment
   ctx.font = "11px system-ui"; ctx.textAlign = "left";
+  const boxed = [];
   for (const v of state.via_points) {
+    if (v.time_posterior) drawWhen(v.time_posterior);
     const [x, y] = toCanvas(v.position);
     ctx.beginPath(); ctx.arc(x, y, 5, 0, 2 * Math.PI);
     ctx.fillStyle = "#d9480f"; ctx.fill();
-    ctx.fillStyle = "#7a2a08"; ctx.fillText(v.time.toFixed(2), x + 7, y - 7);
+    // an uncertain time: as given, then → the posterior's mean time
+    const given = v.time_std ? `${v.time.toFixed(2)}±${v.time_std.toFixed(2)}`
+      : v.time_window ? `${v.time_window[0].toFixed(2)}–${v.time_window[1].toFixed(2)}` : v.time.toFixed(2);
+    const label = v.time_posterior ? `${given} → ${v.time_posterior.mean_time.toFixed(2)}` : given;
+    if (v.time_posterior) { boxed.push([label, x + 7, y - 7]); continue; }
+    ctx.fillStyle = "#7a2a08"; ctx.fillText(label, x + 7, y - 7);
+  }
+  for (const [label, x, y] of boxed) {  // on top, on white: long labels among many short ones
+    ctx.fillStyle = "rgba(255, 255, 255, 0.9)";
+    ctx.fillRect(x - 2, y - 11, ctx.measureText(label).width + 4, 14);
+    ctx.fillStyle = "#7a2a08"; ctx.fillText(label, x, y);
   }
   if (drag) {  // where the grabbed point will go
     const [gx, gy] = toCanvas(state.mean[drag.index]);
@@ -89,6 +103,27 @@ function draw() {
   drawRewards();
   controls();
   window.studio.redraws += 1;
+}
+
+function meanAt(t) {  // the mean path at time t, linear between the page's times
+  const ts = state.times, n = ts.length;
+  const u = Math.min(Math.max((t - ts[0]) / (ts[n - 1] - ts[0]), 0), 1) * (n - 1);
+  const i = Math.min(Math.floor(u), n - 2), f = u - i;
+  const [a, b] = [state.mean[i], state.mean[i + 1]];
+  return [a[0] + f * (b[0] - a[0]), a[1] + f * (b[1] - a[1])];
+}
+
+function drawWhen(posterior) {
+  const top = Math.max(...posterior.density);
+  posterior.times.forEach((t, g) => {
+    const [x, y] = toCanvas(meanAt(t));
+    const share = posterior.density[g] / top;
+    if (share < 0.02) return;  // nodes the posterior all but rules out
+    ctx.globalAlpha = share;
+    ctx.beginPath(); ctx.arc(x, y, 4, 0, 2 * Math.PI);
+    ctx.fillStyle = "#f08c00"; ctx.fill();
+  });
+  ctx.globalAlpha = 1;
 }
 
 function drawRewards() {
@@ -196,7 +231,9 @@ window.addEventListener("mouseup", async (event) => {
   const index = drag.index;
   drag = null;
   const started = performance.now();
-  await api("/api/via-points", { time: state.times[index], position: toTask(x, y), variance: variance() });
+  const body = { time: state.times[index], position: toTask(x, y), variance: variance() };
+  if (timeStd() > 0) body.time_std = timeStd();
+  await api("/api/via-points", body);
   window.studio.lastRoundTripMs = performance.now() - started;
 });
 
@@ -208,6 +245,11 @@ $("learn").onclick = () => api("/api/learn", { iterations: parseInt($("iteration
 $("pause").onclick = () => api("/api/pause", {});
 $("variance").oninput = () => { $("variance-value").textContent = variance().toPrecision(2); };
 $("variance").oninput();
+$("timing").oninput = () => {
+  const s = timeStd();
+  $("timing-value").textContent = s > 0 ? `± ${s.toFixed(2)} s (unsure when)` : "exact";
+};
+$("timing").oninput();
 
 function contextFromSliders() {
   const c = {};
