@@ -130,6 +130,10 @@ BAD_REQUESTS = [
                         b'"time_window": 0.2}', "time_window"),
     ("/api/via-points", b'{"time": 0.5, "position": [1, 2], "variance": 1, "time_std": 0.1, '
                         b'"time_window": [0.2, 0.6]}', "time_window"),
+    ("/api/via-points", b'{"time": 0.5, "position": [1e300, 2], "variance": 1}', "position"),
+    ("/api/via-points", b'{"time": 0.5, "position": [1, -1e10], "variance": 1}', "position"),
+    ("/api/via-points", b'{"time": 0.5, "position": [1e10], "variance": 1, "dofs": [1]}',
+     "position"),
     ("/api/undo", b"", "undo"),
     ("/api/redo", b"", "redo"),
     ("/api/undo", b'{"x": 1}', "body"),

@@ -104,7 +104,20 @@ class LetterTeaching:
                                values["scale_y"])
 
     def check_via_point_fields(self, request: dict) -> dict:
-        """Validate an uncertain time (``time_std`` or ``time_window``): the record's extras."""
+        """Validate an uncertain time (``time_std`` or ``time_window``): the record's extras.
+
+        Also refuses a position far off the canvas (the session has checked it is numbers):
+        the page cannot place one there, and a pen asked to reach 1e300 px leaves a policy
+        that learning cannot update. "Far" is ten canvas sizes: contexts scale up to 10×.
+        """
+        W, H = self.letters.width, self.letters.height
+        dofs = request.get("dofs") or [0, 1]  # the session has checked them
+        for value, j in zip(request["position"], dofs, strict=True):
+            size, axis = (W, H)[j], "xy"[j]
+            if not -10 * size <= value <= 11 * size:
+                raise TeachingError(f"position must lie within ten canvas sizes of the canvas "
+                                    f"({W} × {H} px): {axis} = {value} is not in "
+                                    f"[{-10 * size}, {11 * size}]", "position")
         std, window = request.get("time_std"), request.get("time_window")
         if std is None and window is None:
             return {}
