@@ -86,6 +86,12 @@ def test_with_context_and_expand(rng):
     assert expanded.batch_shape == (2, 3) and expanded.sample().shape == (2, 3, 4)
     torch.testing.assert_close(expanded.log_prob(torch.zeros(4)),
                                LinearGaussian(A[:, :1], cov).log_prob(torch.zeros(4)).expand(2, 3))
+    # A batch grows as torch's expand allows (new leading sizes, 1 → n), else it is named.
+    assert moved.expand((5, 7)).batch_shape == (5, 7)
+    for bad in ((3,), (7, 2), ()):
+        with pytest.raises(ValueError, match=r"cannot expand a distribution of batch shape "
+                                             r"\(7,\)"):
+            moved.expand(bad)
 
 
 def test_kl_divergence_against_closed_form(rng):

@@ -182,6 +182,14 @@ class LinearGaussian(MultivariateNormal):
 
     def expand(self, batch_shape, _instance=None):
         batch_shape = torch.Size(batch_shape)
+        try:
+            fits = torch.broadcast_shapes(batch_shape, self.batch_shape) == batch_shape
+        except RuntimeError:
+            fits = False
+        if not fits:
+            raise ValueError(f"cannot expand a distribution of batch shape "
+                             f"{tuple(self.batch_shape)} to {tuple(batch_shape)}: each "
+                             "existing size must match the new one or be 1")
         new = self._new(
             self.mean_matrix,
             self._unbroadcasted_scale_tril,
