@@ -98,6 +98,11 @@ def test_undo_redo_and_reset_restore_policies_exactly(studio, task):
     assert call(studio, "/api/undo", {})[0] == 200 and session.policy is one
 
 
+def via_body(**fields) -> bytes:
+    """A valid via-point request's JSON with ``fields`` changed."""
+    return json.dumps({"time": 0.5, "position": [1, 2], "variance": 1, **fields}).encode()
+
+
 BAD_REQUESTS = [
     ("/api/via-points", b"{not json", "body"),
     ("/api/via-points", b"[1, 2]", "body"),
@@ -118,22 +123,13 @@ BAD_REQUESTS = [
     ("/api/via-points", b'{"time": 0.5, "position": [1], "variance": 1, "dofs": [2]}', "dofs"),
     ("/api/via-points", b'{"time": 0.5, "position": [1, 2], "variance": 1, "context": '
                         b'{"rotation": 0, "scale_x": 1, "scale_y": 1}}', "context"),
-    ("/api/via-points", b'{"time": 0.5, "position": [1, 2], "variance": 1, "time_std": 0}',
-     "time_std"),
-    ("/api/via-points", b'{"time": 0.5, "position": [1, 2], "variance": 1, "time_std": "a"}',
-     "time_std"),
-    ("/api/via-points", b'{"time": 0.5, "position": [1, 2], "variance": 1, "time_std": 5}',
-     "time_std"),
-    ("/api/via-points", b'{"time": 0.5, "position": [1, 2], "variance": 1, '
-                        b'"time_window": [0.6, 0.2]}', "time_window"),
-    ("/api/via-points", b'{"time": 0.5, "position": [1, 2], "variance": 1, '
-                        b'"time_window": 0.2}', "time_window"),
-    ("/api/via-points", b'{"time": 0.5, "position": [1, 2], "variance": 1, "time_std": 0.1, '
-                        b'"time_window": [0.2, 0.6]}', "time_window"),
-    ("/api/via-points", b'{"time": 0.5, "position": [1e300, 2], "variance": 1}', "position"),
-    ("/api/via-points", b'{"time": 0.5, "position": [1, -1e10], "variance": 1}', "position"),
-    ("/api/via-points", b'{"time": 0.5, "position": [1e10], "variance": 1, "dofs": [1]}',
-     "position"),
+    *(("/api/via-points", via_body(**extra), field) for extra, field in (
+        ({"time_std": 0}, "time_std"), ({"time_std": "a"}, "time_std"),
+        ({"time_std": 5}, "time_std"), ({"time_window": [0.6, 0.2]}, "time_window"),
+        ({"time_window": 0.2}, "time_window"),
+        ({"time_std": 0.1, "time_window": [0.2, 0.6]}, "time_window"),
+        ({"position": [1e300, 2]}, "position"), ({"position": [1, -1e10]}, "position"),
+        ({"position": [1e10], "dofs": [1]}, "position"))),
     ("/api/undo", b"", "undo"),
     ("/api/redo", b"", "redo"),
     ("/api/undo", b'{"x": 1}', "body"),
