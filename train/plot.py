@@ -204,9 +204,10 @@ def _label_symlog_axis(ax, min_gap: float = 0.045) -> None:
     to_axes = ax.transScale + ax.transLimits  # data → axes fraction, for y
     height = {t: to_axes.transform((0, t))[1] for t in candidates}
 
-    def priority(t):
-        decade = t == 0 or abs(t) >= 10 and float(f"{abs(t):.0e}"[0]) == 1
-        return (0 if decade else 1 if abs(t) in (5, 50, 500, 5000, 50000) else 2, abs(t))
+    def priority(t):  # 0 and decades first, then 5s, then 2s and −1
+        lead = int(f"{abs(t):.0e}"[0])
+        decade = t == 0 or (abs(t) >= 10 and lead == 1)
+        return (0 if decade else 1 if lead == 5 else 2, abs(t))
 
     kept = []
     for t in sorted(candidates, key=priority):

@@ -83,9 +83,7 @@ class TimeMixture(NamedTuple):
         G keeps every node. Returns ``(log_weights (M,), mean_matrices (M, P, F),
         covariances (M, P, P))``, M ≤ ``count``, empty groups left out.
         """
-        count = int(count)
-        if count < 1:
-            raise ValueError(f"count must be >= 1, got {count}")
+        count = check_count(count, "count")
         G = self.times.shape[0]
         if count >= G:
             return self.log_weights, self.mean_matrices, self.covariances

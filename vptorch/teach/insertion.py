@@ -23,7 +23,7 @@ import torch
 from ..envs.insertion import InsertionTask
 from ..kinematics import CartesianViaPoint
 from ..policy import DMPPolicy
-from .session import TeachingError, check_number
+from .session import TeachingError, check_number, rounded
 
 __all__ = ["InsertionTeaching"]
 
@@ -119,10 +119,10 @@ class InsertionTeaching:
         samples, _ = self.kinematics.forward(joints)
         return {
             "times": self.times.tolist(),
-            "tip_mean": _rounded(mean),
-            "tip_std": _rounded(std),
-            "tip_samples": _rounded(samples),
-            "joints": _rounded(policy.mean_trajectory(self.times)),
+            "tip_mean": rounded(mean, 6),  # micrometres (and microradians)
+            "tip_std": rounded(std, 6),
+            "tip_samples": rounded(samples, 6),
+            "joints": rounded(policy.mean_trajectory(self.times), 6),
             "goal": self.task.goal.tolist(),
         }
 
@@ -130,7 +130,3 @@ class InsertionTeaching:
         """The simulated joint angles (steps, 7) of the mean policy: what the arm really does."""
         return self.task.joint_paths(policy.mean[None])[0]
 
-
-def _rounded(tensor: torch.Tensor, digits: int = 6) -> list:
-    """Micrometres (and microradians): a smaller, byte-stable JSON."""
-    return torch.round(tensor.detach().to(torch.float64), decimals=digits).tolist()

@@ -28,7 +28,7 @@ from ..envs.letters import PAPER_GOAL_VARIANCE, PAPER_WEIGHT_VARIANCE, LetterTas
 from ..envs.letters import context_features as letter_features
 from ..policy import DMPPolicy
 from ..viapoints import ViaPoint
-from .session import TeachingError, check_number
+from .session import TeachingError, check_number, rounded
 
 __all__ = ["LetterTeaching"]
 
@@ -184,14 +184,10 @@ class LetterTeaching:
                    else self.letters.to_pixels(s) for s in self.letters.strokes]
         return {
             "times": self.times.tolist(),
-            "mean": _rounded(mean),
-            "std": _rounded(std),
-            "samples": _rounded(samples),
-            "strokes": [_rounded(s) for s in strokes],
+            "mean": rounded(mean, 4),  # pixels to 1e-4
+            "std": rounded(std, 4),
+            "samples": rounded(samples, 4),
+            "strokes": [rounded(s, 4) for s in strokes],
             "canvas": {"width": self.letters.width, "height": self.letters.height},
         }
 
-
-def _rounded(tensor: torch.Tensor, digits: int = 4) -> list:
-    """Pixels to 1e-4 (the page needs no more): a smaller, byte-stable JSON."""
-    return torch.round(tensor.detach().to(torch.float64), decimals=digits).tolist()

@@ -374,18 +374,19 @@ class TeachingSession:
         via-points, has the pen pass it (what :meth:`DMPPolicy.via_point_time_posterior`
         reports). Recomputed only when the base policy or the via-points change."""
         shown = [{k: v[k] for k in v if k != "dofs"} for v in self._given]
-        if not any("time_std" in v or "time_window" in v for v in self._given):
+        if not any(map(_has_uncertain_time, self._given)):
             return shown
         cached = self._time_posteriors
         if cached is None or cached[0] is not self._base or cached[1] is not self._given:
             models = self.task.models(self._given)
             posteriors = {}
             for i, record in enumerate(self._given):
-                if "time_std" in record or "time_window" in record:
+                if _has_uncertain_time(record):
                     others = models[:i] + models[i + 1:]
                     before = self._base.condition(others) if others else self._base
                     at = before.via_point_time_posterior(models[i])
-                    posteriors[i] = {"times": _rounded(at.times), "density": _rounded(at.density),
+                    posteriors[i] = {"times": rounded(at.times, 6),
+                                     "density": rounded(at.density, 6),
                                      "mean_time": round(float(at.weights @ at.times), 6)}
             self._time_posteriors = cached = (self._base, self._given, posteriors)
         for i, posterior in cached[2].items():
@@ -438,10 +439,11 @@ class TeachingSession:
         record = {"time": t, "position": position, "variance": variance}
         if task_fields:
             record.update(self.task.check_via_point_fields(request))
-        uncertain = next((k for k in ("time_std", "time_window") if k in record), None)
-        if uncertain and (self.correction_radius is not None or self.correction_deformation):
-            raise TeachingError(f"{uncertain}: the correction priors take via-points at fixed "
-                                "times; start the studio without one", uncertain)
+        if _has_uncertain_time(record) and (self.correction_radius is not None
+                                            or self.correction_deformation):
+            name = "time_std" if "time_std" in record else "time_window"
+            raise TeachingError(f"{name}: the correction priors take via-points at fixed "
+                                "times; start the studio without one", name)
         if dofs is not None:
             record["dofs"] = dofs
         if self.task.contextual:
@@ -551,8 +553,14 @@ class TeachingSession:
             self._log_file.flush()
 
 
-def _rounded(tensor: torch.Tensor, digits: int = 6) -> list:
+def rounded(tensor: torch.Tensor, digits: int) -> list:
+    """``tensor`` as nested lists rounded to ``digits`` decimals: what a page draws needs no
+    more, and the state's JSON stays small and byte-stable."""
     return torch.round(tensor.detach().to(torch.float64), decimals=digits).tolist()
+
+
+def _has_uncertain_time(record: dict) -> bool:
+    return "time_std" in record or "time_window" in record
 
 
 def check_number(value, name: str) -> float:
