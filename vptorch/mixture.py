@@ -197,9 +197,7 @@ class MixturePolicy(Distribution):
 
     def log_prob(self, value) -> torch.Tensor:
         """log Σ_k w_k N(θ; μ_k, Σ_k), of shape ``value.shape[:-1]`` broadcast with the
-        batch shape."""
-        if self._validate_args:
-            self._validate_sample(value)
+        batch shape. The components validate ``value`` (as their ``validate_args`` says)."""
         per = torch.stack([c.log_prob(value) for c in self.components], -1)
         out = torch.logsumexp(per + self.logits, -1)
         if self.batch_shape:  # checked whatever validate_args says: a wrong shape is no density
