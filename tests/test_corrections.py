@@ -165,6 +165,36 @@ def test_the_deformation_prior_gives_the_models_posterior_mean_and_the_papers_co
                                policy.condition(on_mean).mean, rtol=1e-10, atol=1e-12)
 
 
+def test_the_deformation_posterior_is_the_models_exact_posterior(rng):
+    """exploration="posterior": θ ~ N(μ, Σ + Σ_δ) conditioned, against the joint Gaussian."""
+    policy = narrow_policy(rng)
+    X = rng.normal(size=(policy.dmp.num_params,) * 2)
+    sigma_d = X @ X.T / X.shape[0] + np.eye(X.shape[0])
+    vias = [ViaPoint(0.4, [1.0, -0.5], 1e-4), ViaPoint(0.8, [0.3], 1e-3, dofs=[1])]
+    corrected = policy.condition(vias, deform=torch.tensor(sigma_d),
+                                 deform_exploration="posterior")
+    mean, H, S = joint_posterior_mean(policy, vias, sigma_d)
+    np.testing.assert_allclose(corrected.mean.numpy(), mean, rtol=1e-8,
+                               atol=1e-9 * np.abs(mean).max())
+    W = policy.covariance_matrix.numpy() + sigma_d
+    exact = W - W @ H.T @ np.linalg.solve(H @ W @ H.T + S, H @ W)
+    np.testing.assert_allclose(corrected.covariance_matrix.numpy(), exact, rtol=1e-7,
+                               atol=1e-9 * np.abs(exact).max())
+    # The same mean as keeping Σ, and more exploration than the paper's covariance.
+    kept = policy.condition(vias, deform=torch.tensor(sigma_d))
+    torch.testing.assert_close(corrected.mean, kept.mean, rtol=1e-9, atol=1e-12)
+    extra = corrected.covariance_matrix - kept.covariance_matrix
+    assert float(torch.linalg.eigvalsh(extra).min()) > -1e-10 * float(extra.abs().max())
+    assert float(extra.trace()) > 0.1 * float(np.trace(sigma_d))
+    # Σ_δ = 0 is the paper's conditioning, covariance included.
+    zero = policy.condition(vias, deform=torch.zeros(W.shape, dtype=torch.float64),
+                            deform_exploration="posterior")
+    paper = policy.condition(vias)
+    torch.testing.assert_close(zero.covariance_matrix, paper.covariance_matrix, rtol=1e-9,
+                               atol=1e-15)
+    torch.testing.assert_close(zero.mean, paper.mean, rtol=1e-10, atol=1e-12)
+
+
 def test_the_deformation_keeps_the_trajectory_where_the_initial_policy_pinned_it(rng):
     """Σ_δ from a prior conditioned on a via-point at t = 0.25: a correction at t = 0.75 moves
     the mean path there, and barely at 0.25."""
@@ -195,6 +225,21 @@ def test_bad_deformations_are_named(rng):
         policy.condition(via, deform="wide")
     with pytest.raises(ValueError, match="widen= or deform="):
         policy.condition(via, widen=1.0, deform=policy)
+    with pytest.raises(ValueError, match="exploration must be 'kept' or 'posterior'"):
+        policy.condition(via, deform=policy, deform_exploration="wide")
+    with pytest.raises(ValueError, match="deform_exploration applies with deform="):
+        policy.condition(via, deform_exploration="posterior")
+    with pytest.raises(ValueError, match=r"Σ \+ Σ_δ is not positive definite"):
+        policy.condition(via, deform=-1e3 * torch.eye(18, dtype=torch.float64),
+                         deform_exploration="posterior")
+    task = lambda th: -th.pow(2).sum(-1)  # noqa: E731
+    with pytest.raises(ValueError, match="correction_exploration applies with "
+                                         "correction_deformation"):
+        PolicySearch(policy, task, samples=10, epsilon=0.5, correction_exploration="posterior")
+    with pytest.raises(ValueError, match="correction_exploration must be 'kept' or "
+                                         "'posterior', got 'wide'"):
+        PolicySearch(policy, task, samples=10, epsilon=0.5, correction_deformation=True,
+                     correction_exploration="wide")
     with pytest.raises(ValueError, match="correction_deformation"):
         PolicySearch(policy, lambda th: -th.pow(2).sum(-1), samples=10, epsilon=0.5,
                      correction_radius=1.0, correction_deformation=True)
@@ -213,3 +258,21 @@ def test_policy_search_deforms_by_its_initial_policy():
     torch.testing.assert_close(search.policy.mean, expected.mean, rtol=0, atol=0)
     assert search.fingerprint["correction_deformation"] is True
     assert "correction_deformation" not in reference.fingerprint
+
+
+def test_policy_search_takes_the_deformation_posterior():
+    prior, task, late = one_dof_search_problem()
+    search = PolicySearch(prior, task, samples=40, epsilon=0.5, seed=0,
+                          teacher=ScheduledTeacher({4: late}),
+                          fit_options={"min_variance": 1e-8}, correction_deformation=True,
+                          correction_exploration="posterior")
+    reference = PolicySearch(prior, task, samples=40, epsilon=0.5, seed=0,
+                             fit_options={"min_variance": 1e-8})
+    search.run(4, progress=False)
+    reference.run(4, progress=False)
+    expected = reference.policy.condition(late, deform=prior, deform_exploration="posterior")
+    torch.testing.assert_close(search.policy.mean, expected.mean, rtol=0, atol=0)
+    torch.testing.assert_close(search.policy.covariance_matrix, expected.covariance_matrix,
+                               rtol=0, atol=0)
+    assert search.fingerprint["correction_exploration"] == "posterior"
+    assert "correction_exploration" not in reference.fingerprint

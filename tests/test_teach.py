@@ -352,3 +352,34 @@ def test_a_deformation_prior_session_deforms_a_learnt_policy_and_replays(task):
     assert torch.equal(replayed.policy.mean_matrix, session.policy.mean_matrix)
     with pytest.raises(ValueError, match="not both"):
         TeachingSession(task, correction_radius=1.0, correction_deformation=True)
+
+
+def test_a_deformation_posterior_session_keeps_exploration_and_replays(task):
+    session = TeachingSession(task, seed=2, samples=40, correction_deformation=True,
+                              correction_exploration="posterior")
+    taught = [{"time": v.time, "position": v.position.tolist(), "variance": 1.0}
+              for v in task.letters.via_points(30)[::3]]
+    for record in taught:
+        session.add_via_point(record)
+    session.learn(2)
+    session.wait()
+    learnt = session.policy
+    correction = {"time": 0.5, "position": [40.0, 10.0], "variance": 0.01}
+    session.add_via_point(correction)
+    deform = task.prior.condition(task.models(taught))
+    models = task.models([correction])
+    expected = learnt.condition(models, deform=deform, deform_exploration="posterior")
+    torch.testing.assert_close(session.policy.covariance_matrix, expected.covariance_matrix,
+                               rtol=0, atol=0)
+    kept = learnt.condition(models, deform=deform)
+    torch.testing.assert_close(session.policy.mean_matrix, kept.mean_matrix, rtol=1e-9,
+                               atol=1e-9)  # the same mean as keeping Σ ...
+    assert float(session.policy.covariance_matrix.trace()) > \
+        2 * float(kept.covariance_matrix.trace())  # ... with exploration regained
+    replayed = TeachingSession.replay(LetterTeaching(), session.log)
+    assert torch.equal(replayed.policy.covariance_matrix, session.policy.covariance_matrix)
+    with pytest.raises(ValueError, match="correction_exploration applies with "
+                                         "correction_deformation"):
+        TeachingSession(task, correction_exploration="posterior")
+    with pytest.raises(ValueError, match="correction_exploration must be"):
+        TeachingSession(task, correction_deformation=True, correction_exploration="both")

@@ -66,7 +66,7 @@ def test_letters_script_takes_another_method(tmp_path):
 def test_letters_late_script(tmp_path):
     out = tmp_path / "late.json"
     load("letters_late").main(["--out", str(out), *TINY, "--late", "1",
-                               "--late-prior", "deformed"])
+                               "--late-prior", "deformed-posterior"])
     results = check_results(out, "letters_late", ["all_at_start", "half_only", "late_1"])
     assert results["methods"]["late_1"]["added_at_iteration"] == 1
     for entry in results["methods"].values():  # legibility, measured per trial

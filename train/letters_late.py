@@ -4,8 +4,9 @@
     python train/letters_late.py                    # 30 trials
 
 Every second via-point is given from the start; a scheduled teacher gives the rest after k
-iterations (methods ``late_<k>``, with ``"added_at_iteration": k``). ``--late-prior widened``
-or ``deformed`` gives them through a correction prior of :mod:`vptorch.corrections`.
+iterations (methods ``late_<k>``, with ``"added_at_iteration": k``). ``--late-prior widened``,
+``deformed`` or ``deformed-posterior`` gives them through a correction prior of
+:mod:`vptorch.corrections`.
 ``all_at_start`` gets every via-point at once; ``half_only`` never gets the rest (the
 counterfactual each jump is measured against).
 """
@@ -30,11 +31,13 @@ def build_parser():
                       samples=150, quick={"trials": 4})
     p.add_argument("--late", type=int, nargs="+", default=[1, 3, 6, 9],
                    help="iterations after which the rest of the via-points arrive")
-    p.add_argument("--late-prior", choices=["policy", "widened", "deformed"], default="policy",
+    p.add_argument("--late-prior", choices=["policy", "widened", "deformed", "deformed-posterior"],
+                   default="policy",
                    help="policy: condition the current policy (the paper's); widened: widen "
                         "it first where the late via-points need; deformed: move its mean "
-                        "first by the deformation the initial policy makes most likely "
-                        "(both in vptorch.corrections)")
+                        "first by the deformation the initial policy makes most likely; "
+                        "deformed-posterior: the same mean, with the deformation model's exact "
+                        "posterior covariance (exploration regained; all in vptorch.corrections)")
     p.add_argument("--late-radius", type=common.positive_float, default=1.0,
                    help="with --late-prior widened: the radius, in predictive standard "
                         "deviations, the late via-points are brought within")
@@ -58,7 +61,9 @@ def main(argv=None) -> dict:
                             via_points=start, teacher=teacher,
                             fit_options={"min_variance": args.min_variance},
                             correction_radius=radius,
-                            correction_deformation=args.late_prior == "deformed",
+                            correction_deformation=args.late_prior.startswith("deformed"),
+                            correction_exploration="posterior"
+                            if args.late_prior == "deformed-posterior" else "kept",
                             **common.kl_bounds(args), seed=seed)
 
     methods = {"all_at_start": lambda seed: search(vias, None, seed),

@@ -56,6 +56,10 @@ def build_parser():
                    help="give via-points to a learnt policy through the deformation prior "
                         "(vptorch.corrections): move its mean as the taught via-points' prior "
                         "deforms, keep its covariance, then condition (letters, one context)")
+    p.add_argument("--correction-exploration", choices=["kept", "posterior"], default="kept",
+                   help="with --correction-deformation: keep the learnt covariance, or take "
+                        "the deformation model's exact posterior (the same mean, exploration "
+                        "regained where the teacher's deformation is uncertain)")
     p.add_argument("--log", default=None,
                    help="teaching log to write (JSON lines; default results/teach_TASK_TIME.jsonl)")
     p.add_argument("--replay", default=None, help="replay this log headless instead of serving")
@@ -202,7 +206,8 @@ def serve(args) -> None:
         session = TeachingSession(task, seed=args.seed, samples=samples, epsilon=epsilon,
                                   fit_options=fit_options, log_path=log,
                                   correction_radius=args.correction_radius,
-                                  correction_deformation=args.correction_deformation)
+                                  correction_deformation=args.correction_deformation,
+                                  correction_exploration=args.correction_exploration)
     except ValueError as err:
         sys.exit(f"error: {err}")
     try:

@@ -46,6 +46,21 @@ instead of being widened where it has to be learnt again.
 - Σ_δ = 0, or corrections on the mean (r = 0), give the paper's conditioning exactly.
 - The trajectory at t moves by H_t Σ_δ Hᵀ C⁻¹ r before the conditioning: where the initial
   policy pinned it (at the earlier via-points) it stays.
+
+Keeping Σ keeps the exploration narrow, so a correction after many iterations leaves little
+exploration for the iterations that remain. The model's exact posterior keeps the teacher's
+uncertainty about the deformation in the exploration instead (``exploration="posterior"``):
+θ ~ N(μ, Σ + Σ_δ) a priori, hence
+
+.. math::
+
+    θ \mid y^* \sim N\big(μ + (Σ + Σ_δ) Hᵀ C^{-1} r,\;
+                     (Σ + Σ_δ) - (Σ + Σ_δ) Hᵀ C^{-1} H (Σ + Σ_δ)\big)
+
+with the same mean as above; :func:`deform_for` then returns N(μ, Σ + Σ_δ) and the
+conditioning (Eqs. 18–21 on that prior) gives this posterior. Where the initial policy had
+pinned the trajectory (Σ_δ small there) the exploration hardly grows; elsewhere it regains
+what the initial policy allowed, less what the corrections pin.
 """
 
 from __future__ import annotations
@@ -140,8 +155,8 @@ def widen_for(policy, via_points, radius: float):
                         context=policy.context if policy.num_features > 1 else None)
 
 
-def deform_for(policy, via_points, deformation):
-    """``policy`` with its mean moved by the teacher's deformation δ̂ (module docstring).
+def deform_for(policy, via_points, deformation, *, exploration: str = "kept"):
+    """The deformation prior (module docstring) to condition on ``via_points`` next.
 
     Parameters
     ----------
@@ -149,13 +164,20 @@ def deform_for(policy, via_points, deformation):
         As for :func:`widen_for`.
     deformation : DMPPolicy or tensor of shape (P, P)
         Σ_δ, or a policy whose covariance it is (the search's initial policy).
+    exploration : {"kept", "posterior"}
+        ``"kept"``: keep the learnt covariance Σ. ``"posterior"``: the model's exact
+        posterior, whose covariance keeps the deformation's uncertainty.
 
     Returns
     -------
     DMPPolicy
-        Mean μ + δ̂ (in A's constant column), covariance Σ unchanged: condition it on
-        ``via_points`` next (``policy.condition(via_points, deform=...)`` does both).
+        ``"kept"``: mean μ + δ̂ (in A's constant column), covariance Σ. ``"posterior"``:
+        mean μ, covariance Σ + Σ_δ. Condition it on ``via_points`` next
+        (``policy.condition(via_points, deform=..., deform_exploration=...)`` does both);
+        the two give the same posterior mean.
     """
+    if exploration not in ("kept", "posterior"):
+        raise ValueError(f"exploration must be 'kept' or 'posterior', got {exploration!r}")
     like = policy.mean_matrix
     P = like.shape[-2]
     if isinstance(deformation, torch.Tensor):
@@ -174,6 +196,13 @@ def deform_for(policy, via_points, deformation):
         raise TypeError("deformation must be a DMPPolicy or a (P, P) covariance tensor, got "
                         f"{type(deformation).__name__}")
     H, residual, noise = _innovation(policy, via_points, "deform")
+    if exploration == "posterior":
+        widened = policy.covariance_matrix + sigma_d
+        chol, info = torch.linalg.cholesky_ex(0.5 * (widened + widened.mT))
+        if bool(info != 0):
+            raise ValueError("deformation must be a positive semi-definite covariance: "
+                             "Σ + Σ_δ is not positive definite")
+        return policy.with_parameters(policy.mean_matrix, chol)  # θ ~ N(μ, Σ + Σ_δ)
     phi = policy.context
     if float(phi[-1]) == 0.0:
         raise ValueError("the policy's last context feature is 0: the shift has no constant "

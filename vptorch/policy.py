@@ -95,7 +95,8 @@ class DMPPolicy(LinearGaussian):
 
     # ------------------------------------------------------------------ conditioning
     def condition(self, via_points: ViaPoint | Sequence[ViaPoint], *,
-                  widen: float | None = None, deform=None) -> DMPPolicy:
+                  widen: float | None = None, deform=None,
+                  deform_exploration: str = "kept") -> DMPPolicy:
         r"""The posterior policy given via-points, Eqs. (18)–(21) and (26)–(28).
 
         All via-points are conditioned on jointly, which equals conditioning on them one by
@@ -114,6 +115,8 @@ class DMPPolicy(LinearGaussian):
         ``deform=`` (a policy, typically the search's initial one, or its (P, P) covariance
         Σ_δ) is the other correction prior there: first move the mean by the deformation
         the teacher most likely meant, keeping the learnt covariance, then condition.
+        ``deform_exploration="posterior"`` gives the same mean with the model's exact
+        posterior covariance, which keeps the deformation's uncertainty as exploration.
         """
         via_points = [via_points] if _is_single(via_points) else list(via_points)
         if not via_points:
@@ -135,10 +138,13 @@ class DMPPolicy(LinearGaussian):
             return kind.condition_policy(self.condition(linear), others)
         if widen is not None and deform is not None:
             raise ValueError("give one correction prior: widen= or deform=, not both")
+        if deform is None and deform_exploration != "kept":
+            raise ValueError("deform_exploration applies with deform= only")
         if widen is not None:
             return widen_for(self, via_points, widen).condition(via_points)
         if deform is not None:
-            return deform_for(self, via_points, deform).condition(via_points)
+            return deform_for(self, via_points, deform,
+                              exploration=deform_exploration).condition(via_points)
         fixed, uncertain = split_by_timing(via_points)  # all ViaPoint by now
         if uncertain:
             # Fixed-time via-points jointly (exact), then each uncertain one in turn: its

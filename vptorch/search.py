@@ -107,6 +107,11 @@ class PolicySearch:
         conditioned on ``via_points``) makes most likely, the learnt covariance is kept,
         then the corrections condition it (``condition(..., deform=initial)``). Not with
         ``correction_radius``.
+    correction_exploration : {"kept", "posterior"}
+        With ``correction_deformation``: ``"kept"`` keeps the learnt covariance;
+        ``"posterior"`` gives the same mean with the deformation model's exact posterior
+        covariance, which keeps the teacher's uncertainty about the deformation as
+        exploration (for corrections late in learning, when few iterations remain).
     mixture_update : {"per_component", "em"}
         How a :class:`~vptorch.MixturePolicy` learns (see :meth:`step`'s mixture path).
     correction_fallback : DMPPolicy, optional
@@ -142,6 +147,7 @@ class PolicySearch:
                  run_config: dict | None = None,
                  correction_radius: float | None = None,
                  correction_deformation: bool = False,
+                 correction_exploration: str = "kept",
                  mixture_update: str = "per_component",
                  max_components: int | None = None,
                  correction_fallback: DMPPolicy | None = None,
@@ -241,6 +247,12 @@ class PolicySearch:
             raise ValueError("give one correction prior: correction_radius or "
                              "correction_deformation, not both")
         self.correction_deformation = bool(correction_deformation)
+        if correction_exploration not in ("kept", "posterior"):
+            raise ValueError("correction_exploration must be 'kept' or 'posterior', got "
+                             f"{correction_exploration!r}")
+        if correction_exploration != "kept" and not correction_deformation:
+            raise ValueError("correction_exploration applies with correction_deformation=True")
+        self.correction_exploration = correction_exploration
         self.seed = int(seed)
         device = (policy.components[0] if isinstance(policy, MixturePolicy) else policy).loc.device
         self.generator = torch.Generator(device=device).manual_seed(self.seed)
@@ -278,6 +290,8 @@ class PolicySearch:
         }
         if self.correction_deformation:  # only when set: older fingerprints stay valid
             fingerprint["correction_deformation"] = True
+        if self.correction_exploration != "kept":  # as above
+            fingerprint["correction_exploration"] = self.correction_exploration
         if self.max_components is not None:  # only when set: older fingerprints stay valid
             fingerprint["max_components"] = self.max_components
         if self.correction_fallback is not None:  # only when set, as above
@@ -374,7 +388,8 @@ class PolicySearch:
                 self.policy = new
                 before_corrections = self.mean_reward()
                 deform = self.initial_policy if self.correction_deformation else None
-                new = new.condition(corrections, widen=self.correction_radius, deform=deform)
+                new = new.condition(corrections, widen=self.correction_radius, deform=deform,
+                                    deform_exploration=self.correction_exploration)
         self.policy = new
         entry = {
             "iteration": self.iteration,

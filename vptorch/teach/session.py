@@ -118,20 +118,32 @@ class TeachingSession:
         prior conditioned on the via-points taught before the last learning makes most
         likely, its covariance is kept, then the paper's conditioning. Single-context tasks;
         not with ``correction_radius``.
+    correction_exploration : {"kept", "posterior"}
+        With ``correction_deformation``: keep the learnt covariance (``"kept"``), or take
+        the deformation model's exact posterior, the same mean with the deformation's
+        uncertainty kept as exploration (``"posterior"``; see
+        :func:`~vptorch.corrections.deform_for`).
     """
 
     def __init__(self, task: TeachingTask, *, seed: int = 0, samples: int = 100,
                  epsilon: float = 1.0, log_path=None, fit_options: dict | None = None,
                  evaluation_contexts: int = 16,
                  correction_radius: float | None = None,
-                 correction_deformation: bool = False) -> None:
+                 correction_deformation: bool = False,
+                 correction_exploration: str = "kept") -> None:
         if correction_deformation and correction_radius is not None:
             raise ValueError("give one correction prior: correction_radius or "
                              "correction_deformation, not both")
         if correction_deformation and task.contextual:
             raise ValueError("correction_deformation is for single-context tasks")
+        if correction_exploration not in ("kept", "posterior"):
+            raise ValueError("correction_exploration must be 'kept' or 'posterior', got "
+                             f"{correction_exploration!r}")
+        if correction_exploration != "kept" and not correction_deformation:
+            raise ValueError("correction_exploration applies with correction_deformation=True")
         self.task = task
         self.correction_deformation = bool(correction_deformation)
+        self.correction_exploration = correction_exploration
         self.seed, self.samples, self.epsilon = int(seed), int(samples), float(epsilon)
         self.fit_options = dict(fit_options or {"min_variance": 1e-6})
         self.evaluation_contexts = int(evaluation_contexts)
@@ -166,6 +178,7 @@ class TeachingSession:
                       "threads": torch.get_num_threads(),
                       "correction_radius": self.correction_radius,
                       "correction_deformation": self.correction_deformation,
+                      "correction_exploration": self.correction_exploration,
                       "config": task.config()})
 
     # ------------------------------------------------------------------ public state
@@ -334,7 +347,8 @@ class TeachingSession:
                       epsilon=start["epsilon"], fit_options=start["fit_options"],
                       evaluation_contexts=start["evaluation_contexts"], log_path=log_path,
                       correction_radius=start.get("correction_radius"),
-                      correction_deformation=start.get("correction_deformation", False))
+                      correction_deformation=start.get("correction_deformation", False),
+                      correction_exploration=start.get("correction_exploration", "kept"))
         for i, entry in enumerate(entries[1:], start=1):
             action = entry.get("action")
             before = session.policy
@@ -471,7 +485,9 @@ class TeachingSession:
                     taught = self.task.models(self._taught)
                     deform = self.task.prior.condition(taught) if taught else self.task.prior
                 policy = self._base.condition(self.task.models(given),
-                                              widen=self.correction_radius, deform=deform)
+                                              widen=self.correction_radius, deform=deform,
+                                              deform_exploration=self.correction_exploration
+                                              if deform is not None else "kept")
         except ValueError as err:
             raise TeachingError(f"the via-point cannot be conditioned on: {err}",
                                 "position") from err
