@@ -70,7 +70,20 @@ import torch
 from ._checks import check_finite, check_positive
 from .viapoints import observation_model
 
-__all__ = ["deform_for", "widen_for", "widening_factor"]
+__all__ = ["EXPLORATIONS", "check_exploration", "deform_for", "widen_for", "widening_factor"]
+
+EXPLORATIONS = ("kept", "posterior")  # the deformation prior's covariance: Σ, or the posterior's
+
+
+def check_exploration(exploration, name: str = "exploration", *,
+                      requires: str | None = None) -> str:
+    """``exploration`` if it is one of :data:`EXPLORATIONS`; ``requires``: the option that
+    must be set for anything but ``"kept"`` (``None``: it is set)."""
+    if not isinstance(exploration, str) or exploration not in EXPLORATIONS:
+        raise ValueError(f"{name} must be 'kept' or 'posterior', got {exploration!r}")
+    if exploration != "kept" and requires is not None:
+        raise ValueError(f"{name} applies with {requires} only")
+    return exploration
 
 
 def widening_factor(residual: torch.Tensor, V: torch.Tensor, noise: torch.Tensor,
@@ -176,8 +189,7 @@ def deform_for(policy, via_points, deformation, *, exploration: str = "kept"):
         (``policy.condition(via_points, deform=..., deform_exploration=...)`` does both);
         the two give the same posterior mean.
     """
-    if exploration not in ("kept", "posterior"):
-        raise ValueError(f"exploration must be 'kept' or 'posterior', got {exploration!r}")
+    check_exploration(exploration)
     like = policy.mean_matrix
     P = like.shape[-2]
     if isinstance(deformation, torch.Tensor):

@@ -13,7 +13,7 @@ import torch
 from torch.distributions.utils import lazy_property
 
 from ._checks import as_tensor, check_count, check_finite, check_positive, check_shape, check_times
-from .corrections import deform_for, widen_for
+from .corrections import check_exploration, deform_for, widen_for
 from .distributions import LinearGaussian, cholesky_factor
 from .timing import DEFAULT_NODES, uncertain_time_mixture
 from .viapoints import ViaPoint, condition_dmp, dofs_independent, split_by_timing
@@ -138,8 +138,8 @@ class DMPPolicy(LinearGaussian):
             return kind.condition_policy(self.condition(linear), others)
         if widen is not None and deform is not None:
             raise ValueError("give one correction prior: widen= or deform=, not both")
-        if deform is None and deform_exploration != "kept":
-            raise ValueError("deform_exploration applies with deform= only")
+        check_exploration(deform_exploration, "deform_exploration",
+                          requires=None if deform is not None else "deform=")
         if widen is not None:
             return widen_for(self, via_points, widen).condition(via_points)
         if deform is not None:

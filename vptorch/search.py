@@ -30,6 +30,7 @@ from pathlib import Path
 import torch
 
 from ._checks import check_count, check_fraction, check_positive
+from .corrections import check_exploration
 from .methods import CREPS, REPS
 from .mixture import MixturePolicy
 from .objectives import functional as fn
@@ -247,11 +248,9 @@ class PolicySearch:
             raise ValueError("give one correction prior: correction_radius or "
                              "correction_deformation, not both")
         self.correction_deformation = bool(correction_deformation)
-        if correction_exploration not in ("kept", "posterior"):
-            raise ValueError("correction_exploration must be 'kept' or 'posterior', got "
-                             f"{correction_exploration!r}")
-        if correction_exploration != "kept" and not correction_deformation:
-            raise ValueError("correction_exploration applies with correction_deformation=True")
+        check_exploration(correction_exploration, "correction_exploration",
+                          requires=None if correction_deformation
+                          else "correction_deformation=True")
         self.correction_exploration = correction_exploration
         self.seed = int(seed)
         device = (policy.components[0] if isinstance(policy, MixturePolicy) else policy).loc.device

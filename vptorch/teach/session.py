@@ -32,6 +32,7 @@ from typing import Any, Protocol
 
 import torch
 
+from ..corrections import check_exploration
 from ..search import PolicySearch
 
 __all__ = ["TeachingError", "TeachingSession", "TeachingTask", "check_number"]
@@ -136,11 +137,9 @@ class TeachingSession:
                              "correction_deformation, not both")
         if correction_deformation and task.contextual:
             raise ValueError("correction_deformation is for single-context tasks")
-        if correction_exploration not in ("kept", "posterior"):
-            raise ValueError("correction_exploration must be 'kept' or 'posterior', got "
-                             f"{correction_exploration!r}")
-        if correction_exploration != "kept" and not correction_deformation:
-            raise ValueError("correction_exploration applies with correction_deformation=True")
+        check_exploration(correction_exploration, "correction_exploration",
+                          requires=None if correction_deformation
+                          else "correction_deformation=True")
         self.task = task
         self.correction_deformation = bool(correction_deformation)
         self.correction_exploration = correction_exploration
