@@ -140,6 +140,13 @@ BAD_REQUESTS = [
     ("/api/learn", b'{"iterations": 100000}', "iterations"),
     ("/api/pause", b"", "pause"),
     ("/api/context", b'{"rotation": 10, "scale_x": 1, "scale_y": 1}', "context"),
+    ("/api/correction-prior", b"{}", "body"),
+    ("/api/correction-prior", b'{"prior": "wide"}', "prior"),
+    ("/api/correction-prior", b'{"prior": 3}', "prior"),
+    ("/api/correction-prior", b'{"prior": "widened", "radius": 0}', "radius"),
+    ("/api/correction-prior", b'{"prior": "widened", "radius": "1"}', "radius"),
+    ("/api/correction-prior", b'{"prior": "deformed", "radius": 1}', "radius"),
+    ("/api/correction-prior", b'{"prior": "deformed", "scale": 1}', "scale"),
 ]
 
 
@@ -354,9 +361,12 @@ def test_a_deformation_prior_session_deforms_a_learnt_policy_and_replays(task):
         TeachingSession(task, correction_radius=1.0, correction_deformation=True)
 
 
-def test_a_deformation_posterior_session_keeps_exploration_and_replays(task):
-    session = TeachingSession(task, seed=2, samples=40, correction_deformation=True,
-                              correction_exploration="posterior")
+CORRECTION = {"time": 0.5, "position": [40.0, 10.0], "variance": 0.01}
+
+
+def corrected_after_learning(task, session):
+    """Teach every third of the word's via-points, learn 2 iterations, give CORRECTION:
+    (the taught records, the learnt policy before the correction)."""
     taught = [{"time": v.time, "position": v.position.tolist(), "variance": 1.0}
               for v in task.letters.via_points(30)[::3]]
     for record in taught:
@@ -364,8 +374,15 @@ def test_a_deformation_posterior_session_keeps_exploration_and_replays(task):
     session.learn(2)
     session.wait()
     learnt = session.policy
-    correction = {"time": 0.5, "position": [40.0, 10.0], "variance": 0.01}
-    session.add_via_point(correction)
+    session.add_via_point(CORRECTION)
+    return taught, learnt
+
+
+def test_a_deformation_posterior_session_keeps_exploration_and_replays(task):
+    session = TeachingSession(task, seed=2, samples=40, correction_deformation=True,
+                              correction_exploration="posterior")
+    taught, learnt = corrected_after_learning(task, session)
+    correction = CORRECTION
     deform = task.prior.condition(task.models(taught))
     models = task.models([correction])
     expected = learnt.condition(models, deform=deform, deform_exploration="posterior")
@@ -383,3 +400,52 @@ def test_a_deformation_posterior_session_keeps_exploration_and_replays(task):
         TeachingSession(task, correction_exploration="posterior")
     with pytest.raises(ValueError, match="correction_exploration must be"):
         TeachingSession(task, correction_deformation=True, correction_exploration="both")
+
+
+def test_the_correction_prior_switches_mid_session_undoes_and_replays(task):
+    """Learn on the paper's conditioning, give a correction, then switch the prior: the
+    correction is conditioned again as a session started with that prior would."""
+    session = TeachingSession(task, seed=3, samples=40)
+    taught, learnt = corrected_after_learning(task, session)
+    correction = CORRECTION
+    models = task.models([correction])
+    deform = task.prior.condition(task.models(taught))
+    torch.testing.assert_close(session.policy.mean_matrix, learnt.condition(models).mean_matrix,
+                               rtol=0, atol=0)
+    session.set_correction_prior({"prior": "deformed-posterior"})
+    expected = learnt.condition(models, deform=deform, deform_exploration="posterior")
+    torch.testing.assert_close(session.policy.covariance_matrix, expected.covariance_matrix,
+                               rtol=0, atol=0)
+    assert session.state()["correction_prior"]["prior"] == "deformed-posterior"
+    session.set_correction_prior({"prior": "widened", "radius": 0.5})
+    torch.testing.assert_close(session.policy.mean_matrix,
+                               learnt.condition(models, widen=0.5).mean_matrix, rtol=0, atol=0)
+    assert session.state()["correction_prior"] == {
+        "prior": "widened", "radius": 0.5, "choices": list(task.correction_priors)}
+    session.undo()
+    assert session.correction_prior == "deformed-posterior"
+    torch.testing.assert_close(session.policy.covariance_matrix, expected.covariance_matrix,
+                               rtol=0, atol=0)
+    session.undo()
+    assert session.correction_prior == "policy"
+    replayed = TeachingSession.replay(LetterTeaching(), session.log)
+    assert replayed.correction_prior == "policy"
+    assert torch.equal(replayed.policy.mean_matrix, session.policy.mean_matrix)
+    assert replayed.rewards == session.rewards
+    # An uncertain time and a correction prior do not go together, either way round.
+    session.set_correction_prior({"prior": "deformed"})
+    with pytest.raises(TeachingError, match="choose the paper's conditioning"):
+        session.add_via_point({**correction, "time_std": 0.05})
+    session.set_correction_prior({"prior": "policy"})
+    session.add_via_point({**correction, "time_std": 0.05})
+    with pytest.raises(TeachingError, match="undo the ones at an uncertain time") as err:
+        session.set_correction_prior({"prior": "deformed"})
+    assert err.value.field == "prior" and session.correction_prior == "policy"
+
+
+def test_a_contextual_session_offers_no_deformation():
+    session = TeachingSession(LetterTeaching(contextual=True), seed=0, samples=20)
+    assert session.state()["correction_prior"]["choices"] == ["policy", "widened"]
+    with pytest.raises(TeachingError, match="prior must be one of") as err:
+        session.set_correction_prior({"prior": "deformed"})
+    assert err.value.field == "prior"

@@ -132,6 +132,43 @@ def test_a_bad_request_from_the_page_shows_the_error_and_keeps_the_state(browser
     page.close()
 
 
+def test_the_page_switches_the_correction_prior_and_undo_brings_the_old_one_back(
+        browser, studio):
+    task, server = studio
+    taught = [{"time": v.time, "position": v.position.tolist(), "variance": 1.0}
+              for v in task.letters.via_points(30)[::3]]
+    for record in taught:
+        server.session.add_via_point(record)
+    server.session.learn(2)
+    server.session.wait()
+    learnt = server.session.policy
+    page = open_page(browser, server)
+    assert page.input_value("#prior") == "policy"
+    index = distinct_point(page.evaluate("window.studio.state().mean"))
+    grabbed = page.evaluate(f"window.studio.pagePoint(window.studio.state().mean[{index}])")
+    drag(page, grabbed, (grabbed[0] + 20, grabbed[1] - 20))
+    page.wait_for_function("window.studio.state().via_points.length === 1")
+    page.select_option("#prior", "deformed-posterior")
+    page.wait_for_function(
+        "window.studio.state().correction_prior.prior === 'deformed-posterior'")
+    session = server.session
+    record = session.log[-2]["request"]  # the dragged via-point, then the prior's switch
+    assert session.log[-1] == {"action": "correction_prior",
+                               "request": {"prior": "deformed-posterior"}}
+    expected = learnt.condition(task.models([record]),
+                                deform=task.prior.condition(task.models(taught)),
+                                deform_exploration="posterior")
+    torch.testing.assert_close(session.policy.covariance_matrix, expected.covariance_matrix,
+                               rtol=0, atol=0)
+    page.click("#undo")
+    page.wait_for_function("window.studio.state().correction_prior.prior === 'policy'")
+    assert page.input_value("#prior") == "policy"
+    torch.testing.assert_close(session.policy.mean_matrix,
+                               learnt.condition(task.models([record])).mean_matrix,
+                               rtol=0, atol=0)
+    page.close()
+
+
 ORANGE_PIXELS = """() => {
   const c = document.getElementById("canvas");
   const data = c.getContext("2d").getImageData(0, 0, c.width, c.height).data;

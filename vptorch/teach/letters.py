@@ -103,6 +103,14 @@ class LetterTeaching:
         return letter_features(math.radians(values["rotation"]), values["scale_x"],
                                values["scale_y"])
 
+    @property
+    def correction_priors(self) -> tuple[str, ...]:
+        """The correction priors the session may switch to (the deformation needs one
+        context)."""
+        if self.contextual:
+            return ("policy", "widened")
+        return ("policy", "widened", "deformed", "deformed-posterior")
+
     def check_via_point_fields(self, request: dict) -> dict:
         """Validate an uncertain time (``time_std`` or ``time_window``): the record's extras.
 

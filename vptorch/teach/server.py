@@ -9,7 +9,9 @@ API (all bodies JSON; every response is JSON but the static files):
 - ``POST /api/via-points`` ``{"time", "position", "variance"[, "dofs", "context"]}``;
   ``POST /api/undo``, ``/api/redo``, ``/api/reset``; ``POST /api/learn`` ``{"iterations"}``;
   ``POST /api/pause``; ``POST /api/context`` ``{"rotation", "scale_x", "scale_y"}`` (or
-  ``null``). Each answers with the new state.
+  ``null``); ``POST /api/correction-prior`` ``{"prior"[, "radius"]}`` (how later via-points
+  condition a learnt policy, :meth:`~vptorch.teach.TeachingSession.set_correction_prior`).
+  Each answers with the new state.
 - A bad request answers 400 ``{"error": message, "field": name}`` and changes nothing.
 """
 
@@ -132,6 +134,7 @@ ACTIONS = {
     "/api/learn": _learn,
     "/api/pause": lambda s, body: (_no_body(body, "pause"), s.pause()),
     "/api/context": _context,
+    "/api/correction-prior": lambda s, body: s.set_correction_prior(body),
 }
 
 

@@ -11,11 +11,12 @@ and it lets a task turn several via-points into one model (e.g. a contextual via
 in several contexts, fitted by least squares) without double counting.
 
 Log. Every action that changes the state is appended to the log (and to a JSON-lines file):
-``via_point``, ``undo``, ``redo``, ``reset``, ``context``, ``learn`` (the request), one
-``iterate`` per policy-search iteration and ``learned`` when a run ends. Via-points posted
-while learning runs are applied (and logged) between iterations, never during one. All
-learning draws from one generator seeded at the start, so :meth:`TeachingSession.replay`
-re-executes the log and ends at the same policy to the last digit.
+``via_point``, ``undo``, ``redo``, ``reset``, ``context``, ``correction_prior``, ``learn`` (the
+request), one ``iterate`` per policy-search iteration and ``learned`` when a run ends.
+Via-points posted while learning runs are applied (and logged) between iterations, never
+during one. All learning draws from one generator seeded at the start, so
+:meth:`TeachingSession.replay` re-executes the log and ends at the same policy to the last
+digit.
 """
 
 from __future__ import annotations
@@ -38,6 +39,7 @@ from ..search import PolicySearch
 __all__ = ["TeachingError", "TeachingSession", "TeachingTask", "check_number"]
 
 MAX_ITERATIONS_PER_REQUEST = 1000
+CORRECTION_PRIORS = ("policy", "widened", "deformed", "deformed-posterior")
 
 
 class TeachingError(ValueError):
@@ -82,6 +84,7 @@ class _Snapshot:
     generator: torch.Tensor
     evaluation_generator: torch.Tensor
     taught: tuple = ()
+    prior: tuple = (None, False, "kept")  # (correction_radius, _deformation, _exploration)
 
 
 @dataclass
@@ -220,6 +223,9 @@ class TeachingSession:
                 "samples_used": self.iteration * self.samples,
                 "can_undo": bool(self._undo) and not self.running,
                 "can_redo": bool(self._redo) and not self.running,
+                "correction_prior": {
+                    "prior": self.correction_prior, "radius": self.correction_radius,
+                    "choices": list(getattr(self.task, "correction_priors", ("policy",)))},
                 "error": self._error,
             }
 
@@ -268,6 +274,75 @@ class TeachingSession:
             self._policy = self.task.prior
             self.rewards, self.reward_samples = [self._search.mean_reward()], [0]
             self._record({"action": "reset"})
+
+    @property
+    def correction_prior(self) -> str:
+        """How via-points condition the policy: ``"policy"`` (the paper's), ``"widened"``,
+        ``"deformed"`` or ``"deformed-posterior"`` (:mod:`vptorch.corrections`)."""
+        if self.correction_radius is not None:
+            return "widened"
+        if self.correction_deformation:
+            return "deformed" if self.correction_exploration == "kept" else "deformed-posterior"
+        return "policy"
+
+    def set_correction_prior(self, request) -> None:
+        """Switch the correction prior: ``{"prior": name[, "radius": ρ]}``.
+
+        ``name`` is one of the task's ``correction_priors`` (of :data:`CORRECTION_PRIORS`);
+        ``radius`` (default 1) goes with ``"widened"``. The via-points given since the last
+        learning are conditioned again under the new prior at once (undoable, logged); on a
+        policy that has not learnt yet every prior is the paper's conditioning.
+        """
+        record = self._check_correction_prior(request)
+        settings = _settings_of(record)
+        with self._lock:
+            self._refuse_while_running("changing the correction prior")
+            if record["prior"] != "policy" and any(map(_has_uncertain_time, self._given)):
+                raise TeachingError("prior: the correction priors take via-points at fixed "
+                                    "times; undo the ones at an uncertain time first", "prior")
+            old = self._prior_settings()
+            self._set_prior_settings(settings)
+            try:
+                policy = self._condition(self._given)
+            finally:
+                self._set_prior_settings(old)
+            self._push_undo()
+            self._set_prior_settings(settings)
+            if policy is not self._policy:
+                self._policy = policy
+                self._search.policy = policy
+                self._append_reward()
+            self._record({"action": "correction_prior", "request": record})
+
+    def _check_correction_prior(self, request) -> dict:
+        choices = tuple(getattr(self.task, "correction_priors", ("policy",)))
+        if not isinstance(request, dict) or "prior" not in request:
+            raise TeachingError("the body must be a JSON object {prior[, radius]}", "body")
+        extra = sorted(set(request) - {"prior", "radius"})
+        if extra:
+            raise TeachingError(f"unknown field(s) {extra}; give prior and, for 'widened', "
+                                "radius", extra[0])
+        name = request["prior"]
+        if name not in choices:
+            raise TeachingError(f"prior must be one of {list(choices)} for this task, got "
+                                f"{json.dumps(name)[:40]}", "prior")
+        record = {"prior": name}
+        if name == "widened":
+            radius = check_number(request.get("radius", 1.0), "radius")
+            if not radius > 0:
+                raise TeachingError(f"radius must be > 0, got {radius}", "radius")
+            record["radius"] = radius
+        elif "radius" in request:
+            raise TeachingError("radius goes with prior 'widened' only", "radius")
+        return record
+
+    def _prior_settings(self) -> tuple:
+        return (self.correction_radius, self.correction_deformation,
+                self.correction_exploration)
+
+    def _set_prior_settings(self, settings: tuple) -> None:
+        (self.correction_radius, self.correction_deformation,
+         self.correction_exploration) = settings
 
     def set_context(self, context: dict | None) -> None:
         """Choose the context the page shows and new via-points are given in."""
@@ -362,6 +437,8 @@ class TeachingSession:
                 session.reset()
             elif action == "context":
                 session.set_context(entry["context"])
+            elif action == "correction_prior":
+                session.set_correction_prior(entry["request"])
             elif action == "learn":
                 session._push_undo()
                 session._record(entry)
@@ -456,7 +533,8 @@ class TeachingSession:
                                             or self.correction_deformation):
             name = "time_std" if "time_std" in record else "time_window"
             raise TeachingError(f"{name}: the correction priors take via-points at fixed "
-                                "times; start the studio without one", name)
+                                "times; choose the paper's conditioning (prior 'policy') "
+                                "first", name)
         if dofs is not None:
             record["dofs"] = dofs
         if self.task.contextual:
@@ -550,12 +628,13 @@ class TeachingSession:
         return _Snapshot(self._base, self._policy, tuple(self._given), s.iteration,
                          tuple(self.rewards), tuple(self.reward_samples), tuple(s.history),
                          s.generator.get_state(), s.evaluation_generator.get_state(),
-                         tuple(self._taught))
+                         tuple(self._taught), self._prior_settings())
 
     def _restore(self, snap: _Snapshot) -> None:
         s = self._search
         self._base, self._given, self._taught = snap.base, list(snap.given), list(snap.taught)
         self._policy = snap.policy
+        self._set_prior_settings(snap.prior)
         s.policy, s.iteration, s.history = self._policy, snap.iteration, list(snap.history)
         s.generator.set_state(snap.generator)
         s.evaluation_generator.set_state(snap.evaluation_generator)
@@ -586,6 +665,13 @@ def check_number(value, name: str) -> float:
     if not math.isfinite(value):
         raise TeachingError(f"{name} must be finite, got {value}", name)
     return value
+
+
+def _settings_of(record: dict) -> tuple:
+    """(correction_radius, correction_deformation, correction_exploration) of a prior."""
+    name = record["prior"]
+    return (record.get("radius") if name == "widened" else None, name.startswith("deformed"),
+            "posterior" if name == "deformed-posterior" else "kept")
 
 
 def _check_int(value, name: str, lo: int, hi: int) -> int:

@@ -165,6 +165,8 @@ function controls() {
   $("reset").disabled = running;
   $("learn").disabled = running;
   $("pause").disabled = !running;
+  $("prior").disabled = running;
+  showPrior();
   const l = state.learning;
   $("progress-bar").style.width = l ? `${100 * l.done / l.requested}%` : "0";
   $("status").textContent = running
@@ -177,7 +179,7 @@ async function api(path, body) {
   const options = body === undefined ? {} : { method: "POST", headers: { "Content-Type": "application/json" }, body: JSON.stringify(body) };
   const response = await fetch(path, options);
   const data = await response.json();
-  if (!response.ok) { $("error").textContent = data.error; return null; }
+  if (!response.ok) { $("error").textContent = data.error; showPrior(); return null; }
   $("error").textContent = "";
   state = data;
   draw();
@@ -250,6 +252,15 @@ $("timing").oninput = () => {
   $("timing-value").textContent = s > 0 ? `± ${s.toFixed(2)} s (unsure when)` : "exact";
 };
 $("timing").oninput();
+$("prior").onchange = () => api("/api/correction-prior", { prior: $("prior").value });
+
+// The prior the session uses, and only the ones its task offers.
+function showPrior() {
+  const prior = state && state.correction_prior;
+  if (!prior) return;
+  for (const option of $("prior").options) option.disabled = !prior.choices.includes(option.value);
+  $("prior").value = prior.prior;
+}
 
 function contextFromSliders() {
   const c = {};
