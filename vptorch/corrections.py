@@ -207,8 +207,8 @@ def deform_for(policy, via_points, deformation, *, exploration: str = "kept"):
     else:
         raise TypeError("deformation must be a DMPPolicy or a (P, P) covariance tensor, got "
                         f"{type(deformation).__name__}")
-    H, residual, noise = _innovation(policy, via_points, "deform")
-    if exploration == "posterior":
+    H, residual, noise = _innovation(policy, via_points, "deform")  # also checks the points
+    if exploration == "posterior":  # the conditioning that follows does the rest
         widened = policy.covariance_matrix + sigma_d
         chol, info = torch.linalg.cholesky_ex(0.5 * (widened + widened.mT))
         if bool(info != 0):
