@@ -276,3 +276,19 @@ def test_policy_search_takes_the_deformation_posterior():
                                rtol=0, atol=0)
     assert search.fingerprint["correction_exploration"] == "posterior"
     assert "correction_exploration" not in reference.fingerprint
+
+
+def test_the_priors_by_name_set_the_search_they_name():
+    from vptorch.corrections import PRIORS, prior_options
+
+    prior, task, late = one_dof_search_problem()
+    expected = {"policy": (None, False, "kept"), "widened": (0.5, False, "kept"),
+                "deformed": (None, True, "kept"), "deformed-posterior": (None, True, "posterior")}
+    assert set(PRIORS) == set(expected)
+    for name in PRIORS:
+        search = PolicySearch(prior, task, samples=10, epsilon=0.5,
+                              **prior_options(name, radius=0.5))
+        assert (search.correction_radius, search.correction_deformation,
+                search.correction_exploration) == expected[name]
+    with pytest.raises(ValueError, match=r"one of \['policy', 'widened'"):
+        prior_options("wide")

@@ -22,6 +22,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 import common  # noqa: E402
 
 from vptorch import DMPPolicy, PolicySearch, ScheduledTeacher  # noqa: E402
+from vptorch.corrections import PRIORS, prior_options  # noqa: E402
 from vptorch.envs import LetterTask  # noqa: E402
 from vptorch.envs.letters import PAPER_GOAL_VARIANCE, PAPER_WEIGHT_VARIANCE  # noqa: E402
 
@@ -31,7 +32,7 @@ def build_parser():
                       samples=150, quick={"trials": 4})
     p.add_argument("--late", type=int, nargs="+", default=[1, 3, 6, 9],
                    help="iterations after which the rest of the via-points arrive")
-    p.add_argument("--late-prior", choices=["policy", "widened", "deformed", "deformed-posterior"],
+    p.add_argument("--late-prior", choices=PRIORS,
                    default="policy",
                    help="policy: condition the current policy (the paper's); widened: widen "
                         "it first where the late via-points need; deformed: move its mean "
@@ -54,16 +55,12 @@ def main(argv=None) -> dict:
     vias = task.via_points(args.via_points, args.via_variance)
     half, rest = vias[0::2], vias[1::2]
     late = sorted(k for k in args.late if 1 <= k <= args.iterations)
-    radius = args.late_radius if args.late_prior == "widened" else None
 
     def search(start, teacher, seed):
         return PolicySearch(prior, task, samples=args.samples, epsilon=args.epsilon,
                             via_points=start, teacher=teacher,
                             fit_options={"min_variance": args.min_variance},
-                            correction_radius=radius,
-                            correction_deformation=args.late_prior.startswith("deformed"),
-                            correction_exploration="posterior"
-                            if args.late_prior == "deformed-posterior" else "kept",
+                            **prior_options(args.late_prior, args.late_radius),
                             **common.kl_bounds(args), seed=seed)
 
     methods = {"all_at_start": lambda seed: search(vias, None, seed),

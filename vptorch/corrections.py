@@ -70,9 +70,23 @@ import torch
 from ._checks import check_finite, check_positive
 from .viapoints import observation_model
 
-__all__ = ["EXPLORATIONS", "check_exploration", "deform_for", "widen_for", "widening_factor"]
+__all__ = ["EXPLORATIONS", "PRIORS", "check_exploration", "deform_for", "prior_options",
+           "widen_for", "widening_factor"]
 
 EXPLORATIONS = ("kept", "posterior")  # the deformation prior's covariance: Σ, or the posterior's
+# The correction priors by name: the paper's conditioning of the current policy, and this
+# module's three.
+PRIORS = ("policy", "widened", "deformed", "deformed-posterior")
+
+
+def prior_options(name: str, radius: float | None = None) -> dict:
+    """The options of :class:`~vptorch.PolicySearch` (and of the teaching session) that give
+    the correction prior ``name`` of :data:`PRIORS`; ``radius`` goes with ``"widened"``."""
+    if name not in PRIORS:
+        raise ValueError(f"the correction prior must be one of {list(PRIORS)}, got {name!r}")
+    return {"correction_radius": radius if name == "widened" else None,
+            "correction_deformation": name.startswith("deformed"),
+            "correction_exploration": "posterior" if name == "deformed-posterior" else "kept"}
 
 
 def check_exploration(exploration, name: str = "exploration", *,

@@ -24,6 +24,7 @@ from collections import defaultdict
 
 import torch
 
+from ..corrections import PRIORS
 from ..envs.letters import PAPER_GOAL_VARIANCE, PAPER_WEIGHT_VARIANCE, LetterTask
 from ..envs.letters import context_features as letter_features
 from ..policy import DMPPolicy
@@ -107,9 +108,7 @@ class LetterTeaching:
     def correction_priors(self) -> tuple[str, ...]:
         """The correction priors the session may switch to (the deformation needs one
         context)."""
-        if self.contextual:
-            return ("policy", "widened")
-        return ("policy", "widened", "deformed", "deformed-posterior")
+        return PRIORS[:2] if self.contextual else PRIORS
 
     def check_via_point_fields(self, request: dict) -> dict:
         """Validate an uncertain time (``time_std`` or ``time_window``): the record's extras.

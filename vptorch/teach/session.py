@@ -33,13 +33,12 @@ from typing import Any, Protocol
 
 import torch
 
-from ..corrections import check_exploration
+from ..corrections import check_exploration, prior_options
 from ..search import PolicySearch
 
 __all__ = ["TeachingError", "TeachingSession", "TeachingTask", "check_number"]
 
 MAX_ITERATIONS_PER_REQUEST = 1000
-CORRECTION_PRIORS = ("policy", "widened", "deformed", "deformed-posterior")
 
 
 class TeachingError(ValueError):
@@ -288,24 +287,22 @@ class TeachingSession:
     def set_correction_prior(self, request) -> None:
         """Switch the correction prior: ``{"prior": name[, "radius": ρ]}``.
 
-        ``name`` is one of the task's ``correction_priors`` (of :data:`CORRECTION_PRIORS`);
+        ``name`` is one of the task's ``correction_priors`` (of
+        :data:`vptorch.corrections.PRIORS`);
         ``radius`` (default 1) goes with ``"widened"``. The via-points given since the last
         learning are conditioned again under the new prior at once (undoable, logged); on a
         policy that has not learnt yet every prior is the paper's conditioning.
         """
         record = self._check_correction_prior(request)
-        settings = _settings_of(record)
+        options = prior_options(record["prior"], record.get("radius"))
+        settings = (options["correction_radius"], options["correction_deformation"],
+                    options["correction_exploration"])
         with self._lock:
             self._refuse_while_running("changing the correction prior")
             if record["prior"] != "policy" and any(map(_has_uncertain_time, self._given)):
                 raise TeachingError("prior: the correction priors take via-points at fixed "
                                     "times; undo the ones at an uncertain time first", "prior")
-            old = self._prior_settings()
-            self._set_prior_settings(settings)
-            try:
-                policy = self._condition(self._given)
-            finally:
-                self._set_prior_settings(old)
+            policy = self._condition(self._given, settings)  # raises before anything changes
             self._push_undo()
             self._set_prior_settings(settings)
             if policy is not self._policy:
@@ -552,18 +549,21 @@ class TeachingSession:
         self._record({"action": "via_point", "request": record, "iteration": self.iteration,
                       "during_learning": during_learning})
 
-    def _condition(self, given: list[dict]):
+    def _condition(self, given: list[dict], settings: tuple | None = None):
+        """The base conditioned on ``given`` under the correction prior ``settings``
+        ((radius, deformation, exploration); default the session's own)."""
+        radius, deformation, exploration = settings or self._prior_settings()
         try:
             with warnings.catch_warnings(record=True) as caught:
                 warnings.simplefilter("always", RuntimeWarning)
                 deform = None
-                if self.correction_deformation and self._base is not self.task.prior:
+                if deformation and self._base is not self.task.prior:
                     # Σ_δ: the prior as the via-points taught before the last learning left it.
                     taught = self.task.models(self._taught)
                     deform = self.task.prior.condition(taught) if taught else self.task.prior
-                policy = self._base.condition(self.task.models(given),
-                                              widen=self.correction_radius, deform=deform,
-                                              deform_exploration=self.correction_exploration
+                policy = self._base.condition(self.task.models(given), widen=radius,
+                                              deform=deform,
+                                              deform_exploration=exploration
                                               if deform is not None else "kept")
         except ValueError as err:
             raise TeachingError(f"the via-point cannot be conditioned on: {err}",
@@ -665,13 +665,6 @@ def check_number(value, name: str) -> float:
     if not math.isfinite(value):
         raise TeachingError(f"{name} must be finite, got {value}", name)
     return value
-
-
-def _settings_of(record: dict) -> tuple:
-    """(correction_radius, correction_deformation, correction_exploration) of a prior."""
-    name = record["prior"]
-    return (record.get("radius") if name == "widened" else None, name.startswith("deformed"),
-            "posterior" if name == "deformed-posterior" else "kept")
 
 
 def _check_int(value, name: str, lo: int, hi: int) -> int:
