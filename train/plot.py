@@ -88,7 +88,7 @@ def plot_letters(results: dict, stem: Path) -> list[Path]:
                  "(trial 0)")
     fig3 = _save(fig, stem, "_fig3.png")
 
-    fig, ax = plt.subplots(figsize=(7, 4.5), constrained_layout=True)
+    fig, ax = plt.subplots(figsize=(7, 5.2), constrained_layout=True)
     uncertain = results["config"].get("via_time_std", 0) > 0
     _curves(ax, results, ["via_points", "via_points_fixed_time", "demonstration"],
             {"via_points": "via-points, times stated as uncertain" if uncertain
@@ -96,6 +96,8 @@ def plot_letters(results: dict, stem: Path) -> list[Path]:
              "via_points_fixed_time": "via-points, their uncertain times taken as exact"})
     ax.set_title(f"Fig 4: letter writing, reward '{results['config'].get('reward', 'paper')}' "
                  "(mean ± std)")
+    # Below the axes: inside, it covers a curve in some runs (the curves cross everywhere).
+    ax.legend(loc="upper left", bbox_to_anchor=(0.0, -0.12), fontsize=8, frameon=False)
     fig4 = _save(fig, stem, "_fig4.png")
     return [fig3, fig4]
 
