@@ -15,9 +15,15 @@ import torch
 from scipy.spatial.transform import Rotation
 
 from vptorch import DMP, DMPPolicy, ViaPoint
-from vptorch.cartesian import right_jacobian_inverse
+from vptorch.cartesian import right_jacobian_inverse, rotation_log
+from vptorch.corrections import deform_for, widen_for
 from vptorch.envs.insertion import PEG_DOWN, build_model
-from vptorch.kinematics import ArmKinematics, CartesianViaPoint, condition_cartesian
+from vptorch.kinematics import (
+    ArmKinematics,
+    CartesianViaPoint,
+    cartesian_innovation,
+    condition_cartesian,
+)
 
 REST = torch.tensor([-1.3, 0.35, 0.0, -1.3, 0.0, 0.6, 0.0])
 HOLE = torch.tensor([0.55, 0.0, 0.33])  # 3 cm over the insertion task's lid, 1.2 m away
@@ -245,9 +251,10 @@ def test_bad_uses_are_refused(kin, prior):
         CartesianViaPoint(0.5, HOLE, 1e-4, "arm")
     with pytest.raises(ValueError, match="outside the movement"):
         prior.condition(CartesianViaPoint(2.0, HOLE, 1e-4, kin))
-    for prior_option in ({"widen": 1.0}, {"deform": prior}):
-        with pytest.raises(ValueError, match="widen= and deform= apply to ViaPoint only"):
-            prior.condition([via], **prior_option)
+    with pytest.raises(ValueError, match="one correction prior"):
+        prior.condition([via], widen=1.0, deform=prior)
+    with pytest.raises(ValueError, match="deform_exploration"):
+        prior.condition([via], deform_exploration="posterior")
     with pytest.raises(ValueError, match="joints"):
         small = DMPPolicy.from_prior(DMP(2, 4), goal_variance=1.0, weight_variance=1.0,
                                      y0=torch.zeros(2))
@@ -265,3 +272,89 @@ def test_another_link_as_the_tool(kin, prior, mj):
     data.qpos[:] = joints_at(posterior, 0.5).numpy()
     mujoco.mj_kinematics(model, data)
     np.testing.assert_allclose(data.body("link7").xpos, via.position.numpy(), atol=1e-3)
+
+
+def mujoco_residual(mj, policy, via, theta):
+    """r = y* − f(θ) by MuJoCo's kinematics and SciPy's rotations: position, then log(R* Rᵀ)."""
+    q = policy.dmp.positions(torch.as_tensor(theta), torch.tensor([via.time]), policy.y0)[0]
+    p, R = mujoco_tip(mj, q)
+    parts = [via.position.numpy() - p]
+    if via.orientation is not None:
+        parts.append(Rotation.from_matrix(via.orientation.numpy() @ R.T).as_rotvec())
+    return np.concatenate(parts)
+
+
+@pytest.mark.parametrize("orientation", [None, PEG_DOWN], ids=["position", "pose"])
+def test_innovation_is_the_linearisation_at_the_mean(kin, prior, mj, orientation):
+    """H, r against MuJoCo's forward kinematics differentiated by central differences."""
+    policy = prior.condition(ViaPoint(0.3, REST + 0.2, 1e-2))  # a mean away from the prior's
+    via = CartesianViaPoint(0.6, HOLE, 1e-4, kin, orientation=orientation)
+    H, r, S = cartesian_innovation(policy, [via])
+    mu = policy.loc.numpy()
+    np.testing.assert_allclose(r.numpy(), mujoco_residual(mj, policy, via, mu), atol=1e-7)  # MJCF vs URDF: nm
+    step = 1e-6
+    fd = np.stack([(mujoco_residual(mj, policy, via, mu - step * e)
+                    - mujoco_residual(mj, policy, via, mu + step * e)) / (2 * step)
+                   for e in np.eye(mu.size)], -1)  # −∂r/∂θ
+    np.testing.assert_allclose(H.numpy(), fd, atol=1e-6 * np.abs(fd).max())
+    np.testing.assert_array_equal(S.numpy(), via.noise.numpy())
+
+
+def linear_distance(H, r, S, cov):
+    """rᵀ (H Σ Hᵀ + S)⁻¹ r, in NumPy."""
+    H, r, S, cov = (x.numpy() for x in (H, r, S, cov))
+    return float(r @ np.linalg.solve(H @ cov @ H.T + np.diag(S), r))
+
+
+def test_widening_puts_a_cartesian_correction_at_the_radius(kin, prior):
+    """A converged (narrow) policy, a correction 10 cm off its path: widened by the
+    linearisation at the mean to ρ² R exactly, and the widened posterior gets closer."""
+    narrow = prior.with_parameters(prior.mean_matrix, prior.scale_tril * 1e-3)
+    mean_tip, _ = kin.forward(joints_at(narrow, 0.5))
+    via = CartesianViaPoint(0.5, mean_tip + torch.tensor([0.0, 0.1, 0.0]), 1e-4, kin)
+    H, r, S = cartesian_innovation(narrow, [via])
+    assert linear_distance(H, r, S, narrow.covariance_matrix) > 3 * 4
+    widened = widen_for(narrow, [via], 2.0)
+    assert linear_distance(H, r, S, widened.covariance_matrix) == pytest.approx(4 * 3, rel=1e-6)
+    np.testing.assert_array_equal(widened.mean.numpy(), narrow.mean.numpy())
+
+    def miss(policy):
+        tip, _ = kin.forward(joints_at(policy, 0.5))
+        return float((tip - via.position).norm())
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # the plain one warns: out of reach
+        plain = narrow.condition(via)
+    assert miss(narrow.condition(via, widen=2.0)) < 0.2 * miss(plain)
+
+
+@pytest.mark.parametrize("exploration", ["kept", "posterior"])
+def test_deformation_of_a_cartesian_correction(kin, prior, exploration):
+    """δ̂ = Σ_δ Hᵀ (H (Σ + Σ_δ) Hᵀ + S)⁻¹ r of the linearisation, in NumPy."""
+    taught = prior.condition(CartesianViaPoint(0.5, HOLE, 1e-4, kin))  # over the box
+    narrow = taught.with_parameters(taught.mean_matrix, taught.scale_tril * 1e-2)
+    via = CartesianViaPoint(0.5, HOLE + torch.tensor([0.05, 0.0, 0.03]), 1e-4, kin)
+    H, r, S = (x.numpy() for x in cartesian_innovation(narrow, [via]))
+    cov, cov_d = narrow.covariance_matrix.numpy(), prior.covariance_matrix.numpy()
+    deformed = deform_for(narrow, [via], prior, exploration=exploration)
+    if exploration == "kept":
+        shift = cov_d @ H.T @ np.linalg.solve(H @ (cov + cov_d) @ H.T + np.diag(S), r)
+        np.testing.assert_allclose(deformed.mean.numpy(), narrow.mean.numpy() + shift,
+                                   rtol=1e-9, atol=1e-9 * np.abs(shift).max())
+        np.testing.assert_allclose(deformed.covariance_matrix.numpy(), cov, rtol=1e-12)
+    else:
+        np.testing.assert_array_equal(deformed.mean.numpy(), narrow.mean.numpy())
+        np.testing.assert_allclose(deformed.covariance_matrix.numpy(), cov + cov_d,
+                                   rtol=1e-9, atol=1e-12)
+    posterior = narrow.condition(via, deform=prior, deform_exploration=exploration)
+    tip, _ = kin.forward(joints_at(posterior, 0.5))
+    assert float((tip - via.position).norm()) < 0.01  # 1 cm of a 6 cm correction
+
+
+def test_rotation_log_is_the_principal_one_as_scipy_computes_it():
+    """Angles in [0, π] for every rotation, where pytorch_kinematics alone gives 2π − φ
+    about the opposite axis for angles above ~π/2."""
+    rotations = Rotation.random(2000, random_state=0)
+    logs = rotation_log(torch.tensor(rotations.as_matrix()))
+    np.testing.assert_allclose(logs.numpy(), rotations.as_rotvec(), atol=1e-9)
+    assert float(logs.norm(dim=-1).max()) > 3.0  # the test reaches the hard half

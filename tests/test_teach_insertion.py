@@ -5,6 +5,7 @@ No mock: the real session, the real server, MuJoCo's roll-outs."""
 import json
 import urllib.error
 import urllib.request
+import warnings
 
 import mujoco
 import numpy as np
@@ -200,3 +201,46 @@ def test_the_scene_redraws_from_several_threads_at_once():
     finally:
         scene.stop()
         session.close()
+
+
+def test_a_correction_of_the_learnt_arm_goes_through_each_prior(studio, task):
+    """Teach over the hole, learn, correct 5 cm aside (σ = 1 mm): each prior the menu offers
+    conditions the correction as the policy's own correction priors do (Cartesian
+    via-points enter them linearised at the mean), the deformation's posterior reaches it
+    as MuJoCo measures, and undo brings the paper's conditioning back."""
+    session, server = studio
+    taught = {"time": 0.5, "position": ABOVE_HOLE, "variance": 1e-4}
+    correction = {"time": 0.7, "position": [0.55, 0.04, 0.30], "variance": 1e-6}
+    assert call(server, "/api/via-points", taught)[0] == 200
+    session.learn(2)
+    session.wait()
+    learnt = session.policy
+    with warnings.catch_warnings():
+        # The learnt policy is narrow: the paper's conditioning (and the widened one) do
+        # not reach the point and say so; that is what the deformation's posterior mends.
+        warnings.simplefilter("ignore", RuntimeWarning)
+        status, state = call(server, "/api/via-points", correction)
+        assert status == 200
+        assert state["correction_prior"]["choices"] == ["policy", "widened", "deformed",
+                                                        "deformed-posterior"]
+        paper = session.policy
+        models = task.models([correction])
+        deform = task.prior.condition(task.models([taught]))
+        expected = {"widened": learnt.condition(models, widen=1.0),
+                    "deformed": learnt.condition(models, deform=deform),
+                    "deformed-posterior": learnt.condition(models, deform=deform,
+                                                           deform_exploration="posterior")}
+        for name, policy in expected.items():
+            status, state = call(server, "/api/correction-prior", {"prior": name})
+            assert status == 200 and state["correction_prior"]["prior"] == name, state
+            torch.testing.assert_close(session.policy.mean_matrix, policy.mean_matrix,
+                                       rtol=0, atol=0)
+    model = build_model()
+    data = mujoco.MjData(model)
+    data.qpos[:] = session.policy.mean_trajectory(torch.tensor([0.7]))[0].numpy()
+    mujoco.mj_kinematics(model, data)
+    assert np.linalg.norm(data.site("tip").xpos - correction["position"]) < 2e-3
+    for _ in expected:
+        session.undo()
+    assert session.correction_prior == "policy"
+    torch.testing.assert_close(session.policy.mean_matrix, paper.mean_matrix, rtol=0, atol=0)

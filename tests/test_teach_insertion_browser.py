@@ -91,6 +91,26 @@ def test_drag_the_gizmo_and_give_the_via_point(studio):
         assert [v["position"] for v in session.via_points] == [
             [round(float(c), 6) for c in target]]
         assert session.via_points[0]["time"] == 0.5
+        # The correction-prior menu: a choice reaches the session, undo comes back to it.
+        from vptorch.teach.scene import PRIOR_LABELS
+
+        page.locator("input[role=combobox]").and_(
+            page.get_by_role("combobox", name="corrections of a learnt policy")).click()
+        page.get_by_role("option", name=PRIOR_LABELS["deformed-posterior"]).click()
+        for _ in range(100):
+            if session.correction_prior == "deformed-posterior":
+                break
+            page.wait_for_timeout(100)
+        assert session.correction_prior == "deformed-posterior"
+        # Nothing learnt yet: every prior is the paper's conditioning, the policy stays.
+        page.get_by_text("Undo").click()
+        for _ in range(100):
+            if session.correction_prior == "policy" and \
+                    scene.prior_menu.value == PRIOR_LABELS["policy"]:
+                break
+            page.wait_for_timeout(100)
+        assert scene.prior_menu.value == PRIOR_LABELS["policy"]
+        assert len(session.via_points) == 1  # the undo took back the switch only
         # Play: the arm moves along MuJoCo's roll-out of the mean, then back to the slider.
         scene.play()
         rollout = scene.teaching.mean_rollout(session.policy).numpy()

@@ -55,7 +55,7 @@ def build_parser():
     p.add_argument("--correction-deformation", action="store_true",
                    help="give via-points to a learnt policy through the deformation prior "
                         "(vptorch.corrections): move its mean as the taught via-points' prior "
-                        "deforms, keep its covariance, then condition (letters, one context)")
+                        "deforms, keep its covariance, then condition (one context)")
     p.add_argument("--correction-exploration", choices=["kept", "posterior"], default="kept",
                    help="with --correction-deformation: keep the learnt covariance, or take "
                         "the deformation model's exact posterior (the same mean, exploration "
@@ -199,9 +199,6 @@ def serve(args) -> None:
     samples = args.samples or (150 if insertion else 100)
     epsilon = args.epsilon or (0.5 if insertion else 1.0)
     fit_options = {"min_variance": 1e-8} if insertion else None
-    if args.correction_deformation and insertion:
-        sys.exit("error: --correction-deformation is for the letters (the arm's Cartesian "
-                 "via-points are conditioned by iteration)")
     try:
         session = TeachingSession(task, seed=args.seed, samples=samples, epsilon=epsilon,
                                   fit_options=fit_options, log_path=log,

@@ -61,7 +61,7 @@ import torch
 from ._checks import as_tensor, check_count, check_finite, check_positive
 from .viapoints import condition_gaussian
 
-__all__ = ["CartesianFit", "CartesianViaPoint", "condition_cartesian"]
+__all__ = ["CartesianFit", "CartesianViaPoint", "cartesian_innovation", "condition_cartesian"]
 
 STEPS = (1.0, 0.5, 0.25, 0.125, 0.0625, 0.03125)  # the line search's candidates
 # Converged also needs the next step to be this small in prior standard deviations: along
@@ -141,6 +141,11 @@ class CartesianViaPoint:
         """Hook of :meth:`DMPPolicy.condition`: the posterior (warns if it did not converge)."""
         return condition_cartesian(policy, via_points)[0]
 
+    @classmethod
+    def innovation(cls, policy, via_points: Sequence[CartesianViaPoint]):
+        """Hook of :mod:`vptorch.corrections`: see :func:`cartesian_innovation`."""
+        return cartesian_innovation(policy, via_points)
+
 
 class CartesianFit(NamedTuple):
     """How the iterated conditioning went (all per via-point but the first two).
@@ -174,26 +179,9 @@ def condition_cartesian(policy, via_points, *, max_iterations: int = 20,
     ``max_iterations`` counts linearisations (one FK and one Jacobian call for all
     via-points, plus one FK call each for the correction and the line search).
     """
-    via_points = [via_points] if isinstance(via_points, CartesianViaPoint) else list(via_points)
-    if not via_points or not all(isinstance(v, CartesianViaPoint) for v in via_points):
-        raise TypeError("via_points must be a non-empty sequence of CartesianViaPoint")
+    via_points = _checked(policy, via_points, "condition_cartesian")
     check_count(max_iterations, "max_iterations")
     tolerance = check_positive(tolerance, "tolerance")
-    if policy.batch_shape != torch.Size():
-        raise ValueError("condition_cartesian needs an unbatched policy (batch_shape ()), got "
-                         f"{tuple(policy.batch_shape)}")
-    dmp = policy.dmp
-    kinematics = via_points[0].kinematics
-    if any(v.kinematics is not kinematics for v in via_points):
-        raise ValueError("all Cartesian via-points of one call must share one kinematics")
-    if kinematics.num_joints != dmp.num_dofs:
-        raise ValueError(f"the kinematics has {kinematics.num_joints} joints, the policy's DMP "
-                         f"D = {dmp.num_dofs}")
-    limit = dmp.duration * (1 + 1e-12)
-    for i, via in enumerate(via_points):
-        if via.time > limit:
-            raise ValueError(f"via_points[{i}].time = {via.time} is outside the movement "
-                             f"[0, {dmp.duration}]")
     model = _Model(policy, via_points)
     F = policy.mean_matrix.shape[-1]
     L = policy._unbroadcasted_scale_tril
@@ -251,6 +239,44 @@ def condition_cartesian(policy, via_points, *, max_iterations: int = 20,
     if warn:
         _warn(fit, via_points, max_iterations, reached)
     return posterior, fit
+
+
+def cartesian_innovation(policy, via_points):
+    r"""The via-points linearised at the policy's mean: (H (R, P), r (R,), S (R,)).
+
+    r = y* − f(μ) stacks, per via-point, the position miss p* − p(μ) and, if an orientation
+    is given, log(R* R(μ)ᵀ); H = ∂f/∂θ at μ, so that r(μ + δ) ≈ r − H δ (the rows the
+    iterated conditioning starts from); S their noise σ². For a contextual policy, μ is the
+    mean at its context. This is what the correction priors of :mod:`vptorch.corrections`
+    need of a nonlinear via-point: their widening and deformation are those of the
+    linearisation at the mean (exact for :class:`~vptorch.ViaPoint`).
+    """
+    model = _Model(policy, _checked(policy, via_points, "cartesian_innovation"))
+    _, residual, J = model.linearise(policy.loc)
+    return model.rows(J), residual, model.noise
+
+
+def _checked(policy, via_points, what: str) -> list[CartesianViaPoint]:
+    """``via_points`` as a list, checked against ``policy`` (unbatched, the arm's D, in time)."""
+    via_points = [via_points] if isinstance(via_points, CartesianViaPoint) else list(via_points)
+    if not via_points or not all(isinstance(v, CartesianViaPoint) for v in via_points):
+        raise TypeError("via_points must be a non-empty sequence of CartesianViaPoint")
+    if policy.batch_shape != torch.Size():
+        raise ValueError(f"{what} needs an unbatched policy (batch_shape ()), got "
+                         f"{tuple(policy.batch_shape)}")
+    dmp = policy.dmp
+    kinematics = via_points[0].kinematics
+    if any(v.kinematics is not kinematics for v in via_points):
+        raise ValueError("all Cartesian via-points of one call must share one kinematics")
+    if kinematics.num_joints != dmp.num_dofs:
+        raise ValueError(f"the kinematics has {kinematics.num_joints} joints, the policy's DMP "
+                         f"D = {dmp.num_dofs}")
+    limit = dmp.duration * (1 + 1e-12)
+    for i, via in enumerate(via_points):
+        if via.time > limit:
+            raise ValueError(f"via_points[{i}].time = {via.time} is outside the movement "
+                             f"[0, {dmp.duration}]")
+    return via_points
 
 
 class _Result(NamedTuple):
@@ -361,7 +387,7 @@ class _Model:
             if target is None:
                 errors.append(torch.zeros_like(p[..., i, :]))
             else:  # log(R* Rᵀ): the rotation that takes the tool's frame to the target's
-                errors.append(pk.matrix_to_axis_angle(target @ R[..., i, :, :].mT))
+                errors.append(rotation_log(target @ R[..., i, :, :].mT))
                 parts.append(errors[-1])
         return torch.cat(parts, -1), torch.stack(errors, -2)
 
@@ -467,6 +493,17 @@ class _Model:
         angle = errors.norm(dim=-1)
         given = torch.tensor([o is not None for o in self.orientation])
         return p, torch.where(given, angle, torch.full_like(angle, math.nan))
+
+
+def rotation_log(R: torch.Tensor) -> torch.Tensor:
+    """log(R) as rotation vectors (…, 3) of angle in [0, π], for rotations R (…, 3, 3).
+
+    pytorch_kinematics' ``matrix_to_axis_angle`` alone returns, for 38 % of random
+    rotations (angles above about π/2), the angle 2π − φ about the opposite axis: its
+    quaternion may come out with w < 0. The same rotation, but not the geodesic error the
+    posterior's density and J_r⁻¹ are written for; the quaternion with w ≥ 0 gives it.
+    """
+    return pk.quaternion_to_axis_angle(pk.standardize_quaternion(pk.matrix_to_quaternion(R)))
 
 
 def right_jacobian_inverse(e: torch.Tensor) -> torch.Tensor:

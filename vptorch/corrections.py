@@ -61,6 +61,11 @@ with the same mean as above; :func:`deform_for` then returns N(μ, Σ + Σ_δ) a
 conditioning (Eqs. 18–21 on that prior) gives this posterior. Where the initial policy had
 pinned the trajectory (Σ_δ small there) the exploration hardly grows; elsewhere it regains
 what the initial policy allowed, less what the corrections pin.
+
+Nonlinear via-points (the arm's Cartesian ones, y = f(θ)) enter both priors through their
+linearisation at the mean, f(μ + δ) ≈ f(μ) + H δ with H = ∂f/∂θ (μ): λ and δ̂ are those of
+the linearised model, and the conditioning that follows is the iterated one of
+:func:`~vptorch.kinematics.condition_cartesian`.
 """
 
 from __future__ import annotations
@@ -68,7 +73,7 @@ from __future__ import annotations
 import torch
 
 from ._checks import check_finite, check_positive
-from .viapoints import observation_model
+from .viapoints import ViaPoint, observation_model
 
 __all__ = ["EXPLORATIONS", "PRIORS", "check_exploration", "deform_for", "prior_options",
            "widen_for", "widening_factor"]
@@ -135,16 +140,33 @@ def widening_factor(residual: torch.Tensor, V: torch.Tensor, noise: torch.Tensor
 
 def _innovation(policy, via_points, what: str):
     """(H (R, P), r = y* − (H μ + c) (R,), S (R,)) of fixed-time via-points at the policy's
-    context, for a policy of batch shape ()."""
+    context, for a policy of batch shape ().
+
+    :class:`~vptorch.ViaPoint` rows are exact; another kind of via-point (the arm's
+    :class:`~vptorch.kinematics.CartesianViaPoint`) gives its rows linearised at the mean
+    through its class's ``innovation`` hook, after the linear ones.
+    """
     if policy.batch_shape != torch.Size():
         raise NotImplementedError(f"{what} one policy at a time (batch shape ())")
-    if any(v.has_uncertain_time for v in via_points):
+    linear = [v for v in via_points if isinstance(v, ViaPoint)]
+    others = [v for v in via_points if not isinstance(v, ViaPoint)]
+    if any(v.has_uncertain_time for v in linear):
         raise NotImplementedError("the correction priors take via-points at fixed times")
-    like = policy.mean_matrix
-    H, offset, targets, noise = observation_model(
-        policy.dmp, via_points, policy.y0, policy.yd0, num_features=policy.num_features,
-        dtype=like.dtype, device=like.device)
-    return H, targets @ policy.context - (H @ policy.loc + offset), noise
+    parts = []
+    if linear:
+        like = policy.mean_matrix
+        H, offset, targets, noise = observation_model(
+            policy.dmp, linear, policy.y0, policy.yd0, num_features=policy.num_features,
+            dtype=like.dtype, device=like.device)
+        parts.append((H, targets @ policy.context - (H @ policy.loc + offset), noise))
+    if others:
+        hook = getattr(type(others[0]), "innovation", None)
+        if hook is None or any(type(v) is not type(others[0]) for v in others):
+            raise TypeError("via_points must be ViaPoint or CartesianViaPoint items, got "
+                            + ", ".join(sorted({type(v).__name__ for v in others})))
+        parts.append(hook(policy, others))
+    H, residual, noise = (torch.cat(column) for column in zip(*parts, strict=True))
+    return H, residual, noise
 
 
 def widen_for(policy, via_points, radius: float):
@@ -155,8 +177,10 @@ def widen_for(policy, via_points, radius: float):
     ----------
     policy : DMPPolicy
         Batch shape () (one context).
-    via_points : sequence of ViaPoint
+    via_points : sequence of ViaPoint or CartesianViaPoint
         Fixed-time via-points (fixed or contextual models, evaluated at the policy's context).
+        Cartesian ones enter linearised at the policy's mean
+        (:func:`~vptorch.kinematics.cartesian_innovation`).
     radius : float
         ρ > 0, in predictive standard deviations per observed row (d² ≤ ρ² R).
     """

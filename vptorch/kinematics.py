@@ -23,10 +23,16 @@ import pytorch_kinematics as pk
 import torch
 
 from ._checks import as_tensor, check_finite, check_shape
-from .cartesian import CartesianFit, CartesianViaPoint, condition_cartesian
+from .cartesian import (
+    CartesianFit,
+    CartesianViaPoint,
+    cartesian_innovation,
+    condition_cartesian,
+    rotation_log,
+)
 
-__all__ = ["ArmKinematics", "CartesianFit", "CartesianViaPoint", "condition_cartesian",
-           "model_path"]
+__all__ = ["ArmKinematics", "CartesianFit", "CartesianViaPoint", "cartesian_innovation",
+           "condition_cartesian", "model_path"]
 
 def model_path(name: str = "arm7.urdf") -> Path:
     """Path of an asset of the package ``vptorch.models`` (the repository's ``models/``)."""
@@ -139,7 +145,7 @@ class ArmKinematics:
             error = position - p
             if rotation is not None:
                 # log(R* Rᵀ): the rotation that takes the current frame to the target's.
-                rot_error = pk.matrix_to_axis_angle(rotation @ R.mT)
+                rot_error = rotation_log(rotation @ R.mT)
                 error = torch.cat([error, rot_error], -1)
             J = self.jacobian(q)[..., :rows, :]
             # Damping shrinks with the error: robust far from the target and near
@@ -154,7 +160,7 @@ class ArmKinematics:
         pos_error = (position - p).norm(dim=-1)
         success = pos_error <= tolerance
         if rotation is not None:
-            success &= pk.matrix_to_axis_angle(rotation @ R.mT).norm(dim=-1) <= 10 * tolerance
+            success &= rotation_log(rotation @ R.mT).norm(dim=-1) <= 10 * tolerance
         return q, success, pos_error
 
     def tip_moments(self, policy, times):

@@ -131,20 +131,13 @@ class DMPPolicy(LinearGaussian):
                                                              for v in others):
                 raise TypeError("via_points must be ViaPoint or CartesianViaPoint items, got "
                                 + ", ".join(sorted({type(v).__name__ for v in others})))
-            if widen is not None or deform is not None:
-                raise ValueError("widen= and deform= apply to ViaPoint only, not to "
-                                 f"{kind.__name__}")
             linear = [v for v in via_points if isinstance(v, ViaPoint)]
-            return kind.condition_policy(self.condition(linear), others)
-        if widen is not None and deform is not None:
-            raise ValueError("give one correction prior: widen= or deform=, not both")
-        check_exploration(deform_exploration, "deform_exploration",
-                          requires=None if deform is not None else "deform=")
-        if widen is not None:
-            return widen_for(self, via_points, widen).condition(via_points)
-        if deform is not None:
-            return deform_for(self, via_points, deform,
-                              exploration=deform_exploration).condition(via_points)
+            prior = self._correction_prior(via_points, widen, deform, deform_exploration)
+            return kind.condition_policy(prior.condition(linear), others)
+        if widen is not None or deform is not None:
+            return self._correction_prior(via_points, widen, deform,
+                                          deform_exploration).condition(via_points)
+        check_exploration(deform_exploration, "deform_exploration", requires="deform=")
         fixed, uncertain = split_by_timing(via_points)  # all ViaPoint by now
         if uncertain:
             # Fixed-time via-points jointly (exact), then each uncertain one in turn: its
@@ -165,6 +158,19 @@ class DMPPolicy(LinearGaussian):
         if block_diagonal:
             posterior._dofs_independent = True
         return posterior
+
+    def _correction_prior(self, via_points, widen, deform, deform_exploration) -> DMPPolicy:
+        """What ``via_points`` condition: ``self``, or it widened or deformed for them
+        (:mod:`vptorch.corrections`; Cartesian via-points enter linearised at the mean)."""
+        if widen is not None and deform is not None:
+            raise ValueError("give one correction prior: widen= or deform=, not both")
+        check_exploration(deform_exploration, "deform_exploration",
+                          requires=None if deform is not None else "deform=")
+        if widen is not None:
+            return widen_for(self, via_points, widen)
+        if deform is not None:
+            return deform_for(self, via_points, deform, exploration=deform_exploration)
+        return self
 
     def via_point_time_posterior(self, via: ViaPoint, nodes: int = DEFAULT_NODES):
         """The exact posterior of ``via`` at an uncertain time, as a mixture over its time.

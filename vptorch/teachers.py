@@ -29,15 +29,19 @@ class ScheduledTeacher:
 
     Parameters
     ----------
-    schedule : mapping of int to sequence of ViaPoint
+    schedule : mapping of int to sequence of ViaPoint or CartesianViaPoint
         ``{k: via_points}`` gives ``via_points`` after iteration k (1-based, as Algorithm 1).
     """
 
     def __init__(self, schedule: Mapping[int, Sequence[ViaPoint]]) -> None:
         self.schedule = {int(k): list(v) for k, v in schedule.items()}
         for k, vias in self.schedule.items():
-            if k < 1 or not all(isinstance(v, ViaPoint) for v in vias):
-                raise ValueError("schedule must map iterations >= 1 to lists of ViaPoint")
+            # A via-point kind other than ViaPoint conditions through its class's hook
+            # (vptorch.kinematics.CartesianViaPoint); the kinematics stay an optional import.
+            if k < 1 or not all(isinstance(v, ViaPoint)
+                                or hasattr(type(v), "condition_policy") for v in vias):
+                raise ValueError("schedule must map iterations >= 1 to lists of ViaPoint or "
+                                 "CartesianViaPoint")
 
     def correct(self, policy, iteration: int) -> list[ViaPoint]:
         return self.schedule.get(int(iteration), [])

@@ -20,6 +20,7 @@ import math
 
 import torch
 
+from ..corrections import PRIORS
 from ..envs.insertion import InsertionTask
 from ..kinematics import CartesianViaPoint
 from ..policy import DMPPolicy
@@ -48,6 +49,8 @@ class InsertionTeaching:
     position_size = 3
     contextual = False
     via_point_fields = ("orientation", "orientation_variance")
+    # Every correction prior: the Cartesian via-points enter them linearised at the mean.
+    correction_priors = PRIORS
 
     def __init__(self, *, threads: int = 2, display_steps: int = 60,
                  display_samples: int = 6) -> None:

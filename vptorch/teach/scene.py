@@ -31,6 +31,11 @@ __all__ = ["InsertionScene"]
 
 TUBE_SIDES = 12
 PLAY_FPS = 50
+# The menu's words for the correction priors (vptorch.corrections.PRIORS), as on the letters page.
+PRIOR_LABELS = {"policy": "condition it as it is (the paper's)",
+                "widened": "widen it first where needed (ρ = 1)",
+                "deformed": "deform its mean first",
+                "deformed-posterior": "deform, and explore again"}
 
 
 class InsertionScene:
@@ -111,6 +116,12 @@ class InsertionScene:
         add_position = gui.add_button("Add via-point (position)")
         add_pose = gui.add_button("Add via-point (pose)")
         undo, redo, reset = gui.add_button("Undo"), gui.add_button("Redo"), gui.add_button("Reset")
+        state = self.session.state()["correction_prior"]
+        self.prior_menu = gui.add_dropdown(
+            "corrections of a learnt policy", [PRIOR_LABELS[c] for c in state["choices"]],
+            initial_value=PRIOR_LABELS[state["prior"]],
+            hint="how a via-point conditions the policy once it has learnt "
+                 "(vptorch.corrections)")
         self.iterations = gui.add_number("iterations", 10, min=1, max=200, step=1)
         learn, pause = gui.add_button("Learn"), gui.add_button("Pause")
         play = gui.add_button("Play mean roll-out")
@@ -137,6 +148,12 @@ class InsertionScene:
             lambda: self.session.learn(int(self.iterations.value))))
         pause.on_click(lambda _e: self._act(self.session.pause))
         play.on_click(lambda _e: threading.Thread(target=self.play, daemon=True).start())
+
+        @self.prior_menu.on_update
+        def _(_event) -> None:
+            name = {label: key for key, label in PRIOR_LABELS.items()}[self.prior_menu.value]
+            if name != self.session.correction_prior:  # not the redraw's own echo
+                self._act(lambda: self.session.set_correction_prior({"prior": name}))
 
     # ------------------------------------------------------------------ actions
     def _act(self, action) -> None:
@@ -217,6 +234,9 @@ class InsertionScene:
         if state["error"] or self.message:
             lines.append(self.message or f"⚠ {state['error']}")
         self.status.content = "  \n".join(lines)
+        prior = PRIOR_LABELS[state["correction_prior"]["prior"]]
+        if self.prior_menu.value != prior:  # undo, redo or the API changed it
+            self.prior_menu.value = prior
         self.rewards.data = (np.asarray(state["reward_samples"], dtype=float),
                              np.maximum(-np.asarray(state["rewards"], dtype=float), 1e-6))
         self._drawn = _drawn_key(state)
@@ -250,7 +270,8 @@ class InsertionScene:
 def _drawn_key(state: dict) -> tuple:
     """What changes the picture: redraw when it differs from the last drawn state's."""
     return (state["iteration"], len(state["via_points"]), len(state["rewards"]),
-            state["running"], state["can_undo"], state["can_redo"])
+            state["running"], state["can_undo"], state["can_redo"],
+            state["correction_prior"]["prior"])
 
 
 def tube(centers: np.ndarray, radii: np.ndarray, sides: int = TUBE_SIDES):
