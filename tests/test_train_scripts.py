@@ -74,6 +74,22 @@ def test_letters_late_script(tmp_path):
     assert (tmp_path / "late_fig6.png").exists() and (tmp_path / "late_words.png").exists()
 
 
+def test_insertion_late_script(tmp_path):
+    """The correction measured again (deterministic) is the one the search made."""
+    out = tmp_path / "late.json"
+    load("insertion_late").main(["--out", str(out), *TINY, "--late", "1", "--threads", "1",
+                                 "--priors", "policy", "deformed-posterior"])
+    results = check_results(out, "insertion_late",
+                            ["hole_only", "late_policy", "late_deformed-posterior"])
+    for name in ("late_policy", "late_deformed-posterior"):
+        entry = results["methods"][name]
+        assert entry["added_at_iteration"] == 1
+        assert [r[1] for r in entry["rewards"]] == entry["corrected_reward"]
+        assert all(0 < m < 1 for m in entry["corrected_miss"] + entry["final_miss"])
+    assert "corrected_miss_cm" in results["summary"]["late_policy"]
+    assert (tmp_path / "late_rewards.png").exists() and (tmp_path / "late_paths.png").exists()
+
+
 def test_letters_contextual_script(tmp_path):
     out = tmp_path / "ctx.json"
     load("letters_contextual").main(["--out", str(out), *TINY, "--evaluation-contexts", "4",

@@ -259,6 +259,68 @@ def plot_insertion(results: dict, stem: Path) -> list[Path]:
     return written
 
 
+def _box_section(ax, box) -> None:
+    """The box cut at y = its centre, seen from the side (x, z): walls and the holed lid."""
+    cx, _ = box["center"]
+    hx, _, hz = box["half_size"]
+    w, lid, hole, top = box["wall"], box["lid"], box["hole"], 2 * hz
+    parts = [(cx - hx, 0.0, w, top), (cx + hx - w, 0.0, w, top),  # walls
+             (cx - hx, top - lid, hx - hole, lid), (cx + hole, top - lid, hx - hole, lid)]
+    for x, z, width, height in parts:
+        ax.add_patch(plt.Rectangle((x, z), width, height, color="burlywood", ec="0.4"))
+
+
+def plot_insertion_late(results: dict, stem: Path) -> list[Path]:
+    methods, scene = results["methods"], results["scene"]
+    late = [n for n in methods if n.startswith("late_")]
+    labels = {"hole_only": "never corrected"} | {
+        n: f"corrected: {n.removeprefix('late_')}" for n in late}
+    # Priors that changed nothing (widening by λ = 0) draw one curve, named for all of them.
+    curves = []
+    for name in ["hole_only", *late]:
+        twin = next((c for c in curves if methods[c]["rewards"] == methods[name]["rewards"]),
+                    None)
+        if twin is None:
+            curves.append(name)
+        else:
+            labels[twin] += f" = {name.removeprefix('late_')} (the same runs)"
+    fig, ax = plt.subplots(figsize=(7.5, 5.2), constrained_layout=True)
+    _curves(ax, results, curves, labels, quartiles=True)
+    k = next((methods[n]["added_at_iteration"] for n in late), None)
+    if k is not None:
+        ax.axvline(k * results["config"]["samples"], color="0.5", ls=":", lw=1)
+    ax.set_yscale("symlog", linthresh=10)
+    _label_symlog_axis(ax)
+    ax.set(ylabel="reward of the mean policy [−cm²]")
+    ax.legend(loc="upper left", bbox_to_anchor=(0.0, -0.12), fontsize=8, frameon=False)
+    ax.set_title("Peg insertion, a correction in the shaft after iteration "
+                 f"{k} (median, quartiles)")
+    rewards_png = _save(fig, stem, "_rewards.png")
+
+    fig, axes = plt.subplots(1, len(late), figsize=(3.2 * len(late), 4.0),
+                             constrained_layout=True, sharey=True, squeeze=False)
+    hole, target = np.asarray(scene["hole_via_point"]), np.asarray(scene["correction"])
+    before = np.asarray(methods["hole_only"]["tip_path"])
+    for ax, name in zip(axes[0], late, strict=True):
+        _box_section(ax, scene["box"])
+        ax.plot(before[:, 0], before[:, 2], color="0.6", lw=1.2, label="never corrected")
+        for key, style, label in (("corrected_tip_path", "--", "right after the correction"),
+                                  ("tip_path", "-", "final")):
+            path = np.asarray(methods[name][key])
+            ax.plot(path[:, 0], path[:, 2], style, color=COLORS[0], lw=1.4, label=label)
+        ax.plot(*hole[[0, 2]], "k^", ms=6, label="hole via-point (t = 0.5 s)")
+        ax.plot(*target[[0, 2]], "r*", ms=10, label="correction (t = 0.8 s)")
+        ax.plot(scene["goal"][0], scene["goal"][2], "go", ms=5, label="goal")
+        ax.set(xlim=(0.33, 0.77), ylim=(0.15, 0.5), aspect="equal", xlabel="x [m]",
+               title=f"corrected: {name.removeprefix('late_')}")
+    axes[0, 0].set_ylabel("z [m]")
+    fig.legend(*axes[0, 0].get_legend_handles_labels(), loc="outside lower center", ncol=6,
+               fontsize=7, frameon=False)
+    fig.suptitle("Trial 0's mean tip path over the box, seen from the side (MuJoCo roll-outs)")
+    paths_png = _save(fig, stem, "_paths.png")
+    return [rewards_png, paths_png]
+
+
 def _render_insertion(results: dict, stem: Path, title: str | None = None) -> Path | None:
     """The arm (via-point method, trial 0) at its closest approach, and both final tip paths."""
     pose = results["methods"].get("via_points", {}).get("arm_pose")
@@ -437,7 +499,8 @@ def _save(fig, stem: Path, suffix: str, dpi: int = 110) -> Path:
 
 
 PLOTS = {"teach_letters": plot_teaching, "teach_insertion": plot_teach_insertion,
-         "multimodal": plot_multimodal, "insertion": plot_insertion, "letters": plot_letters,
+         "multimodal": plot_multimodal, "insertion": plot_insertion,
+         "insertion_late": plot_insertion_late, "letters": plot_letters,
          "letters_late": plot_late, "letters_contextual": plot_contextual}
 
 
