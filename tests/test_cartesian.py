@@ -62,8 +62,9 @@ def test_tight_via_point_is_reached_as_mujoco_measures_it(kin, prior, mj, orient
     via = CartesianViaPoint(0.5, HOLE, 1e-8, kin, orientation=orientation,
                             orientation_variance=None if orientation is None else 1e-8)
     posterior, fit = condition_cartesian(prior, [via])
-    # Position first, then the pose: ~11 linearisations each.
-    assert fit.converged and fit.iterations <= (15 if orientation is None else 40)
+    # Position first, then the pose: ~11 linearisations each, and the peg-down pose is
+    # followed both ways round (it is π from the position-only mode): 15 + 2 x 25 at most.
+    assert fit.converged and fit.iterations <= (15 if orientation is None else 65)
     q = joints_at(posterior, 0.5)
     p, R = mujoco_tip(mj, q.numpy())
     assert np.linalg.norm(p - HOLE.numpy()) < 1e-3  # within 1 mm, by MuJoCo
@@ -358,3 +359,32 @@ def test_rotation_log_is_the_principal_one_as_scipy_computes_it():
     logs = rotation_log(torch.tensor(rotations.as_matrix()))
     np.testing.assert_allclose(logs.numpy(), rotations.as_rotvec(), atol=1e-9)
     assert float(logs.norm(dim=-1).max()) > 3.0  # the test reaches the hard half
+
+
+def test_a_pose_half_a_turn_away_is_reached_the_better_way_round(kin, prior, mj):
+    """From the position-only mode the peg-down pose is ~π away: both ways round are
+    followed and the mode of the lower posterior f kept, f evaluated here by MuJoCo and
+    SciPy: f(θ) = −log p(θ) + ½ Σ r(θ)² / σ² (+ const)."""
+    via = CartesianViaPoint(0.5, HOLE, 1e-3, kin, orientation=PEG_DOWN,
+                            orientation_variance=1e-2)
+    position_only, _ = condition_cartesian(prior, [CartesianViaPoint(0.5, HOLE, 1e-3, kin)])
+    q = joints_at(position_only, 0.5).numpy()
+    _, R = mujoco_tip(mj, q)
+    assert Rotation.from_matrix(np.asarray(PEG_DOWN) @ R.T).magnitude() > np.pi - 0.25
+
+    def f(policy):
+        theta = policy.loc
+        r = mujoco_residual(mj, prior, via, theta.numpy())
+        return float(-prior.log_prob(theta)) + 0.5 * float((r**2 / via.noise.numpy()).sum())
+
+    chosen, fit = condition_cartesian(prior, [via])
+    assert fit.converged
+    # The other way round ends in the mirror-image arm (the hole lies on the arm's plane of
+    # symmetry): start there, through a joint via-point at the mirrored configuration.
+    mirror = joints_at(chosen, 0.5) * torch.tensor([-1.0, 1, -1, 1, -1, 1, -1])
+    starts = [chosen.loc, prior.condition(ViaPoint(0.5, mirror, 1e-6)).loc]
+    branches = [condition_cartesian(prior, [via], start=start)[0] for start in starts]
+    ends = [joints_at(b, 0.5) for b in branches]
+    assert float((ends[0] - ends[1]).abs().max()) > 0.5  # two different arm configurations
+    assert f(chosen) == pytest.approx(min(map(f, branches)), abs=1e-6)
+    assert f(branches[1]) > f(chosen) + 0.01  # ... and the kept one is the better

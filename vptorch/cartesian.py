@@ -42,7 +42,10 @@ that takes ~11 linearisations and ~40 ms. Several via-points that each pull far 
 prior's path can leave Gauss–Newton in a curved valley of f; if it has not converged
 within ``max_iterations``, MINPACK's Levenberg–Marquardt (``scipy.optimize.least_squares``)
 finds the mode and Gauss–Newton polishes it (~0.2–0.6 s for two such points). A target
-missed by more than 3 σ is checked with the IK: out of reach, it warns.
+missed by more than 3 σ is checked with the IK: out of reach, it warns. Orientation errors
+are principal, log(R* Rᵀ) of angle ≤ π (:func:`rotation_log`); where the position-only mode
+is within ``TIE`` of π from a pose, the tightening is run both ways round (the second from
+the tool turned past π) and the mode of lower f kept.
 
 All via-points are handled jointly: one FK and one Jacobian call per iteration for all of
 them. Gradients flow to the targets (and the prior) through the iterations.
@@ -68,6 +71,9 @@ STEPS = (1.0, 0.5, 0.25, 0.125, 0.0625, 0.03125)  # the line search's candidates
 # the constraint the residual no longer changes while the mean may still slide (Gauss–Newton
 # is linear there, since r/σ², the multiplier, is not small).
 STEP_TOLERANCE = 1e-3  # at tolerance = 1e-6, and in proportion
+# An orientation error within this of π (rad) could as well be closed the other way round
+# (at most twice this longer): both continuations run, the better mode is kept.
+TIE = 0.25
 
 
 class CartesianViaPoint:
@@ -207,16 +213,20 @@ def condition_cartesian(policy, via_points, *, max_iterations: int = 20,
         # A pose is reached through its position: the orientation is tightened from the
         # position-only mode (a continuation in σ_ω² from ∞), which keeps the arm in the
         # configuration that found the position. (For the insertion task's peg-down pose
-        # the global mode is another branch, f lower by 0.5, with the wrist at its limit.)
+        # the global mode is another branch, f lower by 0.5, with the wrist at its limit;
+        # the position-only mode is ~π from the pose, so both ways round are followed.)
         positions = [CartesianViaPoint(v.time, v.position, v.variance, v.kinematics)
                      for v in via_points]
         first, first_fit = condition_cartesian(policy, positions, max_iterations=max_iterations,
                                                tolerance=tolerance, warn=False)
-        start, before = first.loc, first_fit.iterations
+        starts, before = [first.loc, *model.other_way_round(first.loc)], first_fit.iterations
     else:
-        before = 0
-    result = solve(policy.loc if start is None else start)
-    result = result._replace(iterations=result.iterations + before)
+        starts, before = [policy.loc if start is None else start], 0
+    # Where an orientation is about π away, both ways round are about as short: each is
+    # followed, and the mode of lower f kept (converged ones first).
+    results = [solve(theta) for theta in starts]
+    result = min(results, key=lambda r: (not r.converged, r.objective))
+    result = result._replace(iterations=sum(r.iterations for r in results) + before)
     if not result.converged:
         # Several far via-points can leave Gauss–Newton in a curved valley of f; MINPACK's
         # Levenberg–Marquardt (scipy) gets out, and Gauss–Newton polishes its mode (and
@@ -449,6 +459,32 @@ class _Model:
                                                           seeds[index], tolerance=1e-3)
                     reached[index] = error < 1e-3
         return reached
+
+    def other_way_round(self, theta: torch.Tensor) -> list[torch.Tensor]:
+        """[θ'] turning the tool the other way round, if an orientation error is near π.
+
+        log(R* Rᵀ) = φ ê with φ > π − ``TIE``: the way round through −ê is at most 2 TIE
+        longer. θ' turns the tool by −``TIE`` ê (prior-metric least change of θ that keeps
+        every position and the other orientations), past π: from there the principal error
+        points the other way. [] if no error is that close to π.
+        """
+        q = self.configurations(theta)
+        _, errors = self.residuals(q)
+        angle = errors.norm(dim=-1)
+        tie = [i for i, o in enumerate(self.orientation)
+               if o is not None and float(angle[i]) > math.pi - TIE]
+        if not tie:
+            return []
+        H = self.rows(self.kinematics.jacobian(q))  # the tool's own rates: R' = exp([J_ω dq]) R
+        change = torch.zeros(H.shape[0], dtype=H.dtype, device=H.device)
+        row = 0
+        for i, target in enumerate(self.orientation):
+            if target is not None and i in tie:
+                change[row + 3:row + 6] = -TIE * errors[i] / angle[i]
+            row += 3 if target is None else 6
+        HL = H @ self.scale_tril
+        step = self.scale_tril @ (HL.mT @ torch.linalg.solve(HL @ HL.mT, change))
+        return [theta + step]
 
     def least_squares(self, theta: torch.Tensor) -> torch.Tensor:
         """The mode of f from θ by MINPACK's Levenberg–Marquardt, in whitened coordinates."""
