@@ -5,6 +5,7 @@ import math
 import time
 import urllib.error
 import urllib.request
+import warnings
 
 import numpy as np
 import pytest
@@ -232,12 +233,22 @@ def test_replay_ends_at_the_live_session_to_the_last_digit(studio, task, tmp_pat
     log = call(studio, "/api/log")[1]
     path = tmp_path / "log.jsonl"
     path.write_text("".join(json.dumps(e) + "\n" for e in log))
-    replayed = TeachingSession.replay(LetterTeaching(), TeachingSession.read_log(path))
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", RuntimeWarning)  # it says nothing when it reproduces
+        replayed = TeachingSession.replay(LetterTeaching(), TeachingSession.read_log(path))
     live = studio.session.policy
     assert torch.equal(replayed.policy.mean_matrix, live.mean_matrix)
     assert torch.equal(replayed.policy.scale_tril, live.scale_tril)
     assert replayed.rewards == studio.session.rewards
     assert replayed.iteration == studio.session.iteration == 5
+    # A log another version wrote (here: iteration 4's reward off in the last digits) is
+    # said to depart, at the first iteration that does, and replays as this version does.
+    other = [dict(e) for e in log]
+    fourth = next(e for e in other if e["action"] == "iterate" and e["iteration"] == 4)
+    fourth["reward"] = fourth["reward"] * (1 + 1e-12)
+    with pytest.warns(RuntimeWarning, match="departs from the log at iteration 4"):
+        again = TeachingSession.replay(LetterTeaching(), other)
+    assert again.rewards == studio.session.rewards
 
 
 def test_a_via_point_at_an_uncertain_time_replays_and_reports_when(task):

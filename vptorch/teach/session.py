@@ -394,7 +394,9 @@ class TeachingSession:
         """Re-execute a log (as :attr:`log` or read from its JSON-lines file) headless.
 
         Learning runs synchronously, iteration by iteration, with the via-points applied
-        where they were; the result equals the live session's to the last digit.
+        where they were; the result equals the live session's to the last digit. Where a
+        replayed reward differs from the logged one, a ``RuntimeWarning`` says at which
+        iteration (a log of another version, or of other BLAS).
         ``on_action(session, entry, policy_before)`` is called after each entry (e.g. to
         draw the policy before and after each correction).
         """
@@ -420,6 +422,7 @@ class TeachingSession:
                       correction_radius=start.get("correction_radius"),
                       correction_deformation=start.get("correction_deformation", False),
                       correction_exploration=start.get("correction_exploration", "kept"))
+        departed = None  # the first iteration whose reward differs from the log's
         for i, entry in enumerate(entries[1:], start=1):
             action = entry.get("action")
             before = session.policy
@@ -441,6 +444,14 @@ class TeachingSession:
                 session._record(entry)
             elif action == "iterate":
                 session._iterate()
+                logged = entry.get("reward")
+                if departed is None and logged is not None and session.rewards[-1] != logged:
+                    departed = entry.get("iteration")
+                    warnings.warn(
+                        f"the replay departs from the log at iteration {departed}: the log "
+                        f"has the mean's reward {logged!r}, the replay {session.rewards[-1]!r} "
+                        "(a log written by another version of vptorch, or on other BLAS); "
+                        "what follows is this version's", RuntimeWarning, stacklevel=2)
             elif action == "learned":
                 session._record(entry)
             else:
