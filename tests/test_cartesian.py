@@ -388,3 +388,17 @@ def test_a_pose_half_a_turn_away_is_reached_the_better_way_round(kin, prior, mj)
     assert float((ends[0] - ends[1]).abs().max()) > 0.5  # two different arm configurations
     assert f(chosen) == pytest.approx(min(map(f, branches)), abs=1e-6)
     assert f(branches[1]) > f(chosen) + 0.01  # ... and the kept one is the better
+
+
+def test_the_same_pose_twice_at_one_time_is_the_pose_at_half_the_variance(kin, prior):
+    """Dependent rows (two via-points at one time) through both ways round: as one via-point
+    of half the variance, which the joint Gaussian of two equal observations is."""
+    twice = CartesianViaPoint(0.5, HOLE, 1e-3, kin, orientation=PEG_DOWN,
+                              orientation_variance=1e-2)
+    once = CartesianViaPoint(0.5, HOLE, 5e-4, kin, orientation=PEG_DOWN,
+                             orientation_variance=5e-3)
+    posterior, fit = condition_cartesian(prior, [twice, twice])
+    single, single_fit = condition_cartesian(prior, [once])
+    assert fit.converged and single_fit.converged
+    torch.testing.assert_close(joints_at(posterior, 0.5), joints_at(single, 0.5), rtol=0,
+                               atol=1e-5)

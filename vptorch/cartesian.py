@@ -252,14 +252,27 @@ def condition_cartesian(policy, via_points, *, max_iterations: int = 20,
 
 
 def cartesian_innovation(policy, via_points):
-    r"""The via-points linearised at the policy's mean: (H (R, P), r (R,), S (R,)).
+    r"""The via-points linearised at the policy's mean.
 
-    r = y* − f(μ) stacks, per via-point, the position miss p* − p(μ) and, if an orientation
-    is given, log(R* R(μ)ᵀ); H = ∂f/∂θ at μ, so that r(μ + δ) ≈ r − H δ (the rows the
-    iterated conditioning starts from); S their noise σ². For a contextual policy, μ is the
-    mean at its context. This is what the correction priors of :mod:`vptorch.corrections`
-    need of a nonlinear via-point: their widening and deformation are those of the
-    linearisation at the mean (exact for :class:`~vptorch.ViaPoint`).
+    This is what the correction priors of :mod:`vptorch.corrections` need of a nonlinear
+    via-point: their widening and deformation are those of the linearisation at the mean
+    (exact for :class:`~vptorch.ViaPoint`).
+
+    Parameters
+    ----------
+    policy : DMPPolicy
+        Batch shape (); a contextual one is linearised at its context's mean.
+    via_points : CartesianViaPoint or sequence of them
+
+    Returns
+    -------
+    H : tensor of shape (R, P)
+        ∂f/∂θ at μ, so that r(μ + δ) ≈ r − H δ (the rows the iterated conditioning starts
+        from); 3 rows per via-point, 6 with an orientation.
+    r : tensor of shape (R,)
+        y* − f(μ): per via-point the position miss p* − p(μ), then log(R* R(μ)ᵀ).
+    S : tensor of shape (R,)
+        The rows' noise σ².
     """
     model = _Model(policy, _checked(policy, via_points, "cartesian_innovation"))
     _, residual, J = model.linearise(policy.loc)
@@ -482,9 +495,12 @@ class _Model:
             if target is not None and i in tie:
                 change[row + 3:row + 6] = -TIE * errors[i] / angle[i]
             row += 3 if target is None else 6
+        # The least whitened change u with H L u = change (L u = the step); two via-points
+        # at one time give dependent rows, which the pseudo-inverse takes.
         HL = H @ self.scale_tril
-        step = self.scale_tril @ (HL.mT @ torch.linalg.solve(HL @ HL.mT, change))
-        return [theta + step]
+        u, info = torch.linalg.solve_ex(HL @ HL.mT, change)
+        u = HL.mT @ u if int(info) == 0 else torch.linalg.pinv(HL) @ change
+        return [theta + self.scale_tril @ u]
 
     def least_squares(self, theta: torch.Tensor) -> torch.Tensor:
         """The mode of f from θ by MINPACK's Levenberg–Marquardt, in whitened coordinates."""
