@@ -344,5 +344,8 @@ def test_multimodal_script_runs_and_reports_its_goals(tmp_path):
     assert results["methods"]["mixture_via_point"]["samples"] == [0, 40, 86]
     goals = results["goals"]
     assert set(goals) >= {"single_ends_in_the_obstacle", "mixture_keeps_both_solutions",
-                          "via_point_upper_weight_0.99_share"}
-    assert (tmp_path / "mm_modes.png").exists() and (tmp_path / "mm_rewards.png").exists()
+                          "via_point_upper_weight_0.99_share"} | {
+        f"{name}_ends_between_the_modes" for name in ("single", "single_pibb", "single_cmaes")}
+    for name in ("single", "single_pibb", "single_cmaes"):  # one final path per trial
+        assert len(results["methods"][name]["final_paths"]) == 2
+    assert all((tmp_path / f"mm_{kind}.png").exists() for kind in ("modes", "rewards", "single"))

@@ -4,7 +4,9 @@
     python train/multimodal.py --seed 200          # the reported run: 20 trials
 
 Methods (``vptorch.envs.ObstacleTask``: pass a disc above or below):
-- ``single``: REPS on one Gaussian from the prior (mean: the straight line, into the disc).
+- ``single``: REPS on one Gaussian from the prior (mean: the straight line, into the disc);
+  ``single_pibb`` and ``single_cmaes`` the same Gaussian searched by PI^BB and pycma's CMA-ES
+  (does any single Gaussian end between the two solutions?).
 - ``mixture``: a MixturePolicy of ``--components`` Gaussians started at prior samples, each
   refined by REPS on its own episodes (``mixture_update="per_component"``).
 - ``mixture_via_point``: the same, and after ``--via-after`` iterations the teacher gives one
@@ -35,6 +37,7 @@ import common  # noqa: E402
 
 from vptorch import DMPPolicy, MixturePolicy, PolicySearch, ScheduledTeacher, ViaPoint  # noqa: E402
 from vptorch.envs import ObstacleTask  # noqa: E402
+from vptorch.methods import CMAES, PIBB  # noqa: E402
 
 ABOVE = ViaPoint(0.5, [0.5, 0.35], 1e-3)  # the teacher: "go over it"
 ABOVE_SOMETIME = ViaPoint(0.5, [0.5, 0.35], 1e-3, time_window=(0.2, 0.8))  # ... not saying when
@@ -71,6 +74,10 @@ def main(argv=None) -> dict:
     methods = {
         "single": lambda seed: PolicySearch(prior, task, samples=args.samples,
                                             epsilon=args.epsilon, fit_options=fit, seed=seed),
+        "single_pibb": lambda seed: PolicySearch(prior, task, samples=args.samples,
+                                                 method=PIBB(), seed=seed),
+        "single_cmaes": lambda seed: PolicySearch(prior, task, samples=args.samples,
+                                                  method=CMAES(seed=seed), seed=seed),
         "mixture": lambda seed: PolicySearch(mixture(seed), task, samples=args.samples,
                                              epsilon=args.epsilon, fit_options=fit, seed=seed),
         "mixture_via_point": lambda seed: PolicySearch(
@@ -91,9 +98,13 @@ def main(argv=None) -> dict:
 
     def on_trial(name, trial, search, entry):
         policy = search.policy
-        if name == "single":
+        if name.startswith("single"):
             entry.setdefault("sides", []).append([float(task.side(policy.mean[None]))])
             entry.setdefault("collides", []).append(bool(task(policy.mean[None])[0] < -0.5))
+            path = task.paths(policy.mean)
+            at = int((path[:, 0] - task.center[0]).abs().argmin())
+            entry.setdefault("offset_at_obstacle", []).append(float(path[at, 1]))
+            entry.setdefault("final_paths", []).append(path[::2].tolist())
             return
         sides = [float(task.side(c.mean[None])) for c in policy.components]
         entry.setdefault("sides", []).append(sides)
@@ -135,7 +146,7 @@ def main(argv=None) -> dict:
     results = common.load_or_start(out, "multimodal", config, args.fresh)
     common.run_trials(results, out, methods, trials=args.trials, iterations=args.iterations,
                       seed=args.seed, on_trial=on_trial, checkpoints=True)
-    results["goals"] = goals(results, float(task(prior.mean[None])[0]))
+    results["goals"] = goals(results, float(task(prior.mean[None])[0]), task.radius)
     results["figure"] = {"center": task.center.tolist(), "radius": task.radius,
                          "via_point": ABOVE.position.tolist()}
     common.save(out, results)
@@ -151,13 +162,19 @@ def is_taught(method: str) -> bool:
     return "via_point" in method
 
 
-def goals(results: dict, prior_reward: float) -> dict:
-    """The issue's measures: how often a single Gaussian ends between the modes (in the
-    disc), how often the mixture keeps both solutions (a component on each side, each with
-    weight ≥ 0.1 and reward within 0.1 |prior mean's reward| of the best), and where the
-    via-point puts the weight."""
+def goals(results: dict, prior_reward: float, radius: float) -> dict:
+    """The issue's measures: how often each single Gaussian ends in the disc (its mean's
+    reward below −0.5) and between the modes (within r/2 of the straight line at the disc),
+    how often the mixture keeps both solutions (a component on each side, each with weight
+    ≥ 0.1 and reward within 0.1 |prior mean's reward| of the best), and where the via-point
+    puts the weight."""
     m = results["methods"]
-    out = {"single_ends_in_the_obstacle": float(np.mean(m["single"]["collides"]))}
+    out = {}
+    for name in (n for n in m if n.startswith("single")):
+        out[f"{name}_ends_in_the_obstacle"] = float(np.mean(m[name]["collides"]))
+        # Between the modes: its mean path within half the radius of the straight line.
+        out[f"{name}_ends_between_the_modes"] = float(np.mean(
+            np.abs(m[name]["offset_at_obstacle"]) < 0.5 * radius))
     kept = []
     for sides, rewards, weights in zip(m["mixture"]["sides"], m["mixture"]["component_rewards"],
                                        m["mixture"]["weights"], strict=True):

@@ -451,7 +451,28 @@ def plot_multimodal(results: dict, stem: Path) -> list[Path]:
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8)
     out_curve = _save(curve, stem, "_rewards.png")
-    return [out, out_curve]
+    singles = [(n, label) for n, label in (("single", "REPS"), ("single_pibb", "PI^BB"),
+                                           ("single_cmaes", "pycma's CMA-ES"))
+               if "final_paths" in methods.get(n, {})]
+    if not singles:  # results written before the paths were kept
+        return [out, out_curve]
+    figure, axes = plt.subplots(1, len(singles), figsize=(4.6 * len(singles), 3.4),
+                                constrained_layout=True, squeeze=False)
+    goals = results.get("goals", {})
+    for ax, (name, label) in zip(axes[0], singles, strict=True):
+        for path, side in zip(methods[name]["final_paths"], methods[name]["sides"],
+                              strict=True):
+            path = np.asarray(path)
+            ax.plot(path[:, 0], path[:, 1], color=COLORS[0] if side[0] > 0 else COLORS[1],
+                    lw=0.8, alpha=0.7)
+        ax.add_patch(plt.Circle(fig["center"], fig["radius"], color="0.5", alpha=0.6))
+        between = goals.get(f"{name}_ends_between_the_modes")
+        note = "" if between is None else f": {100 * between:.0f} % end between the modes"
+        ax.set(xlabel="x", ylabel="y", aspect="equal", xlim=(-0.1, 1.1), ylim=(-0.6, 0.6))
+        ax.set_title(f"{label}{note}", fontsize=10)
+    figure.suptitle(f"One Gaussian: the final mean path of each of "
+                    f"{len(methods['single']['sides'])} trials (blue: above, orange: below)")
+    return [out, out_curve, _save(figure, stem, "_single.png")]
 
 
 def plot_teach_insertion(results: dict, stem: Path) -> list[Path]:
