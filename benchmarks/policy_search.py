@@ -166,15 +166,19 @@ class Insertion(Task):
     threshold = -4.0  # cm²: within 2 cm
 
     def __init__(self) -> None:
-        from vptorch.envs.insertion import PEG_DOWN, InsertionTask
+        from vptorch.envs.insertion import (
+            GOAL_VARIANCE,
+            PEG_DOWN,
+            WEIGHT_VARIANCE,
+            InsertionTask,
+        )
         from vptorch.kinematics import CartesianViaPoint
 
         self.samples, self.updates = 150, 30
         self.task = InsertionTask(threads=2)
-        self.prior = DMPPolicy.from_prior(self.task.dmp, goal_variance=0.5,
-                                          weight_variance=100.0, y0=self.task.y0)
-        above = self.task.goal + torch.tensor([0, 0, self.task.box.lid + 0.03],
-                                              dtype=torch.float64)
+        self.prior = DMPPolicy.from_prior(self.task.dmp, goal_variance=GOAL_VARIANCE,
+                                          weight_variance=WEIGHT_VARIANCE, y0=self.task.y0)
+        above = self.task.above_hole(0.03)
         self.via_points = [CartesianViaPoint(0.5, above, 1e-3, self.task.kinematics,
                                              orientation=PEG_DOWN, orientation_variance=1e-2)]
 

@@ -276,6 +276,10 @@ def test_policy_search_takes_the_deformation_posterior():
                                rtol=0, atol=0)
     assert search.fingerprint["correction_exploration"] == "posterior"
     assert "correction_exploration" not in reference.fingerprint
+    # corrected() is that same conditioning, for a policy a caller hands it.
+    again = search.corrected(reference.policy, late)
+    torch.testing.assert_close(again.covariance_matrix, expected.covariance_matrix, rtol=0,
+                               atol=0)
 
 
 def test_the_priors_by_name_set_the_search_they_name():

@@ -75,6 +75,14 @@ def test_bad_theta(task):
         task(torch.zeros(task.num_params, dtype=torch.float64))
 
 
+def test_the_point_above_the_hole_is_over_the_box_centre_at_the_lid_top(task):
+    cx, cy = task.box.center
+    expected = torch.tensor([cx, cy, task.box.top + 0.03], dtype=torch.float64)
+    torch.testing.assert_close(task.above_hole(0.03), expected, rtol=0, atol=1e-15)
+    with pytest.raises(ValueError, match="height"):
+        task.above_hole(-0.5)
+
+
 def test_via_point_configuration_is_above_the_hole(task):
     q = task.hole_via_point_configuration(0.05)
     p, R = task.kinematics.forward(q)

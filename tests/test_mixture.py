@@ -296,6 +296,10 @@ def test_the_obstacle_task_has_two_solutions_and_punishes_their_average():
     down = down.reshape(-1)
     r_up, r_down, r_mid = task(torch.stack([up, down, 0.5 * (up + down)]))
     assert task.side(up[None]).item() == 1 and task.side(down[None]).item() == -1
+    # The offset at the disc: the via-point's 0.35 (σ = 0.01, the path's point nearest
+    # x = 0.5 on a 100-step grid), mirrored exactly.
+    assert task.offset(up).item() == pytest.approx(0.35, abs=0.02)
+    assert task.offset(down).item() == -task.offset(up).item()
     assert r_up.item() == pytest.approx(r_down.item(), rel=1e-12)  # symmetric
     assert r_mid < r_up - 1.0  # the average drives through the obstacle
 

@@ -24,13 +24,17 @@ import sys
 from pathlib import Path
 
 import numpy as np
-import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import common  # noqa: E402
 
 from vptorch import DMPPolicy, PolicySearch, ViaPoint  # noqa: E402
-from vptorch.envs.insertion import PEG_DOWN, InsertionTask  # noqa: E402
+from vptorch.envs.insertion import (  # noqa: E402
+    GOAL_VARIANCE,
+    PEG_DOWN,
+    WEIGHT_VARIANCE,
+    InsertionTask,
+)
 from vptorch.kinematics import CartesianViaPoint  # noqa: E402
 
 METHODS = ("via_points", "via_points_position", "no_via_points")
@@ -39,8 +43,8 @@ METHODS = ("via_points", "via_points_position", "no_via_points")
 def build_parser():
     p = common.parser(__doc__, out="results/insertion.json", trials=20, iterations=30,
                       samples=150, quick={"trials": 2})
-    p.add_argument("--goal-variance", type=float, default=0.5, help="prior, rad²")
-    p.add_argument("--weight-variance", type=float, default=100.0, help="prior")
+    p.add_argument("--goal-variance", type=float, default=GOAL_VARIANCE, help="prior, rad²")
+    p.add_argument("--weight-variance", type=float, default=WEIGHT_VARIANCE, help="prior")
     p.add_argument("--via-time", type=float, default=0.5, help="t* of the via-point, s")
     p.add_argument("--via-height", type=float, default=0.03,
                    help="the tip's height above the lid at the via-point, m")
@@ -80,8 +84,7 @@ def main(argv=None) -> dict:
                                         task.hole_via_point_configuration(args.via_height),
                                         args.via_variance)]}
     else:
-        above = task.goal + torch.tensor([0.0, 0.0, task.box.lid + args.via_height],
-                                         dtype=torch.float64)
+        above = task.above_hole(args.via_height)
         pose = CartesianViaPoint(args.via_time, above, args.via_variance, task.kinematics,
                                  orientation=PEG_DOWN,
                                  orientation_variance=args.orientation_variance)

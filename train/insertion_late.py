@@ -34,7 +34,12 @@ import common  # noqa: E402
 
 from vptorch import DMPPolicy, PolicySearch, ScheduledTeacher  # noqa: E402
 from vptorch.corrections import PRIORS, prior_options  # noqa: E402
-from vptorch.envs.insertion import PEG_DOWN, InsertionTask  # noqa: E402
+from vptorch.envs.insertion import (  # noqa: E402
+    GOAL_VARIANCE,
+    PEG_DOWN,
+    WEIGHT_VARIANCE,
+    InsertionTask,
+)
 from vptorch.kinematics import CartesianViaPoint  # noqa: E402
 
 HOLE_TIME, SHAFT_TIME = 0.5, 0.8
@@ -71,9 +76,9 @@ def main(argv=None) -> dict:
     config = {k: v for k, v in vars(args).items()
               if k not in ("out", "fresh", "no_plot", "threads")}
     task = InsertionTask(threads=args.threads)
-    prior = DMPPolicy.from_prior(task.dmp, goal_variance=0.5, weight_variance=100.0,
-                                 y0=task.y0)
-    above = task.goal + torch.tensor([0.0, 0.0, task.box.lid + 0.03], dtype=torch.float64)
+    prior = DMPPolicy.from_prior(task.dmp, goal_variance=GOAL_VARIANCE,
+                                 weight_variance=WEIGHT_VARIANCE, y0=task.y0)
+    above = task.above_hole(0.03)
     hole = CartesianViaPoint(HOLE_TIME, above, 1e-3, task.kinematics, orientation=PEG_DOWN,
                              orientation_variance=1e-2)
     shaft_position = task.goal + torch.tensor([0.0, 0.0, SHAFT_HEIGHT], dtype=torch.float64)
@@ -106,10 +111,7 @@ def main(argv=None) -> dict:
         entry.setdefault("reward_before", []).append(
             run.history[late]["reward_before_corrections"])
         # The correction again, as the search made it (deterministic), to measure it.
-        deform = run.initial_policy if run.correction_deformation else None
-        corrected = run.teacher.corrected.condition(
-            [shaft], widen=run.correction_radius, deform=deform,
-            deform_exploration=run.correction_exploration)
+        corrected = run.corrected(run.teacher.corrected, [shaft])
         entry.setdefault("corrected_miss", []).append(miss(corrected))
         entry.setdefault("corrected_reward", []).append(float(task(corrected.mean[None])[0]))
         if trial == 0:

@@ -101,10 +101,8 @@ def main(argv=None) -> dict:
         if name.startswith("single"):
             entry.setdefault("sides", []).append([float(task.side(policy.mean[None]))])
             entry.setdefault("collides", []).append(bool(task(policy.mean[None])[0] < -0.5))
-            path = task.paths(policy.mean)
-            at = int((path[:, 0] - task.center[0]).abs().argmin())
-            entry.setdefault("offset_at_obstacle", []).append(float(path[at, 1]))
-            entry.setdefault("final_paths", []).append(path[::2].tolist())
+            entry.setdefault("offset_at_obstacle", []).append(float(task.offset(policy.mean)))
+            entry.setdefault("final_paths", []).append(task.paths(policy.mean)[::2].tolist())
             return
         sides = [float(task.side(c.mean[None])) for c in policy.components]
         entry.setdefault("sides", []).append(sides)

@@ -341,6 +341,13 @@ class PolicySearch:
                              "failed episodes with a finite reward instead")
         return rewards
 
+    def corrected(self, policy, corrections):
+        """``policy`` conditioned on a teacher's ``corrections`` as :meth:`step` does: through
+        the search's correction prior (``correction_radius``, ``correction_deformation``)."""
+        deform = self.initial_policy if self.correction_deformation else None
+        return policy.condition(corrections, widen=self.correction_radius, deform=deform,
+                                deform_exploration=self.correction_exploration)
+
     def mean_reward(self) -> float:
         """Reward of the mean policy (averaged over fresh contexts for a contextual search).
 
@@ -386,9 +393,7 @@ class PolicySearch:
             if corrections:
                 self.policy = new
                 before_corrections = self.mean_reward()
-                deform = self.initial_policy if self.correction_deformation else None
-                new = new.condition(corrections, widen=self.correction_radius, deform=deform,
-                                    deform_exploration=self.correction_exploration)
+                new = self.corrected(new, corrections)
         self.policy = new
         entry = {
             "iteration": self.iteration,

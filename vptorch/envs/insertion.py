@@ -44,6 +44,9 @@ log = logging.getLogger(__name__)
 REST = (-1.3, 0.35, 0.0, -1.3, 0.0, 0.6, 0.0)  # folded, turned away from the box
 PEG_DOWN = ((1.0, 0.0, 0.0), (0.0, -1.0, 0.0), (0.0, 0.0, -1.0))  # tool z-axis pointing down
 KP = (600.0, 600.0, 400.0, 400.0, 150.0, 80.0, 40.0)  # servo gains, N m / rad
+# The prior of the experiments and the studio: goal angles ~ N(rest, 0.5 rad²), weights
+# ~ N(0, 100).
+GOAL_VARIANCE, WEIGHT_VARIANCE = 0.5, 100.0
 
 
 @dataclass(frozen=True)
@@ -250,14 +253,18 @@ class InsertionTask:
         """Minimum tip-to-goal distance (N,) in metres over paths (N, steps, 3)."""
         return (tip - self.goal).norm(dim=-1).min(dim=-1).values
 
+    def above_hole(self, height: float) -> torch.Tensor:
+        """The point (3,) ``height`` metres above the hole, on the lid's top (the teacher's
+        via-point over the hole)."""
+        height = check_positive(height, "height", allow_zero=True)
+        return self.goal + torch.tensor([0.0, 0.0, self.box.lid + height], dtype=torch.float64)
+
     def hole_via_point_configuration(self, height: float = 0.1) -> torch.Tensor:
         """Joint angles (7,) with the peg pointing down, its tip ``height`` above the hole.
 
         What a teacher gives by moving the robot there (Fig 1b); found by IK.
         """
-        height = check_positive(height, "height", allow_zero=True)
-        target = self.goal + torch.tensor([0.0, 0.0, self.box.lid + height],
-                                          dtype=torch.float64)
+        target = self.above_hole(height)
         down = torch.tensor(PEG_DOWN, dtype=torch.float64)
         guess = torch.tensor([0.0, 0.5, 0.0, -1.2, 0.0, 0.9, 0.0], dtype=torch.float64)
         q, ok, error = self.kinematics.inverse(target, down, q0=guess)

@@ -57,12 +57,17 @@ class ObstacleTask:
         """The point's path (…, T, 2) for θ (…, P)."""
         return self.dmp.positions(theta, self.times, self.y0)
 
-    def side(self, theta) -> torch.Tensor:
-        """+1 where the path passes above the obstacle (its y at x = 0.5 > 0), −1 below."""
+    def offset(self, theta) -> torch.Tensor:
+        """y (…,) of the path at the obstacle's x (its point nearest x = 0.5): how far, and
+        to which side, it passes the centre."""
         paths = self.paths(theta)
         at = (paths[..., 0] - self.center[0]).abs().argmin(-1, keepdim=True)
-        y = paths[..., 1].gather(-1, at).squeeze(-1)
-        return torch.where(y >= 0, 1.0, -1.0).to(paths.dtype)
+        return paths[..., 1].gather(-1, at).squeeze(-1)
+
+    def side(self, theta) -> torch.Tensor:
+        """+1 where the path passes above the obstacle (its y at x = 0.5 > 0), −1 below."""
+        y = self.offset(theta)
+        return torch.where(y >= 0, 1.0, -1.0).to(y.dtype)
 
     def __call__(self, theta, context=None) -> torch.Tensor:
         """Rewards (N,) of θ (N, P)."""

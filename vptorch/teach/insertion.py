@@ -21,7 +21,7 @@ import math
 import torch
 
 from ..corrections import PRIORS
-from ..envs.insertion import InsertionTask
+from ..envs.insertion import GOAL_VARIANCE, WEIGHT_VARIANCE, InsertionTask
 from ..kinematics import CartesianViaPoint
 from ..policy import DMPPolicy
 from .session import TeachingError, check_number, rounded
@@ -29,7 +29,6 @@ from .session import TeachingError, check_number, rounded
 __all__ = ["InsertionTeaching"]
 
 DISPLAY_SEED = 20160509
-GOAL_VARIANCE, WEIGHT_VARIANCE = 0.5, 100.0  # train/insertion.py's prior
 
 
 class InsertionTeaching:
