@@ -94,8 +94,9 @@ def plot_letters(results: dict, stem: Path) -> list[Path]:
             {"via_points": "via-points, times stated as uncertain" if uncertain
              else "via-points", "demonstration": "continuous demonstration",
              "via_points_fixed_time": "via-points, their uncertain times taken as exact"})
-    ax.set_title(f"Fig 4: letter writing, reward '{results['config'].get('reward', 'paper')}' "
-                 "(mean ± std)")
+    method = {"pibb": ", PI^BB", "cmaes": ", CMA-ES"}.get(results["config"].get("method"), "")
+    ax.set_title(f"Fig 4: letter writing, reward '{results['config'].get('reward', 'paper')}'"
+                 f"{method} (mean ± std)")
     # Below the axes: inside, it covers a curve in some runs (the curves cross everywhere).
     ax.legend(loc="upper left", bbox_to_anchor=(0.0, -0.12), fontsize=8, frameon=False)
     fig4 = _save(fig, stem, "_fig4.png")
@@ -223,7 +224,8 @@ def _label_symlog_axis(ax, min_gap: float = 0.045) -> None:
 def plot_insertion(results: dict, stem: Path) -> list[Path]:
     fig, ax = plt.subplots(figsize=(7, 4.5), constrained_layout=True)
     kind = results["config"].get("via_point", "joint")
-    _curves(ax, results, [n for n in ("via_points", "via_points_position", "no_via_points")
+    # The order (hence the colours) of the scene and the rendering: without is orange there.
+    _curves(ax, results, [n for n in ("via_points", "no_via_points", "via_points_position")
                           if n in results["methods"]],
             {"via_points": "with the via-point (" + ("tip position and peg down"
                                                     if kind == "cartesian" else "joint angles")
