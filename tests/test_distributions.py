@@ -211,6 +211,18 @@ def test_policies_and_modules_name_bad_arguments():
         policy.with_context(torch.ones(3))
     with pytest.raises(ValueError, match="context must be finite"):
         policy.with_context(torch.tensor([float("nan"), 1.0]))
+    with pytest.raises(TypeError, match="sample_shape must be a sequence of ints"):
+        policy.sample(150)
+    with pytest.raises(TypeError, match="sample_shape must be a sequence of ints"):
+        policy.rsample((1.5,))
+    with pytest.raises(ValueError, match="sample_shape must have non-negative sizes"):
+        policy.sample((-1,))
+    with pytest.raises(TypeError, match="batch_shape must be a sequence of ints"):
+        policy.expand(4)
+    with pytest.raises(ValueError, match="times must be finite, got a number beyond float"):
+        policy.mean_trajectory(10**400)
+    assert policy.sample(torch.Size([3])).shape == (3, 8)
+    assert policy.sample([2, 3]).shape == (2, 3, 8)
     for bad in (2.7, 0, True):
         with pytest.raises(ValueError, match="num_params must be an integer >= 1"):
             LinearGaussianModule(bad)

@@ -164,8 +164,9 @@ def test_bad_combinations_are_refused():
         PolicySearch(prior, task, samples=10, epsilon=1.0, method=REPS(1.0))
     with pytest.raises(TypeError, match="epsilon= .* or method="):
         PolicySearch(prior, task, samples=10)
-    with pytest.raises(TypeError, match="method must have update"):
-        PolicySearch(prior, task, samples=10, method=object())
+    for not_a_method in (object(), {}, {"epsilon": 1.0}):  # a dict has update() too
+        with pytest.raises(TypeError, match="method must be a SearchMethod"):
+            PolicySearch(prior, task, samples=10, method=not_a_method)
     with pytest.raises(ValueError, match="needs contexts"):
         PolicySearch(prior, task, samples=10, method=CREPS(1.0))
     contextual = DMPPolicy.from_prior(prior.dmp, goal_variance=1.0, weight_variance=1.0,
@@ -178,3 +179,18 @@ def test_bad_combinations_are_refused():
         PIBB(learning_rate=1.5)
     with pytest.raises(ValueError, match="eliteness"):
         PIBB(eliteness=0.0)
+    # Python integers beyond float range are out of range, not an OverflowError.
+    for make in (REPS, PIBB, CMAES, lambda v: PIBB(learning_rate=v)):
+        with pytest.raises(ValueError, match="must be finite"):
+            make(10**400)
+    for seed in (float("inf"), -1, 2.5, "0"):
+        with pytest.raises(ValueError, match="seed must be an integer >= 0"):
+            CMAES(seed=seed)
+    for options in (0.5, [("popsize", 3)], torch.zeros(3)):
+        with pytest.raises(TypeError, match="options must be a dict"):
+            CMAES(options=options)
+    with pytest.raises(TypeError, match="fit_options must be a dict"):
+        REPS(fit_options=torch.zeros(3))
+    with pytest.raises(ValueError, match=r"fit_options has unknown options \['min_var'\]; "
+                                         r"valid: .*'min_variance'"):
+        REPS(fit_options={"min_var": 1e-6})

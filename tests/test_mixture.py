@@ -269,6 +269,16 @@ def test_bad_mixtures_are_named():
         MixturePolicy(torch.zeros(3), [a, b])
     with pytest.raises(TypeError, match="DMPPolicy"):
         MixturePolicy(torch.zeros(1), [object()])
+    with pytest.raises(TypeError, match="components must be a sequence of DMPPolicy"):
+        MixturePolicy(torch.zeros(1), a)
+    with pytest.raises(TypeError, match="sample_shape must be a sequence of ints"):
+        mixture.sample(3)
+    with pytest.raises(ValueError, match="sample_shape must have non-negative sizes"):
+        mixture.sample((-2,))
+    with pytest.raises(TypeError, match="batch_shape must be a sequence of ints"):
+        mixture.expand(None)
+    with pytest.raises(TypeError, match="via_points must be a sequence of ViaPoint"):
+        mixture.condition(0.5)
     other = DMPPolicy(a.dmp, a.mean_matrix, a.covariance_matrix, y0=torch.zeros(2))
     with pytest.raises(ValueError, match="start state"):
         MixturePolicy(torch.zeros(2), [a, other])

@@ -217,8 +217,29 @@ def test_bad_tasks_and_options():
     assert search.iteration == 0 and not search.history  # nothing ran
     with pytest.raises(TypeError, match="teacher"):
         PolicySearch(prior7(), quadratic, samples=10, epsilon=0.5, teacher=object())
-    with pytest.raises(ValueError, match="schedule"):
+    with pytest.raises(ValueError, match="schedule's iterations .* integer >= 1"):
         ScheduledTeacher({0: []})
+    for key in (float("inf"), 1.5, "2"):
+        with pytest.raises(ValueError, match="schedule's iterations"):
+            ScheduledTeacher({key: []})
+    for schedule in (None, [1, 2], 3):
+        with pytest.raises(TypeError, match="schedule must be a mapping"):
+            ScheduledTeacher(schedule)
+    with pytest.raises(TypeError, match=r"schedule\[2\] must be a sequence of ViaPoint"):
+        ScheduledTeacher({2: 0.5})
+    with pytest.raises(TypeError, match=r"schedule\[2\] must be a sequence of ViaPoint"):
+        ScheduledTeacher({2: [(0.5, [1.0])]})
+    with pytest.raises(ValueError, match="seed must be an integer >= 0"):
+        PolicySearch(prior7(), quadratic, samples=10, epsilon=0.5, seed=float("inf"))
+    with pytest.raises(ValueError, match="epsilon must be finite"):
+        PolicySearch(prior7(), quadratic, samples=10, epsilon=10**400)
+    with pytest.raises(ValueError, match="iterations must be at most"):
+        search.run(10**400, progress=False)
+    for via_points in (0.5, torch.zeros(3)):
+        with pytest.raises(TypeError, match="via_points must be (a sequence of )?ViaPoint"):
+            PolicySearch(prior7(), quadratic, samples=10, epsilon=0.5, via_points=via_points)
+    with pytest.raises(TypeError, match="fit_options must be a dict"):
+        PolicySearch(prior7(), quadratic, samples=10, epsilon=0.5, fit_options=1e-6)
 
 
 def small_search(**kwargs):

@@ -130,7 +130,9 @@ BAD_REQUESTS = [
         ({"time_window": 0.2}, "time_window"),
         ({"time_std": 0.1, "time_window": [0.2, 0.6]}, "time_window"),
         ({"position": [1e300, 2]}, "position"), ({"position": [1, -1e10]}, "position"),
-        ({"position": [1e10], "dofs": [1]}, "position"))),
+        ({"position": [1e10], "dofs": [1]}, "position"),
+        ({"variance": 10**400}, "variance"), ({"time": -(10**400)}, "time"))),
+    ("/api/via-points", b"[" * 100_000, "body"),  # nested beyond Python's recursion limit
     ("/api/undo", b"", "undo"),
     ("/api/redo", b"", "redo"),
     ("/api/undo", b'{"x": 1}', "body"),
@@ -320,8 +322,9 @@ def test_contextual_via_points_become_models(tmp_path):
     (model,) = task.models(session.via_points)
     exact = task.letters.via_point_models(10)[3].position
     torch.testing.assert_close(model.position, exact, rtol=1e-9, atol=1e-9)
-    with pytest.raises(TeachingError, match="context"):
-        session.set_context({"rotation": math.nan, "scale_x": 1, "scale_y": 1})
+    for bad in (math.nan, 10**400, True, "30"):
+        with pytest.raises(TeachingError, match="context.rotation"):
+            session.set_context({"rotation": bad, "scale_x": 1, "scale_y": 1})
 
 
 def test_a_correction_prior_session_replays_and_widens_only_a_narrow_policy(task):

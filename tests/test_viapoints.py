@@ -301,6 +301,17 @@ def test_bad_via_points(kwargs, match):
         ViaPoint(**kwargs)
 
 
+@pytest.mark.parametrize("dofs", [1, 1.0, [1.0], [True], "1", [None]])
+def test_dofs_that_are_not_a_sequence_of_ints_are_named(dofs):
+    with pytest.raises(TypeError, match="dofs must be a sequence of int DoF indices"):
+        ViaPoint(0.5, [1.0], 1.0, dofs=dofs)
+
+
+def test_dofs_take_integers_of_any_kind():
+    for dofs in ([1], (1,), [np.int64(1)], torch.tensor([1])):
+        assert ViaPoint(0.5, [1.0], 1.0, dofs=dofs).dofs == [1]
+
+
 def test_via_points_inconsistent_with_policy():
     dmp = DMP(2, 3)
     prior = DMPPolicy.from_prior(dmp, goal_variance=1.0, weight_variance=1.0, y0=torch.zeros(2))
@@ -317,6 +328,9 @@ def test_via_points_inconsistent_with_policy():
     assert prior.condition(()) is prior
     with pytest.raises(TypeError, match="via_points"):
         prior.condition([(0.5, [1.0, 1.0])])
+    for bad in (3, None, 0.5, "via"):  # not a sequence at all
+        with pytest.raises(TypeError, match="via_points must be a sequence of ViaPoint"):
+            prior.condition(bad)
     with pytest.raises(TypeError, match="via_points"):
         observation_model(dmp, [(0.5, 1.0)], torch.zeros(2))
     # Among good ones, the bad item is found and named by its index.

@@ -7,11 +7,14 @@ message names the argument and the expected shape or range.
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 
 import torch
 
 __all__ = [
+    "as_list",
+    "as_size",
+    "as_options",
     "as_tensor",
     "check_count",
     "check_finite",
@@ -35,10 +38,61 @@ def as_tensor(value, name: str, *, dtype=None, device=None) -> torch.Tensor:
         return tensor
     try:
         return torch.as_tensor(value, dtype=dtype or torch.float64, device=device)
+    except OverflowError:  # a Python int beyond float range: 10**400
+        raise ValueError(f"{name} must be finite, got a number beyond float range") from None
     except (TypeError, ValueError, RuntimeError) as err:
         raise TypeError(
             f"{name} must be a real number or array, got {type(value).__name__}"
         ) from err
+
+
+def as_list(value, name: str, items: str) -> list:
+    """``value`` (any iterable except a string) as a list, or a ``TypeError`` naming it.
+
+    ``items`` says what the entries should be, for the message ("ViaPoint", "int").
+    """
+    if isinstance(value, list):
+        return value
+    if isinstance(value, (str, bytes)):
+        raise TypeError(f"{name} must be a sequence of {items}, got a string")
+    try:
+        return list(value)
+    except TypeError:
+        raise TypeError(f"{name} must be a sequence of {items}, got "
+                        f"{type(value).__name__}") from None
+
+
+def as_options(value, name: str, valid=None) -> dict:
+    """``value`` (a mapping, or ``None`` for none) as a new dict of keyword options.
+
+    ``valid`` (a collection of names), if given, is what the options may be called: an
+    unknown name is an error that lists them.
+    """
+    if value is None:
+        return {}
+    if not isinstance(value, Mapping):
+        raise TypeError(f"{name} must be a dict of keyword options, got {type(value).__name__}")
+    options = dict(value)
+    if not all(isinstance(key, str) for key in options):
+        raise TypeError(f"{name} must be a dict with str keys, got {list(options)!r}")
+    unknown = sorted(set(options) - set(valid)) if valid is not None else []
+    if unknown:
+        raise ValueError(f"{name} has unknown options {unknown}; valid: {sorted(valid)}")
+    return options
+
+
+def as_size(value, name: str) -> torch.Size:
+    """A sample or batch shape as a ``torch.Size`` of non-negative ints, or a clear error."""
+    if type(value) is torch.Size and all(s >= 0 for s in value):
+        return value
+    try:
+        size = torch.Size(value)
+    except TypeError:
+        raise TypeError(f"{name} must be a sequence of ints (a torch.Size), got "
+                        f"{value!r}") from None
+    if any(s < 0 for s in size):
+        raise ValueError(f"{name} must have non-negative sizes, got {tuple(size)}")
+    return size
 
 
 def check_finite(tensor: torch.Tensor, name: str) -> torch.Tensor:
@@ -80,6 +134,8 @@ def check_positive(value: float, name: str, *, allow_zero: bool = False) -> floa
         raise TypeError(f"{name} must be a real number, got {type(value).__name__} {value!r}")
     try:
         value = float(value)
+    except OverflowError:  # a Python int beyond float range: not finite either
+        value = math.inf
     except (TypeError, ValueError) as err:
         raise TypeError(f"{name} must be a real number, got {type(value).__name__}") from err
     ok = value >= 0 if allow_zero else value > 0

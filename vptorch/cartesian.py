@@ -61,7 +61,7 @@ from typing import NamedTuple
 import pytorch_kinematics as pk
 import torch
 
-from ._checks import as_tensor, check_count, check_finite, check_positive
+from ._checks import as_list, as_tensor, check_count, check_finite, check_positive
 from .viapoints import condition_gaussian
 
 __all__ = ["CartesianFit", "CartesianViaPoint", "cartesian_innovation", "condition_cartesian"]
@@ -281,7 +281,8 @@ def cartesian_innovation(policy, via_points):
 
 def _checked(policy, via_points, what: str) -> list[CartesianViaPoint]:
     """``via_points`` as a list, checked against ``policy`` (unbatched, the arm's D, in time)."""
-    via_points = [via_points] if isinstance(via_points, CartesianViaPoint) else list(via_points)
+    via_points = ([via_points] if isinstance(via_points, CartesianViaPoint)
+                  else as_list(via_points, "via_points", "CartesianViaPoint"))
     if not via_points or not all(isinstance(v, CartesianViaPoint) for v in via_points):
         raise TypeError("via_points must be a non-empty sequence of CartesianViaPoint")
     if policy.batch_shape != torch.Size():

@@ -13,7 +13,7 @@ from torch.distributions import Distribution, MultivariateNormal, constraints, r
 from torch.distributions.kl import _kl_multivariatenormal_multivariatenormal
 from torch.distributions.utils import _standard_normal
 
-from ._checks import as_tensor, check_finite, check_shape
+from ._checks import as_size, as_tensor, check_finite, check_shape
 
 __all__ = ["LinearGaussian", "cholesky_factor"]
 
@@ -181,7 +181,7 @@ class LinearGaussian(MultivariateNormal):
         return self._new(self.mean_matrix, self._unbroadcasted_scale_tril, context)
 
     def expand(self, batch_shape, _instance=None):
-        batch_shape = torch.Size(batch_shape)
+        batch_shape = as_size(batch_shape, "batch_shape")
         try:
             fits = torch.broadcast_shapes(batch_shape, self.batch_shape) == batch_shape
         except RuntimeError:
@@ -205,7 +205,7 @@ class LinearGaussian(MultivariateNormal):
 
         ``generator`` makes sampling reproducible without touching the global RNG.
         """
-        shape = self._extended_shape(torch.Size(sample_shape))
+        shape = self._extended_shape(as_size(sample_shape, "sample_shape"))
         if generator is None:
             eps = _standard_normal(shape, dtype=self.loc.dtype, device=self.loc.device)
         else:

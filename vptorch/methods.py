@@ -29,12 +29,17 @@ conditions the current search distribution before the next update.
 
 from __future__ import annotations
 
+import inspect
 import pickle
 
 import torch
 
-from ._checks import check_positive
+from ._checks import as_options, check_count, check_positive
 from .objectives import functional as fn
+
+#: The keyword options of :func:`~vptorch.objectives.weighted_fit`: what ``fit_options`` hold.
+FIT_OPTIONS = tuple(name for name, p in inspect.signature(fn.weighted_fit).parameters.items()
+                    if p.kind is p.KEYWORD_ONLY)
 
 __all__ = ["CMAES", "CREPS", "PIBB", "REPS", "SearchMethod"]
 
@@ -81,7 +86,7 @@ class REPS(SearchMethod):
         self.kl_bound = None if kl_bound is None else check_positive(kl_bound, "kl_bound")
         self.covariance_kl_bound = None if covariance_kl_bound is None else check_positive(
             covariance_kl_bound, "covariance_kl_bound")
-        self.fit_options = dict(fit_options or {})
+        self.fit_options = as_options(fit_options, "fit_options", FIT_OPTIONS)
 
     def options(self) -> dict:
         return {"epsilon": self.epsilon, "kl_bound": self.kl_bound,
@@ -212,8 +217,8 @@ class CMAES(SearchMethod):
                  options: dict | None = None) -> None:
         super().__init__()
         self.sigma0 = check_positive(sigma0, "sigma0")
-        self.seed = int(seed)
-        self.cma_options = dict(options or {})
+        self.seed = check_count(seed, "seed", minimum=0)
+        self.cma_options = as_options(options, "options")
         self._es = None
         self._frame = None  # (μ₀, L₀) of the frame pycma runs in
         self._returned = None  # the policy this method returned last

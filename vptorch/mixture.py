@@ -58,7 +58,7 @@ from collections.abc import Sequence
 import torch
 from torch.distributions import Distribution, constraints
 
-from ._checks import as_tensor, check_count, check_finite, check_fraction
+from ._checks import as_list, as_size, as_tensor, check_count, check_finite, check_fraction
 from .distributions import cholesky_factor
 from .policy import DMPPolicy
 from .timing import DEFAULT_NODES
@@ -97,7 +97,7 @@ class MixturePolicy(Distribution):
     has_rsample = False
 
     def __init__(self, logits, components: Sequence[DMPPolicy], validate_args=None) -> None:
-        components = list(components)
+        components = as_list(components, "components", "DMPPolicy")
         if not components or not all(isinstance(c, DMPPolicy) for c in components):
             raise TypeError("components must be a non-empty sequence of DMPPolicy")
         logits = check_finite(as_tensor(logits, "logits",
@@ -165,7 +165,7 @@ class MixturePolicy(Distribution):
 
     def expand(self, batch_shape, _instance=None):
         """This mixture for every member of ``batch_shape`` (its parameters are shared)."""
-        batch_shape = torch.Size(batch_shape)
+        batch_shape = as_size(batch_shape, "batch_shape")
         new = self._get_checked_instance(MixturePolicy, _instance)
         new.logits, new.components = self.logits, self.components
         Distribution.__init__(new, batch_shape, self.event_shape, validate_args=False)
@@ -185,7 +185,7 @@ class MixturePolicy(Distribution):
     def sample(self, sample_shape=torch.Size(), generator: torch.Generator | None = None):
         """θ of shape ``sample_shape + batch_shape + (P,)``: a component per draw, then θ
         from it (the members of an expanded mixture draw independently)."""
-        shape = torch.Size(sample_shape) + self.batch_shape
+        shape = as_size(sample_shape, "sample_shape") + self.batch_shape
         n = shape.numel()
         with torch.no_grad():
             choice = torch.multinomial(self.weights, max(n, 1), replacement=True,
@@ -283,7 +283,8 @@ class MixturePolicy(Distribution):
         as one more component of weight ``fallback_weight`` before conditioning (module
         docstring), and is the last component of the result.
         """
-        via_points = [via_points] if isinstance(via_points, ViaPoint) else list(via_points)
+        via_points = ([via_points] if isinstance(via_points, ViaPoint)
+                      else as_list(via_points, "via_points", "ViaPoint"))
         nodes = check_count(nodes, "nodes")
         if max_components is not None:
             max_components = check_count(max_components, "max_components")

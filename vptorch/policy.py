@@ -12,7 +12,15 @@ from collections.abc import Sequence
 import torch
 from torch.distributions.utils import lazy_property
 
-from ._checks import as_tensor, check_count, check_finite, check_positive, check_shape, check_times
+from ._checks import (
+    as_list,
+    as_tensor,
+    check_count,
+    check_finite,
+    check_positive,
+    check_shape,
+    check_times,
+)
 from .corrections import check_exploration, deform_for, widen_for
 from .distributions import LinearGaussian, cholesky_factor
 from .timing import DEFAULT_NODES, uncertain_time_mixture
@@ -118,7 +126,8 @@ class DMPPolicy(LinearGaussian):
         ``deform_exploration="posterior"`` gives the same mean with the model's exact
         posterior covariance, which keeps the deformation's uncertainty as exploration.
         """
-        via_points = [via_points] if _is_single(via_points) else list(via_points)
+        via_points = ([via_points] if _is_single(via_points)
+                      else as_list(via_points, "via_points", "ViaPoint"))
         if not via_points:
             return self
         exact = set(map(type, via_points)) == {ViaPoint}  # a C-level pass over the list

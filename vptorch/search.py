@@ -29,9 +29,9 @@ from pathlib import Path
 
 import torch
 
-from ._checks import check_count, check_fraction, check_positive
+from ._checks import as_options, check_count, check_fraction, check_positive
 from .corrections import check_exploration
-from .methods import CREPS, REPS
+from .methods import CREPS, FIT_OPTIONS, REPS
 from .mixture import MixturePolicy
 from .objectives import functional as fn
 from .policy import DMPPolicy
@@ -184,8 +184,10 @@ class PolicySearch:
                 raise TypeError("PolicySearch needs epsilon= (REPS's KL bound) or method=")
             self.epsilon = check_positive(epsilon, "epsilon")
         else:
-            if not callable(getattr(method, "update", None)):
-                raise TypeError(f"method must have update(policy, theta, rewards, context), "
+            needed = ("update", "options", "state_dict", "load_state_dict")
+            if not all(callable(getattr(method, name, None)) for name in needed):
+                raise TypeError(f"method must be a SearchMethod (REPS, CREPS, PIBB, CMAES or "
+                                f"a subclass: update, options, state_dict, load_state_dict), "
                                 f"got {type(method).__name__}")
             if epsilon is not None or kl_bound is not None or covariance_kl_bound is not None:
                 raise ValueError("epsilon, kl_bound and covariance_kl_bound belong to the "
@@ -200,7 +202,7 @@ class PolicySearch:
         self.kl_bound = None if kl_bound is None else check_positive(kl_bound, "kl_bound")
         self.covariance_kl_bound = None if covariance_kl_bound is None else check_positive(
             covariance_kl_bound, "covariance_kl_bound")
-        self.fit_options = dict(fit_options or {})
+        self.fit_options = as_options(fit_options, "fit_options", FIT_OPTIONS)
         self.custom_method = method is not None
         if method is None:
             kind = REPS if contexts is None else CREPS
@@ -252,13 +254,13 @@ class PolicySearch:
                           requires=None if correction_deformation
                           else "correction_deformation=True")
         self.correction_exploration = correction_exploration
-        self.seed = int(seed)
+        self.seed = check_count(seed, "seed", minimum=0)
         device = (policy.components[0] if isinstance(policy, MixturePolicy) else policy).loc.device
         self.generator = torch.Generator(device=device).manual_seed(self.seed)
         self.evaluation_generator = torch.Generator(device=device).manual_seed(
             (self.seed ^ _EVALUATION_STREAM) % 2**63)
-        if via_points:
-            policy = policy.condition(list(via_points))
+        if via_points is not None:  # one, or a sequence (condition names a bad one)
+            policy = policy.condition(via_points)
         self.policy = policy
         self.initial_policy = policy  # what correction_deformation deforms by
         self.iteration = 0
@@ -509,6 +511,8 @@ class PolicySearch:
         killed job) continues where it stopped with the same numbers.
         """
         iterations = check_count(iterations, "iterations", minimum=0)
+        if iterations > 2**53:  # beyond a float's integers: a unit mistake, not a budget
+            raise ValueError(f"iterations must be at most 2**53, got {iterations}")
         if checkpoint is not None and Path(checkpoint).exists():
             self.load(checkpoint)
             if self.iteration > iterations:

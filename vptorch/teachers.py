@@ -11,7 +11,7 @@ from typing import Protocol, runtime_checkable
 
 import torch
 
-from ._checks import as_tensor, check_count, check_finite, check_positive, check_times
+from ._checks import as_list, as_tensor, check_count, check_finite, check_positive, check_times
 from .viapoints import ViaPoint
 
 __all__ = ["ScheduledTeacher", "SimulatedTeacher", "Teacher"]
@@ -34,14 +34,20 @@ class ScheduledTeacher:
     """
 
     def __init__(self, schedule: Mapping[int, Sequence[ViaPoint]]) -> None:
-        self.schedule = {int(k): list(v) for k, v in schedule.items()}
-        for k, vias in self.schedule.items():
+        if not isinstance(schedule, Mapping):
+            raise TypeError(f"schedule must be a mapping {{iteration: [ViaPoint, ...]}}, got "
+                            f"{type(schedule).__name__}")
+        self.schedule = {}
+        for k, vias in schedule.items():
+            k = check_count(k, "schedule's iterations (its keys)")
+            vias = as_list(vias, f"schedule[{k}]", "ViaPoint or CartesianViaPoint")
             # A via-point kind other than ViaPoint conditions through its class's hook
             # (vptorch.kinematics.CartesianViaPoint); the kinematics stay an optional import.
-            if k < 1 or not all(isinstance(v, ViaPoint)
-                                or hasattr(type(v), "condition_policy") for v in vias):
-                raise ValueError("schedule must map iterations >= 1 to lists of ViaPoint or "
-                                 "CartesianViaPoint")
+            if not all(isinstance(v, ViaPoint) or hasattr(type(v), "condition_policy")
+                       for v in vias):
+                raise TypeError(f"schedule[{k}] must be a sequence of ViaPoint or "
+                                "CartesianViaPoint")
+            self.schedule[k] = vias
 
     def correct(self, policy, iteration: int) -> list[ViaPoint]:
         return self.schedule.get(int(iteration), [])

@@ -42,7 +42,7 @@ from typing import NamedTuple
 import numpy as np
 import torch
 
-from ._checks import as_tensor, check_finite, check_positive
+from ._checks import as_list, as_tensor, check_finite, check_positive
 
 __all__ = ["ViaPoint", "condition_gaussian", "observation_model"]
 
@@ -107,7 +107,7 @@ class ViaPoint:
             raise ValueError("variance must be > 0 (σ_y of the soft via-point)")
         self.variance = variance
         if dofs is not None:
-            dofs = [int(j) for j in dofs]
+            dofs = _dof_indices(dofs)
             if len(dofs) != d:
                 raise ValueError(f"dofs must list {d} DoFs to match position, got {len(dofs)}")
             if len(set(dofs)) != d or min(dofs) < 0:
@@ -269,7 +269,7 @@ def _stack(dmp, via_points, starts: torch.Tensor, num_features: int,
     """
     if isinstance(via_points, ViaPoint):
         via_points = [via_points]
-    via_points = list(via_points)
+    via_points = as_list(via_points, "via_points", "ViaPoint")
     if not via_points:
         raise TypeError("via_points must be a non-empty sequence of ViaPoint")
     D, width = dmp.num_dofs, dmp.num_basis + 1
@@ -339,6 +339,17 @@ def _stack(dmp, via_points, starts: torch.Tensor, num_features: int,
     noise = torch.cat(list(map(_VARIANCE, via_points)))
     return _Stack(affine, dofs, via_index, offset, targets.to(dtype=dtype, device=device),
                   noise.to(dtype=dtype, device=device))
+
+
+def _dof_indices(dofs) -> list[int]:
+    """``dofs`` as a list of ints (NumPy's and torch's too; not floats or bools)."""
+    items = as_list(dofs, "dofs", "int DoF indices")
+    try:
+        if any(isinstance(j, bool) for j in items):
+            raise TypeError
+        return [operator.index(j) for j in items]
+    except TypeError:
+        raise TypeError(f"dofs must be a sequence of int DoF indices, got {dofs!r}") from None
 
 
 _TIME, _DERIVATIVE, _DOFS, _POSITION, _VARIANCE, _TIME_STD, _TIME_WINDOW = map(

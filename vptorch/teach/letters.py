@@ -92,11 +92,10 @@ class LetterTeaching:
                                 "scale_y}", "context")
         values = {}
         for key in CANONICAL:
-            value = context[key]
-            if isinstance(value, bool) or not isinstance(value, int | float) or \
-                    not math.isfinite(value):
-                raise TeachingError(f"context.{key} must be a finite number", "context")
-            values[key] = float(value)
+            try:
+                values[key] = check_number(context[key], f"context.{key}")
+            except TeachingError as err:
+                raise TeachingError(str(err), "context") from None
         if not -180 <= values["rotation"] <= 180:
             raise TeachingError("context.rotation must be in [-180, 180] degrees", "context")
         if not (0 < values["scale_x"] <= 10 and 0 < values["scale_y"] <= 10):

@@ -83,6 +83,9 @@ class _Handler(BaseHTTPRequestHandler):
         except TeachingError as err:
             self._error(400, str(err), err.field)
             return
+        except Exception as err:  # a bug: answer it rather than drop the connection
+            self._error(500, f"internal error ({type(err).__name__}: {err}); please report it")
+            raise
         self._json(200, self.server.session.state())
 
     def _body(self):
@@ -100,6 +103,9 @@ class _Handler(BaseHTTPRequestHandler):
             return json.loads(raw, parse_constant=_reject_constant)
         except (ValueError, UnicodeDecodeError) as err:
             raise TeachingError(f"the body is not valid JSON ({err})", "body") from None
+        except RecursionError:
+            raise TeachingError("the body nests too deeply to be a studio request",
+                                "body") from None
 
     def do_PUT(self) -> None:  # noqa: N802
         self._error(405, "use GET for /api/state and /api/log, POST for actions")

@@ -672,7 +672,10 @@ def check_number(value, name: str) -> float:
     """A finite JSON number (not a bool) as float, else :class:`TeachingError` on ``name``."""
     if isinstance(value, bool) or not isinstance(value, int | float):
         raise TeachingError(f"{name} must be a number, got {json.dumps(value)[:40]}", name)
-    value = float(value)
+    try:
+        value = float(value)
+    except OverflowError:  # a JSON integer beyond float range (10**400)
+        value = math.inf
     if not math.isfinite(value):
         raise TeachingError(f"{name} must be finite, got {value}", name)
     return value
