@@ -82,6 +82,15 @@ def test_bad_inputs(kin):
         kin.forward(torch.full((7,), float("nan")))
     with pytest.raises(ValueError, match="position"):
         kin.inverse(torch.zeros(2))
+    with pytest.raises(ValueError, match="end_link 'hand' is not a link of arm7.urdf; its "
+                                         "links: base, .*peg_tip"):
+        ArmKinematics(end_link="hand")
+    with pytest.raises(TypeError, match="end_link must be a link's name"):
+        ArmKinematics(end_link=None)
+    with pytest.raises(TypeError, match="urdf must be a path"):
+        ArmKinematics(torch.zeros(3))
+    with pytest.raises(ValueError, match="link 'hand' is not a link"):
+        kin.for_link("hand")
 
 
 def test_tip_moments_match_monte_carlo_for_a_narrow_policy(kin):

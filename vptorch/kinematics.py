@@ -16,6 +16,7 @@ The URDF is the single source for both this module and MuJoCo (:mod:`vptorch.env
 
 from __future__ import annotations
 
+import os
 import re
 from pathlib import Path
 
@@ -61,13 +62,22 @@ class ArmKinematics:
 
     def __init__(self, urdf=None, end_link: str = "peg_tip", *, dtype=torch.float64,
                  device=None) -> None:
-        self.urdf = Path(urdf or model_path())
+        if urdf is not None and not isinstance(urdf, str | os.PathLike):
+            raise TypeError(f"urdf must be a path to a URDF file, got {type(urdf).__name__}")
+        if not isinstance(end_link, str):
+            raise TypeError(f"end_link must be a link's name (str), got {end_link!r}")
+        self.urdf = Path(model_path() if urdf is None else urdf)
         self.end_link = end_link
         text = self.urdf.read_text()
         # pytorch-kinematics warns about MuJoCo's extension block; it is not kinematics.
         text = re.sub(r"<mujoco>.*?</mujoco>", "", text, flags=re.S)
-        self.chain = pk.build_serial_chain_from_urdf(text.encode(), end_link).to(
-            dtype=dtype, device=device)
+        try:
+            chain = pk.build_serial_chain_from_urdf(text.encode(), end_link)
+        except (KeyError, ValueError, AttributeError) as err:
+            links = pk.build_chain_from_urdf(text.encode()).get_link_names()
+            raise ValueError(f"end_link {end_link!r} is not a link of {self.urdf.name}; its "
+                             f"links: {', '.join(links)}") from err
+        self.chain = chain.to(dtype=dtype, device=device)
         self.joint_names = self.chain.get_joint_parameter_names()
         self.num_joints = len(self.joint_names)
         limits = self.chain.get_joint_limits()
@@ -82,7 +92,7 @@ class ArmKinematics:
             try:
                 self._links[link] = ArmKinematics(self.urdf, link, dtype=self.dtype,
                                                   device=self.device)
-            except (KeyError, ValueError, AttributeError) as err:
+            except (TypeError, ValueError) as err:
                 raise ValueError(f"link {link!r} is not a link of {self.urdf.name}") from err
         return self._links[link]
 
