@@ -222,6 +222,27 @@ def test_the_command_lines_give_usage_errors_not_tracebacks():
         assert "Traceback" not in done.stderr
 
 
+@pytest.mark.parametrize("script, args, message", [
+    ("letters", ["--seed", "-3"], "argument --seed: must be >= 0, got -3"),
+    ("letters", ["--demo-noise", "nan"], "argument --demo-noise: must be finite, got nan"),
+    ("letters", ["--via-time-std", "-1"], "argument --via-time-std: must be >= 0, got -1"),
+    ("letters", ["--min-variance", "inf"], "argument --min-variance: must be finite"),
+    ("letters", ["--font", "nofont"], "unknown font 'nofont'"),
+    ("letters", ["--word", ""], "word must be a non-empty string"),
+    ("letters", ["--word", "é"], "font 'cursive' has no glyph for 'é'"),
+    ("letters_late", ["--late", "0"], "argument --late: must be >= 1, got 0"),
+    ("letters_contextual", ["--evaluation-contexts", "0"], "--evaluation-contexts: must be >= 1"),
+    ("insertion", ["--via-height", "nan"], "argument --via-height: must be finite, got nan"),
+    ("insertion", ["--goal-variance", "0"], "argument --goal-variance: must be finite and > 0"),
+    ("teach", ["letters", "--word", "é"], "font 'cursive' has no glyph for 'é'"),
+    ("teach", ["letters", "--seed", "-1"], "argument --seed: must be >= 0, got -1"),
+])
+def test_options_out_of_range_are_usage_errors(script, args, message, capsys):
+    with pytest.raises(SystemExit) as exit_:
+        load(script).main(args)
+    assert exit_.value.code == 2 and message in capsys.readouterr().err
+
+
 REFERENCE = Path(__file__).resolve().parents[1] / "results" / "reference"
 
 

@@ -14,6 +14,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import json
+import math
 import os
 import sys
 import time
@@ -59,12 +60,41 @@ def positive_float(text: str) -> float:
     return value
 
 
+def non_negative_float(text: str) -> float:
+    """An argparse type: a finite float >= 0."""
+    value = finite_float(text)
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"must be >= 0, got {text}")
+    return value
+
+
+def finite_float(text: str) -> float:
+    """An argparse type: a finite float (``nan`` and ``inf`` are refused)."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+    if not math.isfinite(value):
+        raise argparse.ArgumentTypeError(f"must be finite, got {text}")
+    return value
+
+
+def check_word(p: argparse.ArgumentParser, args: argparse.Namespace) -> None:
+    """A usage error unless ``args.word`` can be drawn in ``args.font`` (default cursive)."""
+    from vptorch.envs import word_strokes
+
+    try:
+        word_strokes(args.word, getattr(args, "font", "cursive"))
+    except ValueError as err:
+        p.error(str(err))
+
+
 def parser(description: str, *, out: str, trials: int, iterations: int, samples: int,
            quick: dict) -> argparse.ArgumentParser:
     """The options of DESIGN.md; ``quick`` holds the ``--quick`` preset's overrides."""
     p = argparse.ArgumentParser(description=description, formatter_class=HelpFormatter)
     p.add_argument("--out", default=out, help="results JSON (figures are written beside it)")
-    p.add_argument("--seed", type=int, default=0, help="seed of the first trial")
+    p.add_argument("--seed", type=at_least(0), default=0, help="seed of the first trial")
     p.add_argument("--trials", type=at_least(1), default=trials,
                    help="trials per method (rerun with more to extend a finished run)")
     p.add_argument("--iterations", type=at_least(1), default=iterations,
@@ -146,7 +176,7 @@ def add_letter_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--epsilon", type=positive_float, default=1.0,
                    help="REPS's KL bound on the weights")
     add_kl_bounds(p)
-    p.add_argument("--min-variance", type=float, default=1e-6,
+    p.add_argument("--min-variance", type=non_negative_float, default=1e-6,
                    help="floor on the fitted covariance's diagonal (keeps it positive definite)")
 
 
@@ -157,6 +187,8 @@ def kl_bounds(args: argparse.Namespace) -> dict:
 
 def parse(p: argparse.ArgumentParser, argv=None) -> argparse.Namespace:
     args = p.parse_args(argv)
+    if hasattr(args, "word"):
+        check_word(p, args)
     if args.quick:
         for key, value in args._quick.items():
             if getattr(args, key) == p.get_default(key):

@@ -43,23 +43,26 @@ METHODS = ("via_points", "via_points_position", "no_via_points")
 def build_parser():
     p = common.parser(__doc__, out="results/insertion.json", trials=20, iterations=30,
                       samples=150, quick={"trials": 2})
-    p.add_argument("--goal-variance", type=float, default=GOAL_VARIANCE, help="prior, rad²")
-    p.add_argument("--weight-variance", type=float, default=WEIGHT_VARIANCE, help="prior")
-    p.add_argument("--via-time", type=float, default=0.5, help="t* of the via-point, s")
-    p.add_argument("--via-height", type=float, default=0.03,
+    p.add_argument("--goal-variance", type=common.positive_float, default=GOAL_VARIANCE,
+                   help="prior, rad²")
+    p.add_argument("--weight-variance", type=common.positive_float, default=WEIGHT_VARIANCE,
+                   help="prior")
+    p.add_argument("--via-time", type=common.non_negative_float, default=0.5,
+                   help="t* of the via-point, s")
+    p.add_argument("--via-height", type=common.finite_float, default=0.03,
                    help="the tip's height above the lid at the via-point, m")
     p.add_argument("--via-point", choices=["cartesian", "joint"], default="cartesian",
                    help="how the teacher gives the via-point: the tip's place (and the peg "
                         "down) in metres, or a joint configuration")
-    p.add_argument("--via-variance", type=float, default=None,
+    p.add_argument("--via-variance", type=common.positive_float, default=None,
                    help="σ² of the via-point: m² for cartesian, rad² for joint (default 1e-3 "
                         "for both; chosen on seeds 0-3)")
-    p.add_argument("--orientation-variance", type=float, default=1e-2,
+    p.add_argument("--orientation-variance", type=common.positive_float, default=1e-2,
                    help="σ_ω² of the cartesian via-point's orientation, rad²")
     p.add_argument("--epsilon", type=common.positive_float, default=0.5,
                    help="REPS's KL bound on the weights")
     common.add_kl_bounds(p)
-    p.add_argument("--min-variance", type=float, default=1e-8,
+    p.add_argument("--min-variance", type=common.non_negative_float, default=1e-8,
                    help="floor on the fitted covariance's diagonal")
     p.add_argument("--threads", type=common.at_least(1), default=2,
                    help="MuJoCo roll-out threads")

@@ -36,8 +36,9 @@ def build_parser():
                         "--kl-bound, --min-variance apply), or PI^BB or pycma's CMA-ES with "
                         "their defaults")
     p.add_argument("--font", default="cursive", help="a Hershey font of hershey-fonts")
-    p.add_argument("--demo-noise", type=float, default=1.5, help="demonstration noise, pixels")
-    p.add_argument("--via-time-std", type=float, default=0.0,
+    p.add_argument("--demo-noise", type=common.non_negative_float, default=1.5,
+                   help="demonstration noise, pixels")
+    p.add_argument("--via-time-std", type=common.non_negative_float, default=0.0,
                    help="the teacher's timing uncertainty, as a fraction of the movement: the "
                         "via-points are the word's points at t + N(0, S²), given with "
                         "time_std = S (and, as method via_points_fixed_time, as if exact)")

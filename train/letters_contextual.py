@@ -51,14 +51,14 @@ def build_parser():
     p = common.parser(__doc__, out="results/letters_contextual.json", trials=10, iterations=13,
                       samples=150, quick={"trials": 2})
     common.add_letter_options(p)
-    p.add_argument("--ridge", type=float, default=1e-6,
+    p.add_argument("--ridge", type=common.non_negative_float, default=1e-6,
                    help="ridge of the weighted regression on the context features")
-    p.add_argument("--slope-prior", type=float, default=0.0,
+    p.add_argument("--slope-prior", type=common.non_negative_float, default=0.0,
                    help="C-REPS: pseudo-episodes of a prior on A's context columns at the "
                         "sampling policy's (weighted_fit's prior_episodes; 0: none)")
-    p.add_argument("--contextual-samples", type=int, default=None,
+    p.add_argument("--contextual-samples", type=common.at_least(2), default=None,
                    help="episodes per iteration of contextual REPS (default: --samples)")
-    p.add_argument("--evaluation-contexts", type=int, default=64,
+    p.add_argument("--evaluation-contexts", type=common.at_least(1), default=64,
                    help="fresh contexts over which the mean policy's reward is averaged")
     p.add_argument("--baseline", choices=["quadratic", "linear"], default="quadratic",
                    help="features of C-REPS's value baseline")

@@ -30,7 +30,7 @@ from vptorch.envs.letters import PAPER_GOAL_VARIANCE, PAPER_WEIGHT_VARIANCE  # n
 def build_parser():
     p = common.parser(__doc__, out="results/letters_late.json", trials=30, iterations=13,
                       samples=150, quick={"trials": 4})
-    p.add_argument("--late", type=int, nargs="+", default=[1, 3, 6, 9],
+    p.add_argument("--late", type=common.at_least(1), nargs="+", default=[1, 3, 6, 9],
                    help="iterations after which the rest of the via-points arrive")
     p.add_argument("--late-prior", choices=PRIORS,
                    default="policy",
