@@ -118,7 +118,8 @@ def main() -> None:
     posterior = prior.condition(vias)
     print(f"   one-shot vs vptorch: mean differs by "
           f"{(mean_1 - posterior.mean).abs().max():.2e}, covariance by "
-          f"{(cov_1 - posterior.covariance_matrix).abs().max():.2e}")
+          f"{(cov_1 - posterior.covariance_matrix).abs().max():.2e} (the one-shot's error: "
+          "vptorch's matches 50-digit arithmetic to 1e-13, tests/test_viapoints.py)")
     report("joint, square-root (vptorch)", t_joint, baseline=t_one_shot,
            baseline_name="one-shot dense", target="<= 1x the one-shot dense solve")
     print(f"   vptorch is {t_dense / t_joint:.1f}x faster than one by one with dense inverses")
@@ -144,6 +145,14 @@ def main() -> None:
     diag = prior.condition(vias).scale_tril.diagonal().min()
     print(f"   smallest eigenvalue of the dense one-by-one covariance: {eig:.3e}; "
           f"vptorch's Cholesky diagonal min: {diag:.3e}")
+    header("Near-exact via-points (σ_y = 1e-30): the covariance form against the information form")
+    exact_vias = [ViaPoint(0.3, [0.2, 0.3], 1e-30), ViaPoint(0.7, [0.5, 0.1], 1e-30)]
+    loose_vias = [ViaPoint(0.3, [0.2, 0.3], 1e-2), ViaPoint(0.7, [0.5, 0.1], 1e-2)]
+    t_exact, t_loose = timeit_pair(lambda: prior.condition(exact_vias),
+                                   lambda: prior.condition(loose_vias), number=20, repeat=20)
+    report("2 via-points, σ_y = 1e-2 (information form)", t_loose)
+    report("2 via-points, σ_y = 1e-30 (covariance form)", t_exact, baseline=t_loose,
+           baseline_name="information form")
 
 
 if __name__ == "__main__":

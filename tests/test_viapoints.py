@@ -5,7 +5,7 @@ import pytest
 import torch
 from conftest import assert_sample_moments
 
-from vptorch import DMP, DMPPolicy, ViaPoint, observation_model
+from vptorch import DMP, DMPPolicy, ViaPoint, condition_gaussian, observation_model
 
 
 def random_policy(rng, dmp, F=1, context=None):
@@ -364,3 +364,127 @@ def test_gradcheck_with_fewer_observed_rows_than_context_features(rng):
         fast = posterior(A)
     for a, b in zip(fast, posterior(A), strict=True):
         torch.testing.assert_close(a, b.detach(), rtol=1e-12, atol=1e-12)
+
+
+# ---------------------------------------------------------------- near-exact via-points
+def exact_posterior(mean_matrix, L, H, offset, targets, noise, digits=60):
+    """Eqs. (20)–(21) in ``digits``-digit arithmetic (mpmath): (A_H, Σ_H) as float64."""
+    import mpmath
+
+    with mpmath.workdps(digits):
+        def mp(t):
+            return mpmath.matrix(t.tolist())
+
+        S = mp(L) * mp(L).T
+        Hm = mp(H)
+        noise_m = mpmath.diag([mpmath.mpf(float(x)) for x in noise])
+        gain = S * Hm.T * mpmath.inverse(Hm * S * Hm.T + noise_m)
+        residual = mp(targets) - mp(offset[:, None]) * mpmath.matrix(
+            [[0] * (targets.shape[1] - 1) + [1]])
+        mean = mp(mean_matrix) + gain * (residual - Hm * mp(mean_matrix))
+        cov = S - gain * Hm * S
+        return (np.array(mean.tolist(), dtype=float), np.array(cov.tolist(), dtype=float))
+
+
+def random_problem(rows=3, P=12, F=2, seed=0):
+    g = torch.Generator().manual_seed(seed)
+    X = torch.randn(P, P, generator=g, dtype=torch.float64)
+    L = torch.linalg.cholesky(X @ X.T + torch.eye(P, dtype=torch.float64)) * 10
+    H = torch.randn(rows, P, generator=g, dtype=torch.float64)
+    A = torch.randn(P, F, generator=g, dtype=torch.float64)
+    offset = torch.randn(rows, generator=g, dtype=torch.float64)
+    targets = torch.randn(rows, F, generator=g, dtype=torch.float64) * 10
+    return A, L, H, offset, targets
+
+
+def assert_exact(result, exact, rtol):
+    mean, tril = result
+    mean_ref, cov_ref = exact
+    assert np.abs(mean.numpy() - mean_ref).max() <= rtol * np.abs(mean_ref).max()
+    cov = (tril @ tril.mT).numpy()
+    assert np.abs(cov - cov_ref).max() <= rtol * np.abs(cov_ref).max()
+    assert torch.all(tril.diagonal() > 0) and torch.equal(tril, tril.tril())
+
+
+# Signal-to-noise ratios from 1e2 to 1e304. The information form alone lost digits as
+# ε √SNR: 1e-5 relative at σ = 1e-18, every digit at 1e-40 (measured before this test).
+@pytest.mark.parametrize("variance", [1e2, 1e-2, 1e-6, 1e-14, 1e-24, 1e-80, 1e-300])
+def test_near_exact_via_points_match_60_digit_arithmetic(variance):
+    A, L, H, offset, targets = random_problem()
+    noise = torch.full((3,), variance, dtype=torch.float64)
+    exact = exact_posterior(A, L, H, offset, targets, noise)
+    assert_exact(condition_gaussian(A, L, H, offset, targets, noise), exact, rtol=1e-13)
+
+
+def test_contradicting_near_exact_via_points_are_averaged_exactly():
+    # The same row twice with targets 1 apart, σ = 1e-300: the posterior is the one row at
+    # half the variance through the mean target (the likelihoods multiply).
+    A, L, H, offset, targets = random_problem()
+    H2, offset2 = torch.cat([H, H[:1]]), torch.cat([offset, offset[:1]])
+    targets2 = torch.cat([targets, targets[:1] + 1.0])
+    for variance in (1e-10, 1e-40, 1e-300):
+        noise = torch.full((4,), variance, dtype=torch.float64)
+        exact = exact_posterior(A, L, H2, offset2, targets2, noise, digits=700)
+        assert_exact(condition_gaussian(A, L, H2, offset2, targets2, noise), exact, rtol=1e-13)
+
+
+@pytest.mark.parametrize("rows, P, noise", [
+    (10, 4, torch.logspace(-20, -19, 10)),  # every direction pinned: a weighted fit
+    (30, 12, torch.logspace(-12, -11, 30)),
+    (21, 12, torch.tensor([1e-30] + [1.0] * 20)),  # one near-exact row among loose ones
+    (8, 12, torch.tensor([1e-30] * 3 + [1e-2] * 5)),
+])
+def test_many_rows_of_mixed_exactness_match_exact_arithmetic(rows, P, noise):
+    A, L, H, offset, targets = random_problem(rows=rows, P=P, F=1, seed=3)
+    noise = noise.to(torch.float64)
+    exact = exact_posterior(A, L, H, offset, targets, noise, digits=120)
+    assert_exact(condition_gaussian(A, L, H, offset, targets, noise), exact, rtol=1e-13)
+
+
+def test_a_near_exact_via_point_per_dof_equals_the_joint_update_and_exact_arithmetic():
+    dmp = DMP(2, 5)
+    prior = DMPPolicy.from_prior(dmp, goal_variance=1.0, weight_variance=10.0,
+                                 y0=torch.tensor([0.1, -0.2], dtype=torch.float64))
+    vias = [ViaPoint(0.5, [1.0, 1.0], 1e-300), ViaPoint(0.8, [0.5, 2.0], 1e-280)]
+    H, c, B, noise = observation_model(dmp, vias, prior.y0)
+    exact = exact_posterior(prior.mean_matrix, prior.scale_tril, H, c, B, noise)
+    split = prior.condition(vias)  # D independent updates (the prior has no DoF correlation)
+    assert_exact((split.mean_matrix, split.scale_tril), exact, rtol=1e-13)
+    # Before the covariance form, this mean was 1.4e9 (exact: 1.8): it hit the targets, wrongly.
+    joint = condition_gaussian(prior.mean_matrix, prior.scale_tril, H, c, B, noise)
+    assert_exact(joint, exact, rtol=1e-13)
+    times = torch.tensor([0.5, 0.8], dtype=torch.float64)
+    torch.testing.assert_close(split.mean_trajectory(times),
+                               torch.tensor([[1.0, 1.0], [0.5, 2.0]], dtype=torch.float64))
+
+
+def test_the_covariance_form_has_gradients():
+    A, L, H, offset, targets = random_problem(rows=2, P=4, F=1, seed=5)
+    noise = torch.full((2,), 1e-12, dtype=torch.float64)
+
+    def posterior(mean_matrix, tril):
+        mean, new_tril = condition_gaussian(mean_matrix, tril.tril(), H, offset, targets, noise)
+        return mean, new_tril
+
+    assert torch.autograd.gradcheck(posterior, (A.clone().requires_grad_(),
+                                                (L / 10).clone().requires_grad_()))
+
+
+def test_the_benchmarks_fifty_via_points_match_50_digit_arithmetic():
+    # The information form's regime (SNR 5e6): exact to rounding, although the float64
+    # one-shot Kalman solve of benchmarks/bench_dmp.py differs from it by 4e-6.
+    dmp = DMP(2, 60)
+    prior = DMPPolicy.from_prior(dmp, goal_variance=500.0, weight_variance=1e5,
+                                 y0=torch.zeros(2, dtype=torch.float64))
+    ts = np.linspace(0.02, 1.0, 50)
+    vias = [ViaPoint(t, [np.sin(6 * t), np.cos(3 * t)], 1e-4) for t in ts]
+    H, c, B, noise = observation_model(dmp, vias, prior.y0)
+    posterior = prior.condition(vias)
+    W = dmp.num_basis + 1
+    for j in range(2):  # the prior has no correlation between DoFs: each DoF on its own
+        rows, block = slice(j, None, 2), slice(j * W, (j + 1) * W)
+        exact = exact_posterior(prior.mean_matrix[block], prior.scale_tril[block, block],
+                                H[rows, block], c[rows], B[rows], noise[rows], digits=50)
+        assert_exact((posterior.mean_matrix[block], posterior.scale_tril[block, block]),
+                     exact, rtol=1e-13)
+    assert not posterior.scale_tril[W:, :W].any()

@@ -18,7 +18,10 @@ A_H = A + L_H L_q^{-ᵀ} Gᵀ S^{-1/2} (B - c e_Fᵀ - H A). The whitened innova
 F extra columns of the same QR (a square-root information filter), so the mean costs one
 matrix product more. Only triangular solves and one QR; no matrix is inverted, and nothing
 squares the condition number, which is what keeps tiny σ_y and thousands of via-points finite
-and positive definite.
+and positive definite. Near-exact via-points that pin some directions of θ but not all (a
+signal-to-noise ratio (H Σ Hᵀ)_rr / σ_r beyond 1e8) make L_q ill-conditioned, and the
+posterior then comes from the square-root covariance form (:mod:`vptorch._covariance_form`),
+exact to rounding however small σ_y (docs/numerics.md has the measurements).
 
 When every via-point observes all DoFs and the prior has no correlation between DoFs (the
 paper's priors), H = I_D ⊗ M and L are block diagonal, and the update splits into D
@@ -43,6 +46,7 @@ import numpy as np
 import torch
 
 from ._checks import as_list, as_tensor, check_finite, check_positive
+from ._covariance_form import condition_covariance_form
 
 __all__ = ["ViaPoint", "condition_gaussian", "observation_model"]
 
@@ -426,6 +430,8 @@ def condition_gaussian(mean_matrix: torch.Tensor, scale_tril: torch.Tensor, H: t
     lower_rows *= inv_std
     top = _identity(P, P + F, H.dtype, H.device).expand(lower_rows.shape[:-2] + (P, P + F))
     # The R factor of [I, 0; G J, w] is [U, z; 0, ·] with Uᵀ z = (G J)ᵀ w.
+    if _near_exact(lower_rows[..., :P], P):
+        return condition_covariance_form(mean_matrix, scale_tril, H, innovation, noise)
     U, z = _r_factor(torch.cat([top, lower_rows], -2), P)
     sign = U.diagonal(dim1=-2, dim2=-1).sign().unsqueeze(-2)  # makes L_H's diagonal positive
     X = torch.linalg.solve_triangular(U, flipped, upper=True, left=False)  # L J U^{-1}
@@ -433,6 +439,23 @@ def condition_gaussian(mean_matrix: torch.Tensor, scale_tril: torch.Tensor, H: t
     posterior_tril = (X * sign).flip(-1)
     # Eq. (21): A_H = A + Σ_H Hᵀ S^{-1} (innovation) = A + L J (UᵀU)^{-1} (G J)ᵀ w = A + X z.
     return mean_matrix + X @ z, posterior_tril
+
+
+#: A row's signal-to-noise ratio, (H Σ Hᵀ)_rr / σ_r (how much narrower the via-point is than
+#: the policy there), beyond which it counts as near-exact; the information form's error
+#: grows as ε √SNR once such rows pin some directions of θ but not all (1e-12 here).
+_NEAR_EXACT = 1e8
+
+
+def _near_exact(whitened: torch.Tensor, P: int) -> bool:
+    """Whether to condition in covariance form: some of the rows ``whitened`` = G J (…, R, P)
+    are near-exact, but not all of at least P rows (which pin every direction, a weighted
+    fit that the information form solves to rounding). Every stored run is far below
+    (SNR at most 8e3); 50 via-points of the benchmark at 5e6 stay in information form.
+    """
+    smallest, largest = torch.aminmax(whitened.detach().square().sum(-1))
+    smallest, largest = float(smallest), float(largest)
+    return largest > _NEAR_EXACT and not (whitened.shape[-2] >= P and smallest > _NEAR_EXACT)
 
 
 @functools.lru_cache(maxsize=16)
