@@ -216,9 +216,10 @@ def test_a_correction_of_the_learnt_arm_goes_through_each_prior(studio, task):
     session.wait()
     learnt = session.policy
     with warnings.catch_warnings():
-        # The learnt policy is narrow: the paper's conditioning (and the widened one) do
-        # not reach the point and say so; that is what the deformation's posterior mends.
-        warnings.simplefilter("ignore", RuntimeWarning)
+        # Every prior's iterated conditioning converges (the narrow learnt Σ holds the
+        # paper's, the widened and the kept-Σ ones 3 mm short; the deformation's posterior
+        # reaches the point): no warning.
+        warnings.simplefilter("error", RuntimeWarning)
         status, state = call(server, "/api/via-points", correction)
         assert status == 200
         assert state["correction_prior"]["choices"] == ["policy", "widened", "deformed",
@@ -244,3 +245,44 @@ def test_a_correction_of_the_learnt_arm_goes_through_each_prior(studio, task):
         session.undo()
     assert session.correction_prior == "policy"
     torch.testing.assert_close(session.policy.mean_matrix, paper.mean_matrix, rtol=0, atol=0)
+
+
+def test_the_paper_conditioning_of_a_learnt_arm_reaches_the_posterior_mode(task):
+    """A correction 5 cm aside at σ = 1 mm of a narrow learnt policy: the iterated
+    conditioning converges to the mode of the posterior's density f, which an independent
+    optimiser (SciPy's L-BFGS on f computed with MuJoCo's kinematics) finds too. Until this
+    was fixed, it stopped at f = 137 against the mode's 45, 1.6 cm from the point."""
+    from scipy.optimize import minimize
+
+    session = TeachingSession(task, seed=0, samples=20, epsilon=0.5,
+                              fit_options={"min_variance": 1e-8})
+    session.add_via_point({"time": 0.5, "position": ABOVE_HOLE, "variance": 1e-4})
+    session.learn(2)
+    session.wait()
+    learnt = session.policy
+    target, variance, time = np.array([0.55, 0.04, 0.30]), 1e-6, 0.7
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", RuntimeWarning)  # converged: no warning
+        posterior = learnt.condition(task.models([{"time": time, "position": target.tolist(),
+                                                   "variance": variance}]))
+    model = build_model()
+    data = mujoco.MjData(model)
+    mean, L = learnt.loc.detach().numpy(), learnt.scale_tril.detach().numpy()
+    row = learnt.dmp.linear_map(torch.tensor([time]), learnt.y0)  # q(t) = M θ + c
+    M, c = row[0][0].numpy(), row[1][0].numpy()
+
+    def f(u):
+        theta = mean + L @ u
+        data.qpos[:] = M @ theta + c
+        mujoco.mj_kinematics(model, data)
+        miss = data.site("tip").xpos - target
+        return 0.5 * (u @ u + miss @ miss / variance)
+
+    best = minimize(f, np.zeros_like(mean), method="L-BFGS-B",
+                    options={"maxiter": 20_000, "maxfun": 500_000})
+    ours = np.linalg.solve(L, posterior.loc.detach().numpy() - mean)
+    assert f(ours) == pytest.approx(best.fun, rel=1e-6)
+    assert best.fun < 50  # the mode, not the old stall at 137
+    data.qpos[:] = M @ posterior.loc.detach().numpy() + c
+    mujoco.mj_kinematics(model, data)
+    assert np.linalg.norm(data.site("tip").xpos - target) < 5e-3

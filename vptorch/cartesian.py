@@ -41,7 +41,11 @@ posterior keeps the prior. For one via-point 1.2 m from the prior's path at σ²
 that takes ~11 linearisations and ~40 ms. Several via-points that each pull far from the
 prior's path can leave Gauss–Newton in a curved valley of f; if it has not converged
 within ``max_iterations``, MINPACK's Levenberg–Marquardt (``scipy.optimize.least_squares``)
-finds the mode and Gauss–Newton polishes it (~0.2–0.6 s for two such points). A target
+finds the mode and Gauss–Newton polishes it at σ² from the start (~0.2–0.6 s for two such
+points; the homotopy there would loosen σ first and leave the mode, as it did until this
+version: a 5 cm correction of a narrow learnt policy at σ = 1 mm stopped at f = 137, 1.6 cm
+from the point, against the mode's f = 45 and 3.4 mm). Narrow learnt policies are where
+this happens: there σ² is stiff against Σ and plain Gauss–Newton stalls. A target
 missed by more than 3 σ is checked with the IK: out of reach, it warns. Orientation errors
 are principal, log(R* Rᵀ) of angle ≤ π (:func:`rotation_log`); where the position-only mode
 is within ``TIE`` of π from a pose, the tightening is run both ways round (the second from
@@ -231,7 +235,7 @@ def condition_cartesian(policy, via_points, *, max_iterations: int = 20,
         # Several far via-points can leave Gauss–Newton in a curved valley of f; MINPACK's
         # Levenberg–Marquardt (scipy) gets out, and Gauss–Newton polishes its mode (and
         # gives the linearisation to condition on).
-        other = solve(model.least_squares(result.theta))
+        other = solve(model.least_squares(result.theta), homotopy=False)
         used = result.iterations + other.iterations
         result = min(result, other, key=lambda r: r.objective)._replace(iterations=used)
     reached = None
@@ -322,9 +326,12 @@ class _Solver:
         self.policy, self.model, self.conditioned = policy, model, conditioned
         self.max_iterations, self.tolerance = max_iterations, tolerance
 
-    def __call__(self, theta) -> _Result:
+    def __call__(self, theta, *, homotopy: bool = True) -> _Result:
+        """Iterate from θ; without the ``homotopy``, at the via-points' σ from the start
+        (to polish a mode found otherwise: loosening σ first would leave it)."""
         model, policy, conditioned = self.model, self.policy, self.conditioned
-        scale, level, previous, converged = None, 1.0, None, False
+        scale = None if homotopy else model.noise
+        level, previous, converged = 1.0, None, False
         for iterations in range(1, self.max_iterations + 1):  # noqa: B007 (reported)
             q, residual, J = model.linearise(theta)
             if scale is None:
