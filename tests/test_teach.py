@@ -2,6 +2,7 @@
 
 import json
 import math
+import re
 import time
 import urllib.error
 import urllib.request
@@ -11,6 +12,7 @@ import numpy as np
 import pytest
 import torch
 
+import vptorch
 from vptorch import ViaPoint
 from vptorch.teach import LetterTeaching, TeachingError, TeachingSession, serve
 
@@ -248,9 +250,16 @@ def test_replay_ends_at_the_live_session_to_the_last_digit(studio, task, tmp_pat
     other = [dict(e) for e in log]
     fourth = next(e for e in other if e["action"] == "iterate" and e["iteration"] == 4)
     fourth["reward"] = fourth["reward"] * (1 + 1e-12)
-    with pytest.warns(RuntimeWarning, match="departs from the log at iteration 4"):
+    with pytest.warns(RuntimeWarning, match="departs from the log at iteration 4: .*another "
+                                            "BLAS"):
         again = TeachingSession.replay(LetterTeaching(), other)
     assert again.rewards == studio.session.rewards
+    # The log names the version that wrote it, and the warning compares it with this one.
+    assert log[0]["vptorch"] == vptorch.__version__
+    other[0]["vptorch"] = "0.1.0"
+    with pytest.warns(RuntimeWarning, match=r"written by vptorch 0\.1\.0, this is "
+                                            + re.escape(vptorch.__version__)):
+        TeachingSession.replay(LetterTeaching(), other)
 
 
 def test_a_via_point_at_an_uncertain_time_replays_and_reports_when(task):

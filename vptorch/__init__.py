@@ -43,4 +43,4 @@ __all__ = [
     "condition_gaussian",
     "observation_model",
 ]
-__version__ = "0.1.0"
+__version__ = "0.2.0"

@@ -33,6 +33,7 @@ from typing import Any, Protocol
 
 import torch
 
+from .. import __version__
 from ..corrections import check_exploration, prior_options
 from ..search import PolicySearch
 
@@ -172,7 +173,8 @@ class TeachingSession:
         self.reward_samples: list[int] = [0]
         if log_path is not None:
             self._log_file = open(Path(log_path), "w")  # noqa: SIM115 (kept open, closed below)
-        self._record({"action": "start", "task": task.name, "seed": self.seed,
+        self._record({"action": "start", "vptorch": __version__, "task": task.name,
+                      "seed": self.seed,
                       "samples": self.samples, "epsilon": self.epsilon,
                       "fit_options": self.fit_options,
                       "evaluation_contexts": self.evaluation_contexts,
@@ -447,11 +449,15 @@ class TeachingSession:
                 logged = entry.get("reward")
                 if departed is None and logged is not None and session.rewards[-1] != logged:
                     departed = entry.get("iteration")
+                    written = start.get("vptorch", "0.1.0 or earlier")
+                    why = (f"the log was written by vptorch {written}, this is {__version__}"
+                           if written != __version__ else "another BLAS, or a changed "
+                           "dependency")
                     warnings.warn(
                         f"the replay departs from the log at iteration {departed}: the log "
                         f"has the mean's reward {logged!r}, the replay {session.rewards[-1]!r} "
-                        "(a log written by another version of vptorch, or on other BLAS); "
-                        "what follows is this version's", RuntimeWarning, stacklevel=2)
+                        f"({why}); what follows is this version's", RuntimeWarning,
+                        stacklevel=2)
             elif action == "learned":
                 session._record(entry)
             else:
