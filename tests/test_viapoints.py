@@ -488,3 +488,16 @@ def test_the_benchmarks_fifty_via_points_match_50_digit_arithmetic():
         assert_exact((posterior.mean_matrix[block], posterior.scale_tril[block, block]),
                      exact, rtol=1e-13)
     assert not posterior.scale_tril[W:, :W].any()
+
+
+@pytest.mark.parametrize("variance", [1e2, 1e-2, 1e-6, 1e-14])
+def test_near_exact_via_points_in_float32_keep_float32_accuracy(variance):
+    # float32 switches to the covariance form at SNR 1e4: the information form alone was off
+    # by 7e-5 at 1e6 and 5.5 (every digit) at 1e18.
+    A, L, H, offset, targets = random_problem()
+    noise = torch.full((3,), variance, dtype=torch.float64)
+    exact = exact_posterior(A, L, H, offset, targets, noise)
+    mean, tril = condition_gaussian(A.float(), L.float(), H.float(), offset.float(),
+                                    targets.float(), noise.float())
+    assert mean.dtype == tril.dtype == torch.float32
+    assert_exact((mean.double(), tril.double()), exact, rtol=2e-6)

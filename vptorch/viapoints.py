@@ -443,8 +443,11 @@ def condition_gaussian(mean_matrix: torch.Tensor, scale_tril: torch.Tensor, H: t
 
 #: A row's signal-to-noise ratio, (H Σ Hᵀ)_rr / σ_r (how much narrower the via-point is than
 #: the policy there), beyond which it counts as near-exact; the information form's error
-#: grows as ε √SNR once such rows pin some directions of θ but not all (1e-12 here).
+#: grows as ε √SNR once such rows pin some directions of θ but not all: 1e-12 at 1e8 in
+#: float64. In float32 (ε = 1e-7) the same loss of four digits leaves three, so there the
+#: switch comes at 1e4 (measured: 4e-6 against the covariance form's 3e-7; 7e-5 at 1e6).
 _NEAR_EXACT = 1e8
+_NEAR_EXACT_LOW_PRECISION = 1e4
 
 
 def _near_exact(whitened: torch.Tensor, P: int) -> bool:
@@ -453,9 +456,10 @@ def _near_exact(whitened: torch.Tensor, P: int) -> bool:
     fit that the information form solves to rounding). Every stored run is far below
     (SNR at most 8e3); 50 via-points of the benchmark at 5e6 stay in information form.
     """
+    bound = _NEAR_EXACT if whitened.dtype == torch.float64 else _NEAR_EXACT_LOW_PRECISION
     smallest, largest = torch.aminmax(whitened.detach().square().sum(-1))
     smallest, largest = float(smallest), float(largest)
-    return largest > _NEAR_EXACT and not (whitened.shape[-2] >= P and smallest > _NEAR_EXACT)
+    return largest > bound and not (whitened.shape[-2] >= P and smallest > bound)
 
 
 @functools.lru_cache(maxsize=16)
