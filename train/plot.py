@@ -52,15 +52,17 @@ def _band(ax, x, R, color, label: str, *, quartiles: bool = False) -> None:
     ax.fill_between(x, low, high, color=color, alpha=0.2)
 
 
-def _curves(ax, results, names=None, labels=None, *, quartiles: bool = False):
-    """Each method's reward curve over trials (see :func:`_band`)."""
+def _curves(ax, results, names=None, labels=None, *, quartiles: bool = False, colors=None):
+    """Each method's reward curve over trials (see :func:`_band`); ``colors`` maps a method
+    to its colour where another figure of the run draws it (default: by position)."""
     for i, name in enumerate(names or results["methods"]):
         entry = results["methods"].get(name)
         if entry is None:  # a run of some methods only (e.g. --methods)
             continue
         label = (labels or {}).get(name, name.replace("_", " "))
-        _band(ax, np.asarray(entry["samples"]), np.asarray(entry["rewards"]),
-              COLORS[i % len(COLORS)], label, quartiles=quartiles)
+        color = (colors or {}).get(name, COLORS[i % len(COLORS)])
+        _band(ax, np.asarray(entry["samples"]), np.asarray(entry["rewards"]), color, label,
+              quartiles=quartiles)
     ax.set(xlabel="samples", ylabel="reward of the mean policy")
     ax.grid(alpha=0.3)
     ax.legend()
@@ -93,7 +95,9 @@ def plot_letters(results: dict, stem: Path) -> list[Path]:
     _curves(ax, results, ["via_points", "via_points_fixed_time", "demonstration"],
             {"via_points": "via-points, times stated as uncertain" if uncertain
              else "via-points", "demonstration": "continuous demonstration",
-             "via_points_fixed_time": "via-points, their uncertain times taken as exact"})
+             "via_points_fixed_time": "via-points, their uncertain times taken as exact"},
+            colors={"via_points": COLORS[0], "demonstration": COLORS[1],  # as in Fig 3
+                    "via_points_fixed_time": COLORS[2]})
     method = {"pibb": ", PI^BB", "cmaes": ", CMA-ES"}.get(results["config"].get("method"), "")
     ax.set_title(f"Fig 4: letter writing, reward '{results['config'].get('reward', 'paper')}'"
                  f"{method} (mean ± std)")
