@@ -126,17 +126,23 @@ def plot_late(results: dict, stem: Path) -> list[Path]:
     fig.suptitle("Fig 5: late via-points (trial 0)")
     fig5 = _save(fig, stem, "_fig5.png")
 
-    fig, ax = plt.subplots(figsize=(7, 4.5), constrained_layout=True)
+    fig, ax = plt.subplots(figsize=(7, 5.2), constrained_layout=True)
     names = sorted(methods, key=lambda n: methods[n].get("added_at_iteration", 0))
-    labels = {n: f"rest after {methods[n]['added_at_iteration']} iterations"
-              for n in names if n.startswith("late_")}
+    labels = {n: f"rest after {k} iteration{'s' if k != 1 else ''}"
+              for n in names if n.startswith("late_")
+              for k in [methods[n]["added_at_iteration"]]}
     labels |= {"all_at_start": "all at start", "half_only": "half only, never the rest"}
     _curves(ax, results, names, labels)
     config = results.get("config", {})
-    prior = {"widened": f", widened first (ρ = {config.get('late_radius')})",
-             "deformed": ", deformed first"}.get(config.get("late_prior"), "")
-    ax.set_title(f"Fig 6: the rest of the via-points added after k iterations{prior}\n"
-                 f"reward '{config.get('reward', 'paper')}'")
+    prior = {"widened": f"widened first (ρ = {config.get('late_radius')}); ",
+             "deformed": "deformed first; ",
+             "deformed-posterior": "deformed first, the posterior's exploration; ",
+             }.get(config.get("late_prior"), "")
+    ax.set_title("Fig 6: the rest of the via-points added after k iterations\n"
+                 f"{prior}reward '{config.get('reward', 'paper')}'")
+    # Below the axes, in two columns: inside, it covers the late curves' jumps.
+    ax.legend(loc="upper left", bbox_to_anchor=(0.0, -0.12), fontsize=8, frameon=False,
+              ncol=2)
     fig6 = _save(fig, stem, "_fig6.png")
     written = [fig5, fig6]
     finals = [n for n in names if "final_path" in methods[n]]
