@@ -67,6 +67,23 @@ def main() -> None:
     print(f"   undamped Gauss-Newton, 20 linearisations: the tip still misses by "
           f"{plain_gauss_newton(prior, position):.3f} m")
 
+    # The studio's correction of a learnt, narrow policy (tests/test_teach_insertion.py):
+    # Gauss-Newton's homotopy cycles, so Levenberg-Marquardt finds the mode, then it is
+    # polished at sigma.
+    header("A correction of a learnt policy: 5 cm aside at sigma = 1 mm (2 iterations x 20)")
+    from vptorch import PolicySearch
+
+    hole = CartesianViaPoint(0.5, [0.55, 0.0, 0.33], 1e-4, task.kinematics)
+    learnt = PolicySearch(prior, task, samples=20, epsilon=0.5, via_points=[hole],
+                          fit_options={"min_variance": 1e-8}, seed=0)
+    learnt.run(2, progress=False)
+    correction = CartesianViaPoint(0.7, [0.55, 0.04, 0.30], 1e-6, task.kinematics)
+    t = timeit(lambda: condition_cartesian(learnt.policy, [correction]), number=1, repeat=3)
+    _, fit = condition_cartesian(learnt.policy, [correction])
+    report(f"{fit.iterations} linearisations (converged: {fit.converged}), miss "
+           f"{1e3 * float(fit.position_error[0]):.1f} mm", t, baseline=t_joint,
+           baseline_name="the joint via-point", target="< 5 s")
+
 
 if __name__ == "__main__":
     main()
