@@ -406,6 +406,14 @@ def condition_gaussian(mean_matrix: torch.Tensor, scale_tril: torch.Tensor, H: t
         A_H of Eqs. (21), (26)–(28).
     scale_tril : tensor (…, P, P)
         Cholesky factor of Σ_H, Eq. (20).
+
+    Notes
+    -----
+    Square-root information form (module docstring); rows with a signal-to-noise ratio
+    (H Σ Hᵀ)_rr / σ_r beyond 1e8 (1e4 below float64) that pin some directions of θ but
+    not all are conditioned in square-root covariance form instead
+    (:mod:`vptorch._covariance_form`), where the information form would lose digits as
+    ε √SNR. Both give the same posterior; the choice costs one reduction and one read.
     """
     P = scale_tril.shape[-1]
     inv_std = noise.rsqrt().unsqueeze(-1)
