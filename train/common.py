@@ -49,12 +49,16 @@ def at_least(minimum: int):
     return parse
 
 
-def positive_float(text: str) -> float:
-    """An argparse type: a finite float > 0."""
+def _number(text: str) -> float:
     try:
-        value = float(text)
+        return float(text)
     except ValueError:
         raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+
+
+def positive_float(text: str) -> float:
+    """An argparse type: a finite float > 0."""
+    value = _number(text)
     if not (value > 0 and value < float("inf")):
         raise argparse.ArgumentTypeError(f"must be finite and > 0, got {text}")
     return value
@@ -70,10 +74,7 @@ def non_negative_float(text: str) -> float:
 
 def finite_float(text: str) -> float:
     """An argparse type: a finite float (``nan`` and ``inf`` are refused)."""
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+    value = _number(text)
     if not math.isfinite(value):
         raise argparse.ArgumentTypeError(f"must be finite, got {text}")
     return value
