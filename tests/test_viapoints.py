@@ -450,7 +450,7 @@ def test_a_near_exact_via_point_per_dof_equals_the_joint_update_and_exact_arithm
     exact = exact_posterior(prior.mean_matrix, prior.scale_tril, H, c, B, noise)
     split = prior.condition(vias)  # D independent updates (the prior has no DoF correlation)
     assert_exact((split.mean_matrix, split.scale_tril), exact, rtol=1e-13)
-    # Before the covariance form, this mean was 1.4e9 (exact: 1.8): it hit the targets, wrongly.
+    # In information form alone, |θ| reached 3.2e8 (exact: 972): it hit the targets, wrongly.
     joint = condition_gaussian(prior.mean_matrix, prior.scale_tril, H, c, B, noise)
     assert_exact(joint, exact, rtol=1e-13)
     times = torch.tensor([0.5, 0.8], dtype=torch.float64)
