@@ -461,8 +461,9 @@ _NEAR_EXACT_LOW_PRECISION = 1e4
 def _near_exact(whitened: torch.Tensor, P: int) -> bool:
     """Whether to condition in covariance form: some of the rows ``whitened`` = G J (…, R, P)
     are near-exact, but not all of at least P rows (which pin every direction, a weighted
-    fit that the information form solves to rounding). Every stored run is far below
-    (SNR at most 8e3); 50 via-points of the benchmark at 5e6 stay in information form.
+    fit that the information form solves to rounding). The stored runs are far below (SNR
+    at most 8.3e3 on every training script's settings); 50 via-points of the benchmark at
+    5e6 stay in information form.
     """
     bound = _NEAR_EXACT if whitened.dtype == torch.float64 else _NEAR_EXACT_LOW_PRECISION
     smallest, largest = torch.aminmax(whitened.detach().square().sum(-1))
