@@ -433,11 +433,27 @@ def test_contradicting_near_exact_via_points_are_averaged_exactly():
     (30, 12, torch.logspace(-12, -11, 30)),
     (21, 12, torch.tensor([1e-30] + [1.0] * 20)),  # one near-exact row among loose ones
     (8, 12, torch.tensor([1e-30] * 3 + [1e-2] * 5)),
+    (10, 4, torch.tensor([1e-20] * 6 + [1e-1] * 4)),  # the near-exact rows pin every direction
+    (15, 12, torch.tensor([1e-20] * 12 + [1e-2] * 3)),
+    (10, 4, torch.tensor([1e-30] * 5 + [1e-9] * 5)),
 ])
 def test_many_rows_of_mixed_exactness_match_exact_arithmetic(rows, P, noise):
     A, L, H, offset, targets = random_problem(rows=rows, P=P, F=1, seed=3)
     noise = noise.to(torch.float64)
     exact = exact_posterior(A, L, H, offset, targets, noise, digits=120)
+    assert_exact(condition_gaussian(A, L, H, offset, targets, noise), exact, rtol=1e-13)
+
+
+@pytest.mark.parametrize("near_exact", [10, 3])
+def test_near_exact_rows_on_some_parameters_only_match_exact_arithmetic(near_exact):
+    # Via-points on one DoF of a correlated joint update: the near-exact rows touch 4 of 8
+    # parameters (10 of them pin those 4; 3 do not), two loose rows touch all.
+    rows = near_exact + 2
+    A, L, H, offset, targets = random_problem(rows=rows, P=8, F=1, seed=3)
+    H = H.clone()
+    H[:near_exact, 4:] = 0
+    noise = torch.tensor([1e-20] * near_exact + [1e-2] * 2, dtype=torch.float64)
+    exact = exact_posterior(A, L, H, offset, targets, noise, digits=150)
     assert_exact(condition_gaussian(A, L, H, offset, targets, noise), exact, rtol=1e-13)
 
 
@@ -501,3 +517,14 @@ def test_near_exact_via_points_in_float32_keep_float32_accuracy(variance):
                                     targets.float(), noise.float())
     assert mean.dtype == tril.dtype == torch.float32
     assert_exact((mean.double(), tril.double()), exact, rtol=2e-6)
+
+
+def test_a_near_exact_row_repeated_more_often_than_parameters_is_one_row():
+    # 13 copies of one row (σ = 1e-30, targets spread by 1) on 12 parameters: one direction
+    # pinned at the mean target, eleven free; counted as 13 rows it would look like a fit.
+    A, L, H, offset, targets = random_problem(rows=1, P=12, F=1, seed=8)
+    H13, offset13 = H.expand(13, 12).contiguous(), offset.expand(13).contiguous()
+    targets13 = targets + torch.arange(13, dtype=torch.float64)[:, None]
+    noise = torch.full((13,), 1e-30, dtype=torch.float64)
+    exact = exact_posterior(A, L, H13, offset13, targets13, noise, digits=150)
+    assert_exact(condition_gaussian(A, L, H13, offset13, targets13, noise), exact, rtol=1e-13)

@@ -438,7 +438,7 @@ def condition_gaussian(mean_matrix: torch.Tensor, scale_tril: torch.Tensor, H: t
     lower_rows *= inv_std
     top = _identity(P, P + F, H.dtype, H.device).expand(lower_rows.shape[:-2] + (P, P + F))
     # The R factor of [I, 0; G J, w] is [U, z; 0, ·] with Uᵀ z = (G J)ᵀ w.
-    if _near_exact(lower_rows[..., :P], P):
+    if _near_exact(lower_rows[..., :P], H):
         return condition_covariance_form(mean_matrix, scale_tril, H, innovation, noise)
     U, z = _r_factor(torch.cat([top, lower_rows], -2), P)
     sign = U.diagonal(dim1=-2, dim2=-1).sign().unsqueeze(-2)  # makes L_H's diagonal positive
@@ -458,17 +458,27 @@ _NEAR_EXACT = 1e8
 _NEAR_EXACT_LOW_PRECISION = 1e4
 
 
-def _near_exact(whitened: torch.Tensor, P: int) -> bool:
-    """Whether to condition in covariance form: some of the rows ``whitened`` = G J (…, R, P)
-    are near-exact, but not all of at least P rows (which pin every direction, a weighted
-    fit that the information form solves to rounding). The stored runs are far below (SNR
-    at most 8.3e3 on every training script's settings); 50 via-points of the benchmark at
-    5e6 stay in information form.
+def _near_exact(whitened: torch.Tensor, H: torch.Tensor) -> bool:
+    """Whether to condition in covariance form: some rows of ``whitened`` = G J (…, R, P)
+    are near-exact, and fewer distinct ones (rows of ``H`` (R, P), as the covariance form
+    merges them) than the columns they touch, so that they pin some directions of θ there
+    but leave others to the prior. As many near-exact rows as their
+    columns (a weighted fit there: every direction they touch pinned, the rest untouched)
+    the information form solves to rounding, and the covariance form would not: its factor
+    is exact only to ε ‖L‖ in the pinned directions. The stored runs are far below (SNR at
+    most 8.3e3 on every training script's settings); the benchmark's 50 via-points at 5e6
+    stay in information form.
     """
     bound = _NEAR_EXACT if whitened.dtype == torch.float64 else _NEAR_EXACT_LOW_PRECISION
-    smallest, largest = torch.aminmax(whitened.detach().square().sum(-1))
-    smallest, largest = float(smallest), float(largest)
-    return largest > bound and not (whitened.shape[-2] >= P and smallest > bound)
+    whitened = whitened.detach()
+    snr = whitened.square().sum(-1)  # (…, R)
+    if float(snr.max()) <= bound:  # the common case: one reduction, one read (7 µs here)
+        return False
+    tight = snr > bound
+    touched = ((whitened != 0) & tight.unsqueeze(-1)).any(-2).sum(-1)  # (…,) columns
+    anywhere = tight.reshape(-1, tight.shape[-1]).any(0)  # (R,)
+    distinct = torch.unique(H[anywhere], dim=0).shape[0]
+    return bool((touched > distinct).any())
 
 
 @functools.lru_cache(maxsize=16)
