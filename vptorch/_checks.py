@@ -83,10 +83,8 @@ def as_options(value, name: str, valid=None) -> dict:
 
 def as_size(value, name: str) -> torch.Size:
     """A sample or batch shape as a ``torch.Size`` of non-negative ints, or a clear error."""
-    if type(value) is torch.Size and all(s >= 0 for s in value):
-        return value
     try:
-        size = torch.Size(value)
+        size = value if type(value) is torch.Size else torch.Size(value)
     except TypeError:
         raise TypeError(f"{name} must be a sequence of ints (a torch.Size), got "
                         f"{value!r}") from None
