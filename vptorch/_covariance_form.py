@@ -14,12 +14,15 @@ an orthogonal Θ triangularises the pre-array
 (a QR factorisation of its transpose), so L_H is the posterior's Cholesky factor and
 A_H = A + K̄ R_e^{-1/2} (B − c e_Fᵀ − H A).
 
-Why a second form: the information form's triangular factor has condition number
-√(1 + max SNR), SNR = (H Σ Hᵀ)_rr / σ_r a row's signal-to-noise ratio, so its error grows
-as ε √SNR (measured against 60-digit arithmetic: 3e-12 at SNR 1e10, 1e-5 at 1e22, wrong at
-1e40), while this form works with R_e, which a tiny σ leaves well conditioned, and stays
-at rounding for every SNR. Its cost is (R + P)³ rather than (R + P) P², so rows go in
-chunks of at most P (conditioning in sequence equals conditioning jointly).
+Why a second form: where near-exact rows pin some directions of θ and leave others to the
+prior, the information form's triangular factor has condition number √(1 + max SNR),
+SNR = (H Σ Hᵀ)_rr / σ_r a row's signal-to-noise ratio, so its error grows as ε √SNR
+(measured against 60-digit arithmetic: 3e-12 at SNR 1e10, 1e-5 at 1e22, wrong at 1e40).
+This form works with R_e, which a tiny σ leaves well conditioned, and stays at rounding
+there for every SNR. It is not the exact one where the near-exact rows pin every direction
+they touch: L_H is exact only to ε ‖L‖, which is then all of it, and the information form
+is used (:func:`vptorch.viapoints.condition_gaussian` chooses). Its cost is (R + P)³ rather
+than (R + P) P², so rows go in chunks of at most P (in sequence equals jointly).
 
 Rows with the same H (one time, DoF and derivative, given twice) are merged first into one
 row of the summed precision and the precision-weighted target, which is exact (the
