@@ -28,6 +28,17 @@ def test_reward_of_a_still_arm_is_its_forward_kinematics(task):
     assert abs(reward.item() - expected.item()) < 1e-3 * abs(expected.item())
 
 
+def test_rewards_come_in_the_dtype_of_theta(task):
+    """float32 θ gave float64 rewards, unlike every other task (and torch's own functions)."""
+    theta = holding(task, torch.tensor(REST, dtype=torch.float64))
+    exact = task(theta)
+    single = task(theta.float())
+    assert exact.dtype == torch.float64 and single.dtype == torch.float32
+    # The float32 θ is the same number here (integers and REST's short decimals aside, the
+    # float32 rounding of the goals moves the still arm's tip by < 1e-6 rad of joint angle).
+    torch.testing.assert_close(single, exact.float(), rtol=1e-5, atol=0)
+
+
 def test_the_lid_stops_a_path_through_it(task):
     # Peg down, 12 cm above the lid beside the hole; aimed 4 cm into the lid.
     down = torch.tensor(PEG_DOWN, dtype=torch.float64)
@@ -147,7 +158,7 @@ def test_offscreen_rendering_draws_the_scene_and_the_paths(task):
 def test_an_empty_batch_gives_empty_rewards_not_a_crash(task):
     """``task(torch.zeros(0, 49))`` killed the interpreter (segmentation fault, rc 139)."""
     rewards = task(torch.zeros(0, task.num_params))
-    assert rewards.shape == (0,) and rewards.dtype == torch.float64
+    assert rewards.shape == (0,) and rewards.dtype == torch.get_default_dtype()  # θ's
     assert task.rollout(torch.zeros(0, task.num_params)).tip.shape == (0, task.num_steps, 3)
 
 

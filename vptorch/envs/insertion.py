@@ -238,7 +238,12 @@ class InsertionTask:
         return Rollout(tip, torch.as_tensor(diverged), contact)
 
     def __call__(self, theta, context=None) -> torch.Tensor:
-        """Rewards (N,): −min over the episode of the squared tip-to-goal distance, in cm²."""
+        """Rewards (N,): −min over the episode of the squared tip-to-goal distance, in cm².
+
+        In θ's dtype and on its device, as every other task's rewards; the simulation itself
+        runs in float64 on the CPU.
+        """
+        theta = self.dmp.check_theta(theta)
         tip, diverged, _ = self.rollout(theta)
         distance = self.distance(tip)
         rewards = -(100.0 * distance) ** 2
@@ -247,7 +252,7 @@ class InsertionTask:
                         len(diverged), self.diverged_reward)
             rewards = torch.where(diverged, torch.full_like(rewards, self.diverged_reward),
                                   rewards)
-        return rewards
+        return rewards.to(theta)
 
     def distance(self, tip: torch.Tensor) -> torch.Tensor:
         """Minimum tip-to-goal distance (N,) in metres over paths (N, steps, 3)."""

@@ -9,8 +9,12 @@ average, the straight line, collides. Reward (smooth, no plateau):
 
     R(θ) = -\big(w_g \|y(T) - g\|^2 + w_c \tfrac1T \sum_t \max(0,\, r - \|y(t) - c\|)^2 / r^2\big)
 
-A single Gaussian policy that sees samples on both sides averages them onto the obstacle;
-a mixture (:class:`~vptorch.MixturePolicy`) can keep both solutions, and a via-point picks one.
+A mixture (:class:`~vptorch.MixturePolicy`) can keep both solutions, and a via-point picks
+one. A single Gaussian cannot hold both: searched with REPS, PI^BB or CMA-ES it commits to one
+side (it does not average them onto the disc, as measured in docs/results.md).
+
+Rewards are in θ's dtype; paths beyond about 1e154 overflow it, and their reward is −inf
+(which :class:`~vptorch.PolicySearch` refuses by name).
 """
 
 from __future__ import annotations
