@@ -285,6 +285,13 @@ def test_bad_mixtures_are_named():
     for bad in (0, 2.5, True, -1):
         with pytest.raises(ValueError, match="max_components must be an integer >= 1"):
             mixture.condition([ViaPoint(0.5, [0.0, 0.0], 0.1)], max_components=bad)
+    # The mixture names itself (its component's message named a DMPPolicy).
+    P = mixture.event_shape[0]
+    checked = MixturePolicy(mixture.logits, mixture.components, validate_args=True)
+    with pytest.raises(ValueError, match="support.*of the distribution MixturePolicy"):
+        checked.log_prob(torch.full((P,), float("nan")))
+    with pytest.raises(NotImplementedError, match="mode has no closed form"):
+        _ = mixture.mode
 
 
 def obstacle_prior():

@@ -197,7 +197,9 @@ class MixturePolicy(Distribution):
 
     def log_prob(self, value) -> torch.Tensor:
         """log Σ_k w_k N(θ; μ_k, Σ_k), of shape ``value.shape[:-1]`` broadcast with the
-        batch shape. The components validate ``value`` (as their ``validate_args`` says)."""
+        batch shape. ``value`` is validated as ``validate_args`` says (torch's convention)."""
+        if self._validate_args:
+            self._validate_sample(value)
         per = torch.stack([c.log_prob(value) for c in self.components], -1)
         out = torch.logsumexp(per + self.logits, -1)
         if self.batch_shape:  # checked whatever validate_args says: a wrong shape is no density
@@ -217,6 +219,12 @@ class MixturePolicy(Distribution):
 
     def entropy(self):
         raise NotImplementedError("a Gaussian mixture's entropy has no closed form")
+
+    @property
+    def mode(self):
+        raise NotImplementedError(
+            "a Gaussian mixture's mode has no closed form (the heaviest component's mean is "
+            "components[int(logits.argmax())].mean)")
 
     # ------------------------------------------------------------------ trajectories
     def component_trajectory_moments(self, times, derivative: int = 0):
