@@ -54,6 +54,8 @@ class LinearGaussianActor(TensorDictModuleBase):
         return Composite(specs)
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        """Draw θ ~ π(· | Φ) for the context features in ``tensordict`` and write it (and its
+        log-density, if asked for) under the out keys."""
         context = tensordict.get(self.context_key, None)
         if context is None:
             raise KeyError(f"the actor reads {self.context_key!r} (context features Φ, shape "

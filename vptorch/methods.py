@@ -62,9 +62,11 @@ class SearchMethod:
         return {}
 
     def state_dict(self) -> dict:
+        """The method's own state between updates (tensors), for a checkpoint; none here."""
         return {}
 
     def load_state_dict(self, state: dict) -> None:
+        """Restore what :meth:`state_dict` returned."""
         del state
 
 
@@ -93,6 +95,7 @@ class REPS(SearchMethod):
                 "covariance_kl_bound": self.covariance_kl_bound}
 
     def weights(self, rewards, context):
+        """The E-step: weights (N,) of the episodes and the temperature η."""
         weights, eta = fn.reps_weights(rewards, self.epsilon)
         return weights, eta
 
@@ -141,6 +144,7 @@ class CREPS(REPS):
         self.baseline_features = baseline_features
 
     def weights(self, rewards, context):
+        """The E-step: weights (N,) from the contextual dual on the baseline features."""
         if context is None:
             raise ValueError("CREPS needs contexts: give PolicySearch(contexts=...), or use REPS")
         features = context if self.baseline_features is None else self.baseline_features(
@@ -260,6 +264,8 @@ class CMAES(SearchMethod):
         return new
 
     def state_dict(self) -> dict:
+        """pycma's state (the evolution paths, step size, generation) and the frame θ is
+        whitened in, or {} before the first update."""
         if self._es is None:
             return {}
         # pycma's state is a Python object: pickled into a byte tensor, so a checkpoint stays
@@ -269,6 +275,7 @@ class CMAES(SearchMethod):
                 "frame_mean": self._frame[0], "frame_tril": self._frame[1]}
 
     def load_state_dict(self, state: dict) -> None:
+        """Restore what :meth:`state_dict` returned."""
         if not state:
             return
         self._es = pickle.loads(state["es"].numpy().tobytes())  # noqa: S301 (checksummed)

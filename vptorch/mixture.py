@@ -134,10 +134,12 @@ class MixturePolicy(Distribution):
 
     @property
     def num_components(self) -> int:
+        """K, the number of components."""
         return len(self.components)
 
     @property
     def dmp(self):
+        """The :class:`~vptorch.DMP` every component shares."""
         return self.components[0].dmp
 
     def _stacked(self):
@@ -147,6 +149,7 @@ class MixturePolicy(Distribution):
 
     @property
     def mean(self) -> torch.Tensor:
+        """Σ_k w_k μ_k, (…, P)."""
         means, _ = self._stacked()
         return self._batched(self.weights @ means, 1)
 
@@ -161,6 +164,7 @@ class MixturePolicy(Distribution):
 
     @property
     def variance(self) -> torch.Tensor:
+        """The diagonal of :attr:`covariance_matrix` (within plus between components), (…, P)."""
         return self.covariance_matrix.diagonal(dim1=-2, dim2=-1)
 
     def expand(self, batch_shape, _instance=None):

@@ -21,7 +21,9 @@ __all__ = ["ScheduledTeacher", "SimulatedTeacher", "Teacher"]
 class Teacher(Protocol):
     """Gives corrections after an iteration: ``correct(policy, iteration) -> list[ViaPoint]``."""
 
-    def correct(self, policy, iteration: int) -> list[ViaPoint]: ...
+    def correct(self, policy, iteration: int) -> list[ViaPoint]:
+        """Via-points for ``policy`` after ``iteration`` (the empty list: nothing to say)."""
+        ...
 
 
 class ScheduledTeacher:
@@ -50,6 +52,7 @@ class ScheduledTeacher:
             self.schedule[k] = vias
 
     def correct(self, policy, iteration: int) -> list[ViaPoint]:
+        """The via-points scheduled for ``iteration`` (none if it is not in the schedule)."""
         return self.schedule.get(int(iteration), [])
 
 
@@ -98,6 +101,8 @@ class SimulatedTeacher:
         return (mean - self.reference.to(mean)).norm(dim=-1)
 
     def correct(self, policy, iteration: int) -> list[ViaPoint]:
+        """Every ``every``-th iteration: up to ``max_corrections`` reference points where the
+        mean strays most, each while the deviation exceeds ``threshold``."""
         if iteration % self.every:
             return []
         corrections = []

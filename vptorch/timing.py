@@ -63,6 +63,7 @@ class TimeMixture(NamedTuple):
 
     @property
     def weights(self) -> torch.Tensor:
+        """exp(log_weights): the nodes' weights, summing to 1."""
         return self.log_weights.exp()
 
     def moments(self, context: torch.Tensor):

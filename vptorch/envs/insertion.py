@@ -62,6 +62,7 @@ class BoxGeometry:
 
     @property
     def top(self) -> float:
+        """Height of the box's top above the floor, in metres."""
         return 2 * self.half_size[2]
 
     def parts(self) -> list[tuple[tuple, tuple]]:
@@ -199,6 +200,7 @@ class InsertionTask:
 
     @property
     def num_params(self) -> int:
+        """P = 7 × (K + 1): the length of θ."""
         return self.dmp.num_params
 
     def joint_targets(self, theta) -> torch.Tensor:

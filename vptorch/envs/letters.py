@@ -346,6 +346,8 @@ class LetterTask:
         return on, ink.sum((-1, -2)) - on
 
     def rewards_from_overlap(self, on, off) -> torch.Tensor:
+        """Rewards (…,) from the pixel counts of :meth:`overlap`: the paper's −10⁴ / (n + 1)
+        with n the pen's pixels on the word (``reward="paper"``), or on minus off, at least 0."""
         n = on if self.reward == "paper" else (on - off).clamp_min(0)
         return -1e4 / (n.to(torch.float64) + 1.0)
 

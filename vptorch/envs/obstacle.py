@@ -55,6 +55,7 @@ class ObstacleTask:
 
     @property
     def num_params(self) -> int:
+        """P = 2 × (K + 1): the length of θ."""
         return self.dmp.num_params
 
     def paths(self, theta) -> torch.Tensor:

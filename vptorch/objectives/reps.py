@@ -91,10 +91,12 @@ class REPSLoss(LossModule):
 
     @property
     def in_keys(self) -> list[NestedKey]:
+        """The keys :meth:`forward` reads (as :meth:`set_keys` renamed them)."""
         return [getattr(self.tensor_keys, name) for name in self._AcceptedKeys.__dataclass_fields__]
 
     @property
     def out_keys(self) -> list[str]:
+        """The keys :meth:`forward` writes."""
         return ["loss_policy", "eta", "kl", "ess", "policy_kl"]
 
     def _read(self, tensordict: TensorDictBase, name: str) -> torch.Tensor:
@@ -188,6 +190,8 @@ class REPSLoss(LossModule):
                           batch_size=[])
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        """The C-REPS loss of a batch of episodes: ``loss_policy`` and the metrics of
+        :attr:`out_keys`, with the baseline's parameters ``v``."""
         theta, rewards, context = self._episodes(tensordict)
         weights, metrics = self._weights(theta, rewards, context)
         pi = self.policy(context)
@@ -225,6 +229,7 @@ class ContextualREPSLoss(REPSLoss):
 
     @property
     def out_keys(self) -> list[str]:
+        """REPS's keys and ``v``, the value baseline's parameters."""
         return [*super().out_keys, "v"]
 
     @dataclass

@@ -64,16 +64,20 @@ class InsertionTeaching:
 
     # ------------------------------------------------------------------ the session's hooks
     def config(self) -> dict:
+        """The box, duration and prior's variances (logged, compared on replay)."""
         return {"box": list(map(float, self.task.box.center)), "duration": self.duration,
                 "goal_variance": GOAL_VARIANCE, "weight_variance": WEIGHT_VARIANCE}
 
     def reward(self, theta, context=None):
+        """The insertion task's rewards (N,) of θ (N, 49)."""
         return self.task(theta)
 
     def sample_contexts(self, n: int, generator: torch.Generator):
+        """Refused: the insertion task has no contexts."""
         raise TeachingError("the insertion task has no contexts", "context")
 
     def context_features(self, context):
+        """Refused: the insertion task has no contexts."""
         raise TeachingError("the insertion task has no contexts", "context")
 
     def check_via_point_fields(self, request: dict) -> dict:

@@ -74,13 +74,16 @@ class LetterTeaching:
 
     # ------------------------------------------------------------------ the session's hooks
     def config(self) -> dict:
+        """The word, font, reward and whether contextual (logged, compared on replay)."""
         return {"word": self.word, "font": self.font, "reward": self.reward_name,
                 "contextual": self.contextual}
 
     def reward(self, theta, context=None):
+        """The letter task's rewards (N,) of θ (N, P) in contexts (N, F) or none."""
         return self.letters(theta, context)
 
     def sample_contexts(self, n: int, generator: torch.Generator):
+        """Context features (n, F) of random rotations and scalings of the word."""
         return self.letters.sample_contexts(n, generator)
 
     def context_features(self, context: dict | None) -> torch.Tensor:

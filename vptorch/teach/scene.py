@@ -73,9 +73,11 @@ class InsertionScene:
 
     @property
     def url(self) -> str:
+        """Where viser serves the 3-D scene (``http://host:port``)."""
         return f"http://{self.server.get_host()}:{self.server.get_port()}"
 
     def stop(self) -> None:
+        """Stop following the session and shut viser's server down."""
         self._stop.set()
         self._poller.join(5)
         self.server.stop()

@@ -156,6 +156,7 @@ class StudioServer(ThreadingHTTPServer):
 
     @property
     def url(self) -> str:
+        """Where the studio's page is served (``http://host:port``)."""
         host, port = self.server_address[:2]
         return f"http://{host}:{port}"
 
@@ -166,6 +167,7 @@ class StudioServer(ThreadingHTTPServer):
         return thread
 
     def stop(self) -> None:
+        """Stop serving and close the session (its running learning and its log)."""
         self.shutdown()
         self.server_close()
         self.session.close()

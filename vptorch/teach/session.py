@@ -59,17 +59,24 @@ class TeachingTask(Protocol):
     prior: Any  # DMPPolicy
     contextual: bool
 
-    def reward(self, theta, context=None): ...
+    def reward(self, theta, context=None):
+        """Rewards (N,) of θ (N, P) (in contexts (N, F) if the task is contextual)."""
 
-    def sample_contexts(self, n: int, generator: torch.Generator): ...
+    def sample_contexts(self, n: int, generator: torch.Generator):
+        """Context features (n, F) drawn with ``generator``; a task without contexts raises
+        :class:`TeachingError`."""
 
-    def context_features(self, context: dict | None): ...
+    def context_features(self, context: dict | None):
+        """The features (F,) of a context as the page sends it."""
 
-    def models(self, given: Sequence[dict]) -> list: ...
+    def models(self, given: Sequence[dict]) -> list:
+        """The via-points (or via-point models) that the logged records ``given`` stand for."""
 
-    def picture(self, policy, context: dict | None) -> dict: ...
+    def picture(self, policy, context: dict | None) -> dict:
+        """What the page draws of ``policy`` (JSON-serialisable)."""
 
-    def config(self) -> dict: ...
+    def config(self) -> dict:
+        """The task's settings (JSON): logged, and compared on replay."""
 
 
 @dataclass
@@ -192,10 +199,12 @@ class TeachingSession:
 
     @property
     def iteration(self) -> int:
+        """Iterations of policy search done so far."""
         return self._search.iteration
 
     @property
     def running(self) -> bool:
+        """Whether learning runs in the background now."""
         return self._running is not None
 
     @property
@@ -382,6 +391,7 @@ class TeachingSession:
             running.thread.join(timeout)
 
     def close(self) -> None:
+        """Stop background learning (at the end of its iteration) and close the log."""
         if self._running is not None:
             self._running.stop.set()
             self._running.thread.join(60)
@@ -468,6 +478,7 @@ class TeachingSession:
 
     @staticmethod
     def read_log(path) -> list[dict]:
+        """The entries of a session log (JSON lines), in order."""
         with open(path) as f:
             return [json.loads(line) for line in f if line.strip()]
 
