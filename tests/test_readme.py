@@ -1,4 +1,5 @@
-"""Every Python snippet of the README runs on its own, as written, in a fresh process."""
+"""Every Python snippet of the README and of docs/guide.md runs on its own, as written, in a
+fresh process."""
 
 import re
 import subprocess
@@ -8,7 +9,9 @@ from pathlib import Path
 import pytest
 
 README = Path(__file__).resolve().parents[1] / "README.md"
-SNIPPETS = re.findall(r"```python\n(.*?)```", README.read_text(), flags=re.S)
+GUIDE = README.parent / "docs" / "guide.md"
+SNIPPETS = [(path.name, snippet) for path in (README, GUIDE)
+            for snippet in re.findall(r"```python\n(.*?)```", path.read_text(), flags=re.S)]
 
 
 def test_the_readme_is_a_short_guide_with_the_two_commands_first():
@@ -22,10 +25,12 @@ def test_the_readme_is_a_short_guide_with_the_two_commands_first():
     ]
 
 
-@pytest.mark.parametrize("index", range(len(SNIPPETS)))
-def test_snippet_runs_alone(index, tmp_path):
-    script = tmp_path / f"snippet{index}.py"
-    script.write_text(SNIPPETS[index])
+@pytest.mark.parametrize(("source", "snippet"), SNIPPETS,
+                         ids=[f"{name}-{i}" for i, (name, _) in enumerate(SNIPPETS)])
+def test_snippet_runs_alone(source, snippet, tmp_path):
+    """The README's and docs/guide.md's snippets (the guide's check their claims by assert)."""
+    script = tmp_path / "snippet.py"
+    script.write_text(snippet)
     done = subprocess.run([sys.executable, str(script)], cwd=tmp_path, capture_output=True,
                           text=True, timeout=300)
     assert done.returncode == 0, done.stderr[-2000:]
