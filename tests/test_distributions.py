@@ -204,6 +204,9 @@ def test_policies_and_modules_name_bad_arguments():
                              num_features=0)
     with pytest.raises(ValueError, match=r"y0 must have shape \(\.\.\., 2\)"):
         DMPPolicy.from_prior(dmp, goal_variance=1.0, weight_variance=1.0, y0=torch.zeros(3))
+    with pytest.raises(ValueError, match=r"num_features=2 needs context: .*\(\.\.\., 2\)"):
+        DMPPolicy.from_prior(dmp, goal_variance=1.0, weight_variance=1.0, y0=torch.zeros(2),
+                             num_features=2)
     policy = DMPPolicy.from_prior(dmp, goal_variance=1.0, weight_variance=1.0,
                                   y0=torch.zeros(2), num_features=2,
                                   context=torch.tensor([0.5, 1.0]))

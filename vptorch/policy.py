@@ -93,6 +93,10 @@ class DMPPolicy(LinearGaussian):
                                  f"{tuple(goal_mean.shape)}")
             mean[:, 0] = goal_mean
         check_count(num_features, "num_features")
+        if num_features > 1 and context is None:
+            raise ValueError(f"from_prior with num_features={num_features} needs context: "
+                             f"features Φ of shape (..., {num_features}) at which the policy "
+                             f"stands (the last one 1; with_context moves it)")
         mean_matrix = torch.zeros(dmp.num_params, num_features, dtype=dtype, device=device)
         mean_matrix[:, -1] = mean.reshape(-1)
         return cls(dmp, mean_matrix, scale_tril=torch.diag(variances.reshape(-1).sqrt()),
