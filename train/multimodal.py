@@ -146,7 +146,8 @@ def main(argv=None) -> dict:
                       seed=args.seed, on_trial=on_trial, checkpoints=True)
     results["goals"] = goals(results, float(task(prior.mean[None])[0]), task.radius)
     results["figure"] = {"center": task.center.tolist(), "radius": task.radius,
-                         "via_point": ABOVE.position.tolist()}
+                         "via_point": ABOVE.position.tolist(), "via_time": ABOVE.time,
+                         "duration": task.dmp.duration}
     common.save(out, results)
     print(common.summary(results))
     for key, value in results["goals"].items():

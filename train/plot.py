@@ -429,6 +429,17 @@ def plot_multimodal(results: dict, stem: Path) -> list[Path]:
             ax.plot(path[:, 0], path[:, 1], color=color, lw=1.5 + 2.5 * weights[k],
                     label=f"component {k}, weight {weights[k]:.2f}")
         ax.add_patch(plt.Circle(fig["center"], fig["radius"], color="0.5", alpha=0.6))
+        if name == "mixture_via_point":
+            # The via-point is a place at a time: a dot marks where each mean is at that time
+            # (a path can pass near the star in space, but at another time).
+            via_time = fig.get("via_time", 0.5)  # results written before it was stored
+            at = via_time / fig.get("duration", 1.0)
+            for k, path in enumerate(entry["mean_paths"]):
+                path = np.asarray(path)
+                u = np.linspace(0.0, 1.0, len(path))
+                ax.plot(np.interp(at, u, path[:, 0]), np.interp(at, u, path[:, 1]), "o",
+                        color=COLORS[k % len(COLORS)], mec="k", ms=6,
+                        label=f"each mean at t = {via_time:g} s" if k == 0 else None)
         if name != "mixture":
             ax.plot(*fig["via_point"], "k*", ms=12, label="via-point")
         ax.set(title=title, xlabel="x", ylabel="y", aspect="equal", xlim=(-0.1, 1.1),
