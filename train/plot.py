@@ -446,11 +446,12 @@ def plot_multimodal(results: dict, stem: Path) -> list[Path]:
                ylim=(-0.6, 0.6))
         ax.legend(fontsize=7, loc="lower right")
     weights = np.asarray(methods["mixture_via_point"]["weights_over_iterations"])
-    for k in range(weights.shape[1]):
+    for k in range(weights.shape[1]):  # equal weights overlap: wider first, dashed after
         axes[-1].plot(np.arange(1, len(weights) + 1), weights[:, k], color=COLORS[k],
-                      label=f"component {k}")
+                      lw=1.0 + 2.0 * (weights.shape[1] - 1 - k) / max(weights.shape[1] - 1, 1),
+                      ls=("-", "--", "-.", ":")[k % 4], label=f"component {k}")
     axes[-1].axvline(results["config"]["via_after"], color="k", ls="--", lw=0.8)
-    axes[-1].set(title="weights over iterations, trial 0 (via-point at the dashed line)",
+    axes[-1].set(title="weights, trial 0 (dashed: the via-point)",
                  xlabel="iteration", ylabel="weight", ylim=(-0.05, 1.05))
     axes[-1].legend(fontsize=7)
     out = _save(figure, stem, "_modes.png")
