@@ -451,7 +451,7 @@ def plot_multimodal(results: dict, stem: Path) -> list[Path]:
                       lw=1.0 + 2.0 * (weights.shape[1] - 1 - k) / max(weights.shape[1] - 1, 1),
                       ls=("-", "--", "-.", ":")[k % 4], label=f"component {k}")
     axes[-1].axvline(results["config"]["via_after"], color="k", ls="--", lw=0.8)
-    axes[-1].set(title="weights, trial 0 (dashed: the via-point)",
+    axes[-1].set(title="weights, trial 0 (black line: the via-point)",
                  xlabel="iteration", ylabel="weight", ylim=(-0.05, 1.05))
     axes[-1].legend(fontsize=7)
     out = _save(figure, stem, "_modes.png")
