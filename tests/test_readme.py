@@ -1,5 +1,5 @@
-"""Every Python snippet of the README and of docs/guide.md runs on its own, as written, in a
-fresh process."""
+"""Every Python snippet of the README, docs/guide.md and docs/results.md runs on its own, as
+written, in a fresh process."""
 
 import re
 import subprocess
@@ -10,7 +10,8 @@ import pytest
 
 README = Path(__file__).resolve().parents[1] / "README.md"
 GUIDE = README.parent / "docs" / "guide.md"
-SNIPPETS = [(path.name, snippet) for path in (README, GUIDE)
+RESULTS = README.parent / "docs" / "results.md"  # its derivations' snippets check by assert
+SNIPPETS = [(path.name, snippet) for path in (README, GUIDE, RESULTS)
             for snippet in re.findall(r"```python\n(.*?)```", path.read_text(), flags=re.S)]
 
 
@@ -28,7 +29,7 @@ def test_the_readme_is_a_short_guide_with_the_two_commands_first():
 @pytest.mark.parametrize(("source", "snippet"), SNIPPETS,
                          ids=[f"{name}-{i}" for i, (name, _) in enumerate(SNIPPETS)])
 def test_snippet_runs_alone(source, snippet, tmp_path):
-    """The README's and docs/guide.md's snippets (the guide's check their claims by assert)."""
+    """The README's and the docs' snippets (the docs' check their claims by assert)."""
     script = tmp_path / "snippet.py"
     script.write_text(snippet)
     done = subprocess.run([sys.executable, str(script)], cwd=tmp_path, capture_output=True,
