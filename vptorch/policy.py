@@ -24,7 +24,13 @@ from ._checks import (
 from .corrections import check_exploration, deform_for, widen_for
 from .distributions import LinearGaussian, cholesky_factor
 from .timing import DEFAULT_NODES, uncertain_time_mixture
-from .viapoints import ViaPoint, condition_dmp, dofs_independent, split_by_timing
+from .viapoints import (
+    ViaPoint,
+    condition_dmp,
+    dofs_independent,
+    is_via_point,
+    split_by_timing,
+)
 
 __all__ = ["DMPPolicy"]
 
@@ -130,7 +136,7 @@ class DMPPolicy(LinearGaussian):
         ``deform_exploration="posterior"`` gives the same mean with the model's exact
         posterior covariance, which keeps the deformation's uncertainty as exploration.
         """
-        via_points = ([via_points] if _is_single(via_points)
+        via_points = ([via_points] if is_via_point(via_points)
                       else as_list(via_points, "via_points", "ViaPoint"))
         if not via_points:
             return self
@@ -226,8 +232,3 @@ class DMPPolicy(LinearGaussian):
         """Trajectories of sampled θ: shape ``sample_shape + batch + (T, D)``."""
         theta = self.sample(sample_shape, generator=generator)
         return self.dmp.trajectory(theta, times, self.y0, self.yd0, derivative)
-
-
-def _is_single(via_points) -> bool:
-    """One via-point rather than a sequence of them."""
-    return isinstance(via_points, ViaPoint) or hasattr(type(via_points), "condition_policy")

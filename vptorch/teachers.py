@@ -12,7 +12,7 @@ from typing import Protocol, runtime_checkable
 import torch
 
 from ._checks import as_list, as_tensor, check_count, check_finite, check_positive, check_times
-from .viapoints import ViaPoint
+from .viapoints import ViaPoint, is_via_point
 
 __all__ = ["ScheduledTeacher", "SimulatedTeacher", "Teacher"]
 
@@ -43,10 +43,7 @@ class ScheduledTeacher:
         for k, vias in schedule.items():
             k = check_count(k, "schedule's iterations (its keys)")
             vias = as_list(vias, f"schedule[{k}]", "ViaPoint or CartesianViaPoint")
-            # A via-point kind other than ViaPoint conditions through its class's hook
-            # (vptorch.kinematics.CartesianViaPoint); the kinematics stay an optional import.
-            if not all(isinstance(v, ViaPoint) or hasattr(type(v), "condition_policy")
-                       for v in vias):
+            if not all(map(is_via_point, vias)):
                 raise TypeError(f"schedule[{k}] must be a sequence of ViaPoint or "
                                 "CartesianViaPoint")
             self.schedule[k] = vias

@@ -153,6 +153,13 @@ class ViaPoint:
                 f"derivative={self.derivative}{timing})")
 
 
+def is_via_point(value) -> bool:
+    """Whether ``value`` is one via-point: a :class:`ViaPoint`, or of a kind that conditions
+    a policy through its class's ``condition_policy`` hook (the arm's
+    :class:`~vptorch.kinematics.CartesianViaPoint`, an optional import)."""
+    return isinstance(value, ViaPoint) or hasattr(type(value), "condition_policy")
+
+
 def observation_model(dmp, via_points: Sequence[ViaPoint], y0, yd0=None, *, num_features: int = 1,
                       dtype=torch.float64, device=None):
     r"""Stack via-points into one linear-Gaussian observation of θ.
