@@ -272,14 +272,16 @@ def plot_insertion(results: dict, stem: Path) -> list[Path]:
 
 
 def _box_section(ax, box) -> None:
-    """The box cut at y = its centre, seen from the side (x, z): walls and the holed lid."""
-    cx, _ = box["center"]
-    hx, _, hz = box["half_size"]
-    w, lid, hole, top = box["wall"], box["lid"], box["hole"], 2 * hz
-    parts = [(cx - hx, 0.0, w, top), (cx + hx - w, 0.0, w, top),  # walls
-             (cx - hx, top - lid, hx - hole, lid), (cx + hole, top - lid, hx - hole, lid)]
-    for x, z, width, height in parts:
-        ax.add_patch(plt.Rectangle((x, z), width, height, color="burlywood", ec="0.4"))
+    """The box cut at y = its centre, seen from the side (x, z): the parts of the simulated
+    box (``BoxGeometry.parts``) that the cut meets, the side walls and the holed lid."""
+    from vptorch.envs.insertion import BoxGeometry
+
+    geometry = BoxGeometry(**{k: tuple(v) if isinstance(v, list) else v
+                              for k, v in box.items()})
+    for (x, y, z), (hx, hy, hz) in geometry.parts():
+        if abs(y - geometry.center[1]) <= hy:
+            ax.add_patch(plt.Rectangle((x - hx, z - hz), 2 * hx, 2 * hz, color="burlywood",
+                                       ec="0.4"))
 
 
 def plot_insertion_late(results: dict, stem: Path) -> list[Path]:
