@@ -437,3 +437,137 @@ def test_a_search_with_a_fallback_learns_the_solution_no_component_had(tmp_path)
     with pytest.raises(ValueError, match="components\\[2\\] starts elsewhere"):
         make(correction_fallback=DMPPolicy.from_prior(task.dmp, goal_variance=1.0,
                                                       weight_variance=1.0, y0=[0.3, 0.3]))
+
+
+def brute_force_reps_weights(rewards, epsilon):
+    """REPS's weights from its dual minimised by SciPy over log η: a second derivation."""
+    from scipy.optimize import minimize_scalar
+    from scipy.special import logsumexp
+
+    R = np.asarray(rewards, dtype=np.float64)
+
+    def dual(log_eta):
+        eta = np.exp(log_eta)
+        return eta * epsilon + eta * (logsumexp(R / eta) - np.log(R.size))
+
+    spread = np.ptp(R)
+    eta = np.exp(minimize_scalar(dual, bounds=(np.log(spread) - 15, np.log(spread) + 15),
+                                 method="bounded", options={"xatol": 1e-12}).x)
+    w = np.exp((R - R.max()) / eta)
+    return w / w.sum()
+
+
+def test_the_mixture_shares_match_scipy_densities_and_a_brute_force_dual():
+    from vptorch.objectives import em_shares, per_component_shares
+
+    rng = np.random.default_rng(7)
+    mixture = two_modes(rng)
+    theta = mixture.sample((40,), generator=torch.Generator().manual_seed(0))
+    rewards = torch.tensor(rng.normal(size=40) * 3.0)
+    log_joint = torch.stack([c.log_prob(theta) for c in mixture.components], -1) + \
+        mixture.logits.log_softmax(-1)
+    shares, _ = em_shares(rewards, log_joint, 0.7)
+    # Responsibilities from SciPy's densities of the dense component Gaussians.
+    dens = np.stack([w * stats.multivariate_normal(c.mean.numpy(), c.covariance_matrix.numpy()
+                                                   ).pdf(theta.numpy())
+                     for w, c in zip(mixture.weights.numpy(), mixture.components, strict=True)],
+                    -1)
+    expected = brute_force_reps_weights(rewards, 0.7)[:, None] * dens / dens.sum(-1,
+                                                                               keepdims=True)
+    np.testing.assert_allclose(shares.numpy(), expected, rtol=1e-6, atol=1e-12)
+    owners = torch.arange(40) % 2
+    shares, eta = per_component_shares(rewards, owners, 2, 0.7)
+    assert eta.shape == (2,)
+    for k in range(2):
+        mine = (owners == k).numpy()
+        np.testing.assert_allclose(shares[mine, k].numpy(),
+                                   brute_force_reps_weights(rewards[mine], 0.7), rtol=1e-6)
+        assert (shares[~mine, k] == 0).all()
+    with pytest.raises(ValueError, match="component 1 owns no episode"):
+        per_component_shares(rewards, torch.zeros(40, dtype=torch.long), 2, 0.7)
+    with pytest.raises(ValueError, match="owners must be integers"):
+        per_component_shares(rewards, owners.double(), 2, 0.7)
+    with pytest.raises(ValueError, match=r"log_joint must have shape \(40, K\)"):
+        em_shares(rewards, log_joint[:3], 0.7)
+
+
+def obstacle_mixture(num_components, seed):
+    """The obstacle task and a mixture of the prior's shape centred at prior samples."""
+    task, prior = obstacle_prior()
+    starts = prior.sample((num_components,), generator=torch.Generator().manual_seed(seed))
+    return task, MixturePolicy(torch.zeros(num_components), [
+        DMPPolicy(task.dmp, m[:, None], scale_tril=prior.scale_tril, y0=task.y0)
+        for m in starts])
+
+
+def test_mixture_reps_in_ones_own_loop_is_policy_search_to_the_last_digit():
+    from vptorch import MixtureREPS, PolicySearch
+
+    task, mixture = obstacle_mixture(3, seed=1005)
+    for update in ("per_component", "em"):
+        search = PolicySearch(mixture, task, samples=50, seed=4,
+                              method=MixtureREPS(1.0, update=update,
+                                                 fit_options={"min_variance": 1e-6}))
+        search.run(3, progress=False)
+        method = MixtureREPS(1.0, update=update, fit_options={"min_variance": 1e-6})
+        policy, g = mixture, torch.Generator().manual_seed(4)
+        for _ in range(3):
+            theta = method.sample(policy, 50, g)
+            policy = method.update(policy, theta, task(theta))
+        torch.testing.assert_close(policy.logits, search.policy.logits, rtol=0, atol=0)
+        for a, b in zip(policy.components, search.policy.components, strict=True):
+            torch.testing.assert_close(a.mean, b.mean, rtol=0, atol=0)
+            torch.testing.assert_close(a.scale_tril, b.scale_tril, rtol=0, atol=0)
+        assert search.history[-1]["lost_support"] == method.info["lost_support"]
+
+
+def test_mixture_reps_bounds_each_components_step_by_its_kl():
+    from vptorch import MixtureREPS
+
+    task, mixture = obstacle_mixture(2, seed=1006)
+    g = torch.Generator().manual_seed(0)
+    for method, bound in ((MixtureREPS(1.0, kl_bound=0.05), 0.05),
+                          (MixtureREPS(1.0, kl_bound=0.02, covariance_kl_bound=0.01), 0.03)):
+        theta = method.sample(mixture, 80, g)
+        new = method.update(mixture, theta, task(theta))
+        for a, b in zip(new.components, mixture.components, strict=True):
+            kl = torch.distributions.kl_divergence(
+                torch.distributions.MultivariateNormal(a.mean, a.covariance_matrix),
+                torch.distributions.MultivariateNormal(b.mean, b.covariance_matrix))
+            assert 0 < kl.item() <= bound * (1 + 1e-6)
+    unbounded = MixtureREPS(1.0, fit_options={"min_variance": 1e-6})
+    theta = unbounded.sample(mixture, 80, torch.Generator().manual_seed(0))
+    far = unbounded.update(mixture, theta, task(theta))
+    assert any(torch.distributions.kl_divergence(
+        torch.distributions.MultivariateNormal(a.mean, a.covariance_matrix),
+        torch.distributions.MultivariateNormal(b.mean, b.covariance_matrix)).item() > 0.05
+        for a, b in zip(far.components, mixture.components, strict=True))
+
+
+def test_mixture_methods_and_policies_do_not_mix_and_an_em_checkpoint_is_not_resumed(tmp_path):
+    from vptorch import REPS, CheckpointMismatchError, MixtureREPS, PolicySearch
+
+    task, prior = obstacle_prior()
+    mixture = MixturePolicy(torch.zeros(2), [prior, prior])
+    with pytest.raises(TypeError, match="a MixturePolicy is updated by MixtureREPS, got REPS"):
+        PolicySearch(mixture, task, samples=10, method=REPS(1.0))
+    with pytest.raises(TypeError, match="MixtureREPS updates a MixturePolicy, got a DMPPolicy"):
+        PolicySearch(prior, task, samples=10, method=MixtureREPS(1.0))
+    with pytest.raises(ValueError, match="give it to MixtureREPS"):
+        PolicySearch(mixture, task, samples=10, method=MixtureREPS(1.0), mixture_update="em")
+    with pytest.raises(ValueError, match="update must be 'per_component' or 'em'"):
+        MixtureREPS(1.0, update="hard")
+    method = MixtureREPS(1.0)
+    with pytest.raises(TypeError, match="MixtureREPS updates a MixturePolicy, got DMPPolicy"):
+        method.sample(prior, 10)
+    theta = mixture.sample((10,))
+    with pytest.raises(ValueError, match="needs owners"):
+        method.update(mixture, theta, task(theta))
+    # The update rule defines the run: an EM checkpoint is refused by a per-component search.
+    path = tmp_path / "em.pt"
+    fit = {"min_variance": 1e-6}
+    PolicySearch(mixture, task, samples=40, epsilon=1.0, mixture_update="em",
+                 fit_options=fit).run(1, checkpoint=path, progress=False)
+    with pytest.raises(CheckpointMismatchError, match="mixture_update"):
+        PolicySearch(mixture, task, samples=40, epsilon=1.0, fit_options=fit).run(
+            2, checkpoint=path, progress=False)

@@ -287,8 +287,8 @@ def test_a_damaged_checkpoint_is_named_as_damaged(tmp_path, case):
     bad = tmp_path / "bad.pt"
     bad.write_bytes(damaged_copies(path.read_bytes(),
                                    search.generator.get_state().numpy().tobytes())[case])
-    with pytest.raises(CheckpointError, match=rf"checkpoint {bad} is damaged.*delete it or "
-                                              r"pass --fresh") as info:
+    with pytest.raises(CheckpointError, match=rf"checkpoint {bad} is damaged.*delete it, or "
+                                              r"pass --fresh to a train/ script") as info:
         small_search().run(3, checkpoint=bad, progress=False)
     assert "weights_only=False" not in str(info.value)
     assert not isinstance(info.value, CheckpointMismatchError)

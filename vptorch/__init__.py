@@ -14,7 +14,7 @@ Tensors are float64 unless the caller passes another dtype and follow their inpu
 
 from .distributions import LinearGaussian
 from .dmp import DMP
-from .methods import CMAES, CREPS, PIBB, REPS, SearchMethod
+from .methods import CMAES, CREPS, PIBB, REPS, MixtureREPS, SearchMethod
 from .mixture import MixturePolicy
 from .modules import LinearGaussianModule
 from .policy import DMPPolicy
@@ -27,6 +27,7 @@ __all__ = [
     "CREPS",
     "PIBB",
     "REPS",
+    "MixtureREPS",
     "SearchMethod",
     "CheckpointError",
     "CheckpointMismatchError",

@@ -25,6 +25,11 @@ conditions the current search distribution before the next update.
   mean is their weighted average and the covariance Σ_w = Σ_i w_i (θ_i − μ_old)(θ_i − μ_old)ᵀ,
   blended with the old one, Σ ← (1 − λ) Σ_old + λ Σ_w (λ = 0.5 as dmpbbo's updater), with a
   floor on the variances.
+- :class:`MixtureREPS`: reward-weighted EM for a :class:`~vptorch.MixturePolicy`
+  (:mod:`vptorch.objectives.mixture_em`): every component refitted by REPS's M-step on its
+  share of the episodes, each within the KL bounds of its old self. It draws the episodes
+  itself (:meth:`MixtureREPS.sample`), as per-component REPS needs to know which component
+  drew which.
 """
 
 from __future__ import annotations
@@ -41,7 +46,7 @@ from .objectives import functional as fn
 FIT_OPTIONS = tuple(name for name, p in inspect.signature(fn.weighted_fit).parameters.items()
                     if p.kind is p.KEYWORD_ONLY)
 
-__all__ = ["CMAES", "CREPS", "PIBB", "REPS", "SearchMethod"]
+__all__ = ["CMAES", "CREPS", "PIBB", "REPS", "MixtureREPS", "SearchMethod"]
 
 
 class SearchMethod:
@@ -49,6 +54,7 @@ class SearchMethod:
 
     name = "method"
     contextual = False  # whether it learns a context-dependent mean (C-REPS)
+    mixture = False  # whether it updates a MixturePolicy (and draws its episodes: sample)
 
     def __init__(self) -> None:
         self.info: dict = {}
@@ -284,6 +290,110 @@ class CMAES(SearchMethod):
     def resumed(self, policy) -> None:
         """After a checkpoint is loaded: ``policy`` is the one this method returned."""
         self._returned = policy
+
+
+class MixtureREPS(SearchMethod):
+    """Reward-weighted EM for a :class:`~vptorch.MixturePolicy` (the default for one).
+
+    Parameters
+    ----------
+    epsilon : float
+        REPS's KL bound on the episodes' weights (each component's, per component).
+    update : {"per_component", "em"}
+        ``"per_component"``: every component draws its share of the episodes
+        (``samples`` × w_k, at least 2) and is updated by REPS on its own episodes; the
+        weights stay, so a worse solution is refined rather than dropped (via-points change
+        the weights, by their marginal likelihoods). ``"em"``: episodes from the mixture,
+        REPS weights d_i over all of them times the responsibilities r_ik; components are
+        refitted with d_i r_ik and weighted ∝ Σ_i d_i r_ik, so the better solution takes
+        all (:mod:`vptorch.objectives.mixture_em`).
+    kl_bound, covariance_kl_bound, fit_options
+        Every component's M-step, as :class:`REPS`'s.
+
+    A component left without support (effective sample size of its share below 2) keeps
+    its old fit, and ``info["lost_support"]`` lists it: it is reported, never dropped.
+    """
+
+    name = "mixture_reps"
+    mixture = True
+
+    def __init__(self, epsilon: float = 1.0, *, update: str = "per_component",
+                 kl_bound: float | None = None, covariance_kl_bound: float | None = None,
+                 fit_options: dict | None = None) -> None:
+        super().__init__()
+        if update not in ("per_component", "em"):
+            raise ValueError(f"update must be 'per_component' or 'em', got {update!r}")
+        self.update_rule = update
+        # Each component's M-step is REPS's, bounds included.
+        self.component_method = REPS(epsilon, kl_bound=kl_bound,
+                                     covariance_kl_bound=covariance_kl_bound,
+                                     fit_options=fit_options)
+        self.epsilon = self.component_method.epsilon
+        self.owners: torch.Tensor | None = None
+
+    def options(self) -> dict:
+        return {**self.component_method.options(), "update": self.update_rule}
+
+    def sample(self, policy, samples: int, generator: torch.Generator | None = None):
+        """Episodes θ (N, P) for one update; per component, ``owners`` (N,) records who drew
+        each (N = Σ_k max(2, round(w_k · samples)), else N = ``samples``)."""
+        _check_mixture(policy)
+        samples = check_count(samples, "samples", minimum=2)
+        if self.update_rule == "em":
+            self.owners = None
+            return policy.sample((samples,), generator=generator)
+        counts = (policy.weights * samples).round().long().clamp_min(2)
+        theta = torch.cat([c.sample((int(n),), generator=generator)
+                           for c, n in zip(policy.components, counts, strict=True)])
+        self.owners = torch.arange(policy.num_components,
+                                   device=theta.device).repeat_interleave(counts)
+        return theta
+
+    def update(self, policy, theta, rewards, context=None, *, owners=None):
+        """The new mixture from episodes θ (N, P) with rewards (N,).
+
+        ``owners`` (N,): the component that drew each episode (per component; default those
+        of the last :meth:`sample`)."""
+        _check_mixture(policy)
+        if context is not None:
+            raise ValueError("MixtureREPS is not contextual: a MixturePolicy searches one "
+                             "context")
+        K = policy.num_components
+        epsilon = self.epsilon
+        if self.update_rule == "per_component":
+            owners = self.owners if owners is None else owners
+            if owners is None or len(owners) != theta.shape[0]:
+                raise ValueError("MixtureREPS(update='per_component') needs owners (N,), the "
+                                 "component that drew each episode: draw them with "
+                                 "MixtureREPS.sample, or pass owners=")
+            shares, etas = fn.per_component_shares(rewards, owners, K, epsilon)
+            weights = shares.sum(-1) / K
+            eta = etas.mean()
+            mass = policy.weights
+        else:
+            log_joint = torch.stack([c.log_prob(theta) for c in policy.components], -1) + \
+                policy.logits
+            shares, eta = fn.em_shares(rewards, log_joint, epsilon)
+            weights = shares.sum(-1)
+            mass = shares.sum(0)
+        self.owners = None  # one update per draw
+        components, lost = [], []
+        for k, component in enumerate(policy.components):
+            w = shares[:, k]
+            if float(w.sum()) <= 1e-12 or float(fn.effective_sample_size(w / w.sum())) < 2:
+                components.append(component)
+                lost.append(k)
+                continue
+            components.append(self.component_method.fit(component, theta, w)[0])
+        self.info = {"eta": float(eta), "kl": float(fn.kl_to_uniform(weights)),
+                     "ess": float(fn.effective_sample_size(weights)), "lost_support": lost}
+        return type(policy)(mass.clamp_min(torch.finfo(mass.dtype).tiny).log(), components)
+
+
+def _check_mixture(policy) -> None:
+    if not hasattr(policy, "components"):
+        raise TypeError(f"MixtureREPS updates a MixturePolicy, got {type(policy).__name__}; "
+                        "a DMPPolicy takes REPS, CREPS, PIBB or CMAES")
 
 
 def _refit(old, mean_matrix, covariance, weights):

@@ -1,9 +1,9 @@
 r"""Mixtures of DMP policies, and exact conditioning of them on via-points.
 
-The paper's future work, part 2: a single Gaussian averages two good solutions (around an
-obstacle on the left or on the right) into a bad one; a mixture keeps both, and a via-point
-says which one the teacher means. Notation: components π_k = N(θ; A_k Φ, Σ_k) of one DMP and
-start state, weights w_k = softmax(logits)_k:
+The paper's future work, part 2: a single Gaussian can hold only one of two good solutions
+(around an obstacle on the left or on the right); a mixture keeps both, a via-point says which
+one the teacher means, and :class:`~vptorch.methods.MixtureREPS` learns it. Notation:
+components π_k = N(θ; A_k Φ, Σ_k) of one DMP and start state, weights w_k = softmax(logits)_k:
 
 .. math::
 

@@ -31,9 +31,8 @@ import torch
 
 from ._checks import as_options, check_count, check_fraction, check_positive
 from .corrections import check_exploration
-from .methods import CREPS, FIT_OPTIONS, REPS
+from .methods import CREPS, FIT_OPTIONS, REPS, MixtureREPS
 from .mixture import MixturePolicy
-from .objectives import functional as fn
 from .policy import DMPPolicy
 from .viapoints import ViaPoint
 
@@ -68,8 +67,10 @@ class PolicySearch:
         REPS's KL bound (for the default method; not with ``method``).
     method : SearchMethod, optional
         How the search distribution is updated (:mod:`vptorch.methods`: ``REPS``, ``CREPS``,
-        ``CMAES``, ``PIBB``). Default: ``REPS(epsilon, kl_bound=…, covariance_kl_bound=…,
-        fit_options=…)``, or ``CREPS`` with ``contexts`` — today's Algorithm 1 exactly.
+        ``CMAES``, ``PIBB``; ``MixtureREPS`` for a :class:`~vptorch.MixturePolicy`). Default:
+        ``REPS(epsilon, kl_bound=…, covariance_kl_bound=…, fit_options=…)``, ``CREPS`` with
+        ``contexts`` — today's Algorithm 1 exactly — or ``MixtureREPS(…, update=mixture_update)``
+        for a mixture.
     via_points : sequence of ViaPoint, optional
         The teacher's initial demonstration (Algorithm 1, lines 2–5).
     teacher : Teacher, optional
@@ -114,7 +115,8 @@ class PolicySearch:
         covariance, which keeps the teacher's uncertainty about the deformation as
         exploration (for corrections late in learning, when few iterations remain).
     mixture_update : {"per_component", "em"}
-        How a :class:`~vptorch.MixturePolicy` learns (see :meth:`step`'s mixture path).
+        How a :class:`~vptorch.MixturePolicy` learns by the default method
+        (:class:`~vptorch.methods.MixtureREPS`'s ``update``).
     correction_fallback : DMPPolicy, optional
         For a :class:`~vptorch.MixturePolicy`: the teacher may mean a solution that no
         component has. Each correction then conditions the mixture with this policy
@@ -192,8 +194,14 @@ class PolicySearch:
             if epsilon is not None or kl_bound is not None or covariance_kl_bound is not None:
                 raise ValueError("epsilon, kl_bound and covariance_kl_bound belong to the "
                                  "method: give them to REPS(...) or CREPS(...)")
-            if isinstance(policy, MixturePolicy):
-                raise NotImplementedError("a MixturePolicy learns by its own EM (no method=)")
+            if isinstance(policy, MixturePolicy) != bool(getattr(method, "mixture", False)):
+                raise TypeError(
+                    f"a MixturePolicy is updated by MixtureREPS, got {type(method).__name__}"
+                    if isinstance(policy, MixturePolicy) else
+                    f"{type(method).__name__} updates a MixturePolicy, got a DMPPolicy")
+            if mixture_update != "per_component":
+                raise ValueError("mixture_update belongs to the method: give it to "
+                                 "MixtureREPS(update=...)")
             self.epsilon = getattr(method, "epsilon", None)
         self.teacher = teacher
         self.contexts = contexts
@@ -204,9 +212,15 @@ class PolicySearch:
             covariance_kl_bound, "covariance_kl_bound")
         self.fit_options = as_options(fit_options, "fit_options", FIT_OPTIONS)
         self.custom_method = method is not None
+        if mixture_update not in ("per_component", "em"):
+            raise ValueError(f"mixture_update must be 'per_component' or 'em', got "
+                             f"{mixture_update!r}")
+        self.mixture_update = mixture_update
         if method is None:
             kind = REPS if contexts is None else CREPS
             extra = {} if contexts is None else {"baseline_features": baseline_features}
+            if isinstance(policy, MixturePolicy):
+                kind, extra = MixtureREPS, {"update": mixture_update}
             method = kind(self.epsilon, kl_bound=self.kl_bound,
                           covariance_kl_bound=self.covariance_kl_bound,
                           fit_options=self.fit_options, **extra)
@@ -216,10 +230,6 @@ class PolicySearch:
         elif contexts is None and getattr(method, "contextual", False):
             raise ValueError(f"{type(method).__name__} needs contexts=")
         self.method = method
-        if mixture_update not in ("per_component", "em"):
-            raise ValueError(f"mixture_update must be 'per_component' or 'em', got "
-                             f"{mixture_update!r}")
-        self.mixture_update = mixture_update
         if max_components is not None and not isinstance(policy, MixturePolicy):
             raise ValueError("max_components applies to a MixturePolicy search only")
         if max_components is not None:
@@ -293,6 +303,9 @@ class PolicySearch:
             fingerprint["correction_deformation"] = True
         if self.correction_exploration != "kept":  # as above
             fingerprint["correction_exploration"] = self.correction_exploration
+        if isinstance(self.policy, MixturePolicy) and self.mixture_update != "per_component" \
+                and not self.custom_method:  # only when not the default, as above
+            fingerprint["mixture_update"] = self.mixture_update
         if self.max_components is not None:  # only when set: older fingerprints stay valid
             fingerprint["max_components"] = self.max_components
         if self.correction_fallback is not None:  # only when set, as above
@@ -416,54 +429,13 @@ class PolicySearch:
         return entry
 
     def _mixture_step(self) -> dict:
-        """One iteration for a mixture, per ``mixture_update``.
-
-        ``"per_component"`` (default): every component draws its share of the episodes
-        (``samples`` × w_k, at least 2) and is updated by REPS on its own episodes; the
-        weights stay, so a worse solution is refined rather than dropped (via-points change
-        the weights, by their marginal likelihoods). ``"em"``: reward-weighted EM, REPS
-        weights d_i over all episodes times the responsibilities r_ik; components are
-        refitted with d_i r_ik and weighted ∝ Σ_i d_i r_ik, so the better solution takes
-        all. A component left without support (effective sample size below 2) keeps its
-        old fit, and the entry's ``lost_support`` lists it.
-        """
+        """One iteration for a mixture: the method (:class:`~vptorch.methods.MixtureREPS`)
+        draws the episodes and updates every component; then the teacher's corrections."""
         old = self.policy
-        K = old.num_components
-        if self.mixture_update == "per_component":
-            counts = (old.weights * self.samples).round().long().clamp_min(2)
-            theta = torch.cat([c.sample((int(n),), generator=self.generator)
-                               for c, n in zip(old.components, counts, strict=True)])
-            owner = torch.arange(K).repeat_interleave(counts)
-        else:
-            theta = old.sample((self.samples,), generator=self.generator)
+        theta = self.method.sample(old, self.samples, self.generator)
         rewards = self._evaluate(theta, None, f"{theta.shape[0]} sampled episodes")
-        if self.mixture_update == "per_component":
-            shares = torch.zeros(theta.shape[0], K, dtype=theta.dtype, device=theta.device)
-            etas = []
-            for k in range(K):
-                mine = owner == k
-                w_k, eta_k = fn.reps_weights(rewards[mine], self.epsilon)
-                shares[mine, k] = w_k
-                etas.append(float(eta_k))
-            weights = shares.sum(-1) / K
-            eta = torch.tensor(etas).mean()
-            mass = old.weights
-        else:
-            weights, eta = fn.reps_weights(rewards, self.epsilon)
-            per = torch.stack([c.log_prob(theta) for c in old.components], -1) + old.logits
-            shares = weights[:, None] * torch.softmax(per, -1)  # d_i r_ik, (N, K)
-            mass = shares.sum(0)
-        components, lost = [], []
-        for k, component in enumerate(old.components):
-            w = shares[:, k]
-            if float(w.sum()) <= 1e-12 or float(fn.effective_sample_size(w / w.sum())) < 2:
-                components.append(component)
-                lost.append(k)
-                continue
-            # The same M-step as one Gaussian's (the default REPS: a mixture takes no method=).
-            components.append(self.method.fit(component, theta, w)[0])
-        logits = mass.clamp_min(torch.finfo(mass.dtype).tiny).log()
-        new = MixturePolicy(logits, components)
+        new = self.method.update(old, theta, rewards)
+        info = dict(self.method.info)
         self.iteration += 1
         corrections = []
         if self.teacher is not None:
@@ -477,12 +449,10 @@ class PolicySearch:
             "reward": self.mean_reward(),
             "component_rewards": self.component_rewards,
             "weights": new.weights.tolist(),
-            "lost_support": lost,
+            "lost_support": info.pop("lost_support", []),
             "sample_reward_mean": float(rewards.mean()),
             "sample_reward_max": float(rewards.max()),
-            "eta": float(eta),
-            "kl": float(fn.kl_to_uniform(weights)),
-            "ess": float(fn.effective_sample_size(weights)),
+            **info,
             "corrections": len(corrections),
         }
         self.history.append(entry)
@@ -624,7 +594,7 @@ class PolicySearch:
 
     def load(self, path: str | os.PathLike) -> None:
         """Resume from the checkpoint file ``path`` (see :meth:`load_state_dict`)."""
-        hint = "delete it or pass --fresh"
+        hint = "delete it, or pass --fresh to a train/ script"  # the scripts' option
         try:
             state = torch.load(path, weights_only=True)
         except Exception as err:  # torch raises many kinds for a truncated or garbled file

@@ -1,7 +1,8 @@
 """REPS and contextual REPS in plain functions, in one namespace (as torchrl's ``functional``).
 
-The math lives in :mod:`.duals` (duals and sample weights), :mod:`.mstep` (the weighted fit)
-and :mod:`.trust_region` (KL-bounded M-steps); this module gathers them.
+The math lives in :mod:`.duals` (duals and sample weights), :mod:`.mstep` (the weighted fit),
+:mod:`.trust_region` (KL-bounded M-steps) and :mod:`.mixture_em` (a mixture's shares of the
+episodes); this module gathers them.
 """
 
 from .duals import (
@@ -12,6 +13,7 @@ from .duals import (
     reps_dual,
     reps_weights,
 )
+from .mixture_em import em_shares, per_component_shares
 from .mstep import weighted_fit
 from .trust_region import decoupled_kl_update, kl_bounded_update
 
@@ -20,8 +22,10 @@ __all__ = [
     "creps_weights",
     "decoupled_kl_update",
     "effective_sample_size",
+    "em_shares",
     "kl_bounded_update",
     "kl_to_uniform",
+    "per_component_shares",
     "reps_dual",
     "reps_weights",
     "weighted_fit",
