@@ -6,6 +6,7 @@ import sys
 from pathlib import Path
 
 import pytest
+import torch
 from conftest import offscreen_rendering
 
 TRAIN = Path(__file__).resolve().parents[1] / "train"
@@ -366,7 +367,27 @@ def test_multimodal_script_runs_and_reports_its_goals(tmp_path):
     goals = results["goals"]
     assert set(goals) >= {"single_ends_in_the_obstacle", "mixture_keeps_both_solutions",
                           "via_point_upper_weight_0.99_share"} | {
-        f"{name}_ends_between_the_modes" for name in ("single", "single_pibb", "single_cmaes")}
-    for name in ("single", "single_pibb", "single_cmaes"):  # one final path per trial
-        assert len(results["methods"][name]["final_paths"]) == 2
+        f"{name}_ends_between_the_modes" for name in ("single", "single_pibb", "single_cmaes",
+                                                      "single_demonstrations")}
+    for name in ("single", "single_pibb", "single_cmaes", "single_demonstrations"):
+        assert len(results["methods"][name]["final_paths"]) == 2  # one final path per trial
     assert all((tmp_path / f"mm_{kind}.png").exists() for kind in ("modes", "rewards", "single"))
+
+
+def test_the_multimodal_demonstrations_pass_both_sides_and_their_imitation_averages_them():
+    from vptorch import DMPPolicy
+    from vptorch.envs import ObstacleTask
+    from vptorch.objectives import weighted_fit
+
+    task = ObstacleTask()
+    prior = DMPPolicy.from_prior(task.dmp, goal_variance=0.01, weight_variance=400.0,
+                                 y0=task.y0, goal_mean=[1.0, 0.0])
+    demos = load("multimodal").demonstrations(prior, 0)
+    offsets = task.offset(demos)
+    assert (offsets[:5] > 0.1).all() and (offsets[5:] < -0.1).all()  # 5 over, 5 under
+    paths = task.paths(demos)
+    assert (paths[:, -1] - task.goal).norm(dim=-1).max() < 0.01  # each reaches the goal
+    mean_matrix, _ = weighted_fit(demos, torch.ones(10), min_variance=1e-6)
+    imitation = mean_matrix[:, 0]
+    assert abs(task.offset(imitation).item()) < 0.05  # their average: through the disc
+    assert task(imitation[None]).item() < task(demos).median().item() - 10.0

@@ -6,7 +6,9 @@
 Methods (``vptorch.envs.ObstacleTask``: pass a disc above or below):
 - ``single``: REPS on one Gaussian from the prior (mean: the straight line, into the disc);
   ``single_pibb`` and ``single_cmaes`` the same Gaussian searched by PI^BB and pycma's CMA-ES
-  (does any single Gaussian end between the two solutions?).
+  (does any single Gaussian end between the two solutions?). ``single_demonstrations``: REPS
+  on the Gaussian imitated from a teacher's 10 demonstrations, 5 above and 5 below (the
+  paper's initial policy comes from demonstrations): its mean is their average, into the disc.
 - ``mixture``: a MixturePolicy of ``--components`` Gaussians started at prior samples, each
   refined by REPS on its own episodes (``mixture_update="per_component"``).
 - ``mixture_via_point``: the same, and after ``--via-after`` iterations the teacher gives one
@@ -38,6 +40,7 @@ import common  # noqa: E402
 from vptorch import DMPPolicy, MixturePolicy, PolicySearch, ScheduledTeacher, ViaPoint  # noqa: E402
 from vptorch.envs import ObstacleTask  # noqa: E402
 from vptorch.methods import CMAES, PIBB  # noqa: E402
+from vptorch.objectives import weighted_fit  # noqa: E402
 
 ABOVE = ViaPoint(0.5, [0.5, 0.35], 1e-3)  # the teacher: "go over it"
 ABOVE_SOMETIME = ViaPoint(0.5, [0.5, 0.35], 1e-3, time_window=(0.2, 0.8))  # ... not saying when
@@ -70,6 +73,11 @@ def main(argv=None) -> dict:
             DMPPolicy(task.dmp, m[:, None], scale_tril=prior.scale_tril, y0=task.y0)
             for m in starts])
 
+    def imitation(seed):
+        demos = demonstrations(prior, seed)
+        mean_matrix, covariance = weighted_fit(demos, torch.ones(len(demos)), **fit)
+        return DMPPolicy(task.dmp, mean_matrix, covariance, y0=task.y0)
+
     via_k = min(args.via_after, args.iterations)
     methods = {
         "single": lambda seed: PolicySearch(prior, task, samples=args.samples,
@@ -78,6 +86,9 @@ def main(argv=None) -> dict:
                                                  method=PIBB(), seed=seed),
         "single_cmaes": lambda seed: PolicySearch(prior, task, samples=args.samples,
                                                   method=CMAES(seed=seed), seed=seed),
+        "single_demonstrations": lambda seed: PolicySearch(
+            imitation(seed), task, samples=args.samples, epsilon=args.epsilon,
+            fit_options=fit, seed=seed),
         "mixture": lambda seed: PolicySearch(mixture(seed), task, samples=args.samples,
                                              epsilon=args.epsilon, fit_options=fit, seed=seed),
         "mixture_via_point": lambda seed: PolicySearch(
@@ -103,6 +114,13 @@ def main(argv=None) -> dict:
             entry.setdefault("collides", []).append(bool(task(policy.mean[None])[0] < -0.5))
             entry.setdefault("offset_at_obstacle", []).append(float(task.offset(policy.mean)))
             entry.setdefault("final_paths", []).append(task.paths(policy.mean)[::2].tolist())
+            if name == "single_demonstrations":  # where imitation put it: the average
+                start = search.initial_policy.mean
+                entry.setdefault("start_offset", []).append(float(task.offset(start)))
+                if trial == 0:
+                    entry["start_path"] = task.paths(start)[::2].tolist()
+                    entry["demonstration_paths"] = task.paths(
+                        demonstrations(prior, trial_seed(args, trial)))[:, ::2].tolist()
             return
         sides = [float(task.side(c.mean[None])) for c in policy.components]
         entry.setdefault("sides", []).append(sides)
@@ -154,6 +172,31 @@ def main(argv=None) -> dict:
         print(f"{key}: {value}")
     common.write_figures(out, args)
     return results
+
+
+def demonstrations(prior: DMPPolicy, seed: int) -> torch.Tensor:
+    """A teacher's 10 demonstrations θ (10, P): 5 arcs over the disc, 5 under it.
+
+    Each traces y = ±h sin(π x) at the pace of the prior's mean (its x(t)), with
+    h ~ N(0.3, 0.05²) (a person draws the detour each time a little differently): the
+    prior's mean through its points at t = 0.1, …, 1.
+    """
+    g = torch.Generator().manual_seed(60_000 + seed)
+    times = torch.linspace(0.1, 1.0, 10, dtype=torch.float64)
+    x = prior.dmp.positions(prior.mean, times, prior.y0)[:, 0]
+    demos = []
+    for side in (1.0, -1.0):
+        for _ in range(5):
+            h = side * (0.3 + 0.05 * torch.randn((), generator=g, dtype=torch.float64))
+            arc = torch.stack([x, h * torch.sin(torch.pi * x)], -1)
+            demos.append(prior.condition([ViaPoint(float(t), y, 1e-4)
+                                          for t, y in zip(times, arc, strict=True)]).mean)
+    return torch.stack(demos)
+
+
+def trial_seed(args, trial: int) -> int:
+    """The seed of trial ``trial`` (as common.run_trials numbers them)."""
+    return args.seed + trial
 
 
 def is_taught(method: str) -> bool:

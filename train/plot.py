@@ -478,7 +478,9 @@ def plot_multimodal(results: dict, stem: Path) -> list[Path]:
     ax.legend(fontsize=8)
     out_curve = _save(curve, stem, "_rewards.png")
     singles = [(n, label) for n, label in (("single", "REPS"), ("single_pibb", "PI^BB"),
-                                           ("single_cmaes", "pycma's CMA-ES"))
+                                           ("single_cmaes", "pycma's CMA-ES"),
+                                           ("single_demonstrations",
+                                            "REPS from both demonstrations"))
                if "final_paths" in methods.get(n, {})]
     if not singles:  # results written before the paths were kept
         return [out, out_curve]
@@ -492,6 +494,14 @@ def plot_multimodal(results: dict, stem: Path) -> list[Path]:
             ax.plot(path[:, 0], path[:, 1], color=COLORS[0] if side[0] > 0 else COLORS[1],
                     lw=0.8, alpha=0.7)
         ax.add_patch(plt.Circle(fig["center"], fig["radius"], color="0.5", alpha=0.6))
+        if "start_path" in methods[name]:  # imitated from demonstrations of both sides
+            for k, demo in enumerate(methods[name]["demonstration_paths"]):
+                demo = np.asarray(demo)
+                ax.plot(demo[:, 0], demo[:, 1], color="0.3", lw=0.6, ls=":",
+                        label="trial 0's demonstrations" if k == 0 else None)
+            start = np.asarray(methods[name]["start_path"])
+            ax.plot(start[:, 0], start[:, 1], "k--", lw=1.4, label="their imitation (start)")
+            ax.legend(fontsize=7, loc="lower right")
         between = goals.get(f"{name}_ends_between_the_modes")
         note = "" if between is None else f": {100 * between:.0f} % end between the modes"
         ax.set(xlabel="x", ylabel="y", aspect="equal", xlim=(-0.1, 1.1), ylim=(-0.6, 0.6))
