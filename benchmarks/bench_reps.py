@@ -160,6 +160,43 @@ def main() -> None:
            baseline_name="dense", target="<= 3 ms")
     print(f"   α: ours {alpha:.12f}, dense {alpha_dense:.12f}")
 
+    header("A mixture's update: K = 4 components, P = 18, 100 episodes (the obstacle task)")
+    from vptorch import MixturePolicy, MixtureREPS
+    from vptorch.envs import ObstacleTask
+
+    obstacle = ObstacleTask()
+    start = DMPPolicy.from_prior(obstacle.dmp, goal_variance=0.01, weight_variance=400.0,
+                                 y0=obstacle.y0, goal_mean=[1.0, 0.0])
+    means = start.sample((4,), generator=torch.Generator().manual_seed(0))
+    mixture = MixturePolicy(torch.zeros(4), [
+        DMPPolicy(obstacle.dmp, m[:, None], scale_tril=start.scale_tril, y0=obstacle.y0)
+        for m in means])
+    for rule in ("per_component", "em"):
+        method = MixtureREPS(1.0, update=rule, fit_options={"min_variance": 1e-6})
+        episodes = method.sample(mixture, 100, torch.Generator().manual_seed(1))
+        owners = method.owners
+        returns = obstacle(episodes)
+        if rule == "per_component":
+            groups = [(episodes[owners == k], returns[owners == k]) for k in range(4)]
+
+            def separate(groups=groups):
+                """The work it contains: K single-Gaussian REPS updates on their episodes."""
+                return [weighted_fit(th, reps_weights(r, 1.0)[0], min_variance=1e-6)
+                        for th, r in groups]
+        else:
+            def separate(episodes=episodes, returns=returns):
+                """One REPS dual and K weighted fits of all episodes."""
+                w = reps_weights(returns, 1.0)[0]
+                return [weighted_fit(episodes, w, min_variance=1e-6) for _ in range(4)]
+        t_mix, t_sep = timeit_pair(
+            lambda m=method, e=episodes, r=returns, o=owners: m.update(mixture, e, r, owners=o),
+            separate, number=20, repeat=15)
+        label = "K REPS updates on their own episodes" if rule == "per_component" else \
+            "one dual and K weighted fits"
+        report(label, t_sep)
+        report(f"MixtureREPS(update={rule!r}).update", t_mix, baseline=t_sep,
+               baseline_name="those")
+
     header("Matched budget on the 49-dim quadratic: 30 iterations x 150 samples, 5 seeds")
     dmp = DMP(7, 6)
     target = torch.linspace(-1, 1, dmp.num_params, dtype=torch.float64)
