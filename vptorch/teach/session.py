@@ -51,7 +51,13 @@ class TeachingError(ValueError):
 
 
 class TeachingTask(Protocol):
-    """What a task tells the session (see :mod:`vptorch.teach.letters`)."""
+    """What a task tells the session (see :mod:`vptorch.teach.letters`).
+
+    Optional members, read with ``getattr``: ``correction_priors`` (the correction priors
+    the page may choose, default ``("policy",)``), and ``via_point_fields`` (names of extra
+    request fields, e.g. an uncertain time or an orientation) with
+    :meth:`check_via_point_fields` to validate them.
+    """
 
     name: str
     duration: float
@@ -77,6 +83,11 @@ class TeachingTask(Protocol):
 
     def config(self) -> dict:
         """The task's settings (JSON): logged, and compared on replay."""
+
+    def check_via_point_fields(self, request: dict) -> dict:
+        """The validated ``via_point_fields`` of a request, as the record's extra entries
+        (only called when the task has ``via_point_fields``); raises :class:`TeachingError`
+        naming a bad field."""
 
 
 @dataclass
