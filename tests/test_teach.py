@@ -14,6 +14,7 @@ import torch
 
 import vptorch
 from vptorch import ViaPoint
+from vptorch.corrections import PRIOR_LABELS
 from vptorch.teach import LetterTeaching, TeachingError, TeachingSession, serve
 
 
@@ -444,7 +445,8 @@ def test_the_correction_prior_switches_mid_session_undoes_and_replays(task):
     torch.testing.assert_close(session.policy.mean_matrix,
                                learnt.condition(models, widen=0.5).mean_matrix, rtol=0, atol=0)
     assert session.state()["correction_prior"] == {
-        "prior": "widened", "radius": 0.5, "choices": list(task.correction_priors)}
+        "prior": "widened", "radius": 0.5, "choices": list(task.correction_priors),
+        "labels": PRIOR_LABELS}
     session.undo()
     assert session.correction_prior == "deformed-posterior"
     torch.testing.assert_close(session.policy.covariance_matrix, expected.covariance_matrix,

@@ -153,6 +153,11 @@ def test_the_page_switches_the_correction_prior_and_undo_brings_the_old_one_back
     learnt = server.session.policy
     page = open_page(browser, server)
     assert page.input_value("#prior") == "policy"
+    # The menu's words come from the session (vptorch.corrections.PRIOR_LABELS, as the arm's).
+    from vptorch.corrections import PRIOR_LABELS
+
+    assert page.eval_on_selector_all("#prior option", "os => os.map(o => o.textContent)") == \
+        list(PRIOR_LABELS.values())
     index = distinct_point(page.evaluate("window.studio.state().mean"))
     grabbed = page.evaluate(f"window.studio.pagePoint(window.studio.state().mean[{index}])")
     drag(page, grabbed, (grabbed[0] + 20, grabbed[1] - 20))

@@ -75,13 +75,18 @@ import torch
 from ._checks import check_finite, check_positive
 from .viapoints import ViaPoint, observation_model
 
-__all__ = ["EXPLORATIONS", "PRIORS", "check_exploration", "deform_for", "prior_options",
-           "widen_for", "widening_factor"]
+__all__ = ["EXPLORATIONS", "PRIORS", "PRIOR_LABELS", "check_exploration", "deform_for",
+           "prior_options", "widen_for", "widening_factor"]
 
 EXPLORATIONS = ("kept", "posterior")  # the deformation prior's covariance: Σ, or the posterior's
 # The correction priors by name: the paper's conditioning of the current policy, and this
 # module's three.
 PRIORS = ("policy", "widened", "deformed", "deformed-posterior")
+# How the studios' menus name them (the letters page and the arm's viser panel).
+PRIOR_LABELS = {"policy": "condition it as it is (the paper's)",
+                "widened": "widen it first where needed (ρ = 1)",
+                "deformed": "deform its mean first",
+                "deformed-posterior": "deform, and explore again"}
 
 
 def prior_options(name: str, radius: float | None = None) -> dict:

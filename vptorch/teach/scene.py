@@ -24,6 +24,7 @@ import viser
 import yourdfpy
 from viser.extras import ViserUrdf
 
+from ..corrections import PRIOR_LABELS
 from ..kinematics import model_path
 from .session import TeachingError, TeachingSession
 
@@ -31,11 +32,6 @@ __all__ = ["InsertionScene"]
 
 TUBE_SIDES = 12
 PLAY_FPS = 50
-# The menu's words for the correction priors (vptorch.corrections.PRIORS), as on the letters page.
-PRIOR_LABELS = {"policy": "condition it as it is (the paper's)",
-                "widened": "widen it first where needed (ρ = 1)",
-                "deformed": "deform its mean first",
-                "deformed-posterior": "deform, and explore again"}
 
 
 class InsertionScene:

@@ -34,7 +34,7 @@ from typing import Any, Protocol
 import torch
 
 from .. import __version__
-from ..corrections import check_exploration, prior_options
+from ..corrections import PRIOR_LABELS, check_exploration, prior_options
 from ..search import PolicySearch
 
 __all__ = ["TeachingError", "TeachingSession", "TeachingTask", "check_number"]
@@ -246,7 +246,8 @@ class TeachingSession:
                 "can_redo": bool(self._redo) and not self.running,
                 "correction_prior": {
                     "prior": self.correction_prior, "radius": self.correction_radius,
-                    "choices": list(getattr(self.task, "correction_priors", ("policy",)))},
+                    "choices": list(getattr(self.task, "correction_priors", ("policy",))),
+                    "labels": dict(PRIOR_LABELS)},  # the menu's words, for every prior
                 "error": self._error,
             }
 

@@ -254,12 +254,16 @@ $("timing").oninput = () => {
 $("timing").oninput();
 $("prior").onchange = () => api("/api/correction-prior", { prior: $("prior").value });
 
-// The prior the session uses, and only the ones its task offers.
+// The prior the session uses, and only the ones its task offers (named by the session).
 function showPrior() {
   const prior = state && state.correction_prior;
   if (!prior) return;
-  for (const option of $("prior").options) option.disabled = !prior.choices.includes(option.value);
-  $("prior").value = prior.prior;
+  const menu = $("prior");
+  if (menu.options.length === 0) {
+    for (const [value, label] of Object.entries(prior.labels)) menu.add(new Option(label, value));
+  }
+  for (const option of menu.options) option.disabled = !prior.choices.includes(option.value);
+  menu.value = prior.prior;
 }
 
 function contextFromSliders() {
