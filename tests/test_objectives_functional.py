@@ -429,6 +429,37 @@ def test_weighted_fit_in_each_dtype_and_device_matches_numpy(dtype, rtol, device
     np.testing.assert_allclose(cov.double().cpu().numpy(), cov_ref, rtol=rtol, atol=rtol)
 
 
+@pytest.mark.parametrize("device", core_devices())
+@pytest.mark.parametrize("dtype, rtol", [(torch.float32, 1e-5), (torch.float64, 1e-12)])
+def test_mixture_shares_in_each_dtype_and_device_match_numpy(dtype, rtol, device):
+    """The E-step of a mixture: responsibilities (softmax of log w_k + log π_k, in NumPy)
+    times the brute-force REPS weights; per component, each owner's own REPS weights."""
+    from vptorch.objectives import em_shares, per_component_shares
+
+    rng = np.random.default_rng(15)
+    R = rng.normal(size=30) * 4.0
+    log_joint = rng.normal(size=(30, 3)) * 5.0
+    responsibilities = np.exp(log_joint - log_joint.max(1, keepdims=True))
+    responsibilities /= responsibilities.sum(1, keepdims=True)
+    d = np.exp((R - R.max()) / brute_eta(R, 0.5))
+    expected = (d / d.sum())[:, None] * responsibilities
+    shares, eta = em_shares(torch.tensor(R, dtype=dtype, device=device),
+                            torch.tensor(log_joint, dtype=dtype, device=device), 0.5)
+    assert shares.dtype == dtype and shares.device.type == device and eta.dtype == dtype
+    np.testing.assert_allclose(shares.double().cpu().numpy(), expected, rtol=1e-5 + rtol,
+                               atol=1e-9)
+    owners = np.arange(30) % 3
+    shares, eta = per_component_shares(torch.tensor(R, dtype=dtype, device=device),
+                                       torch.tensor(owners, device=device), 3, 0.5)
+    assert shares.dtype == eta.dtype == dtype and eta.shape == (3,)
+    for k in range(3):
+        mine = owners == k
+        dk = np.exp((R[mine] - R[mine].max()) / brute_eta(R[mine], 0.5))
+        np.testing.assert_allclose(shares[mine, k].double().cpu().numpy(), dk / dk.sum(),
+                                   rtol=1e-5 + rtol)
+        assert (shares[~mine, k] == 0).all()
+
+
 @pytest.mark.parametrize("features, match", [
     (torch.ones(7, 2), r"features must have shape \(6, F\), got \(7, 2\)"),
     (torch.ones(6), r"features must have shape \(6, F\), got \(6,\)"),
