@@ -89,3 +89,13 @@ def ray_cluster():
              runtime_env={"env_vars": {"PYTHONPATH": f"{root / 'train'}:{root / 'benchmarks'}"}})
     yield ray
     ray.shutdown()
+
+
+def drag(page, start, end):
+    """A person's drag on a Playwright page: press at ``start``, move in 5 steps, release."""
+    page.mouse.move(*start)
+    page.mouse.down()
+    for k in range(1, 6):
+        page.mouse.move(start[0] + (end[0] - start[0]) * k / 5,
+                        start[1] + (end[1] - start[1]) * k / 5)
+    page.mouse.up()

@@ -7,6 +7,7 @@ from pathlib import Path
 
 import pytest
 import torch
+from conftest import drag
 
 from vptorch.teach import LetterTeaching, TeachingSession, serve
 
@@ -48,15 +49,6 @@ def distinct_point(mean) -> int:
     points = torch.tensor(mean)
     distance = torch.cdist(points, points) + torch.eye(len(points)) * 1e9
     return int(distance.min(1).values.argmax())
-
-
-def drag(page, start, end):
-    page.mouse.move(*start)
-    page.mouse.down()
-    for k in range(1, 6):
-        page.mouse.move(start[0] + (end[0] - start[0]) * k / 5,
-                        start[1] + (end[1] - start[1]) * k / 5)
-    page.mouse.up()
 
 
 def test_dragging_the_mean_path_gives_a_via_point_the_mean_then_passes(browser, studio):

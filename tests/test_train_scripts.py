@@ -297,6 +297,23 @@ def test_replaying_the_arm_reference_log_reproduces_it_and_draws_it(tmp_path):
                                       "teach_insertion_render.png"}
 
 
+def test_replaying_the_obstacle_reference_log_reproduces_it_and_draws_it(tmp_path):
+    import shutil
+
+    log = tmp_path / "teach_obstacle.jsonl"
+    shutil.copy(REFERENCE / "teach_obstacle.jsonl", log)
+    results = load("teach").main(["obstacle", "--replay", str(log), "--no-browser",
+                                  "--no-plot"])
+    stored = json.loads((REFERENCE / "teach_obstacle.json").read_text())
+    assert results["methods"] == stored["methods"]  # rewards and weights, to the last digit
+    assert results["digest"] == stored["digest"]
+    assert results["figure"] == stored["figure"]
+    (correction,) = results["figure"]["corrections"]
+    assert max(correction["after"]["weights"]) > 0.99  # one via-point picked one solution
+    pngs = load("plot").plot_results(log.with_suffix(".json"))
+    assert [p.name for p in pngs] == ["teach_obstacle_session.png"]
+
+
 def test_a_script_on_ray_writes_the_serial_json(tmp_path, ray_cluster):
     """Two trials of two methods of a short insertion run as Ray tasks, against in-process."""
     import torch

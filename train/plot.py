@@ -6,7 +6,8 @@ Dispatches on the file's ``experiment``: ``insertion`` → Fig 2, a 3-D view of 
 a MuJoCo rendering of the arm at its closest approach with the final tip paths (skipped with a
 message where no OpenGL platform exists); ``letters`` → Figs 3–4, ``letters_late`` → Figs 5–6,
 ``letters_contextual`` → Fig 8; ``teach_letters`` (or a teaching log, ``.jsonl``) → Fig 7 for
-every correction and the session's reward curve.
+every correction and the session's reward curve; ``teach_obstacle`` → the mixture before and
+after each via-point.
 """
 
 from __future__ import annotations
@@ -511,6 +512,37 @@ def plot_multimodal(results: dict, stem: Path) -> list[Path]:
     return [out, out_curve, _save(figure, stem, "_single.png")]
 
 
+def plot_teach_obstacle(results: dict, stem: Path) -> list[Path]:
+    """A replayed obstacle session: the mixture's components at the start, before and after
+    each via-point, and at the end (line opacity = weight), and the reward."""
+    fig_data = results["figure"]
+    stages = [("start", fig_data["initial"], None)]
+    for c in fig_data["corrections"]:
+        stages.append((f"iteration {c['iteration']}: before the via-point", c["before"], None))
+        stages.append((f"after it (t = {c['time']:.2f} s)", c["after"], c["position"]))
+    stages.append((f"end ({results['digest']['iterations']} iterations)", fig_data["final"],
+                   None))
+    figure, axes = plt.subplots(1, len(stages) + 1, figsize=(3.3 * (len(stages) + 1), 3.4),
+                                constrained_layout=True)
+    for ax, (title, parts, via) in zip(axes, stages, strict=False):
+        ax.add_patch(plt.Circle(fig_data["center"], fig_data["radius"], color="0.5", alpha=0.6))
+        for k, (path, w) in enumerate(zip(parts["paths"], parts["weights"], strict=True)):
+            path = np.asarray(path)
+            ax.plot(path[:, 0], path[:, 1], color=COLORS[k % len(COLORS)], lw=2,
+                    alpha=max(w, 0.15), label=f"{k}: w = {w:.2f}")
+        if via is not None:
+            ax.plot(*via, "k*", ms=12)
+        ax.set(title=title, aspect="equal", xlim=(-0.1, 1.1), ylim=(-0.6, 0.6))
+        ax.title.set_fontsize(9)
+        ax.legend(fontsize=6, loc="lower right")
+    teacher = results["methods"]["teacher"]
+    axes[-1].plot(teacher["samples"], teacher["rewards"][0], "o-", color="#2f9e44", ms=3)
+    axes[-1].set(xlabel="samples", ylabel="reward of the heaviest component's mean",
+                 yscale="symlog", title="reward")
+    axes[-1].title.set_fontsize(9)
+    return [_save(figure, stem, "_session.png")]
+
+
 def plot_teach_insertion(results: dict, stem: Path) -> list[Path]:
     """A replayed arm session: the tip paths before and after, the via-points, the reward."""
     methods, scene = results["methods"], results["scene"]
@@ -556,6 +588,7 @@ def _save(fig, stem: Path, suffix: str, dpi: int = 110) -> Path:
 
 
 PLOTS = {"teach_letters": plot_teaching, "teach_insertion": plot_teach_insertion,
+         "teach_obstacle": plot_teach_obstacle,
          "multimodal": plot_multimodal, "insertion": plot_insertion,
          "insertion_late": plot_insertion_late, "letters": plot_letters,
          "letters_late": plot_late, "letters_contextual": plot_contextual}

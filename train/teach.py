@@ -5,6 +5,7 @@
     python train/teach.py letters --replay results/reference/teach_letters.jsonl --no-browser
     python train/teach.py insertion                     # the arm in 3-D (viser)
     python train/teach.py insertion --replay results/reference/teach_insertion.jsonl --no-browser
+    python train/teach.py obstacle                      # two solutions: a mixture to steer
 
 Prints ``serving on http://HOST:PORT``. The page shows the target word, the policy's mean
 path with its ±2σ band, sampled paths and the via-points; drag a point of the mean path (or
@@ -16,6 +17,10 @@ digit, and writes a results JSON and the figures (Fig 7 for every correction).
 mean path with its ±2σ tube: slide the time, drag the gizmo to where the tip should pass,
 add the via-point (position only, or with the gizmo's orientation), learn, play the mean
 roll-out. The JSON API is served beside it (``--port``), with 3-D positions.
+
+``obstacle`` teaches a mixture (``train/multimodal.py``'s task and start): each component's
+mean path and band, as opaque as its weight; a via-point dragged from one solution's path
+moves the weight to the components that pass there.
 """
 
 from __future__ import annotations
@@ -32,7 +37,7 @@ import common  # noqa: E402
 
 def build_parser():
     p = argparse.ArgumentParser(description=__doc__, formatter_class=common.HelpFormatter)
-    p.add_argument("task", choices=["letters", "insertion"], help="what to teach")
+    p.add_argument("task", choices=["letters", "insertion", "obstacle"], help="what to teach")
     p.add_argument("--host", default="127.0.0.1",
                    help="address to bind (another than 127.0.0.1 exposes the studio)")
     p.add_argument("--port", type=common.at_least(0), default=8765, help="0 picks a free port")
@@ -45,7 +50,10 @@ def build_parser():
     p.add_argument("--contextual", action="store_true",
                    help="contexts (rotation, scales) and contextual REPS")
     p.add_argument("--samples", type=common.at_least(2), default=None,
-                   help="episodes per iteration (default 100 for letters, 150 for insertion)")
+                   help="episodes per iteration (default 100 for letters and the obstacle, "
+                        "150 for insertion)")
+    p.add_argument("--components", type=common.at_least(1), default=4,
+                   help="obstacle: the mixture's components")
     p.add_argument("--epsilon", type=common.positive_float, default=None,
                    help="REPS's KL bound on the weights (default 1.0 for letters, 0.5 for "
                         "insertion, as train/insertion.py)")
@@ -78,6 +86,10 @@ def make_task(args):
         from vptorch.teach import InsertionTeaching
 
         return InsertionTeaching(threads=args.threads)
+    if args.task == "obstacle":
+        from vptorch.teach import ObstacleTeaching
+
+        return ObstacleTeaching(components=args.components, seed=args.seed)
     from vptorch.teach import LetterTeaching
 
     return LetterTeaching(args.word, font=args.font, reward=args.reward,
@@ -94,6 +106,9 @@ def replay(args) -> dict:
     if start.get("task") == "insertion":
         args.task = "insertion"
         return replay_insertion(args, log, entries)
+    if start.get("task") == "obstacle":
+        args.task = "obstacle"
+        return replay_obstacle(args, log, entries)
     config = start.get("config", {})
     args.word, args.contextual = config.get("word", args.word), config.get("contextual", False)
     args.font, args.reward = config.get("font", args.font), config.get("reward", args.reward)
@@ -126,12 +141,13 @@ def _replay_results(experiment: str, log: Path, entries: list, session, **teache
     """What every replay's results JSON holds: the log's settings, the teacher's reward
     curve (with ``teacher``'s extra fields) and a digest of the final policy."""
     final = session.policy
+    first = final.components[0] if hasattr(final, "components") else final  # a mixture: its first
     return {
         "experiment": experiment,
         "config": {"log": str(log), **{k: v for k, v in entries[0].items() if k != "action"}},
         "methods": {"teacher": {"samples": session.reward_samples,
                                 "rewards": [session.rewards], **teacher}},
-        "digest": {"mean_matrix": final.mean_matrix.flatten().tolist()[:4],
+        "digest": {"mean_matrix": first.mean_matrix.flatten().tolist()[:4],
                    "iterations": session.iteration},
     }
 
@@ -178,6 +194,43 @@ def replay_insertion(args, log: Path, entries: list) -> dict:
                         "goal": insertion.goal.tolist()}
     return _save(args, log, results, entries, session, len(results["via_points"]),
                  f" cm², the tip ends {100 * distance:.2f} cm from the goal")
+
+
+def replay_obstacle(args, log: Path, entries: list) -> dict:
+    """Replay an obstacle log: results JSON (every component's mean path and weight, before
+    and after each via-point) and the figure."""
+    import torch
+
+    from vptorch.teach import TeachingSession
+
+    config = entries[0].get("config", {}) if entries else {}
+    args.components = config.get("components", args.components)
+    args.seed = config.get("seed", args.seed)
+    task = make_task(args)
+    obstacle = task.task
+    corrections = []
+
+    def components(policy):
+        return {"paths": obstacle.paths(torch.stack([c.mean for c in policy.components]))[
+            :, ::2].tolist(), "weights": policy.weights.tolist()}
+
+    def on_action(session, entry, before):
+        if entry.get("action") == "via_point":
+            corrections.append({"iteration": entry["iteration"],
+                                "time": entry["request"]["time"],
+                                "position": task.models([entry["request"]])[0]
+                                .position.tolist(),
+                                "before": components(before),
+                                "after": components(session.policy)})
+
+    session = TeachingSession.replay(task, entries, on_action=on_action)
+    results = _replay_results("teach_obstacle", log, entries, session,
+                              final_weights=[session.policy.weights.tolist()])
+    results["figure"] = {"initial": components(task.prior), "final": components(session.policy),
+                         "corrections": corrections, "center": obstacle.center.tolist(),
+                         "radius": obstacle.radius}
+    return _save(args, log, results, entries, session, len(corrections),
+                 f"; weights {[round(w, 3) for w in session.policy.weights.tolist()]}")
 
 
 def plot_log(log) -> list:

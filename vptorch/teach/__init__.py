@@ -2,17 +2,18 @@
 
 :class:`TeachingSession` (task-agnostic: policy, via-points, undo/redo, learning in the
 background, a log that replays exactly), task adapters (:class:`LetterTeaching`,
-:class:`InsertionTeaching`), the HTTP layer (:func:`serve`) and the arm's 3-D scene
-(:mod:`vptorch.teach.scene`, viser).
-``python train/teach.py letters`` (or ``insertion``) starts it all.
+:class:`InsertionTeaching`, :class:`ObstacleTeaching`: a mixture a teacher steers), the HTTP
+layer (:func:`serve`) and the arm's 3-D scene (:mod:`vptorch.teach.scene`, viser).
+``python train/teach.py letters`` (or ``insertion``, ``obstacle``) starts it all.
 """
 
 from .letters import LetterTeaching
+from .obstacle import ObstacleTeaching
 from .server import StudioServer, serve
 from .session import TeachingError, TeachingSession, TeachingTask
 
-__all__ = ["InsertionTeaching", "LetterTeaching", "StudioServer", "TeachingError",
-           "TeachingSession", "TeachingTask", "serve"]
+__all__ = ["InsertionTeaching", "LetterTeaching", "ObstacleTeaching", "StudioServer",
+           "TeachingError", "TeachingSession", "TeachingTask", "serve"]
 
 
 def __getattr__(name: str):

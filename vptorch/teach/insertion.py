@@ -24,14 +24,14 @@ from ..corrections import PRIORS
 from ..envs.insertion import GOAL_VARIANCE, WEIGHT_VARIANCE, InsertionTask
 from ..kinematics import CartesianViaPoint
 from ..policy import DMPPolicy
-from .session import TeachingError, check_number, rounded
+from .session import SingleContext, TeachingError, check_number, rounded
 
 __all__ = ["InsertionTeaching"]
 
 DISPLAY_SEED = 20160509
 
 
-class InsertionTeaching:
+class InsertionTeaching(SingleContext):
     """What the teaching session needs of the insertion task.
 
     Parameters
@@ -46,7 +46,6 @@ class InsertionTeaching:
 
     name = "insertion"
     position_size = 3
-    contextual = False
     via_point_fields = ("orientation", "orientation_variance")
     # Every correction prior: the Cartesian via-points enter them linearised at the mean.
     correction_priors = PRIORS
@@ -71,14 +70,6 @@ class InsertionTeaching:
     def reward(self, theta, context=None):
         """The insertion task's rewards (N,) of θ (N, 49)."""
         return self.task(theta)
-
-    def sample_contexts(self, n: int, generator: torch.Generator):
-        """Refused: the insertion task has no contexts."""
-        raise TeachingError("the insertion task has no contexts", "context")
-
-    def context_features(self, context):
-        """Refused: the insertion task has no contexts."""
-        raise TeachingError("the insertion task has no contexts", "context")
 
     def check_via_point_fields(self, request: dict) -> dict:
         """Validate the pose fields of a request: the record's extra entries."""

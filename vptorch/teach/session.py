@@ -90,6 +90,21 @@ class TeachingTask(Protocol):
         naming a bad field."""
 
 
+class SingleContext:
+    """A :class:`TeachingTask`'s context hooks for a task without contexts: both refuse."""
+
+    name: str
+    contextual = False
+
+    def sample_contexts(self, n: int, generator: torch.Generator):
+        """Refused: the task has no contexts."""
+        raise TeachingError(f"the {self.name} task has no contexts", "context")
+
+    def context_features(self, context):
+        """Refused: the task has no contexts."""
+        raise TeachingError(f"the {self.name} task has no contexts", "context")
+
+
 @dataclass
 class _Snapshot:
     base: Any
@@ -168,6 +183,10 @@ class TeachingSession:
         self.fit_options = dict(fit_options or {"min_variance": 1e-6})
         self.evaluation_contexts = int(evaluation_contexts)
         self.correction_radius = None if correction_radius is None else float(correction_radius)
+        choices = tuple(getattr(task, "correction_priors", ("policy",)))
+        if self.correction_prior not in choices:  # e.g. a mixture's: only the paper's
+            raise ValueError(f"the {task.name} task's corrections take the correction priors "
+                             f"{list(choices)}, not {self.correction_prior!r}")
         self._lock = threading.RLock()
         self._search = PolicySearch(
             task.prior, task.reward, samples=self.samples, epsilon=self.epsilon,
@@ -601,10 +620,11 @@ class TeachingSession:
                     # Σ_δ: the prior as the via-points taught before the last learning left it.
                     taught = self.task.models(self._taught)
                     deform = self.task.prior.condition(taught) if taught else self.task.prior
-                policy = self._base.condition(self.task.models(given), widen=radius,
-                                              deform=deform,
-                                              deform_exploration=exploration
-                                              if deform is not None else "kept")
+                # Only the options in use: a mixture (the obstacle) takes none of them.
+                options = {} if radius is None else {"widen": radius}
+                if deform is not None:
+                    options.update(deform=deform, deform_exploration=exploration)
+                policy = self._base.condition(self.task.models(given), **options)
         except ValueError as err:
             raise TeachingError(f"the via-point cannot be conditioned on: {err}",
                                 "position") from err

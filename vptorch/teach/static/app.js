@@ -54,24 +54,20 @@ function draw() {
   ctx.strokeRect(x0, y0, x1 - x0, y1 - y0);
   ctx.save();
   ctx.beginPath(); ctx.rect(x0, y0, x1 - x0, y1 - y0); ctx.clip();
-  // ±2σ band: the union of the per-time 2σ ellipses (axis-aligned: per-axis std), drawn
-  // opaque offscreen and laid on once, so overlapping ellipses do not darken each other
-  band.width = canvas.width; band.height = canvas.height;
-  const bctx = band.getContext("2d");
-  bctx.fillStyle = "#4285f4";
-  state.mean.forEach((p, i) => {
-    const [x, y] = toCanvas(p);
-    const [sx, sy] = state.std[i];
-    bctx.beginPath();
-    bctx.ellipse(x, y, Math.min(Math.max(2 * sx * view.scale, 0.5), 4 * canvas.width),
-                 Math.min(Math.max(2 * sy * view.scale, 0.5), 4 * canvas.height), 0, 0, 2 * Math.PI);
-    bctx.fill();
-  });
-  ctx.globalAlpha = 0.16; ctx.drawImage(band, 0, 0); ctx.globalAlpha = 1;
+  // A mixture (the obstacle) draws every component, each as opaque as its weight; a single
+  // policy is the one component of weight 1.
+  const parts = state.components || [{ mean: state.mean, std: state.std, weight: 1 }];
+  parts.forEach((part, k) => drawBand(part, color(k)[0], 0.16 * Math.max(part.weight, 0.15)));
   for (const stroke of state.strokes) polyline(stroke, "rgba(120, 128, 140, 0.55)", 3 * view.scale);
   for (const path of state.samples) polyline(path, "rgba(80, 130, 215, 0.5)", 1);
-  polyline(state.mean, "#173f8a", 2.5);
+  parts.forEach((part, k) => {
+    const line = color(k)[1];
+    ctx.globalAlpha = Math.max(part.weight, 0.25);
+    polyline(part.mean, line, 2.5);
+    ctx.globalAlpha = 1;
+  });
   ctx.restore();
+  if (state.components) drawWeights(parts);
   // via-points with their times; one at an uncertain time also shows its time posterior:
   // dots on the mean path at the posterior's nodes, the more opaque the likelier that moment
   ctx.font = "11px system-ui"; ctx.textAlign = "left";
@@ -94,7 +90,7 @@ function draw() {
     ctx.fillStyle = "#7a2a08"; ctx.fillText(label, x, y);
   }
   if (drag) {  // where the grabbed point will go
-    const [gx, gy] = toCanvas(state.mean[drag.index]);
+    const [gx, gy] = toCanvas(drag.path[drag.index]);
     ctx.setLineDash([4, 4]); ctx.strokeStyle = "#d9480f"; ctx.lineWidth = 1.5;
     ctx.beginPath(); ctx.moveTo(gx, gy); ctx.lineTo(drag.x, drag.y); ctx.stroke(); ctx.setLineDash([]);
     ctx.beginPath(); ctx.arc(drag.x, drag.y, 6, 0, 2 * Math.PI); ctx.strokeStyle = "#d9480f"; ctx.stroke();
@@ -103,6 +99,35 @@ function draw() {
   drawRewards();
   controls();
   window.studio.redraws += 1;
+}
+
+const COMPONENT_COLORS = [["#4285f4", "#173f8a"], ["#f08c00", "#a34f00"],
+  ["#2f9e44", "#1b5e29"], ["#ae3ec9", "#6a1b80"], ["#e03131", "#8a1010"], ["#1098ad", "#0b5f6b"]];
+const color = (k) => COMPONENT_COLORS[k % COMPONENT_COLORS.length];  // [band, line]
+
+// ±2σ band: the union of the per-time 2σ ellipses (axis-aligned: per-axis std), drawn
+// opaque offscreen and laid on once, so overlapping ellipses do not darken each other
+function drawBand(part, color, alpha) {
+  band.width = canvas.width; band.height = canvas.height;
+  const bctx = band.getContext("2d");
+  bctx.fillStyle = color;
+  part.mean.forEach((p, i) => {
+    const [x, y] = toCanvas(p);
+    const [sx, sy] = part.std[i];
+    bctx.beginPath();
+    bctx.ellipse(x, y, Math.min(Math.max(2 * sx * view.scale, 0.5), 4 * canvas.width),
+                 Math.min(Math.max(2 * sy * view.scale, 0.5), 4 * canvas.height), 0, 0, 2 * Math.PI);
+    bctx.fill();
+  });
+  ctx.globalAlpha = alpha; ctx.drawImage(band, 0, 0); ctx.globalAlpha = 1;
+}
+
+function drawWeights(parts) {  // the mixture's weights, top left, in each component's colour
+  ctx.font = "12px system-ui"; ctx.textAlign = "left";
+  parts.forEach((part, k) => {
+    ctx.fillStyle = color(k)[1];
+    ctx.fillText(`component ${k}: weight ${part.weight.toFixed(3)}`, 12, 20 + 16 * k);
+  });
 }
 
 function meanAt(t) {  // the mean path at time t, linear between the page's times
@@ -199,14 +224,16 @@ function schedulePoll() {
 }
 
 // --------------------------------------------------------------------- the teacher's mouse
-function nearestMean(cx, cy) {
-  let best = 0, bestDistance = Infinity;
-  state.mean.forEach((p, i) => {
-    const [x, y] = toCanvas(p);
-    const d = (x - cx) ** 2 + (y - cy) ** 2;
-    if (d < bestDistance) { bestDistance = d; best = i; }
-  });
-  return { index: best, distance: Math.sqrt(bestDistance) };
+function nearestMean(cx, cy) {  // over every component's mean path, for a mixture
+  let best = 0, bestPath = state.mean, bestDistance = Infinity;
+  for (const path of (state.components || [{ mean: state.mean }]).map((c) => c.mean)) {
+    path.forEach((p, i) => {
+      const [x, y] = toCanvas(p);
+      const d = (x - cx) ** 2 + (y - cy) ** 2;
+      if (d < bestDistance) { bestDistance = d; best = i; bestPath = path; }
+    });
+  }
+  return { index: best, path: bestPath, distance: Math.sqrt(bestDistance) };
 }
 
 function mouse(event) {
@@ -219,7 +246,8 @@ canvas.addEventListener("mousedown", (event) => {
   const [x, y] = mouse(event);
   // Grabbing the mean path takes that point's time; a click elsewhere takes the time of the
   // nearest mean point, and the via-point goes where the button is released.
-  drag = { index: nearestMean(x, y).index, x, y };
+  const near = nearestMean(x, y);
+  drag = { index: near.index, path: near.path, x, y };
   draw();
 });
 canvas.addEventListener("mousemove", (event) => {
@@ -279,8 +307,20 @@ for (const key of ["rotation", "scale_x", "scale_y"]) {
   $(key).addEventListener("input", contextFromSliders);
 }
 
+// A mixture's page (the obstacle) says what its colours are; it takes via-points at fixed times.
+function mixturePage() {
+  $("hint").textContent = "Two solutions: each coloured path is a component of the mixture, " +
+    "as opaque as its weight. Drag a point of one to where the point should pass at that " +
+    "moment (or click): the via-point re-weighs the components by how well each explains it. " +
+    "Then learn, pause, correct, learn.";
+  $("target-label").textContent = "the disc and the goal";
+  for (const id of ["timing", "timing-label", "when-legend"]) $(id).style.display = "none";
+  $("timing").value = 0;
+}
+
 (async () => {
   await api("/api/state");
+  if (state.components) mixturePage();
   $("task-name").textContent = `· ${state.task}`;
   if (state.context !== undefined && state.contextual) $("context-panel").hidden = false;
   contextFromSliders();

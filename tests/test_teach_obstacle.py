@@ -1,0 +1,146 @@
+"""The obstacle studio: a teacher steers a mixture (two solutions) by via-points. Its session
+and JSON API against a real server, and its page in headless Chromium."""
+
+import json
+import shutil
+import urllib.error
+import urllib.request
+from pathlib import Path
+
+import pytest
+import torch
+from conftest import drag
+
+from vptorch import ViaPoint
+from vptorch.teach import ObstacleTeaching, TeachingError, TeachingSession, serve
+from vptorch.teach.obstacle import ORIGIN, PIXELS
+
+RESULTS = Path(__file__).resolve().parents[1] / "results"
+
+
+@pytest.fixture(scope="module")
+def learnt():
+    """A session after 10 iterations (the reference log's start): 3 components below the
+    disc, 1 above, equal weights."""
+    task = ObstacleTeaching()
+    session = TeachingSession(task, seed=0, samples=100)
+    session.learn(10)
+    session.wait()
+    return task, session
+
+
+def upper_point(task, session, lift=20.0):
+    """(k, request): a via-point lifting the upper component k's mean where it passes the
+    disc, by ``lift`` page pixels."""
+    offsets = [float(task.task.offset(c.mean)) for c in session.policy.components]
+    k = max(range(len(offsets)), key=offsets.__getitem__)
+    state = session.state()
+    mean = state["components"][k]["mean"]
+    centre_px = (0.5 - ORIGIN[0]) * PIXELS
+    i = min(range(len(mean)), key=lambda i: abs(mean[i][0] - centre_px))
+    return k, {"time": state["times"][i], "position": [mean[i][0], mean[i][1] - lift],
+               "variance": 1.0}
+
+
+def test_the_page_sees_every_component_and_a_via_point_picks_a_solution_exactly(learnt):
+    task, session = learnt
+    state = session.state()
+    assert [c["weight"] for c in state["components"]] == [0.25] * 4
+    sides = [float(task.task.side(c.mean[None])) for c in session.policy.components]
+    assert sorted(sides) == [-1.0, -1.0, -1.0, 1.0]
+    T = len(state["times"])
+    for part in state["components"]:  # page pixels: x right, y down
+        assert torch.tensor(part["mean"]).shape == torch.tensor(part["std"]).shape == (T, 2)
+    k, request = upper_point(task, session)
+    base = session.policy
+    session.add_via_point(request)
+    try:
+        # The exact posterior mixture, in task units: y = 0.6 - py / 400, σ² = 1 px² / 400².
+        x = ORIGIN[0] + request["position"][0] / PIXELS
+        y = ORIGIN[1] - request["position"][1] / PIXELS
+        expected = base.condition([ViaPoint(request["time"], [x, y], 1.0 / PIXELS**2)])
+        torch.testing.assert_close(session.policy.logits, expected.logits, rtol=0, atol=0)
+        for a, b in zip(session.policy.components, expected.components, strict=True):
+            torch.testing.assert_close(a.mean, b.mean, rtol=0, atol=0)
+        assert session.policy.weights[k] > 0.99  # the teacher said which one
+        assert session.state()["components"][k]["weight"] > 0.99
+    finally:
+        session.undo()
+    assert session.policy is base
+
+
+def call(server, path, body):
+    request = urllib.request.Request(server.url + path, data=json.dumps(body).encode(),
+                                     method="POST")
+    try:
+        with urllib.request.urlopen(request, timeout=60) as response:
+            return response.status, json.loads(response.read())
+    except urllib.error.HTTPError as err:
+        return err.code, json.loads(err.read())
+
+
+@pytest.mark.parametrize("body, field", [
+    ({"time": 0.5, "position": [1e300, 100.0], "variance": 1.0}, "position"),
+    ({"time": 0.5, "position": [100.0, 100.0], "variance": 1.0, "time_std": 0.1}, "time_std"),
+    ({"time": 2.0, "position": [100.0, 100.0], "variance": 1.0}, "time"),
+    ({"time": 0.5, "position": [100.0], "variance": 1.0}, "position"),
+])
+def test_a_bad_via_point_is_a_400_naming_it_and_the_mixture_is_kept(body, field):
+    session = TeachingSession(ObstacleTeaching(), seed=0, samples=40)
+    server = serve(session)
+    try:
+        before = session.policy
+        status, answer = call(server, "/api/via-points", body)
+        assert status == 400 and field in answer["error"]
+        assert session.policy is before and session.via_points == []
+        assert call(server, "/api/via-points", {"time": 0.3, "position": [300.0, 150.0],
+                                                "variance": 1.0})[0] == 200
+    finally:
+        server.stop()
+
+
+def test_the_obstacle_task_names_bad_settings_and_has_no_contexts():
+    with pytest.raises(ValueError, match="components must be an integer >= 1"):
+        ObstacleTeaching(components=0)
+    with pytest.raises(TeachingError, match="no contexts"):
+        ObstacleTeaching().sample_contexts(3, torch.Generator())
+    with pytest.raises(ValueError, match=r"take the correction priors \['policy'\], not "
+                                         "'widened'"):
+        TeachingSession(ObstacleTeaching(), correction_radius=1.0)
+
+
+playwright = pytest.importorskip("playwright.sync_api")
+CHROMIUM = shutil.which("chromium")
+
+
+@pytest.mark.skipif(CHROMIUM is None, reason="Debian's chromium is not installed "
+                    "(apt-get install -y chromium; .ci/run does)")
+def test_dragging_one_solution_on_the_page_gives_it_the_weight(learnt):
+    task, session = learnt
+    server = serve(session)
+    try:
+        with playwright.sync_playwright() as p:
+            browser = p.chromium.launch(executable_path=CHROMIUM, headless=True,
+                                        args=["--no-sandbox"])
+            page = browser.new_page(viewport={"width": 1360, "height": 720})
+            page.goto(server.url)
+            page.wait_for_function("window.studio && window.studio.redraws > 0")
+            assert "Two solutions" in page.inner_text("#hint")
+            # A mixture's via-points have fixed times: no timing slider.
+            assert page.is_hidden("#timing") and page.is_hidden("#timing-label")
+            k, request = upper_point(task, session)
+            mean = page.evaluate("window.studio.state().components")[k]["mean"]
+            index = page.evaluate("window.studio.state().times").index(request["time"])
+            start = page.evaluate(f"window.studio.pagePoint({mean[index]})")
+            end = page.evaluate(f"window.studio.pagePoint({request['position']})")
+            drag(page, start, end)
+            page.wait_for_function("window.studio.state().via_points.length === 1")
+            weights = [c["weight"] for c in page.evaluate("window.studio.state().components")]
+            assert weights[k] > 0.99 and session.policy.weights[k] > 0.99
+            (via,) = page.evaluate("window.studio.state().via_points")
+            assert via["time"] == request["time"]  # the grabbed component's point's time
+            page.screenshot(path=str(RESULTS / "teach_obstacle.png"))  # for docs/studio.md
+            browser.close()
+    finally:
+        server.stop()
+        session.undo()

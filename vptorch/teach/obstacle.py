@@ -1,0 +1,142 @@
+r"""Two solutions around an obstacle as the teaching studio sees it: a mixture a teacher steers.
+
+The task is :class:`~vptorch.envs.ObstacleTask` (a 2-D point passes a disc above or below)
+and the policy a :class:`~vptorch.MixturePolicy`, learnt by
+:class:`~vptorch.methods.MixtureREPS` (each component a REPS of its own), as in
+``train/multimodal.py``. A via-point conditions every component and re-weighs it by how well
+it explains the point (its marginal likelihood), so dragging a point of one solution's path
+says "this one": the weight moves to the components that pass there.
+
+Coordinates are the page's pixels (x right, y down): task units scaled by ``PIXELS`` per
+unit, with the task's window x ∈ [-0.25, 1.25], y ∈ [-0.6, 0.6] on a 600 × 480 canvas.
+Variances come in px² and are converted to the task's units².
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+
+from ..envs.obstacle import ObstacleTask
+from ..mixture import MixturePolicy
+from ..policy import DMPPolicy
+from ..viapoints import ViaPoint
+from .session import SingleContext, TeachingError, rounded
+
+__all__ = ["ObstacleTeaching"]
+
+PIXELS = 400.0  # page pixels per task unit
+ORIGIN = (-0.25, 0.6)  # the task point at the page's top-left corner
+CANVAS = {"width": 600, "height": 480}
+DISPLAY_SEED = 20160509
+
+
+class ObstacleTeaching(SingleContext):
+    """What the teaching session needs of the obstacle task and its mixture policy.
+
+    Parameters
+    ----------
+    components : int
+        K, the mixture's components, started at samples of the prior (the seed below) with
+        the prior's covariance: every one near the straight line, into the disc.
+    seed : int
+        Seeds the components' starting means.
+    display_steps, display_samples : int
+        Times at which the page draws the paths; sampled paths drawn.
+    """
+
+    name = "obstacle"
+    position_size = 2
+    correction_priors = ("policy",)  # a mixture's corrections re-weigh its components
+
+    def __init__(self, *, components: int = 4, seed: int = 0, display_steps: int = 100,
+                 display_samples: int = 12) -> None:
+        if isinstance(components, bool) or not isinstance(components, int) or components < 1:
+            raise ValueError(f"components must be an integer >= 1, got {components!r}")
+        self.task = ObstacleTask()
+        self.num_components, self.seed = components, int(seed)
+        dmp = self.task.dmp
+        self.duration = dmp.duration
+        # train/multimodal.py's prior and starts.
+        self.start = DMPPolicy.from_prior(dmp, goal_variance=0.01, weight_variance=400.0,
+                                          y0=self.task.y0, goal_mean=[1.0, 0.0])
+        means = self.start.sample((components,),
+                                  generator=torch.Generator().manual_seed(50_000 + self.seed))
+        self.prior = MixturePolicy(torch.zeros(components), [
+            DMPPolicy(dmp, m[:, None], scale_tril=self.start.scale_tril, y0=self.task.y0)
+            for m in means])
+        self.times = dmp.time_grid(int(display_steps))
+        self.display_samples = int(display_samples)
+
+    # ------------------------------------------------------------------ the session's hooks
+    def config(self) -> dict:
+        """The components, their seed and the task's disc (logged, compared on replay)."""
+        return {"components": self.num_components, "seed": self.seed,
+                "radius": self.task.radius, "center": self.task.center.tolist()}
+
+    def reward(self, theta, context=None):
+        """The obstacle task's rewards (N,) of θ (N, P)."""
+        return self.task(theta)
+
+    def models(self, given) -> list[ViaPoint]:
+        """The via-points the given records (page pixels, px²) stand for, in task units."""
+        out = []
+        for g in given:
+            dofs = g.get("dofs") or [0, 1]
+            position = []
+            for value, j in zip(g["position"], dofs, strict=True):
+                # The page cannot place a point beyond ten canvas sizes; such a path would
+                # overflow the reward (−inf) and stop learning.
+                size = (CANVAS["width"], CANVAS["height"])[j]
+                if not -10 * size <= value <= 11 * size:
+                    raise TeachingError(f"position must lie within ten canvas sizes of the "
+                                        f"canvas ({CANVAS['width']} × {CANVAS['height']} px): "
+                                        f"{'xy'[j]} = {value}", "position")
+                position.append(ORIGIN[0] + value / PIXELS if j == 0 else
+                                ORIGIN[1] - value / PIXELS)
+            out.append(ViaPoint(g["time"], position, g["variance"] / PIXELS**2,
+                                dofs=g.get("dofs")))
+        return out
+
+    def picture(self, policy: MixturePolicy, context=None) -> dict:
+        """Every component's mean path, per-axis std and weight; sampled paths; the disc.
+
+        ``mean`` and ``std`` are the heaviest component's (what a single-policy page draws).
+        """
+        means, covariances = policy.component_trajectory_moments(self.times)
+        stds = covariances.diagonal(dim1=-2, dim2=-1).clamp_min(0).sqrt() * PIXELS
+        means = self.to_pixels(means)
+        weights = policy.weights
+        heaviest = int(weights.argmax())
+        generator = torch.Generator().manual_seed(DISPLAY_SEED)
+        samples = self.task.dmp.positions(
+            policy.sample((self.display_samples,), generator=generator), self.times,
+            self.task.y0)
+        angles = torch.linspace(0.0, 2 * math.pi, 65, dtype=torch.float64)
+        disc = self.task.center + self.task.radius * torch.stack(
+            [angles.cos(), angles.sin()], -1)
+        goal = self.task.goal
+        return {
+            "times": self.times.tolist(),
+            "mean": rounded(means[heaviest], 4),
+            "std": rounded(stds[heaviest], 4),
+            "components": [{"mean": rounded(m, 4), "std": rounded(s, 4),
+                            "weight": round(float(w), 6)}
+                           for m, s, w in zip(means, stds, weights, strict=True)],
+            "samples": rounded(self.to_pixels(samples), 4),
+            # The disc's outline and a cross at the goal, drawn as the letters' strokes.
+            "strokes": [rounded(self.to_pixels(disc), 4),
+                        rounded(self.to_pixels(goal + torch.tensor(
+                            [[-0.03, 0.0], [0.03, 0.0]], dtype=torch.float64)), 4),
+                        rounded(self.to_pixels(goal + torch.tensor(
+                            [[0.0, -0.03], [0.0, 0.03]], dtype=torch.float64)), 4)],
+            "canvas": dict(CANVAS),
+        }
+
+    @staticmethod
+    def to_pixels(points: torch.Tensor) -> torch.Tensor:
+        """Task points (…, 2) as page pixels (x right, y down)."""
+        x = (points[..., 0] - ORIGIN[0]) * PIXELS
+        y = (ORIGIN[1] - points[..., 1]) * PIXELS
+        return torch.stack([x, y], -1)
