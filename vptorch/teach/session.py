@@ -62,7 +62,7 @@ class TeachingTask(Protocol):
     name: str
     duration: float
     position_size: int  # entries of a via-point's position (2 for letters, 3 for the arm)
-    prior: Any  # DMPPolicy
+    prior: Any  # a DMPPolicy, or a MixturePolicy (the obstacle: corrections re-weigh it)
     contextual: bool
 
     def reward(self, theta, context=None):
