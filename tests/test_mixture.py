@@ -439,6 +439,27 @@ def test_a_search_with_a_fallback_learns_the_solution_no_component_had(tmp_path)
                                                       weight_variance=1.0, y0=[0.3, 0.3]))
 
 
+def test_a_fallback_is_dropped_below_its_threshold_and_the_threshold_needs_a_fallback():
+    rng = np.random.default_rng(3)
+    mixture = two_modes(rng)
+    prior = mixture.components[0]
+    wide = DMPPolicy(prior.dmp, prior.mean_matrix, prior.covariance_matrix * 100, y0=prior.y0)
+    near = [ViaPoint(0.5, mixture.components[0].mean_trajectory(torch.tensor([0.5]))[0], 1e-4)]
+    kept = mixture.condition(near, fallback=wide, fallback_weight=0.01)
+    dropped = mixture.condition(near, fallback=wide, fallback_weight=0.01,
+                                drop_fallback_below=float(kept.weights[-1]) * 1.01)
+    assert dropped.num_components == mixture.num_components
+    plain = mixture.condition(near)
+    torch.testing.assert_close(dropped.logits, plain.logits, rtol=0, atol=0)
+    same = mixture.condition(near, fallback=wide, fallback_weight=0.01,
+                             drop_fallback_below=float(kept.weights[-1]) * 0.99)
+    torch.testing.assert_close(same.logits, kept.logits, rtol=0, atol=0)
+    with pytest.raises(ValueError, match="drop_fallback_below goes with fallback="):
+        mixture.condition(near, drop_fallback_below=1e-6)
+    with pytest.raises(ValueError, match="drop_fallback_below"):
+        mixture.condition(near, fallback=wide, drop_fallback_below=1.5)
+
+
 def brute_force_reps_weights(rewards, epsilon):
     """REPS's weights from its dual minimised by SciPy over log η: a second derivation."""
     from scipy.optimize import minimize_scalar

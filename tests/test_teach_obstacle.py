@@ -69,6 +69,28 @@ def test_the_page_sees_every_component_and_a_via_point_picks_a_solution_exactly(
     assert session.policy is base
 
 
+def test_with_a_fallback_a_point_no_component_explains_asks_for_a_new_solution():
+    task = ObstacleTeaching(fallback_weight=0.01)
+    assert task.config()["fallback_weight"] == 0.01
+    session = TeachingSession(task, seed=0, samples=100)
+    session.learn(10)
+    session.wait()
+    base, times = session.policy, session.state()["times"]
+    far = {"time": times[5], "position": [(0.3 - ORIGIN[0]) * PIXELS, (ORIGIN[1] - 0.5) * PIXELS],
+           "variance": 1.0}  # high above the disc, early: no component passes near it
+    session.add_via_point(far)
+    expected = base.condition(task.models([far]), fallback=task.start, fallback_weight=0.01,
+                              drop_fallback_below=1e-6)
+    assert session.policy.num_components == 5 and session.policy.weights[-1] > 0.99
+    torch.testing.assert_close(session.policy.logits, expected.logits, rtol=0, atol=0)
+    torch.testing.assert_close(session.policy.components[-1].mean, expected.components[-1].mean,
+                               rtol=0, atol=0)
+    session.undo()
+    k, near = upper_point(task, session, lift=2.0)  # 5 mm: within the component's reach
+    session.add_via_point(near)
+    assert session.policy.num_components == 4 and session.policy.weights[k] > 0.99
+
+
 def call(server, path, body):
     request = urllib.request.Request(server.url + path, data=json.dumps(body).encode(),
                                      method="POST")

@@ -237,6 +237,9 @@ def test_the_command_lines_give_usage_errors_not_tracebacks():
     ("insertion", ["--goal-variance", "0"], "argument --goal-variance: must be finite and > 0"),
     ("teach", ["letters", "--word", "é"], "font 'cursive' has no glyph for 'é'"),
     ("teach", ["letters", "--seed", "-1"], "argument --seed: must be >= 0, got -1"),
+    ("teach", ["obstacle", "--fallback-weight", "1.5"],
+     "argument --fallback-weight: must be in (0, 1), got 1.5"),
+    ("teach", ["obstacle", "--components", "0"], "argument --components: must be >= 1, got 0"),
 ])
 def test_options_out_of_range_are_usage_errors(script, args, message, capsys):
     with pytest.raises(SystemExit) as exit_:

@@ -64,6 +64,14 @@ def positive_float(text: str) -> float:
     return value
 
 
+def fraction(text: str) -> float:
+    """An argparse type: a float in (0, 1)."""
+    value = _number(text)
+    if not 0 < value < 1:
+        raise argparse.ArgumentTypeError(f"must be in (0, 1), got {text}")
+    return value
+
+
 def non_negative_float(text: str) -> float:
     """An argparse type: a finite float >= 0."""
     value = finite_float(text)

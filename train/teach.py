@@ -20,7 +20,8 @@ roll-out. The JSON API is served beside it (``--port``), with 3-D positions.
 
 ``obstacle`` teaches a mixture (``train/multimodal.py``'s task and start): each component's
 mean path and band, as opaque as its weight; a via-point dragged from one solution's path
-moves the weight to the components that pass there.
+moves the weight to the components that pass there (``--fallback-weight``: or to the prior
+conditioned on it, where no component passes near).
 """
 
 from __future__ import annotations
@@ -54,6 +55,9 @@ def build_parser():
                         "150 for insertion)")
     p.add_argument("--components", type=common.at_least(1), default=4,
                    help="obstacle: the mixture's components")
+    p.add_argument("--fallback-weight", type=common.fraction, default=None,
+                   help="obstacle: a via-point may ask for a solution no component has: the "
+                        "prior joins as a component of this weight (e.g. 0.01)")
     p.add_argument("--epsilon", type=common.positive_float, default=None,
                    help="REPS's KL bound on the weights (default 1.0 for letters, 0.5 for "
                         "insertion, as train/insertion.py)")
@@ -89,7 +93,8 @@ def make_task(args):
     if args.task == "obstacle":
         from vptorch.teach import ObstacleTeaching
 
-        return ObstacleTeaching(components=args.components, seed=args.seed)
+        return ObstacleTeaching(components=args.components, seed=args.seed,
+                                fallback_weight=args.fallback_weight)
     from vptorch.teach import LetterTeaching
 
     return LetterTeaching(args.word, font=args.font, reward=args.reward,
@@ -206,6 +211,7 @@ def replay_obstacle(args, log: Path, entries: list) -> dict:
     config = entries[0].get("config", {}) if entries else {}
     args.components = config.get("components", args.components)
     args.seed = config.get("seed", args.seed)
+    args.fallback_weight = config.get("fallback_weight")
     task = make_task(args)
     obstacle = task.task
     corrections = []

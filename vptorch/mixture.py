@@ -278,7 +278,8 @@ class MixturePolicy(Distribution):
     def condition(self, via_points: ViaPoint | Sequence[ViaPoint], *,
                   max_components: int | None = None,
                   nodes: int = DEFAULT_NODES, fallback: DMPPolicy | None = None,
-                  fallback_weight: float = 0.01) -> MixturePolicy:
+                  fallback_weight: float = 0.01,
+                  drop_fallback_below: float | None = None) -> MixturePolicy:
         """The exact posterior mixture given via-points (module docstring).
 
         Via-points at fixed times are conditioned on jointly. Each one at an uncertain time
@@ -293,7 +294,10 @@ class MixturePolicy(Distribution):
         ``fallback`` (a :class:`~vptorch.DMPPolicy`, typically the prior the components
         started from) models a teacher who may mean a solution no component has: it joins
         as one more component of weight ``fallback_weight`` before conditioning (module
-        docstring), and is the last component of the result.
+        docstring), and is the last component of the result (several for an uncertain
+        time). With ``drop_fallback_below`` = τ, a fallback whose posterior weight is below τ
+        is dropped: the posterior without it is returned (the two differ by less than τ in
+        total variation), so via-points that a component explains add no component.
         """
         via_points = ([via_points] if isinstance(via_points, ViaPoint)
                       else as_list(via_points, "via_points", "ViaPoint"))
@@ -304,15 +308,29 @@ class MixturePolicy(Distribution):
             if not isinstance(fallback, DMPPolicy):
                 raise TypeError(f"fallback must be a DMPPolicy, got {type(fallback).__name__}")
             fallback_weight = check_fraction(fallback_weight, "fallback_weight")
+        if drop_fallback_below is not None:
+            if fallback is None:
+                raise ValueError("drop_fallback_below goes with fallback=")
+            drop_fallback_below = check_fraction(drop_fallback_below, "drop_fallback_below")
         if not via_points:
             return self
         if self.batch_shape:  # one posterior, shared by the whole batch again
             return self._unexpanded().condition(
                 via_points, max_components=max_components, nodes=nodes, fallback=fallback,
-                fallback_weight=fallback_weight).expand(self.batch_shape)
+                fallback_weight=fallback_weight,
+                drop_fallback_below=drop_fallback_below).expand(self.batch_shape)
         if fallback is not None:
-            return self.with_component(fallback, fallback_weight).condition(
+            widened = self.with_component(fallback, fallback_weight).condition(
                 via_points, max_components=max_components, nodes=nodes)
+            if drop_fallback_below is None:
+                return widened
+            # Both are conditioned: the one without the fallback is not the other minus its
+            # last components, as max_components splits each component by the count K
+            # (K + 1 with the fallback). The fallback's posterior components come last.
+            posterior = self.condition(via_points, max_components=max_components, nodes=nodes)
+            added = widened.num_components - posterior.num_components
+            kept = float(widened.weights[-added:].sum()) >= drop_fallback_below
+            return widened if kept else posterior
         fixed, uncertain = split_by_timing(via_points)
         posterior = self
         if fixed:

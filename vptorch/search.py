@@ -40,6 +40,8 @@ __all__ = ["CheckpointError", "CheckpointMismatchError", "PolicySearch", "refit_
 
 _CHECKPOINT_VERSION = 2
 _EVALUATION_STREAM = 0x5DEECE66D  # mixed into the seed of the evaluation generator
+#: A correction's fallback component is kept only with at least this posterior weight.
+FALLBACK_KEPT_ABOVE = 1e-6
 
 
 class CheckpointError(ValueError):
@@ -460,17 +462,12 @@ class PolicySearch:
 
     def _condition_mixture(self, mixture: MixturePolicy, corrections) -> MixturePolicy:
         """The teacher's corrections on a mixture, with the fallback component if one is set."""
-        posterior = mixture.condition(corrections, max_components=self.max_components)
         if self.correction_fallback is None:
-            return posterior
-        widened = mixture.condition(corrections, max_components=self.max_components,
-                                    fallback=self.correction_fallback,
-                                    fallback_weight=self.correction_fallback_weight)
-        # Both are conditioned: the one without the fallback is not the other minus its last
-        # components, as max_components splits each component by the count K (K + 1 here).
-        # The fallback's posterior components come last (several for an uncertain time).
-        added = widened.num_components - posterior.num_components
-        return widened if float(widened.weights[-added:].sum()) >= 1e-6 else posterior
+            return mixture.condition(corrections, max_components=self.max_components)
+        return mixture.condition(corrections, max_components=self.max_components,
+                                 fallback=self.correction_fallback,
+                                 fallback_weight=self.correction_fallback_weight,
+                                 drop_fallback_below=FALLBACK_KEPT_ABOVE)
 
     # ------------------------------------------------------------------ runs
     def run(self, iterations: int, *, checkpoint: str | os.PathLike | None = None,

@@ -18,6 +18,7 @@ import math
 
 import torch
 
+from .._checks import check_fraction
 from ..envs.obstacle import ObstacleTask
 from ..mixture import MixturePolicy
 from ..policy import DMPPolicy
@@ -42,6 +43,11 @@ class ObstacleTeaching(SingleContext):
         the prior's covariance: every one near the straight line, into the disc.
     seed : int
         Seeds the components' starting means.
+    fallback_weight : float, optional
+        λ in (0, 1): the teacher may mean a solution no component has. Every via-point then
+        conditions the mixture with the prior the components started from as one more
+        component of weight λ, which takes the weight only when no component explains the
+        point (``correction_fallback``; as ``train/multimodal.py``'s ``*_fallback``).
     display_steps, display_samples : int
         Times at which the page draws the paths; sampled paths drawn.
     """
@@ -50,10 +56,13 @@ class ObstacleTeaching(SingleContext):
     position_size = 2
     correction_priors = ("policy",)  # a mixture's corrections re-weigh its components
 
-    def __init__(self, *, components: int = 4, seed: int = 0, display_steps: int = 100,
+    def __init__(self, *, components: int = 4, seed: int = 0,
+                 fallback_weight: float | None = None, display_steps: int = 100,
                  display_samples: int = 12) -> None:
         if isinstance(components, bool) or not isinstance(components, int) or components < 1:
             raise ValueError(f"components must be an integer >= 1, got {components!r}")
+        self.fallback_weight = None if fallback_weight is None else check_fraction(
+            fallback_weight, "fallback_weight")
         self.task = ObstacleTask()
         self.num_components, self.seed = components, int(seed)
         dmp = self.task.dmp
@@ -66,14 +75,19 @@ class ObstacleTeaching(SingleContext):
         self.prior = MixturePolicy(torch.zeros(components), [
             DMPPolicy(dmp, m[:, None], scale_tril=self.start.scale_tril, y0=self.task.y0)
             for m in means])
+        self.correction_fallback = None if self.fallback_weight is None else (
+            self.start, self.fallback_weight)
         self.times = dmp.time_grid(int(display_steps))
         self.display_samples = int(display_samples)
 
     # ------------------------------------------------------------------ the session's hooks
     def config(self) -> dict:
         """The components, their seed and the task's disc (logged, compared on replay)."""
-        return {"components": self.num_components, "seed": self.seed,
-                "radius": self.task.radius, "center": self.task.center.tolist()}
+        config = {"components": self.num_components, "seed": self.seed,
+                  "radius": self.task.radius, "center": self.task.center.tolist()}
+        if self.fallback_weight is not None:  # only when set: older logs replay as before
+            config["fallback_weight"] = self.fallback_weight
+        return config
 
     def reward(self, theta, context=None):
         """The obstacle task's rewards (N,) of θ (N, P)."""

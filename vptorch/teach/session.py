@@ -35,7 +35,7 @@ import torch
 
 from .. import __version__
 from ..corrections import PRIOR_LABELS, check_exploration, prior_options
-from ..search import PolicySearch
+from ..search import FALLBACK_KEPT_ABOVE, PolicySearch
 
 __all__ = ["TeachingError", "TeachingSession", "TeachingTask", "check_number"]
 
@@ -54,9 +54,12 @@ class TeachingTask(Protocol):
     """What a task tells the session (see :mod:`vptorch.teach.letters`).
 
     Optional members, read with ``getattr``: ``correction_priors`` (the correction priors
-    the page may choose, default ``("policy",)``), and ``via_point_fields`` (names of extra
+    the page may choose, default ``("policy",)``), ``via_point_fields`` (names of extra
     request fields, e.g. an uncertain time or an orientation) with
-    :meth:`check_via_point_fields` to validate them.
+    :meth:`check_via_point_fields` to validate them, and, for a mixture,
+    ``correction_fallback`` = (π₀, λ): every via-point conditions the mixture with π₀ as one
+    more component of weight λ (``MixturePolicy.condition(fallback=)``), kept only where it
+    takes the weight.
     """
 
     name: str
@@ -624,6 +627,10 @@ class TeachingSession:
                 options = {} if radius is None else {"widen": radius}
                 if deform is not None:
                     options.update(deform=deform, deform_exploration=exploration)
+                fallback = getattr(self.task, "correction_fallback", None)
+                if fallback is not None:  # a mixture's: "a solution no component has"
+                    options.update(fallback=fallback[0], fallback_weight=fallback[1],
+                                   drop_fallback_below=FALLBACK_KEPT_ABOVE)
                 policy = self._base.condition(self.task.models(given), **options)
         except ValueError as err:
             raise TeachingError(f"the via-point cannot be conditioned on: {err}",
