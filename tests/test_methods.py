@@ -194,3 +194,25 @@ def test_bad_combinations_are_refused():
     with pytest.raises(ValueError, match=r"fit_options has unknown options \['min_var'\]; "
                                          r"valid: .*'min_variance'"):
         REPS(fit_options={"min_var": 1e-6})
+
+
+def test_a_methods_fit_options_join_the_fingerprint(tmp_path):
+    """REPS(fit_options=...) given as method=: a checkpoint written with min_variance 1e-6
+    was resumed by a run with 1e-3 without a word (the method's options left them out)."""
+    from vptorch import CheckpointMismatchError
+
+    prior, task, _ = small_problem()
+    path = tmp_path / "run.pt"
+
+    def search(min_variance):
+        return PolicySearch(prior, task, samples=20, seed=0, method=REPS(
+            0.7, fit_options={"min_variance": min_variance}))
+
+    search(1e-6).run(2, checkpoint=path, progress=False)
+    with pytest.raises(CheckpointMismatchError, match="min_variance"):
+        search(1e-3).run(3, checkpoint=path, progress=False)
+    resumed = search(1e-6)
+    resumed.run(3, checkpoint=path, progress=False)
+    whole = search(1e-6)
+    whole.run(3, progress=False)
+    assert resumed.rewards == whole.rewards

@@ -40,6 +40,7 @@ import pickle
 import torch
 
 from ._checks import as_options, check_count, check_positive
+from ._fingerprint import json_options
 from .objectives import functional as fn
 
 #: The keyword options of :func:`~vptorch.objectives.weighted_fit`: what ``fit_options`` hold.
@@ -97,8 +98,11 @@ class REPS(SearchMethod):
         self.fit_options = as_options(fit_options, "fit_options", FIT_OPTIONS)
 
     def options(self) -> dict:
-        return {"epsilon": self.epsilon, "kl_bound": self.kl_bound,
-                "covariance_kl_bound": self.covariance_kl_bound}
+        options = {"epsilon": self.epsilon, "kl_bound": self.kl_bound,
+                   "covariance_kl_bound": self.covariance_kl_bound}
+        if self.fit_options:  # only when given: fingerprints without them stay as they were
+            options["fit_options"] = json_options(self.fit_options)
+        return options
 
     def weights(self, rewards, context):
         """The E-step: weights (N,) of the episodes and the temperature η."""

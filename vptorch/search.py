@@ -30,6 +30,7 @@ from pathlib import Path
 import torch
 
 from ._checks import as_options, check_count, check_fraction, check_positive
+from ._fingerprint import digest, json_options
 from .corrections import check_exploration
 from .methods import CREPS, FIT_OPTIONS, REPS, MixtureREPS
 from .mixture import MixturePolicy
@@ -283,14 +284,7 @@ class PolicySearch:
         """Everything that defines this run's numbers, as JSON-comparable values."""
         from . import __version__
 
-        def digest(*tensors) -> str:
-            h = hashlib.sha256()
-            for t in tensors:
-                h.update(t.detach().to("cpu", torch.float64).contiguous().numpy().tobytes())
-            return h.hexdigest()[:16]
-
-        options = {k: digest(v) if isinstance(v, torch.Tensor) else v
-                   for k, v in sorted(self.fit_options.items())}
+        options = json_options(self.fit_options)
         fingerprint = {
             "vptorch": __version__, "samples": self.samples, "epsilon": self.epsilon,
             "kl_bound": self.kl_bound, "covariance_kl_bound": self.covariance_kl_bound,
