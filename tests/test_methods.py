@@ -216,3 +216,29 @@ def test_a_methods_fit_options_join_the_fingerprint(tmp_path):
     whole = search(1e-6)
     whole.run(3, progress=False)
     assert resumed.rewards == whole.rewards
+
+
+def test_creps_baseline_features_join_the_fingerprint():
+    from vptorch import CREPS
+
+    prior = DMPPolicy.from_prior(DMP(1, 2), goal_variance=1.0, weight_variance=1.0,
+                                 y0=torch.zeros(1), num_features=2,
+                                 context=torch.tensor([0.5, 1.0]))
+
+    def task(theta, context):
+        return -(theta.sum(-1) - context[:, 0]) ** 2
+
+    def contexts(n, g):
+        return torch.cat([torch.rand(n, 1, generator=g, dtype=torch.float64),
+                          torch.ones(n, 1, dtype=torch.float64)], 1)
+
+    def quadratic(phi):
+        return torch.cat([phi, phi[:, :1] ** 2], 1)
+
+    plain, rich = (PolicySearch(prior, task, samples=10, epsilon=1.0, contexts=contexts,
+                                baseline_features=f) for f in (None, quadratic))
+    assert rich.fingerprint["baseline_features"] == "test_creps_baseline_features_join_the_" \
+        "fingerprint.<locals>.quadratic"
+    assert "baseline_features" not in plain.fingerprint
+    method = CREPS(1.0, baseline_features=quadratic)
+    assert method.options()["baseline_features"].endswith("quadratic")

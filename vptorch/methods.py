@@ -153,6 +153,13 @@ class CREPS(REPS):
         super().__init__(epsilon, **kwargs)
         self.baseline_features = baseline_features
 
+    def options(self) -> dict:
+        options = super().options()
+        if self.baseline_features is not None:  # a callable: its name (only when given)
+            f = self.baseline_features
+            options["baseline_features"] = getattr(f, "__qualname__", type(f).__name__)
+        return options
+
     def weights(self, rewards, context):
         """The E-step: weights (N,) from the contextual dual on the baseline features."""
         if context is None:

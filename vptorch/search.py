@@ -302,6 +302,9 @@ class PolicySearch:
         if isinstance(self.policy, MixturePolicy) and self.mixture_update != "per_component" \
                 and not self.custom_method:  # only when not the default, as above
             fingerprint["mixture_update"] = self.mixture_update
+        if self.baseline_features is not None:  # a callable: its name (only when set)
+            f = self.baseline_features
+            fingerprint["baseline_features"] = getattr(f, "__qualname__", type(f).__name__)
         if self.max_components is not None:  # only when set: older fingerprints stay valid
             fingerprint["max_components"] = self.max_components
         if self.correction_fallback is not None:  # only when set, as above
