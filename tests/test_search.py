@@ -248,6 +248,26 @@ def small_search(**kwargs):
     return PolicySearch(prior7(), quadratic, **options)
 
 
+def test_a_teacher_with_another_schedule_is_another_run(tmp_path):
+    """The fingerprint held the teacher's type only: a checkpoint of a run corrected at
+    iteration 3 resumed one corrected elsewhere, or with other via-points, without a word."""
+    path = tmp_path / "run.pt"
+    times = DMP7.time_grid(7)
+
+    def teacher(iteration, height):
+        return ScheduledTeacher({iteration: [ViaPoint(float(times[3]), [height] * 7, 1e-3)]})
+
+    small_search(teacher=teacher(3, 0.5)).run(2, checkpoint=path, progress=False)
+    for other in (teacher(4, 0.5), teacher(3, 0.6)):
+        with pytest.raises(CheckpointMismatchError, match="teacher_options"):
+            small_search(teacher=other).run(4, checkpoint=path, progress=False)
+    resumed = small_search(teacher=teacher(3, 0.5))
+    resumed.run(4, checkpoint=path, progress=False)
+    whole = small_search(teacher=teacher(3, 0.5))
+    whole.run(4, progress=False)
+    assert resumed.rewards == whole.rewards and whole.history[3]["corrections"] == 1
+
+
 def test_a_checkpoint_of_another_run_is_refused_naming_the_fields(tmp_path):
     """The old check compared a version and A's shape: ε = 2, seed 99 resumed ε = 0.5, seed 0."""
     path = tmp_path / "run.pt"

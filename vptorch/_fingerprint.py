@@ -6,7 +6,7 @@ import hashlib
 
 import torch
 
-__all__ = ["digest", "json_options"]
+__all__ = ["describe", "digest", "json_options"]
 
 
 def digest(*tensors: torch.Tensor) -> str:
@@ -21,3 +21,22 @@ def json_options(options: dict) -> dict:
     """``options`` sorted by name, with each tensor replaced by its :func:`digest`."""
     return {k: digest(v) if isinstance(v, torch.Tensor) else v
             for k, v in sorted(options.items())}
+
+
+def describe(obj) -> dict:
+    """An object's public attributes as JSON values: tensors by digest, numbers, strings,
+    ``None`` and tuples as they are, anything else by its type's name (a via-point's
+    kinematics model, a callable)."""
+    out = {"type": type(obj).__name__}
+    for name, value in sorted(vars(obj).items()):
+        if name.startswith("_"):
+            continue
+        if isinstance(value, torch.Tensor):
+            value = digest(value)
+        elif isinstance(value, tuple | list) and all(
+                isinstance(v, int | float | str) for v in value):
+            value = list(value)
+        elif value is not None and not isinstance(value, bool | int | float | str):
+            value = type(value).__name__
+        out[name] = value
+    return out

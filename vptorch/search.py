@@ -13,7 +13,8 @@ Everything random comes from two ``torch.Generator``\ s seeded by ``seed``: one 
 never changes what is learned. The same seed gives identical numbers, and a checkpoint
 (tensors and JSON only, loadable with ``torch.load(weights_only=True)``) resumes to the numbers
 of an uninterrupted run. A checkpoint carries a fingerprint of the run that wrote it (method
-options, seed, initial policy, the caller's ``run_config``, library version) and a checksum;
+options, seed, initial policy, the teacher's schedule, the caller's ``run_config``, library
+version) and a checksum;
 resuming another run's checkpoint or a damaged one raises :class:`CheckpointError`.
 """
 
@@ -302,6 +303,9 @@ class PolicySearch:
         if isinstance(self.policy, MixturePolicy) and self.mixture_update != "per_component" \
                 and not self.custom_method:  # only when not the default, as above
             fingerprint["mixture_update"] = self.mixture_update
+        options = getattr(self.teacher, "options", None)
+        if callable(options):  # what it will say (a schedule), where the teacher can tell
+            fingerprint["teacher_options"] = options()
         if self.baseline_features is not None:  # a callable: its name (only when set)
             f = self.baseline_features
             fingerprint["baseline_features"] = getattr(f, "__qualname__", type(f).__name__)

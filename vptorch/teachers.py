@@ -12,6 +12,7 @@ from typing import Protocol, runtime_checkable
 import torch
 
 from ._checks import as_list, as_tensor, check_count, check_finite, check_positive, check_times
+from ._fingerprint import describe
 from .viapoints import ViaPoint, is_via_point
 
 __all__ = ["ScheduledTeacher", "SimulatedTeacher", "Teacher"]
@@ -52,6 +53,11 @@ class ScheduledTeacher:
         """The via-points scheduled for ``iteration`` (none if it is not in the schedule)."""
         return self.schedule.get(int(iteration), [])
 
+    def options(self) -> dict:
+        """The schedule, JSON-comparable (a checkpoint's fingerprint holds it)."""
+        return {"schedule": {str(k): [describe(v) for v in vias]
+                             for k, vias in sorted(self.schedule.items())}}
+
 
 class SimulatedTeacher:
     """Stops the mean trajectory where it strays most from a reference path and corrects it.
@@ -89,6 +95,10 @@ class SimulatedTeacher:
         self.threshold = check_positive(threshold, "threshold", allow_zero=True)
         self.max_corrections = check_count(max_corrections, "max_corrections")
         self.every = check_count(every, "every")
+
+    def options(self) -> dict:
+        """The teacher's settings, JSON-comparable (a checkpoint's fingerprint holds them)."""
+        return describe(self)
 
     def deviation(self, policy) -> torch.Tensor:
         """Distance of the mean trajectory from the reference at each watched time, (T,)."""
