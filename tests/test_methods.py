@@ -218,7 +218,7 @@ def test_a_methods_fit_options_join_the_fingerprint(tmp_path):
     assert resumed.rewards == whole.rewards
 
 
-def test_creps_baseline_features_join_the_fingerprint():
+def test_the_context_sampler_and_creps_baseline_features_join_the_fingerprint():
     from vptorch import CREPS
 
     prior = DMPPolicy.from_prior(DMP(1, 2), goal_variance=1.0, weight_variance=1.0,
@@ -237,8 +237,8 @@ def test_creps_baseline_features_join_the_fingerprint():
 
     plain, rich = (PolicySearch(prior, task, samples=10, epsilon=1.0, contexts=contexts,
                                 baseline_features=f) for f in (None, quadratic))
-    assert rich.fingerprint["baseline_features"] == "test_creps_baseline_features_join_the_" \
-        "fingerprint.<locals>.quadratic"
+    assert rich.fingerprint["baseline_features"].endswith("fingerprint.<locals>.quadratic")
     assert "baseline_features" not in plain.fingerprint
+    assert plain.fingerprint["contexts"].endswith("<locals>.contexts")
     method = CREPS(1.0, baseline_features=quadratic)
     assert method.options()["baseline_features"].endswith("quadratic")

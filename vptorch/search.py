@@ -306,9 +306,10 @@ class PolicySearch:
         options = getattr(self.teacher, "options", None)
         if callable(options):  # what it will say (a schedule), where the teacher can tell
             fingerprint["teacher_options"] = options()
-        if self.baseline_features is not None:  # a callable: its name (only when set)
-            f = self.baseline_features
-            fingerprint["baseline_features"] = getattr(f, "__qualname__", type(f).__name__)
+        for key in ("contexts", "baseline_features"):  # callables: by name (only when set)
+            f = getattr(self, key)
+            if f is not None:
+                fingerprint[key] = getattr(f, "__qualname__", type(f).__name__)
         if self.max_components is not None:  # only when set: older fingerprints stay valid
             fingerprint["max_components"] = self.max_components
         if self.correction_fallback is not None:  # only when set, as above
