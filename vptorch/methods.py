@@ -39,7 +39,7 @@ import pickle
 
 import torch
 
-from ._checks import as_options, check_count, check_positive
+from ._checks import as_options, as_tensor, check_count, check_positive
 from ._fingerprint import json_options
 from .objectives import functional as fn
 
@@ -369,6 +369,10 @@ class MixtureREPS(SearchMethod):
         if context is not None:
             raise ValueError("MixtureREPS is not contextual: a MixturePolicy searches one "
                              "context")
+        theta, rewards = as_tensor(theta, "theta"), as_tensor(rewards, "rewards")
+        if theta.dim() != 2 or rewards.shape != theta.shape[:1]:
+            raise ValueError(f"MixtureREPS.update needs theta (N, P) and rewards (N,), got "
+                             f"{tuple(theta.shape)} and {tuple(rewards.shape)}")
         K = policy.num_components
         epsilon = self.epsilon
         if self.update_rule == "per_component":
