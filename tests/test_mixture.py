@@ -179,6 +179,33 @@ def test_a_via_point_at_an_uncertain_time_matches_the_dense_reference(max_compon
                                atol=1e-6 * np.abs(cov).max())
 
 
+def test_when_a_mixture_passes_an_uncertain_via_point_matches_the_dense_density():
+    """p(t | y*) ∝ p(t) Σ_k w_k N(y*; H_t μ_k + c_t, H_t Σ_k H_tᵀ + S) at the nodes (dense,
+    in NumPy), and the evidence is the brute-force Simpson one's mixture."""
+    mixture = two_modes(np.random.default_rng(5))
+    via = ViaPoint(0.45, [0.3, -0.2], 0.05, time_std=0.08)
+    when = mixture.via_point_time_posterior(via)
+    t = when.times.numpy()
+    M, c = mixture.dmp.linear_map(when.times, mixture.components[0].y0)
+    H, c, y = M.numpy(), c.numpy(), via.position.numpy()
+    likelihood = 0.0
+    for w, comp in zip(mixture.weights.numpy(), mixture.components, strict=True):
+        S = comp.covariance_matrix.numpy()
+        C = H @ S @ H.transpose(0, 2, 1) + np.diag(via.variance.numpy())
+        likelihood = likelihood + w * np.array([
+            stats.multivariate_normal(H[g] @ comp.mean.numpy() + c[g], C[g]).pdf(y)
+            for g in range(len(t))])
+    unnormalised = stats.norm.pdf(t, via.time, via.time_std) * likelihood
+    ratio = when.density.numpy() / unnormalised
+    np.testing.assert_allclose(ratio, ratio[0], rtol=1e-9)
+    assert abs(float(when.log_weights.exp().sum()) - 1) < 1e-12
+    _, log_evidence, _, _ = dense_uncertain_time(mixture, via)
+    expected = np.logaddexp.reduce(np.log(mixture.weights.numpy()) + log_evidence)
+    assert float(when.log_evidence) == pytest.approx(expected, rel=1e-6)
+    with pytest.raises(ValueError, match="time_std or time_window"):
+        mixture.via_point_time_posterior(ViaPoint(0.45, [0.3, -0.2], 0.05))
+
+
 def test_an_uncertain_time_gives_a_single_gaussian_its_mixture_over_times():
     """K = 1: the mixture's moments are DMPPolicy.condition's moment-matched Gaussian, its
     weights the time posterior, and its evidence the brute-force one."""

@@ -69,6 +69,33 @@ def test_the_page_sees_every_component_and_a_via_point_picks_a_solution_exactly(
     assert session.policy is base
 
 
+def test_a_via_point_at_an_uncertain_time_splits_the_mixture_to_its_cap_exactly(learnt):
+    task, session = learnt
+    k, request = upper_point(task, session, lift=10.0)
+    request["time_std"] = 0.05  # "over here, at about this time"
+    base = session.policy
+    session.add_via_point(request)
+    try:
+        expected = base.condition(task.models([request]), max_components=8)
+        assert session.policy.num_components == 8  # 2 time groups per component
+        torch.testing.assert_close(session.policy.logits, expected.logits, rtol=0, atol=0)
+        for a, b in zip(session.policy.components, expected.components, strict=True):
+            torch.testing.assert_close(a.mean, b.mean, rtol=0, atol=0)
+        upper = session.policy.weights[2 * k: 2 * k + 2].sum()
+        assert upper > 0.99  # the groups of the component that passes there
+        (shown,) = session.state()["via_points"]
+        when = base.via_point_time_posterior(task.models([request])[0])
+        assert shown["time_posterior"]["mean_time"] == pytest.approx(
+            float(when.log_weights.exp() @ when.times), abs=1e-6)
+        session.learn(2)
+        session.wait()
+        assert session.policy.num_components == 8 and session.rewards[-1] > -1.0
+    finally:
+        session.undo()
+        session.undo()
+    assert session.policy is base
+
+
 def test_with_a_fallback_a_point_no_component_explains_asks_for_a_new_solution():
     task = ObstacleTeaching(fallback_weight=0.01)
     assert task.config()["fallback_weight"] == 0.01
@@ -103,7 +130,9 @@ def call(server, path, body):
 
 @pytest.mark.parametrize("body, field", [
     ({"time": 0.5, "position": [1e300, 100.0], "variance": 1.0}, "position"),
-    ({"time": 0.5, "position": [100.0, 100.0], "variance": 1.0, "time_std": 0.1}, "time_std"),
+    ({"time": 0.5, "position": [100.0, 100.0], "variance": 1.0, "time_std": -0.1}, "time_std"),
+    ({"time": 0.5, "position": [100.0, 100.0], "variance": 1.0, "time_window": [0.6, 0.2]},
+     "time_window"),
     ({"time": 2.0, "position": [100.0, 100.0], "variance": 1.0}, "time"),
     ({"time": 0.5, "position": [100.0], "variance": 1.0}, "position"),
 ])
@@ -148,8 +177,6 @@ def test_dragging_one_solution_on_the_page_gives_it_the_weight(learnt):
             page.goto(server.url)
             page.wait_for_function("window.studio && window.studio.redraws > 0")
             assert "Two solutions" in page.inner_text("#hint")
-            # A mixture's via-points have fixed times: no timing slider.
-            assert page.is_hidden("#timing") and page.is_hidden("#timing-label")
             k, request = upper_point(task, session)
             mean = page.evaluate("window.studio.state().components")[k]["mean"]
             index = page.evaluate("window.studio.state().times").index(request["time"])

@@ -61,7 +61,7 @@ from torch.distributions import Distribution, constraints
 from ._checks import as_list, as_size, as_tensor, check_count, check_finite, check_fraction
 from .distributions import cholesky_factor
 from .policy import DMPPolicy
-from .timing import DEFAULT_NODES
+from .timing import DEFAULT_NODES, TimePosterior
 from .viapoints import ViaPoint, observation_model, split_by_timing
 
 __all__ = ["MixturePolicy"]
@@ -340,6 +340,22 @@ class MixturePolicy(Distribution):
         for via in uncertain:
             posterior = posterior._condition_at_uncertain_time(via, max_components, nodes)
         return posterior
+
+    def via_point_time_posterior(self, via: ViaPoint, nodes: int = DEFAULT_NODES) -> TimePosterior:
+        """When the mixture passes ``via`` (at an uncertain time): p(t | y*) on the nodes.
+
+        Each component's posterior over the time (:meth:`DMPPolicy.via_point_time_posterior`)
+        weighted by the component's posterior weight r_k ∝ w_k p(y* | k), in log space.
+        """
+        if not isinstance(via, ViaPoint) or not via.has_uncertain_time:
+            raise ValueError("via must be a ViaPoint with time_std or time_window")
+        parts = [c.via_point_time_posterior(via, nodes) for c in self._unexpanded().components]
+        joint = self._unexpanded().logits + torch.stack([p.log_evidence for p in parts])
+        log_evidence = torch.logsumexp(joint, 0)
+        log_r = (joint - log_evidence)[:, None]  # (K, 1)
+        log_weights = torch.logsumexp(log_r + torch.stack([p.log_weights for p in parts]), 0)
+        density = (log_r.exp() * torch.stack([p.density for p in parts])).sum(0)
+        return TimePosterior(parts[0].times, log_weights, density, log_evidence)
 
     def _condition_at_uncertain_time(self, via: ViaPoint, max_components, nodes: int):
         # w'_{k,g} ∝ w_k p(y* | k) w_{g|k}: the component's evidence integrates over the

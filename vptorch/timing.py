@@ -36,7 +36,7 @@ import torch
 
 from ._checks import check_count
 
-__all__ = ["TimeMixture", "time_grid", "uncertain_time_mixture"]
+__all__ = ["TimeMixture", "TimePosterior", "time_grid", "uncertain_time_mixture"]
 
 DEFAULT_NODES = 33
 _TRUNCATION = 5.0  # the truncated normal's grid spans ±5 σ_t (mass outside: 6e-7)
@@ -107,6 +107,21 @@ class TimeMixture(NamedTuple):
         keep = mass > 0  # a group of nodes whose weights all underflowed holds nothing
         covariances = 0.5 * (covariances + covariances.mT)
         return mass[keep].log(), mean_matrices[keep], covariances[keep]
+
+
+class TimePosterior(NamedTuple):
+    """When a mixture of policies passes a via-point at an uncertain time: p(t | y*).
+
+    ``times`` (G,) the nodes, ``log_weights`` (G,) their normalised posterior weights,
+    ``density`` (G,) the posterior density there (as :class:`TimeMixture`'s), and
+    ``log_evidence`` the via-point's marginal likelihood under the whole mixture. With
+    r_k ∝ w_k p(y* | k), each node's weight and density are Σ_k r_k of the components'.
+    """
+
+    times: torch.Tensor
+    log_weights: torch.Tensor
+    density: torch.Tensor
+    log_evidence: torch.Tensor
 
 
 def time_grid(via, duration: float, nodes: int = DEFAULT_NODES, *, dtype=torch.float64,

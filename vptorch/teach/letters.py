@@ -29,7 +29,7 @@ from ..envs.letters import PAPER_GOAL_VARIANCE, PAPER_WEIGHT_VARIANCE, LetterTas
 from ..envs.letters import context_features as letter_features
 from ..policy import DMPPolicy
 from ..viapoints import ViaPoint
-from .session import TeachingError, check_number, rounded
+from .session import TeachingError, check_number, check_uncertain_time, rounded
 
 __all__ = ["LetterTeaching"]
 
@@ -127,29 +127,12 @@ class LetterTeaching:
                 raise TeachingError(f"position must lie within ten canvas sizes of the canvas "
                                     f"({W} × {H} px): {axis} = {value} is not in "
                                     f"[{-10 * size}, {11 * size}]", "position")
-        std, window = request.get("time_std"), request.get("time_window")
-        if std is None and window is None:
-            return {}
-        field = "time_std" if std is not None else "time_window"
-        if std is not None and window is not None:
-            raise TeachingError("give time_std or time_window, not both", "time_window")
-        if self.contextual:
+        if self.contextual and ("time_std" in request or "time_window" in request):
+            field = "time_std" if "time_std" in request else "time_window"
             raise TeachingError(f"{field}: an uncertain time is for single-context sessions "
                                 "(a contextual via-point's models are grouped by its time)",
                                 field)
-        if std is not None:
-            std = check_number(std, "time_std")
-            if not 0 < std <= self.duration:
-                raise TeachingError(f"time_std must be in (0, {self.duration}] s, got {std}",
-                                    "time_std")
-            return {"time_std": std}
-        if not isinstance(window, list) or len(window) != 2:
-            raise TeachingError("time_window must be [t0, t1] (seconds)", "time_window")
-        t0, t1 = (check_number(t, "time_window") for t in window)
-        if not 0 <= t0 < t1 <= self.duration:
-            raise TeachingError(f"time_window must have 0 <= t0 < t1 <= {self.duration}, got "
-                                f"{window}", "time_window")
-        return {"time_window": [t0, t1]}
+        return check_uncertain_time(request, self.duration)
 
     def models(self, given) -> list[ViaPoint]:
         """The via-points (or via-point models) that the given records stand for."""

@@ -23,7 +23,7 @@ from ..envs.obstacle import ObstacleTask
 from ..mixture import MixturePolicy
 from ..policy import DMPPolicy
 from ..viapoints import ViaPoint
-from .session import SingleContext, TeachingError, rounded
+from .session import SingleContext, TeachingError, check_uncertain_time, rounded
 
 __all__ = ["ObstacleTeaching"]
 
@@ -55,6 +55,9 @@ class ObstacleTeaching(SingleContext):
     name = "obstacle"
     position_size = 2
     correction_priors = ("policy",)  # a mixture's corrections re-weigh its components
+    # "Over here, at about this time": an uncertain time splits every component into one
+    # per time node, merged to at most max_components (2 per component).
+    via_point_fields = ("time_std", "time_window")
 
     def __init__(self, *, components: int = 4, seed: int = 0,
                  fallback_weight: float | None = None, display_steps: int = 100,
@@ -77,6 +80,7 @@ class ObstacleTeaching(SingleContext):
             for m in means])
         self.correction_fallback = None if self.fallback_weight is None else (
             self.start, self.fallback_weight)
+        self.max_components = 2 * components
         self.times = dmp.time_grid(int(display_steps))
         self.display_samples = int(display_samples)
 
@@ -93,24 +97,30 @@ class ObstacleTeaching(SingleContext):
         """The obstacle task's rewards (N,) of θ (N, P)."""
         return self.task(theta)
 
+    def check_via_point_fields(self, request: dict) -> dict:
+        """Validate an uncertain time (``time_std`` or ``time_window``), and refuse a position
+        beyond ten canvas sizes (the page cannot place one there, and such a path would
+        overflow the reward to −inf and stop learning)."""
+        dofs = request.get("dofs") or [0, 1]  # the session has checked them
+        for value, j in zip(request["position"], dofs, strict=True):
+            size = (CANVAS["width"], CANVAS["height"])[j]
+            if not -10 * size <= value <= 11 * size:
+                raise TeachingError(f"position must lie within ten canvas sizes of the canvas "
+                                    f"({CANVAS['width']} × {CANVAS['height']} px): "
+                                    f"{'xy'[j]} = {value}", "position")
+        return check_uncertain_time(request, self.duration)
+
     def models(self, given) -> list[ViaPoint]:
         """The via-points the given records (page pixels, px²) stand for, in task units."""
         out = []
         for g in given:
             dofs = g.get("dofs") or [0, 1]
-            position = []
-            for value, j in zip(g["position"], dofs, strict=True):
-                # The page cannot place a point beyond ten canvas sizes; such a path would
-                # overflow the reward (−inf) and stop learning.
-                size = (CANVAS["width"], CANVAS["height"])[j]
-                if not -10 * size <= value <= 11 * size:
-                    raise TeachingError(f"position must lie within ten canvas sizes of the "
-                                        f"canvas ({CANVAS['width']} × {CANVAS['height']} px): "
-                                        f"{'xy'[j]} = {value}", "position")
-                position.append(ORIGIN[0] + value / PIXELS if j == 0 else
-                                ORIGIN[1] - value / PIXELS)
+            position = [ORIGIN[0] + value / PIXELS if j == 0 else ORIGIN[1] - value / PIXELS
+                        for value, j in zip(g["position"], dofs, strict=True)]
             out.append(ViaPoint(g["time"], position, g["variance"] / PIXELS**2,
-                                dofs=g.get("dofs")))
+                                dofs=g.get("dofs"), time_std=g.get("time_std"),
+                                time_window=None if "time_window" not in g else
+                                tuple(g["time_window"])))
         return out
 
     def picture(self, policy: MixturePolicy, context=None) -> dict:

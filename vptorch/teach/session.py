@@ -59,7 +59,8 @@ class TeachingTask(Protocol):
     :meth:`check_via_point_fields` to validate them, and, for a mixture,
     ``correction_fallback`` = (π₀, λ): every via-point conditions the mixture with π₀ as one
     more component of weight λ (``MixturePolicy.condition(fallback=)``), kept only where it
-    takes the weight.
+    takes the weight, and ``max_components``, the cap on the components that a via-point at
+    an uncertain time splits the mixture into.
     """
 
     name: str
@@ -532,11 +533,12 @@ class TeachingSession:
             for i, record in enumerate(self._given):
                 if _has_uncertain_time(record):
                     others = models[:i] + models[i + 1:]
-                    before = self._base.condition(others) if others else self._base
+                    before = self._base.condition(others, **self._mixture_options()) \
+                        if others else self._base
                     at = before.via_point_time_posterior(models[i])
                     posteriors[i] = {"times": rounded(at.times, 6),
                                      "density": rounded(at.density, 6),
-                                     "mean_time": round(float(at.weights @ at.times), 6)}
+                                     "mean_time": round(float(at.log_weights.exp() @ at.times), 6)}
             self._time_posteriors = cached = (self._base, self._given, posteriors)
         for i, posterior in cached[2].items():
             shown[i]["time_posterior"] = posterior
@@ -627,10 +629,7 @@ class TeachingSession:
                 options = {} if radius is None else {"widen": radius}
                 if deform is not None:
                     options.update(deform=deform, deform_exploration=exploration)
-                fallback = getattr(self.task, "correction_fallback", None)
-                if fallback is not None:  # a mixture's: "a solution no component has"
-                    options.update(fallback=fallback[0], fallback_weight=fallback[1],
-                                   drop_fallback_below=FALLBACK_KEPT_ABOVE)
+                options.update(self._mixture_options())
                 policy = self._base.condition(self.task.models(given), **options)
         except ValueError as err:
             raise TeachingError(f"the via-point cannot be conditioned on: {err}",
@@ -639,6 +638,17 @@ class TeachingSession:
         notes = [str(w.message) for w in caught if issubclass(w.category, RuntimeWarning)]
         self._error = "; ".join(notes) if notes else None
         return policy
+
+    def _mixture_options(self) -> dict:
+        """A mixture task's conditioning options: its fallback, its cap on components."""
+        options = {}
+        fallback = getattr(self.task, "correction_fallback", None)
+        if fallback is not None:  # "a solution no component has"
+            options.update(fallback=fallback[0], fallback_weight=fallback[1],
+                           drop_fallback_below=FALLBACK_KEPT_ABOVE)
+        if getattr(self.task, "max_components", None) is not None:
+            options["max_components"] = self.task.max_components
+        return options
 
     def _append_reward(self) -> None:
         self.rewards.append(self._search.mean_reward())
@@ -718,6 +728,29 @@ def rounded(tensor: torch.Tensor, digits: int) -> list:
     """``tensor`` as nested lists rounded to ``digits`` decimals: what a page draws needs no
     more, and the state's JSON stays small and byte-stable."""
     return torch.round(tensor.detach().to(torch.float64), decimals=digits).tolist()
+
+
+def check_uncertain_time(request: dict, duration: float) -> dict:
+    """A request's uncertain time, validated: ``{"time_std": s}``, ``{"time_window": [t0,
+    t1]}`` or ``{}`` (a fixed time), for a movement of ``duration`` seconds."""
+    std, window = request.get("time_std"), request.get("time_window")
+    if std is None and window is None:
+        return {}
+    if std is not None and window is not None:
+        raise TeachingError("give time_std or time_window, not both", "time_window")
+    if std is not None:
+        std = check_number(std, "time_std")
+        if not 0 < std <= duration:
+            raise TeachingError(f"time_std must be in (0, {duration}] s, got {std}",
+                                "time_std")
+        return {"time_std": std}
+    if not isinstance(window, list) or len(window) != 2:
+        raise TeachingError("time_window must be [t0, t1] (seconds)", "time_window")
+    t0, t1 = (check_number(t, "time_window") for t in window)
+    if not 0 <= t0 < t1 <= duration:
+        raise TeachingError(f"time_window must have 0 <= t0 < t1 <= {duration}, got "
+                            f"{window}", "time_window")
+    return {"time_window": [t0, t1]}
 
 
 def _has_uncertain_time(record: dict) -> bool:

@@ -307,15 +307,13 @@ for (const key of ["rotation", "scale_x", "scale_y"]) {
   $(key).addEventListener("input", contextFromSliders);
 }
 
-// A mixture's page (the obstacle) says what its colours are; it takes via-points at fixed times.
+// A mixture's page (the obstacle) says what its colours are.
 function mixturePage() {
   $("hint").textContent = "Two solutions: each coloured path is a component of the mixture, " +
     "as opaque as its weight. Drag a point of one to where the point should pass at that " +
     "moment (or click): the via-point re-weighs the components by how well each explains it. " +
-    "Then learn, pause, correct, learn.";
+    "Unsure when? Set a timing uncertainty first. Then learn, pause, correct, learn.";
   $("target-label").textContent = "the disc and the goal";
-  for (const id of ["timing", "timing-label", "when-legend"]) $(id).style.display = "none";
-  $("timing").value = 0;
 }
 
 (async () => {
