@@ -167,10 +167,7 @@ def main() -> None:
     obstacle = ObstacleTask()
     start = DMPPolicy.from_prior(obstacle.dmp, goal_variance=0.01, weight_variance=400.0,
                                  y0=obstacle.y0, goal_mean=[1.0, 0.0])
-    means = start.sample((4,), generator=torch.Generator().manual_seed(0))
-    mixture = MixturePolicy(torch.zeros(4), [
-        DMPPolicy(obstacle.dmp, m[:, None], scale_tril=start.scale_tril, y0=obstacle.y0)
-        for m in means])
+    mixture = MixturePolicy.around_samples(start, 4, generator=torch.Generator().manual_seed(0))
     for rule in ("per_component", "em"):
         method = MixtureREPS(1.0, update=rule, fit_options={"min_variance": 1e-6})
         episodes = method.sample(mixture, 100, torch.Generator().manual_seed(1))

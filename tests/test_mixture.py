@@ -351,14 +351,10 @@ def test_the_obstacle_task_has_two_solutions_and_punishes_their_average():
 def test_em_reports_the_component_that_loses_its_support_and_per_component_keeps_both():
     from vptorch import PolicySearch
 
-    task, prior = obstacle_prior()
-    g = torch.Generator().manual_seed(1003)
-    starts = prior.sample((2,), generator=g)
-    components = [DMPPolicy(task.dmp, m[:, None], scale_tril=prior.scale_tril, y0=task.y0)
-                  for m in starts]
+    task, mixture = obstacle_mixture(2, seed=1003)
     runs = {}
     for update in ("em", "per_component"):
-        search = PolicySearch(MixturePolicy(torch.zeros(2), components), task, samples=60,
+        search = PolicySearch(mixture, task, samples=60,
                               epsilon=1.0, seed=0, fit_options={"min_variance": 1e-6},
                               mixture_update=update)
         search.run(12, progress=False)
@@ -369,7 +365,7 @@ def test_em_reports_the_component_that_loses_its_support_and_per_component_keeps
     torch.testing.assert_close(each.policy.weights, torch.full((2,), 0.5, dtype=torch.float64))
     assert all(r > each.rewards[0] for r in each.component_rewards)  # both were refined
     with pytest.raises(ValueError, match="mixture_update"):
-        PolicySearch(MixturePolicy(torch.zeros(2), components), task, samples=10,
+        PolicySearch(mixture, task, samples=10,
                      epsilon=1.0, mixture_update="nope")
 
 
@@ -379,14 +375,12 @@ def test_a_mixture_search_resumes_from_its_checkpoint_exactly(tmp_path):
     from 2 to 8, and the checkpoint holds whatever K there is)."""
     from vptorch import PolicySearch, ScheduledTeacher
 
-    task, prior = obstacle_prior()
-    starts = prior.sample((2,), generator=torch.Generator().manual_seed(1004))
-    components = [DMPPolicy(task.dmp, m[:, None], scale_tril=prior.scale_tril, y0=task.y0)
-                  for m in starts]
+    task, mixture = obstacle_mixture(2, seed=1004)
+    prior = obstacle_prior()[1]
 
     def make(**kwargs):
         teacher = ScheduledTeacher({2: [ViaPoint(0.5, [0.5, 0.35], 1e-3, time_std=0.1)]})
-        return PolicySearch(MixturePolicy(torch.zeros(2), components), task, samples=40,
+        return PolicySearch(mixture, task, samples=40,
                             epsilon=1.0, seed=3, fit_options={"min_variance": 1e-6},
                             teacher=teacher, max_components=8, **kwargs)
 
@@ -409,10 +403,10 @@ def test_a_mixture_search_resumes_from_its_checkpoint_exactly(tmp_path):
     with pytest.raises(ValueError, match="MixturePolicy search only"):
         PolicySearch(prior, task, samples=10, epsilon=1.0, max_components=4)
     with pytest.raises(ValueError, match="max_components must be an integer >= 1"):
-        PolicySearch(MixturePolicy(torch.zeros(2), components), task, samples=10,
+        PolicySearch(mixture, task, samples=10,
                      epsilon=1.0, max_components=0)
     with pytest.raises(ValueError, match="single Gaussian's search"):
-        PolicySearch(MixturePolicy(torch.zeros(2), components), task, samples=10,
+        PolicySearch(mixture, task, samples=10,
                      epsilon=1.0, correction_deformation=True)
 
 
@@ -539,13 +533,29 @@ def test_the_mixture_shares_match_scipy_densities_and_a_brute_force_dual():
         em_shares(rewards, log_joint[:3], 0.7)
 
 
+def test_a_mixture_around_prior_samples_is_centred_at_them_with_the_prior_s_covariance():
+    task, prior = obstacle_prior()
+    mixture = MixturePolicy.around_samples(prior, 3, generator=torch.Generator().manual_seed(9))
+    samples = prior.sample((3,), generator=torch.Generator().manual_seed(9))
+    torch.testing.assert_close(torch.stack([c.mean for c in mixture.components]), samples,
+                               rtol=0, atol=0)
+    for c in mixture.components:
+        torch.testing.assert_close(c.covariance_matrix, prior.covariance_matrix, rtol=0, atol=0)
+    torch.testing.assert_close(mixture.weights, torch.full((3,), 1 / 3, dtype=torch.float64))
+    with pytest.raises(ValueError, match="num_components must be an integer >= 1"):
+        MixturePolicy.around_samples(prior, 0)
+    contextual = DMPPolicy.from_prior(task.dmp, goal_variance=1.0, weight_variance=1.0,
+                                      y0=task.y0, num_features=2,
+                                      context=torch.tensor([0.5, 1.0]))
+    with pytest.raises(TypeError, match="single-context DMPPolicy"):
+        MixturePolicy.around_samples(contextual, 2)
+
+
 def obstacle_mixture(num_components, seed):
     """The obstacle task and a mixture of the prior's shape centred at prior samples."""
     task, prior = obstacle_prior()
-    starts = prior.sample((num_components,), generator=torch.Generator().manual_seed(seed))
-    return task, MixturePolicy(torch.zeros(num_components), [
-        DMPPolicy(task.dmp, m[:, None], scale_tril=prior.scale_tril, y0=task.y0)
-        for m in starts])
+    return task, MixturePolicy.around_samples(prior, num_components,
+                                              generator=torch.Generator().manual_seed(seed))
 
 
 def test_mixture_reps_in_ones_own_loop_is_policy_search_to_the_last_digit():

@@ -67,11 +67,8 @@ def main(argv=None) -> dict:
     fit = {"min_variance": 1e-6}
 
     def mixture(seed):
-        starts = prior.sample((args.components,), generator=torch.Generator().manual_seed(
-            50_000 + seed))
-        return MixturePolicy(torch.zeros(args.components), [
-            DMPPolicy(task.dmp, m[:, None], scale_tril=prior.scale_tril, y0=task.y0)
-            for m in starts])
+        return MixturePolicy.around_samples(prior, args.components,
+                                            generator=torch.Generator().manual_seed(50_000 + seed))
 
     def imitation(seed):
         demos = demonstrations(prior, seed)

@@ -126,6 +126,20 @@ class MixturePolicy(Distribution):
         self.components = components
         super().__init__(torch.Size(), first.event_shape, validate_args=validate_args)
 
+    @classmethod
+    def around_samples(cls, prior: DMPPolicy, num_components: int, *,
+                       generator: torch.Generator | None = None) -> MixturePolicy:
+        """K equally weighted components centred at K samples of ``prior``, each with the
+        prior's covariance: a mixture search's start (``train/multimodal.py``, the obstacle
+        studio). ``prior`` is a single-context :class:`~vptorch.DMPPolicy`."""
+        if not isinstance(prior, DMPPolicy) or prior.num_features != 1 or prior.batch_shape:
+            raise TypeError("prior must be one single-context DMPPolicy (F = 1, batch shape ())")
+        num_components = check_count(num_components, "num_components")
+        means = prior.sample((num_components,), generator=generator)
+        return cls(torch.zeros(num_components), [
+            DMPPolicy(prior.dmp, m[:, None], scale_tril=prior.scale_tril, y0=prior.y0,
+                      yd0=prior.yd0) for m in means])
+
     # ------------------------------------------------------------------ basics
     @property
     def weights(self) -> torch.Tensor:

@@ -18,7 +18,7 @@ import math
 
 import torch
 
-from .._checks import check_fraction
+from .._checks import check_count, check_fraction
 from ..envs.obstacle import ObstacleTask
 from ..mixture import MixturePolicy
 from ..policy import DMPPolicy
@@ -62,8 +62,7 @@ class ObstacleTeaching(SingleContext):
     def __init__(self, *, components: int = 4, seed: int = 0,
                  fallback_weight: float | None = None, display_steps: int = 100,
                  display_samples: int = 12) -> None:
-        if isinstance(components, bool) or not isinstance(components, int) or components < 1:
-            raise ValueError(f"components must be an integer >= 1, got {components!r}")
+        components = check_count(components, "components")
         self.fallback_weight = None if fallback_weight is None else check_fraction(
             fallback_weight, "fallback_weight")
         self.task = ObstacleTask()
@@ -73,11 +72,8 @@ class ObstacleTeaching(SingleContext):
         # train/multimodal.py's prior and starts.
         self.start = DMPPolicy.from_prior(dmp, goal_variance=0.01, weight_variance=400.0,
                                           y0=self.task.y0, goal_mean=[1.0, 0.0])
-        means = self.start.sample((components,),
-                                  generator=torch.Generator().manual_seed(50_000 + self.seed))
-        self.prior = MixturePolicy(torch.zeros(components), [
-            DMPPolicy(dmp, m[:, None], scale_tril=self.start.scale_tril, y0=self.task.y0)
-            for m in means])
+        self.prior = MixturePolicy.around_samples(
+            self.start, components, generator=torch.Generator().manual_seed(50_000 + self.seed))
         self.correction_fallback = None if self.fallback_weight is None else (
             self.start, self.fallback_weight)
         self.max_components = 2 * components
