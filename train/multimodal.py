@@ -10,7 +10,7 @@ Methods (``vptorch.envs.ObstacleTask``: pass a disc above or below):
   on the Gaussian imitated from a teacher's 10 demonstrations, 5 above and 5 below (the
   paper's initial policy comes from demonstrations): its mean is their average, into the disc.
 - ``mixture``: a MixturePolicy of ``--components`` Gaussians started at prior samples, each
-  refined by REPS on its own episodes (``mixture_update="per_component"``).
+  refined by REPS on its own episodes (``vptorch.methods.MixtureREPS``, per component).
 - ``mixture_via_point``: the same, and after ``--via-after`` iterations the teacher gives one
   via-point above the obstacle; its marginal likelihoods move the weight to the upper
   solution, and learning goes on.
