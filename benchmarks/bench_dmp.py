@@ -154,6 +154,26 @@ def main() -> None:
     report("2 via-points, σ_y = 1e-30 (covariance form)", t_exact, baseline=t_loose,
            baseline_name="information form")
 
+    header("A mixture of 4 on one via-point (the obstacle studio's drag) against its 4 components")
+    from vptorch import MixturePolicy
+    from vptorch.envs import ObstacleTask
+
+    obstacle = ObstacleTask()
+    start = DMPPolicy.from_prior(obstacle.dmp, goal_variance=0.01, weight_variance=400.0,
+                                 y0=obstacle.y0, goal_mean=[1.0, 0.0])
+    mixture = MixturePolicy.around_samples(start, 4, generator=torch.Generator().manual_seed(0))
+    drag = ViaPoint(0.11, [0.5, 0.25], 6.25e-6)
+    t_mixture, t_parts = timeit_pair(
+        lambda: mixture.condition([drag]),
+        lambda: [c.condition([drag]) for c in mixture.components], number=20, repeat=20)
+    report("the 4 components, each conditioned", t_parts)
+    report("the mixture (posteriors and their evidence)", t_mixture, baseline=t_parts,
+           baseline_name="the components")
+    unsure = ViaPoint(0.11, [0.5, 0.25], 6.25e-6, time_std=0.05)
+    t_unsure = timeit(lambda: mixture.condition([unsure], max_components=8), number=5)
+    report("the same at an uncertain time (σ_t = 0.05 s, 8 kept)", t_unsure, baseline=t_mixture,
+           baseline_name="a fixed time")
+
 
 if __name__ == "__main__":
     main()
