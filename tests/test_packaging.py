@@ -27,6 +27,7 @@ def test_a_wheel_install_runs_the_insertion_task_outside_the_checkout(tmp_path):
     (wheel,) = wheels.glob("vptorch-*.whl")
     names = zipfile.ZipFile(wheel).namelist()
     assert "vptorch/models/arm7.urdf" in names
+    assert "vptorch/py.typed" in names  # PEP 561: type checkers read the hints
     assert any(n.startswith("vptorch/teach/static/") for n in names)
     venv = tmp_path / "venv"
     # The venv sees the installed dependencies (torch, MuJoCo, ...) but its own site
@@ -41,3 +42,12 @@ def test_a_wheel_install_runs_the_insertion_task_outside_the_checkout(tmp_path):
     out = subprocess.run([str(python), "-c", PROBE.format(venv=venv)], cwd=outside,
                          check=True, capture_output=True, text=True).stdout
     assert str(venv) in out
+
+
+def test_the_package_type_checks():
+    """vptorch ships py.typed, so its hints must hold: mypy on the package (pyproject's
+    [tool.mypy]) finds no error."""
+    pytest.importorskip("mypy")
+    done = subprocess.run([sys.executable, "-m", "mypy", "--no-incremental"], cwd=ROOT,
+                          capture_output=True, text=True, timeout=600)
+    assert done.returncode == 0, done.stdout + done.stderr

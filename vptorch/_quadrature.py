@@ -45,9 +45,9 @@ def affine_rows(A: torch.Tensor, tau_squared: float, basis: Callable, times: tor
     query_index = inverse[num_panels + 1 :]  # position of each query time among the breaks
 
     start, end = breaks[:-1], breaks[1:]
-    nodes, weights = np.polynomial.legendre.leggauss(_QUADRATURE_NODES)
-    nodes = torch.as_tensor(nodes, dtype=torch.float64, device=device)
-    weights = torch.as_tensor(weights, dtype=torch.float64, device=device)
+    x, w = np.polynomial.legendre.leggauss(_QUADRATURE_NODES)
+    nodes = torch.as_tensor(x, dtype=torch.float64, device=device)
+    weights = torch.as_tensor(w, dtype=torch.float64, device=device)
     half = (0.5 * (end - start)).unsqueeze(-1)  # (N, 1)
     s = start.unsqueeze(-1) + half * (nodes + 1.0)  # (N, Q) quadrature nodes
     # e^{A (end - s)} b with b = (0, τ²): the impulse response of the state, Eq. (8).

@@ -119,6 +119,8 @@ class CartesianViaPoint:
                              f"{tuple(position.shape)}")
         self.position = position
         self.variance = _variance(variance, "variance", dtype)
+        self.orientation: torch.Tensor | None
+        self.orientation_variance: torch.Tensor | None
         if orientation is None:
             if orientation_variance is not None:
                 raise ValueError("orientation_variance needs an orientation")
@@ -137,7 +139,7 @@ class CartesianViaPoint:
     @property
     def noise(self) -> torch.Tensor:
         """σ² of each observed row, (rows,)."""
-        if self.orientation is None:
+        if self.orientation_variance is None:  # no orientation given
             return self.variance
         return torch.cat([self.variance, self.orientation_variance])
 
@@ -247,9 +249,9 @@ def condition_cartesian(policy, via_points, *, max_iterations: int = 20,
         mean_matrix = mean_matrix + torch.nn.functional.pad(
             shift.unsqueeze(-1), (F - 1, 0))
     posterior = policy.with_parameters(mean_matrix, result.scale_tril)
-    errors = model.errors(posterior.loc.detach())
-    fit = CartesianFit(result.iterations, result.converged, *errors, result.configuration,
-                       result.jacobian)
+    position_error, orientation_error = model.errors(posterior.loc.detach())
+    fit = CartesianFit(result.iterations, result.converged, position_error, orientation_error,
+                       result.configuration, result.jacobian)
     if warn:
         _warn(fit, via_points, max_iterations, reached)
     return posterior, fit
@@ -474,8 +476,8 @@ class _Model:
             for pose in (False, True):  # the IK takes all orientations or none
                 index = [i for i, o in enumerate(self.orientation) if (o is not None) == pose]
                 if index:
-                    rotation = torch.stack([self.orientation[i] for i in index]) if pose \
-                        else None
+                    rotation = torch.stack([o for o in self.orientation if o is not None]) \
+                        if pose else None
                     _, _, error = self.kinematics.inverse(self.position[index], rotation,
                                                           seeds[index], tolerance=1e-3)
                     reached[index] = error < 1e-3
@@ -546,7 +548,7 @@ class _Model:
         better = torch.isfinite(values[1:]) & (values[1:] < values[0])
         return int(better.nonzero()[0]) if bool(better.any()) else None
 
-    def errors(self, theta: torch.Tensor):
+    def errors(self, theta: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """Position (n,) and orientation (n,) errors of θ (NaN where none is given)."""
         residual, errors = self.residuals(self.configurations(theta))
         p = residual[~self.is_rotation].unflatten(0, (-1, 3)).norm(dim=-1)

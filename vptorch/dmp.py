@@ -156,9 +156,10 @@ class DMP:
         self._centers = centers
         self._widths = widths
         self._cache: OrderedDict[tuple, _Grid] = OrderedDict()
-        self._recent = None  # (times' mark, (derivative, device), grid)
-        self._recent_start = None  # ((dtype, device), y0's mark, ẏ0's mark, (…, D, 2))
-        self._recent_expanded = None  # (starts, batch shape, starts broadcast to it)
+        self._recent: tuple | None = None  # (times' mark, (derivative, device), grid)
+        # ((dtype, device), y0's mark, ẏ0's mark, (…, D, 2))
+        self._recent_start: tuple | None = None
+        self._recent_expanded: tuple | None = None  # (starts, batch shape, broadcast starts)
 
     # ------------------------------------------------------------------ properties
     num_dofs = property(lambda self: self._num_dofs, doc="D, the number of DoFs.")

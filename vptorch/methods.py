@@ -36,6 +36,7 @@ from __future__ import annotations
 
 import inspect
 import pickle
+from typing import Any
 
 import torch
 
@@ -98,8 +99,8 @@ class REPS(SearchMethod):
         self.fit_options = as_options(fit_options, "fit_options", FIT_OPTIONS)
 
     def options(self) -> dict:
-        options = {"epsilon": self.epsilon, "kl_bound": self.kl_bound,
-                   "covariance_kl_bound": self.covariance_kl_bound}
+        options: dict = {"epsilon": self.epsilon, "kl_bound": self.kl_bound,
+                         "covariance_kl_bound": self.covariance_kl_bound}
         if self.fit_options:  # only when given: fingerprints without them stay as they were
             options["fit_options"] = json_options(self.fit_options)
         return options
@@ -240,8 +241,8 @@ class CMAES(SearchMethod):
         self.sigma0 = check_positive(sigma0, "sigma0")
         self.seed = check_count(seed, "seed", minimum=0)
         self.cma_options = as_options(options, "options")
-        self._es = None
-        self._frame = None  # (μ₀, L₀) of the frame pycma runs in
+        self._es: Any = None  # pycma's CMAEvolutionStrategy, from the first update on
+        self._frame: Any = None  # (μ₀, L₀) of the frame pycma runs in
         self._returned = None  # the policy this method returned last
 
     def options(self) -> dict:

@@ -375,15 +375,16 @@ class MixturePolicy(Distribution):
         # w'_{k,g} ∝ w_k p(y* | k) w_{g|k}: the component's evidence integrates over the
         # via-point's time; w_{g|k} are its nodes' posterior weights (vptorch.timing).
         per = nodes if max_components is None else max(1, max_components // self.num_components)
-        logits, components = [], []
+        parts: list[torch.Tensor] = []
+        components = []
         for log_w, component in zip(self.logits, self.components, strict=True):
             times = component.via_point_time_posterior(via, nodes)
             log_nodes, means, covariances = times.merged(per, component.context)
-            logits.append(log_w + times.log_evidence + log_nodes)
+            parts.append(log_w + times.log_evidence + log_nodes)
             components += [component.with_parameters(m, cholesky_factor(s, "the posterior "
                                                                           "covariance"))
                            for m, s in zip(means, covariances, strict=True)]
-        logits = torch.cat(logits)
+        logits = torch.cat(parts)
         return MixturePolicy(logits - torch.logsumexp(logits, 0), components)
 
     def __repr__(self) -> str:

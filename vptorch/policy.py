@@ -136,7 +136,7 @@ class DMPPolicy(LinearGaussian):
         ``deform_exploration="posterior"`` gives the same mean with the model's exact
         posterior covariance, which keeps the deformation's uncertainty as exploration.
         """
-        via_points = ([via_points] if is_via_point(via_points)
+        via_points = ([via_points] if is_via_point(via_points)  # type: ignore[list-item]
                       else as_list(via_points, "via_points", "ViaPoint"))
         if not via_points:
             return self

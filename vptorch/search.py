@@ -27,6 +27,7 @@ import pickle
 import warnings
 from collections.abc import Callable, Sequence
 from pathlib import Path
+from typing import cast
 
 import torch
 
@@ -144,6 +145,8 @@ class PolicySearch:
         with other settings is refused instead of resumed.
     """
 
+    component_rewards: list[float]  # a mixture's: every component's mean reward, when known
+
     def __init__(self, policy: DMPPolicy, task: Callable, *, samples: int,
                  epsilon: float | None = None, method=None,
                  via_points: Sequence[ViaPoint] | None = None, teacher=None,
@@ -188,7 +191,7 @@ class PolicySearch:
         if method is None:
             if epsilon is None:
                 raise TypeError("PolicySearch needs epsilon= (REPS's KL bound) or method=")
-            self.epsilon = check_positive(epsilon, "epsilon")
+            self.epsilon: float | None = check_positive(epsilon, "epsilon")
         else:
             needed = ("update", "options", "state_dict", "load_state_dict")
             if not all(callable(getattr(method, name, None)) for name in needed):
@@ -225,7 +228,7 @@ class PolicySearch:
             extra = {} if contexts is None else {"baseline_features": baseline_features}
             if isinstance(policy, MixturePolicy):
                 kind, extra = MixtureREPS, {"update": mixture_update}
-            method = kind(self.epsilon, kl_bound=self.kl_bound,
+            method = kind(cast(float, self.epsilon), kl_bound=self.kl_bound,  # set above
                           covariance_kl_bound=self.covariance_kl_bound,
                           fit_options=self.fit_options, **extra)
         elif contexts is not None and not getattr(method, "contextual", False):
@@ -303,9 +306,9 @@ class PolicySearch:
         if isinstance(self.policy, MixturePolicy) and self.mixture_update != "per_component" \
                 and not self.custom_method:  # only when not the default, as above
             fingerprint["mixture_update"] = self.mixture_update
-        options = getattr(self.teacher, "options", None)
-        if callable(options):  # what it will say (a schedule), where the teacher can tell
-            fingerprint["teacher_options"] = options()
+        describe = getattr(self.teacher, "options", None)
+        if callable(describe):  # what it will say (a schedule), where the teacher can tell
+            fingerprint["teacher_options"] = describe()
         for key in ("contexts", "baseline_features"):  # callables: by name (only when set)
             f = getattr(self, key)
             if f is not None:
@@ -510,7 +513,7 @@ class PolicySearch:
     # ------------------------------------------------------------------ checkpoints
     def state_dict(self) -> dict:
         """Tensors and JSON only, so ``torch.load(..., weights_only=True)`` can open it."""
-        state = {"version": _CHECKPOINT_VERSION, "iteration": self.iteration}
+        state: dict = {"version": _CHECKPOINT_VERSION, "iteration": self.iteration}
         if isinstance(self.policy, MixturePolicy):
             # K may have grown since the start (a via-point at an uncertain time splits
             # every component), so the components are stored stacked, whatever their count.
@@ -569,7 +572,7 @@ class PolicySearch:
     def _policy_from_state(self, state: dict):
         old = self.policy
         mixture = isinstance(old, MixturePolicy)
-        template = old.components[0] if mixture else old
+        template = old.components[0] if isinstance(old, MixturePolicy) else old
         like = template.mean_matrix
         mean_matrix = state["mean_matrix"].to(like)
         scale_tril = state["scale_tril"].to(like)

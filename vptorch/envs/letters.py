@@ -150,10 +150,10 @@ class LetterTask:
                         x = sx * c * rel[:, 0] - sy * s_ * rel[:, 1]
                         y = sx * s_ * rel[:, 0] + sy * c * rel[:, 1]
                         boxes.append((x.min(), y.min(), x.max(), y.max()))
-            boxes = np.array(boxes)
-            x0, y0 = boxes[:, 0].min() - margin, boxes[:, 1].min() - margin
-            width = int(math.ceil(boxes[:, 2].max() + margin - x0))
-            height = int(math.ceil(boxes[:, 3].max() + margin - y0))
+            extent = np.array(boxes)
+            x0, y0 = extent[:, 0].min() - margin, extent[:, 1].min() - margin
+            width = int(math.ceil(extent[:, 2].max() + margin - x0))
+            height = int(math.ceil(extent[:, 3].max() + margin - y0))
             origin = (-x0 - (start[0] - lo[0]) * scale, -y0 - (hi[1] - start[1]) * scale)
         else:
             width = int(math.ceil((hi[0] - lo[0]) * scale + 2 * margin))
@@ -194,12 +194,13 @@ class LetterTask:
 
     def render_target(self, context: torch.Tensor | None = None) -> torch.Tensor:
         """The target image (H, W), or a batch (N, H, W) for contexts Φ (N, 5)."""
-        images = None
+        images: torch.Tensor | None = None
         for stroke in self._pixel_strokes:  # strokes separately: no ink between them
             if context is not None:
                 stroke = self.transform(stroke, context)
             ink = self.rasterizer(stroke)
             images = ink if images is None else images | ink
+        assert images is not None  # a word has at least one stroke (checked at init)
         return images
 
     # ------------------------------------------------------------------ the teacher

@@ -84,10 +84,11 @@ class Rasterizer:
         for a in range(1, max(self._row_reach.values()) + 1):
             across.append(across[a - 1] | hits[:, :, span - a : span - a + w]
                           | hits[:, :, span + a : span + a + w])
-        ink = None
-        for dy, a in self._row_reach.items():
-            row = across[a][:, span + dy : span + dy + h]
-            ink = row.clone() if ink is None else ink.bitwise_or_(row)
+        rows = iter(self._row_reach.items())
+        dy, a = next(rows)  # _row_reach holds the centre row at least
+        ink = across[a][:, span + dy : span + dy + h].clone()
+        for dy, a in rows:
+            ink.bitwise_or_(across[a][:, span + dy : span + dy + h])
         return ink.reshape(*batch, h, w)
 
     @staticmethod

@@ -90,5 +90,6 @@ def render_insertion(box, qpos, paths: Sequence = (), **options) -> np.ndarray:
     from .insertion import BoxGeometry, build_model
 
     if not isinstance(box, BoxGeometry):
-        box = BoxGeometry(**{k: tuple(v) if isinstance(v, list) else v for k, v in box.items()})
+        fields: dict = {k: tuple(v) if isinstance(v, list) else v for k, v in box.items()}
+        box = BoxGeometry(**fields)
     return render_scene(build_model(box), qpos, paths, **options)

@@ -279,8 +279,8 @@ def creps_weights(rewards, features, epsilon: float, *, tol: float = 1e-9,
                 f"creps_weights did not converge ({reason}): the dual's gradient residual "
                 f"(KL - epsilon and the feature match) is {residual:.3g} > tol = {tol:g}",
                 RuntimeWarning, stacklevel=2)
-    eta = float(params[0]) * spread
+    temperature = float(params[0]) * spread
     v = torch.zeros(F, dtype=torch.float64, device=X.device)
     v[active] = params[1:] * spread / col_scale[active]
     # The weights of the scaled problem are the weights: softmax ignores the shift.
-    return w.to(rewards.dtype), rewards.new_tensor(eta), v.to(rewards.dtype)
+    return w.to(rewards.dtype), rewards.new_tensor(temperature), v.to(rewards.dtype)

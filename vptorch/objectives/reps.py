@@ -84,7 +84,8 @@ class REPSLoss(LossModule):
         self.policy = policy
         self.epsilon = check_positive(epsilon, "epsilon")
         self._batch = None  # (θ, R[, Φ]) of the last batch, its weights and metrics
-        self._reference = None  # the policy's (A, L) when that batch was first seen
+        # The policy's (A, L) when that batch was first seen.
+        self._reference: tuple[torch.Tensor, torch.Tensor] | None = None
 
     def _forward_value_estimator_keys(self, **kwargs) -> None:
         pass  # no value estimator
@@ -153,6 +154,13 @@ class REPSLoss(LossModule):
                            self.policy.scale_tril.detach().clone())
         return weights, metrics
 
+    def _sampling_policy(self, context) -> LinearGaussian:
+        """The policy as it was when this batch was first weighted: the one that sampled it."""
+        if self._reference is None:
+            raise RuntimeError("no batch has been weighted yet")  # _weights sets it first
+        mean_matrix, scale_tril = self._reference
+        return LinearGaussian(mean_matrix, scale_tril=scale_tril, context=context)
+
     def fit_(self, tensordict: TensorDictBase, *, kl_bound: float | None = None,
              covariance_kl_bound: float | None = None, **fit_options) -> TensorDictBase:
         """The M-step in closed form, in place: the policy becomes the weighted fit.
@@ -166,8 +174,7 @@ class REPSLoss(LossModule):
         theta, rewards, context = self._episodes(tensordict)
         weights, metrics = self._weights(theta, rewards, context)
         mean_matrix, covariance = fn.weighted_fit(theta, weights, context, **fit_options)
-        sampler = LinearGaussian(self._reference[0], scale_tril=self._reference[1],
-                                 context=context)
+        sampler = self._sampling_policy(context)
         alpha = beta = 1.0
         if covariance_kl_bound is not None:
             mean_matrix, covariance, alpha, beta = fn.decoupled_kl_update(
@@ -180,8 +187,7 @@ class REPSLoss(LossModule):
         self.policy.set(mean_matrix=mean_matrix, covariance_matrix=covariance)
         with torch.no_grad():
             fitted = self.policy(context)
-            reference = LinearGaussian(self._reference[0], scale_tril=self._reference[1],
-                                       context=context)
+            reference = self._sampling_policy(context)
             policy_kl = kl_divergence(fitted, reference).mean()
         out = {"kl": fn.kl_to_uniform(weights), "ess": fn.effective_sample_size(weights),
                "policy_kl": policy_kl, "alpha": torch.tensor(alpha, dtype=torch.float64),
@@ -197,8 +203,7 @@ class REPSLoss(LossModule):
         pi = self.policy(context)
         log_prob = pi.log_prob(theta.to(pi.loc.dtype))
         loss = -(weights.detach().to(log_prob.dtype) * log_prob).sum()
-        reference = LinearGaussian(self._reference[0], scale_tril=self._reference[1],
-                                   context=context)
+        reference = self._sampling_policy(context)
         with torch.no_grad():
             policy_kl = kl_divergence(pi, reference).mean()
         out = {

@@ -76,7 +76,7 @@ class InsertionTeaching(SingleContext):
         if "dofs" in request:
             raise TeachingError("a Cartesian via-point has no dofs (it observes the tip)",
                                 "dofs")
-        out = {}
+        out: dict = {}
         if "orientation" in request and request["orientation"] is not None:
             q = request["orientation"]
             if not isinstance(q, list) or len(q) != 4:

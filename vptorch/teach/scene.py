@@ -26,6 +26,7 @@ from viser.extras import ViserUrdf
 
 from ..corrections import PRIOR_LABELS
 from ..kinematics import model_path
+from .insertion import InsertionTeaching
 from .session import TeachingError, TeachingSession
 
 __all__ = ["InsertionScene"]
@@ -49,12 +50,13 @@ class InsertionScene:
 
     def __init__(self, session: TeachingSession, *, host: str = "127.0.0.1", port: int = 8080,
                  poll: float = 0.25) -> None:
-        self.session, self.teaching = session, session.task
+        self.session = session
+        self.teaching: InsertionTeaching = session.task  # type: ignore[assignment]
         self.server = viser.ViserServer(host=host, port=port, verbose=False)
         self.target_position: np.ndarray | None = None  # where the teacher put the gizmo
         self.target_wxyz: np.ndarray | None = None
         self.message = ""
-        self._drawn = None
+        self._drawn: tuple | None = None
         self._lock = threading.Lock()
         # viser's handler threads (buttons, the slider) and the poller all draw; each redraw
         # replaces the same named nodes, and a node that another thread has just replaced
@@ -234,7 +236,7 @@ class InsertionScene:
         self.status.content = "  \n".join(lines)
         prior = PRIOR_LABELS[state["correction_prior"]["prior"]]
         if self.prior_menu.value != prior:  # undo, redo or the API changed it
-            self.prior_menu.value = prior
+            self.prior_menu.value = prior  # type: ignore[misc]  # viser types it read-only
         self.rewards.data = (np.asarray(state["reward_samples"], dtype=float),
                              np.maximum(-np.asarray(state["rewards"], dtype=float), 1e-6))
         self._drawn = _drawn_key(state)

@@ -132,13 +132,23 @@ def _context(session: TeachingSession, body) -> None:
     session.set_context(body)
 
 
+def _bodiless(action: str):
+    """The request handler of a session action that takes no body (``undo``, ``pause``, …)."""
+
+    def act(session: TeachingSession, body) -> None:
+        _no_body(body, action)
+        getattr(session, action)()
+
+    return act
+
+
 ACTIONS = {
     "/api/via-points": lambda s, body: s.add_via_point(body),
-    "/api/undo": lambda s, body: (_no_body(body, "undo"), s.undo()),
-    "/api/redo": lambda s, body: (_no_body(body, "redo"), s.redo()),
-    "/api/reset": lambda s, body: (_no_body(body, "reset"), s.reset()),
+    "/api/undo": _bodiless("undo"),
+    "/api/redo": _bodiless("redo"),
+    "/api/reset": _bodiless("reset"),
     "/api/learn": _learn,
-    "/api/pause": lambda s, body: (_no_body(body, "pause"), s.pause()),
+    "/api/pause": _bodiless("pause"),
     "/api/context": _context,
     "/api/correction-prior": lambda s, body: s.set_correction_prior(body),
 }
@@ -158,7 +168,7 @@ class StudioServer(ThreadingHTTPServer):
     def url(self) -> str:
         """Where the studio's page is served (``http://host:port``)."""
         host, port = self.server_address[:2]
-        return f"http://{host}:{port}"
+        return f"http://{host!s}:{port}"
 
     def start(self) -> threading.Thread:
         """Serve in a background thread (for tests and notebooks)."""

@@ -209,7 +209,7 @@ class TeachingSession:
         self._given: list[dict] = []
         self._taught: list[dict] = []  # via-points folded into the base by learning
         self._policy = task.prior
-        self._time_posteriors = None  # (base, given, {index: posterior}) for the page
+        self._time_posteriors: tuple | None = None  # (base, given, {index: posterior})
         self.rewards: list[float] = [self._search.mean_reward()]
         self.reward_samples: list[int] = [0]
         if log_path is not None:
@@ -406,7 +406,9 @@ class TeachingSession:
                 raise TeachingError("learning is already running; pause it first", "learn")
             self._push_undo()
             self._record({"action": "learn", "iterations": n})
-            running = _Running(threading.Thread(target=self._learn_loop, daemon=True), n)
+            # The thread's target reads ``running`` when it starts, after the assignment.
+            running = _Running(threading.Thread(target=lambda: self._learn_loop(running),
+                                                daemon=True), n)
             self._running = running
             self._error = None
         running.thread.start()
@@ -641,13 +643,14 @@ class TeachingSession:
 
     def _mixture_options(self) -> dict:
         """A mixture task's conditioning options: its fallback, its cap on components."""
-        options = {}
+        options: dict = {}
         fallback = getattr(self.task, "correction_fallback", None)
         if fallback is not None:  # "a solution no component has"
             options.update(fallback=fallback[0], fallback_weight=fallback[1],
                            drop_fallback_below=FALLBACK_KEPT_ABOVE)
-        if getattr(self.task, "max_components", None) is not None:
-            options["max_components"] = self.task.max_components
+        cap = getattr(self.task, "max_components", None)
+        if cap is not None:
+            options["max_components"] = cap
         return options
 
     def _append_reward(self) -> None:
@@ -666,8 +669,7 @@ class TeachingSession:
         self._record({"action": "iterate", "iteration": self.iteration,
                       "reward": entry["reward"]})
 
-    def _learn_loop(self) -> None:
-        running = self._running
+    def _learn_loop(self, running: _Running) -> None:
         try:
             while running.done < running.requested and not running.stop.is_set():
                 with self._lock:
