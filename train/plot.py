@@ -532,14 +532,20 @@ def plot_teach_obstacle(results: dict, stem: Path) -> list[Path]:
                     alpha=max(w, 0.15), label=f"{k}: w = {w:.2f}")
         if via is not None:
             ax.plot(*via, "k*", ms=12)
-        ax.set(title=title, aspect="equal", xlim=(-0.1, 1.1), ylim=(-0.6, 0.6))
+        ax.set(title=title, xlabel="x", ylabel="y", aspect="equal", xlim=(-0.1, 1.1),
+               ylim=(-0.6, 0.6))
         ax.title.set_fontsize(9)
         ax.legend(fontsize=6, loc="lower right")
     teacher = results["methods"]["teacher"]
-    axes[-1].plot(teacher["samples"], teacher["rewards"][0], "o-", color="#2f9e44", ms=3)
-    axes[-1].set(xlabel="samples", ylabel="reward of the heaviest component's mean",
-                 yscale="symlog", title="reward")
-    axes[-1].title.set_fontsize(9)
+    ax = axes[-1]
+    # −reward spans decades (a collision's −23 to a detour's −0.3): a log axis, lower better.
+    ax.plot(teacher["samples"], -np.asarray(teacher["rewards"][0]), "o-", color="#2f9e44", ms=3)
+    for c in fig_data["corrections"]:
+        ax.axvline(teacher["samples"][c["iteration"]], color="k", ls="--", lw=0.8)
+    ax.set(xlabel="samples", ylabel="−reward, heaviest mean (log)",
+           yscale="log", title="reward (dashed: the via-point)")
+    ax.title.set_fontsize(9)
+    ax.grid(alpha=0.3)
     return [_save(figure, stem, "_session.png")]
 
 
