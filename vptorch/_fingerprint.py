@@ -6,7 +6,7 @@ import hashlib
 
 import torch
 
-__all__ = ["describe", "digest", "json_options"]
+__all__ = ["describe", "digest", "json_options", "name_of"]
 
 
 def digest(*tensors: torch.Tensor) -> str:
@@ -40,3 +40,8 @@ def describe(obj) -> dict:
             value = type(value).__name__
         out[name] = value
     return out
+
+
+def name_of(function) -> str:
+    """How a fingerprint names a callable: its qualified name (its type's for an object)."""
+    return getattr(function, "__qualname__", type(function).__name__)

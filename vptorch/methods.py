@@ -41,7 +41,7 @@ from typing import Any
 import torch
 
 from ._checks import as_options, as_tensor, check_count, check_positive
-from ._fingerprint import json_options
+from ._fingerprint import json_options, name_of
 from .objectives import functional as fn
 
 #: The keyword options of :func:`~vptorch.objectives.weighted_fit`: what ``fit_options`` hold.
@@ -157,8 +157,7 @@ class CREPS(REPS):
     def options(self) -> dict:
         options = super().options()
         if self.baseline_features is not None:  # a callable: its name (only when given)
-            f = self.baseline_features
-            options["baseline_features"] = getattr(f, "__qualname__", type(f).__name__)
+            options["baseline_features"] = name_of(self.baseline_features)
         return options
 
     def weights(self, rewards, context):

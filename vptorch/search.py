@@ -32,7 +32,7 @@ from typing import cast
 import torch
 
 from ._checks import as_options, check_count, check_fraction, check_positive
-from ._fingerprint import digest, json_options
+from ._fingerprint import digest, json_options, name_of
 from .corrections import check_exploration
 from .methods import CREPS, FIT_OPTIONS, REPS, MixtureREPS
 from .mixture import MixturePolicy
@@ -310,9 +310,8 @@ class PolicySearch:
         if callable(describe):  # what it will say (a schedule), where the teacher can tell
             fingerprint["teacher_options"] = describe()
         for key in ("contexts", "baseline_features"):  # callables: by name (only when set)
-            f = getattr(self, key)
-            if f is not None:
-                fingerprint[key] = getattr(f, "__qualname__", type(f).__name__)
+            if getattr(self, key) is not None:
+                fingerprint[key] = name_of(getattr(self, key))
         if self.max_components is not None:  # only when set: older fingerprints stay valid
             fingerprint["max_components"] = self.max_components
         if self.correction_fallback is not None:  # only when set, as above
