@@ -42,6 +42,7 @@ import torch
 
 from ._checks import as_options, as_tensor, check_count, check_positive
 from ._fingerprint import json_options, name_of
+from .mixture import MixturePolicy
 from .objectives import functional as fn
 
 #: The keyword options of :func:`~vptorch.objectives.weighted_fit`: what ``fit_options`` hold.
@@ -402,11 +403,11 @@ class MixtureREPS(SearchMethod):
             components.append(self.component_method.fit(component, theta, w)[0])
         self.info = {"eta": float(eta), "kl": float(fn.kl_to_uniform(weights)),
                      "ess": float(fn.effective_sample_size(weights)), "lost_support": lost}
-        return type(policy)(mass.clamp_min(torch.finfo(mass.dtype).tiny).log(), components)
+        return MixturePolicy(mass.clamp_min(torch.finfo(mass.dtype).tiny).log(), components)
 
 
 def _check_mixture(policy) -> None:
-    if not hasattr(policy, "components"):
+    if not isinstance(policy, MixturePolicy):
         raise TypeError(f"MixtureREPS updates a MixturePolicy, got {type(policy).__name__}; "
                         "a DMPPolicy takes REPS, CREPS, PIBB or CMAES")
 
