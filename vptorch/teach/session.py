@@ -187,7 +187,7 @@ class TeachingSession:
         self.fit_options = dict(fit_options or {"min_variance": 1e-6})
         self.evaluation_contexts = int(evaluation_contexts)
         self.correction_radius = None if correction_radius is None else float(correction_radius)
-        choices = tuple(getattr(task, "correction_priors", ("policy",)))
+        choices = self.correction_priors
         if self.correction_prior not in choices:  # e.g. a mixture's: only the paper's
             raise ValueError(f"the {task.name} task's corrections take the correction priors "
                              f"{list(choices)}, not {self.correction_prior!r}")
@@ -269,7 +269,7 @@ class TeachingSession:
                 "can_redo": bool(self._redo) and not self.running,
                 "correction_prior": {
                     "prior": self.correction_prior, "radius": self.correction_radius,
-                    "choices": list(getattr(self.task, "correction_priors", ("policy",))),
+                    "choices": list(self.correction_priors),
                     "labels": dict(PRIOR_LABELS)},  # the menu's words, for every prior
                 "error": self._error,
             }
@@ -330,6 +330,12 @@ class TeachingSession:
             return "deformed" if self.correction_exploration == "kept" else "deformed-posterior"
         return "policy"
 
+    @property
+    def correction_priors(self) -> tuple[str, ...]:
+        """The correction priors the task offers (its ``correction_priors``; the paper's
+        conditioning, ``("policy",)``, if it names none)."""
+        return tuple(getattr(self.task, "correction_priors", ("policy",)))
+
     def set_correction_prior(self, request) -> None:
         """Switch the correction prior: ``{"prior": name[, "radius": ρ]}``.
 
@@ -358,7 +364,7 @@ class TeachingSession:
             self._record({"action": "correction_prior", "request": record})
 
     def _check_correction_prior(self, request) -> dict:
-        choices = tuple(getattr(self.task, "correction_priors", ("policy",)))
+        choices = self.correction_priors
         if not isinstance(request, dict) or "prior" not in request:
             raise TeachingError("the body must be a JSON object {prior[, radius]}", "body")
         extra = sorted(set(request) - {"prior", "radius"})
