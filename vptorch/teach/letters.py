@@ -29,7 +29,13 @@ from ..envs.letters import PAPER_GOAL_VARIANCE, PAPER_WEIGHT_VARIANCE, LetterTas
 from ..envs.letters import context_features as letter_features
 from ..policy import DMPPolicy
 from ..viapoints import ViaPoint
-from .session import TeachingError, check_number, check_uncertain_time, rounded
+from .session import (
+    TeachingError,
+    check_near_canvas,
+    check_number,
+    check_uncertain_time,
+    rounded,
+)
 
 __all__ = ["LetterTeaching"]
 
@@ -115,18 +121,10 @@ class LetterTeaching:
     def check_via_point_fields(self, request: dict) -> dict:
         """Validate an uncertain time (``time_std`` or ``time_window``): the record's extras.
 
-        Also refuses a position far off the canvas (the session has checked it is numbers):
-        the page cannot place one there, and a pen asked to reach 1e300 px leaves a policy
-        that learning cannot update. "Far" is ten canvas sizes: contexts scale up to 10×.
+        Also refuses a position far off the canvas (:func:`check_near_canvas`; ten canvas
+        sizes, as contexts scale the word up to 10×).
         """
-        W, H = self.letters.width, self.letters.height
-        dofs = request.get("dofs") or [0, 1]  # the session has checked them
-        for value, j in zip(request["position"], dofs, strict=True):
-            size, axis = (W, H)[j], "xy"[j]
-            if not -10 * size <= value <= 11 * size:
-                raise TeachingError(f"position must lie within ten canvas sizes of the canvas "
-                                    f"({W} × {H} px): {axis} = {value} is not in "
-                                    f"[{-10 * size}, {11 * size}]", "position")
+        check_near_canvas(request, self.letters.width, self.letters.height)
         if self.contextual and ("time_std" in request or "time_window" in request):
             field = "time_std" if "time_std" in request else "time_window"
             raise TeachingError(f"{field}: an uncertain time is for single-context sessions "

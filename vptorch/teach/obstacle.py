@@ -23,7 +23,12 @@ from ..envs.obstacle import ObstacleTask
 from ..mixture import MixturePolicy
 from ..policy import DMPPolicy
 from ..viapoints import ViaPoint
-from .session import SingleContext, TeachingError, check_uncertain_time, rounded
+from .session import (
+    SingleContext,
+    check_near_canvas,
+    check_uncertain_time,
+    rounded,
+)
 
 __all__ = ["ObstacleTeaching"]
 
@@ -95,15 +100,9 @@ class ObstacleTeaching(SingleContext):
 
     def check_via_point_fields(self, request: dict) -> dict:
         """Validate an uncertain time (``time_std`` or ``time_window``), and refuse a position
-        beyond ten canvas sizes (the page cannot place one there, and such a path would
-        overflow the reward to −inf and stop learning)."""
-        dofs = request.get("dofs") or [0, 1]  # the session has checked them
-        for value, j in zip(request["position"], dofs, strict=True):
-            size = (CANVAS["width"], CANVAS["height"])[j]
-            if not -10 * size <= value <= 11 * size:
-                raise TeachingError(f"position must lie within ten canvas sizes of the canvas "
-                                    f"({CANVAS['width']} × {CANVAS['height']} px): "
-                                    f"{'xy'[j]} = {value}", "position")
+        beyond ten canvas sizes (:func:`check_near_canvas`: such a path would overflow the
+        reward to −inf and stop learning)."""
+        check_near_canvas(request, CANVAS["width"], CANVAS["height"])
         return check_uncertain_time(request, self.duration)
 
     def models(self, given) -> list[ViaPoint]:

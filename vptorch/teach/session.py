@@ -738,6 +738,19 @@ def rounded(tensor: torch.Tensor, digits: int) -> list:
     return torch.round(tensor.detach().to(torch.float64), decimals=digits).tolist()
 
 
+def check_near_canvas(request: dict, width: float, height: float) -> None:
+    """Refuse a 2-D page position beyond ten canvas sizes (``width`` × ``height`` px) off the
+    canvas: the page cannot place one there, and a path asked to reach 1e300 px leaves a
+    policy that learning cannot update. The session has checked the numbers and ``dofs``."""
+    dofs = request.get("dofs") or [0, 1]
+    for value, j in zip(request["position"], dofs, strict=True):
+        size, axis = (width, height)[j], "xy"[j]
+        if not -10 * size <= value <= 11 * size:
+            raise TeachingError(f"position must lie within ten canvas sizes of the canvas "
+                                f"({width} × {height} px): {axis} = {value} is not in "
+                                f"[{-10 * size}, {11 * size}]", "position")
+
+
 def check_uncertain_time(request: dict, duration: float) -> dict:
     """A request's uncertain time, validated: ``{"time_std": s}``, ``{"time_window": [t0,
     t1]}`` or ``{}`` (a fixed time), for a movement of ``duration`` seconds."""
