@@ -117,7 +117,7 @@ def main(argv=None) -> dict:
                 if trial == 0:
                     entry["start_path"] = task.paths(start)[::2].tolist()
                     entry["demonstration_paths"] = task.paths(
-                        demonstrations(prior, trial_seed(args, trial)))[:, ::2].tolist()
+                        demonstrations(prior, search.seed))[:, ::2].tolist()  # the trial's
             return
         sides = [float(task.side(c.mean[None])) for c in policy.components]
         entry.setdefault("sides", []).append(sides)
@@ -189,11 +189,6 @@ def demonstrations(prior: DMPPolicy, seed: int) -> torch.Tensor:
             demos.append(prior.condition([ViaPoint(float(t), y, 1e-4)
                                           for t, y in zip(times, arc, strict=True)]).mean)
     return torch.stack(demos)
-
-
-def trial_seed(args, trial: int) -> int:
-    """The seed of trial ``trial`` (as common.run_trials numbers them)."""
-    return args.seed + trial
 
 
 def is_taught(method: str) -> bool:
