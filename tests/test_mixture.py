@@ -444,6 +444,21 @@ def test_a_search_with_a_fallback_learns_the_solution_no_component_had(tmp_path)
     assert all(set(h["lost_support"]) >= {0, 1} for h in rescued.history[2:])
     with pytest.raises(CheckpointMismatchError, match="correction_fallback"):
         make().run(4, checkpoint=path, progress=False)
+    # A loop of one's own (or the studio) conditions with the search's options: the very
+    # posterior the search's teacher step gave after iteration 1.
+    one = make(correction_fallback=prior)
+    one.run(1, progress=False)
+    assert plain.correction_options() == {}
+    options = one.correction_options()
+    assert set(options) == {"fallback", "fallback_weight", "drop_fallback_below"}
+    silent = make(correction_fallback=prior)
+    silent.teacher = None  # the same episodes; the correction is ours to make
+    silent.run(1, progress=False)
+    mine = silent.policy.condition([above], **options)
+    assert torch.equal(mine.logits, one.policy.logits)
+    assert all(torch.equal(a.mean_matrix, b.mean_matrix) and
+               torch.equal(a.scale_tril, b.scale_tril)
+               for a, b in zip(mine.components, one.policy.components, strict=True))
     # A correction that a component explains adds no component.
     explained = make(correction_fallback=prior)
     explained.teacher = ScheduledTeacher({1: [ViaPoint(0.5, [0.5, -0.35], 1e-3)]})

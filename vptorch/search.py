@@ -464,14 +464,26 @@ class PolicySearch:
         self.history.append(entry)
         return entry
 
+    def correction_options(self) -> dict:
+        """The options with which a teacher's corrections condition a mixture policy.
+
+        ``max_components``, and the fallback (``fallback``, ``fallback_weight``,
+        ``drop_fallback_below``) when one is set: keyword arguments of
+        :meth:`MixturePolicy.condition`, for a loop or a studio that conditions the search's
+        mixture itself (the teaching session does). Empty for a single Gaussian's search.
+        """
+        options: dict = {}
+        if self.max_components is not None:
+            options["max_components"] = self.max_components
+        if self.correction_fallback is not None:
+            options.update(fallback=self.correction_fallback,
+                           fallback_weight=self.correction_fallback_weight,
+                           drop_fallback_below=FALLBACK_KEPT_ABOVE)
+        return options
+
     def _condition_mixture(self, mixture: MixturePolicy, corrections) -> MixturePolicy:
         """The teacher's corrections on a mixture, with the fallback component if one is set."""
-        if self.correction_fallback is None:
-            return mixture.condition(corrections, max_components=self.max_components)
-        return mixture.condition(corrections, max_components=self.max_components,
-                                 fallback=self.correction_fallback,
-                                 fallback_weight=self.correction_fallback_weight,
-                                 drop_fallback_below=FALLBACK_KEPT_ABOVE)
+        return mixture.condition(corrections, **self.correction_options())
 
     # ------------------------------------------------------------------ runs
     def run(self, iterations: int, *, checkpoint: str | os.PathLike | None = None,

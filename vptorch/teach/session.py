@@ -35,7 +35,7 @@ import torch
 
 from .. import __version__
 from ..corrections import PRIOR_LABELS, check_exploration, prior_options
-from ..search import FALLBACK_KEPT_ABOVE, PolicySearch
+from ..search import PolicySearch
 
 __all__ = ["TeachingError", "TeachingSession", "TeachingTask", "check_number"]
 
@@ -196,7 +196,7 @@ class TeachingSession:
             task.prior, task.reward, samples=self.samples, epsilon=self.epsilon,
             contexts=task.sample_contexts if task.contextual else None,
             evaluation_contexts=self.evaluation_contexts, fit_options=self.fit_options,
-            seed=self.seed)
+            seed=self.seed, **self._mixture_settings(task))
         self._log_file = None
         self.log: list[dict] = []
         self._undo: list[_Snapshot] = []
@@ -647,17 +647,22 @@ class TeachingSession:
         self._error = "; ".join(notes) if notes else None
         return policy
 
-    def _mixture_options(self) -> dict:
-        """A mixture task's conditioning options: its fallback, its cap on components."""
-        options: dict = {}
-        fallback = getattr(self.task, "correction_fallback", None)
+    @staticmethod
+    def _mixture_settings(task: TeachingTask) -> dict:
+        """A mixture task's correction settings, as :class:`PolicySearch` takes them."""
+        settings: dict = {}
+        fallback = getattr(task, "correction_fallback", None)
         if fallback is not None:  # "a solution no component has"
-            options.update(fallback=fallback[0], fallback_weight=fallback[1],
-                           drop_fallback_below=FALLBACK_KEPT_ABOVE)
-        cap = getattr(self.task, "max_components", None)
+            settings.update(correction_fallback=fallback[0],
+                            correction_fallback_weight=fallback[1])
+        cap = getattr(task, "max_components", None)
         if cap is not None:
-            options["max_components"] = cap
-        return options
+            settings["max_components"] = cap
+        return settings
+
+    def _mixture_options(self) -> dict:
+        """A mixture task's conditioning options, the search's own (its fallback, its cap)."""
+        return self._search.correction_options()
 
     def _append_reward(self) -> None:
         self.rewards.append(self._search.mean_reward())
