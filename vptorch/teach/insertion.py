@@ -24,7 +24,8 @@ from ..corrections import PRIORS
 from ..envs.insertion import GOAL_VARIANCE, WEIGHT_VARIANCE, InsertionTask
 from ..kinematics import CartesianViaPoint
 from ..policy import DMPPolicy
-from .session import SingleContext, TeachingError, check_number, rounded
+from .requests import check_number, rounded
+from .task import SingleContext, TeachingError
 
 __all__ = ["InsertionTeaching"]
 

@@ -29,13 +29,8 @@ from ..envs.letters import PAPER_GOAL_VARIANCE, PAPER_WEIGHT_VARIANCE, LetterTas
 from ..envs.letters import context_features as letter_features
 from ..policy import DMPPolicy
 from ..viapoints import ViaPoint
-from .session import (
-    TeachingError,
-    check_near_canvas,
-    check_number,
-    check_uncertain_time,
-    rounded,
-)
+from .requests import check_near_canvas, check_number, check_uncertain_time, rounded
+from .task import TeachingError
 
 __all__ = ["LetterTeaching"]
 

@@ -23,12 +23,8 @@ from ..envs.obstacle import ObstacleTask
 from ..mixture import MixturePolicy
 from ..policy import DMPPolicy
 from ..viapoints import ViaPoint
-from .session import (
-    SingleContext,
-    check_near_canvas,
-    check_uncertain_time,
-    rounded,
-)
+from .requests import check_near_canvas, check_uncertain_time, rounded
+from .task import SingleContext
 
 __all__ = ["ObstacleTeaching"]
 

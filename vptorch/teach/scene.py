@@ -27,7 +27,8 @@ from viser.extras import ViserUrdf
 from ..corrections import PRIOR_LABELS
 from ..kinematics import model_path
 from .insertion import InsertionTeaching
-from .session import TeachingError, TeachingSession
+from .session import TeachingSession
+from .task import TeachingError
 
 __all__ = ["InsertionScene"]
 

@@ -22,7 +22,8 @@ import threading
 from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 from importlib.resources import files
 
-from .session import TeachingError, TeachingSession
+from .session import TeachingSession
+from .task import TeachingError
 
 __all__ = ["StudioServer", "serve"]
 

@@ -22,91 +22,25 @@ digit.
 from __future__ import annotations
 
 import json
-import math
 import threading
 import time
 import warnings
-from collections.abc import Iterable, Sequence
+from collections.abc import Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Protocol
+from typing import Any
 
 import torch
 
 from .. import __version__
 from ..corrections import PRIOR_LABELS, check_exploration, prior_options
 from ..search import PolicySearch
+from .requests import check_int, check_number, has_uncertain_time, rounded
+from .task import TeachingError, TeachingTask
 
-__all__ = ["TeachingError", "TeachingSession", "TeachingTask", "check_number"]
+__all__ = ["TeachingSession"]
 
 MAX_ITERATIONS_PER_REQUEST = 1000
-
-
-class TeachingError(ValueError):
-    """A request the session refuses; ``field`` names the offending input (or ``None``)."""
-
-    def __init__(self, message: str, field: str | None = None) -> None:
-        super().__init__(message)
-        self.field = field
-
-
-class TeachingTask(Protocol):
-    """What a task tells the session (see :mod:`vptorch.teach.letters`).
-
-    Optional members, read with ``getattr``: ``correction_priors`` (the correction priors
-    the page may choose, default ``("policy",)``), ``via_point_fields`` (names of extra
-    request fields, e.g. an uncertain time or an orientation) with
-    :meth:`check_via_point_fields` to validate them, and, for a mixture,
-    ``correction_fallback`` = (π₀, λ): every via-point conditions the mixture with π₀ as one
-    more component of weight λ (``MixturePolicy.condition(fallback=)``), kept only where it
-    takes the weight, and ``max_components``, the cap on the components that a via-point at
-    an uncertain time splits the mixture into.
-    """
-
-    name: str
-    duration: float
-    position_size: int  # entries of a via-point's position (2 for letters, 3 for the arm)
-    prior: Any  # a DMPPolicy, or a MixturePolicy (the obstacle: corrections re-weigh it)
-    contextual: bool
-
-    def reward(self, theta, context=None):
-        """Rewards (N,) of θ (N, P) (in contexts (N, F) if the task is contextual)."""
-
-    def sample_contexts(self, n: int, generator: torch.Generator):
-        """Context features (n, F) drawn with ``generator``; a task without contexts raises
-        :class:`TeachingError`."""
-
-    def context_features(self, context: dict | None):
-        """The features (F,) of a context as the page sends it."""
-
-    def models(self, given: Sequence[dict]) -> list:
-        """The via-points (or via-point models) that the logged records ``given`` stand for."""
-
-    def picture(self, policy, context: dict | None) -> dict:
-        """What the page draws of ``policy`` (JSON-serialisable)."""
-
-    def config(self) -> dict:
-        """The task's settings (JSON): logged, and compared on replay."""
-
-    def check_via_point_fields(self, request: dict) -> dict:
-        """The validated ``via_point_fields`` of a request, as the record's extra entries
-        (only called when the task has ``via_point_fields``); raises :class:`TeachingError`
-        naming a bad field."""
-
-
-class SingleContext:
-    """A :class:`TeachingTask`'s context hooks for a task without contexts: both refuse."""
-
-    name: str
-    contextual = False
-
-    def sample_contexts(self, n: int, generator: torch.Generator):
-        """Refused: the task has no contexts."""
-        raise TeachingError(f"the {self.name} task has no contexts", "context")
-
-    def context_features(self, context):
-        """Refused: the task has no contexts."""
-        raise TeachingError(f"the {self.name} task has no contexts", "context")
 
 
 @dataclass
@@ -351,7 +285,7 @@ class TeachingSession:
                     options["correction_exploration"])
         with self._lock:
             self._refuse_while_running("changing the correction prior")
-            if record["prior"] != "policy" and any(map(_has_uncertain_time, self._given)):
+            if record["prior"] != "policy" and any(map(has_uncertain_time, self._given)):
                 raise TeachingError("prior: the correction priors take via-points at fixed "
                                     "times; undo the ones at an uncertain time first", "prior")
             policy = self._condition(self._given, settings)  # raises before anything changes
@@ -406,7 +340,7 @@ class TeachingSession:
 
     def learn(self, iterations) -> None:
         """Run ``iterations`` policy-search iterations in a background thread."""
-        n = _check_int(iterations, "iterations", 1, MAX_ITERATIONS_PER_REQUEST)
+        n = check_int(iterations, "iterations", 1, MAX_ITERATIONS_PER_REQUEST)
         with self._lock:
             if self.running:
                 raise TeachingError("learning is already running; pause it first", "learn")
@@ -532,14 +466,14 @@ class TeachingSession:
         via-points, has the pen pass it (what :meth:`DMPPolicy.via_point_time_posterior`
         reports). Recomputed only when the base policy or the via-points change."""
         shown = [{k: v[k] for k in v if k != "dofs"} for v in self._given]
-        if not any(map(_has_uncertain_time, self._given)):
+        if not any(map(has_uncertain_time, self._given)):
             return shown
         cached = self._time_posteriors
         if cached is None or cached[0] is not self._base or cached[1] is not self._given:
             models = self.task.models(self._given)
             posteriors = {}
             for i, record in enumerate(self._given):
-                if _has_uncertain_time(record):
+                if has_uncertain_time(record):
                     others = models[:i] + models[i + 1:]
                     before = self._base.condition(others, **self._mixture_options()) \
                         if others else self._base
@@ -598,7 +532,7 @@ class TeachingSession:
         record = {"time": t, "position": position, "variance": variance}
         if task_fields:
             record.update(self.task.check_via_point_fields(request))
-        if _has_uncertain_time(record) and (self.correction_radius is not None
+        if has_uncertain_time(record) and (self.correction_radius is not None
                                             or self.correction_deformation):
             name = "time_std" if "time_std" in record else "time_window"
             raise TeachingError(f"{name}: the correction priors take via-points at fixed "
@@ -735,69 +669,3 @@ class TeachingSession:
         if self._log_file is not None:
             self._log_file.write(json.dumps(entry) + "\n")
             self._log_file.flush()
-
-
-def rounded(tensor: torch.Tensor, digits: int) -> list:
-    """``tensor`` as nested lists rounded to ``digits`` decimals: what a page draws needs no
-    more, and the state's JSON stays small and byte-stable."""
-    return torch.round(tensor.detach().to(torch.float64), decimals=digits).tolist()
-
-
-def check_near_canvas(request: dict, width: float, height: float) -> None:
-    """Refuse a 2-D page position beyond ten canvas sizes (``width`` × ``height`` px) off the
-    canvas: the page cannot place one there, and a path asked to reach 1e300 px leaves a
-    policy that learning cannot update. The session has checked the numbers and ``dofs``."""
-    dofs = request.get("dofs") or [0, 1]
-    for value, j in zip(request["position"], dofs, strict=True):
-        size, axis = (width, height)[j], "xy"[j]
-        if not -10 * size <= value <= 11 * size:
-            raise TeachingError(f"position must lie within ten canvas sizes of the canvas "
-                                f"({width} × {height} px): {axis} = {value} is not in "
-                                f"[{-10 * size}, {11 * size}]", "position")
-
-
-def check_uncertain_time(request: dict, duration: float) -> dict:
-    """A request's uncertain time, validated: ``{"time_std": s}``, ``{"time_window": [t0,
-    t1]}`` or ``{}`` (a fixed time), for a movement of ``duration`` seconds."""
-    std, window = request.get("time_std"), request.get("time_window")
-    if std is None and window is None:
-        return {}
-    if std is not None and window is not None:
-        raise TeachingError("give time_std or time_window, not both", "time_window")
-    if std is not None:
-        std = check_number(std, "time_std")
-        if not 0 < std <= duration:
-            raise TeachingError(f"time_std must be in (0, {duration}] s, got {std}",
-                                "time_std")
-        return {"time_std": std}
-    if not isinstance(window, list) or len(window) != 2:
-        raise TeachingError("time_window must be [t0, t1] (seconds)", "time_window")
-    t0, t1 = (check_number(t, "time_window") for t in window)
-    if not 0 <= t0 < t1 <= duration:
-        raise TeachingError(f"time_window must have 0 <= t0 < t1 <= {duration}, got "
-                            f"{window}", "time_window")
-    return {"time_window": [t0, t1]}
-
-
-def _has_uncertain_time(record: dict) -> bool:
-    return "time_std" in record or "time_window" in record
-
-
-def check_number(value, name: str) -> float:
-    """A finite JSON number (not a bool) as float, else :class:`TeachingError` on ``name``."""
-    if isinstance(value, bool) or not isinstance(value, int | float):
-        raise TeachingError(f"{name} must be a number, got {json.dumps(value)[:40]}", name)
-    try:
-        value = float(value)
-    except OverflowError:  # a JSON integer beyond float range (10**400)
-        value = math.inf
-    if not math.isfinite(value):
-        raise TeachingError(f"{name} must be finite, got {value}", name)
-    return value
-
-
-def _check_int(value, name: str, lo: int, hi: int) -> int:
-    if isinstance(value, bool) or not isinstance(value, int) or not lo <= value <= hi:
-        raise TeachingError(f"{name} must be an integer in [{lo}, {hi}], got "
-                            f"{json.dumps(value)[:40]}", name)
-    return value
