@@ -15,7 +15,6 @@ import torch
 from scipy.spatial.transform import Rotation
 
 from vptorch import DMP, DMPPolicy, ViaPoint
-from vptorch.cartesian import right_jacobian_inverse, rotation_log
 from vptorch.corrections import deform_for, widen_for
 from vptorch.envs.insertion import PEG_DOWN, build_model
 from vptorch.kinematics import (
@@ -24,6 +23,7 @@ from vptorch.kinematics import (
     cartesian_innovation,
     condition_cartesian,
 )
+from vptorch.rotations import right_jacobian_inverse, rotation_log
 
 REST = torch.tensor([-1.3, 0.35, 0.0, -1.3, 0.0, 0.6, 0.0])
 HOLE = torch.tensor([0.55, 0.0, 0.33])  # 3 cm over the insertion task's lid, 1.2 m away

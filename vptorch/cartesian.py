@@ -47,7 +47,7 @@ version: a 5 cm correction of a narrow learnt policy at σ = 1 mm stopped at f =
 from the point, against the mode's f = 45 and 3.4 mm). Narrow learnt policies are where
 this happens: there σ² is stiff against Σ and plain Gauss–Newton stalls. A target
 missed by more than 3 σ is checked with the IK: out of reach, it warns. Orientation errors
-are principal, log(R* Rᵀ) of angle ≤ π (:func:`rotation_log`); where the position-only mode
+are principal, log(R* Rᵀ) of angle ≤ π (:func:`~vptorch.rotations.rotation_log`); where the position-only mode
 is within ``TIE`` of π from a pose, the tightening is run both ways round (the second from
 the tool turned past π) and the mode of lower f kept.
 
@@ -62,10 +62,10 @@ import warnings
 from collections.abc import Sequence
 from typing import NamedTuple
 
-import pytorch_kinematics as pk
 import torch
 
 from ._checks import as_list, as_tensor, check_count, check_finite, check_positive
+from .rotations import as_rotation, right_jacobian_inverse, rotation_log
 from .viapoints import condition_gaussian
 
 __all__ = ["CartesianFit", "CartesianViaPoint", "cartesian_innovation", "condition_cartesian"]
@@ -126,7 +126,7 @@ class CartesianViaPoint:
                 raise ValueError("orientation_variance needs an orientation")
             self.orientation = self.orientation_variance = None
         else:
-            self.orientation = _rotation(orientation, dtype)
+            self.orientation = as_rotation(orientation, dtype)
             self.orientation_variance = _variance(
                 1e-4 if orientation_variance is None else orientation_variance,
                 "orientation_variance", dtype)
@@ -557,35 +557,6 @@ class _Model:
         return p, torch.where(given, angle, torch.full_like(angle, math.nan))
 
 
-def rotation_log(R: torch.Tensor) -> torch.Tensor:
-    """log(R) as rotation vectors (…, 3) of angle in [0, π], for rotations R (…, 3, 3).
-
-    pytorch_kinematics' ``matrix_to_axis_angle`` alone returns, for 38 % of random
-    rotations (angles above about π/2), the angle 2π − φ about the opposite axis: its
-    quaternion may come out with w < 0. The same rotation, but not the geodesic error the
-    posterior's density and J_r⁻¹ are written for; the quaternion with w ≥ 0 gives it.
-    """
-    return pk.quaternion_to_axis_angle(pk.standardize_quaternion(pk.matrix_to_quaternion(R)))
-
-
-def right_jacobian_inverse(e: torch.Tensor) -> torch.Tensor:
-    r"""J_r⁻¹(e) (…, 3, 3) of SO(3) at rotation vectors e (…, 3).
-
-    J_r⁻¹(e) = I + ½ [e]× + (1/φ² − (1 + cos φ) / (2 φ sin φ)) [e]×², φ = ‖e‖, with the
-    series 1/12 + φ²/720 of the last coefficient near φ = 0.
-    """
-    phi = e.norm(dim=-1, keepdim=True).unsqueeze(-1)  # (…, 1, 1)
-    zero = torch.zeros_like(e[..., 0])
-    x, y, z = e.unbind(-1)
-    skew = torch.stack([zero, -z, y, z, zero, -x, -y, x, zero], -1).unflatten(-1, (3, 3))
-    small = phi < 1e-4
-    safe = torch.where(small, torch.ones_like(phi), phi)
-    exact = 1 / safe**2 - (1 + torch.cos(safe)) / (2 * safe * torch.sin(safe))
-    coefficient = torch.where(small, 1 / 12 + phi**2 / 720, exact)
-    eye = torch.eye(3, dtype=e.dtype, device=e.device)
-    return eye + 0.5 * skew + coefficient * (skew @ skew)
-
-
 def _at_context(mean_matrix: torch.Tensor, policy) -> torch.Tensor:
     """A Φ (P,) at the policy's context."""
     return (mean_matrix @ policy.context.unsqueeze(-1)).squeeze(-1)
@@ -616,21 +587,3 @@ def _variance(value, name: str, dtype) -> torch.Tensor:
     if bool((value <= 0).any()):
         raise ValueError(f"{name} must be > 0, got {value.tolist()}")
     return value
-
-
-def _rotation(orientation, dtype) -> torch.Tensor:
-    """R* (3, 3) from a rotation matrix or a unit quaternion (w, x, y, z)."""
-    R = check_finite(as_tensor(orientation, "orientation", dtype=dtype), "orientation")
-    if R.shape == (4,):
-        norm = R.norm()
-        if abs(float(norm) - 1.0) > 1e-6:
-            raise ValueError(f"orientation as a quaternion (w, x, y, z) must have norm 1, got "
-                             f"{float(norm):.6g}")
-        return pk.quaternion_to_matrix(R / norm)
-    if R.shape != (3, 3):
-        raise ValueError(f"orientation must be a rotation matrix (3, 3) or a quaternion "
-                         f"(w, x, y, z), got shape {tuple(R.shape)}")
-    eye = torch.eye(3, dtype=R.dtype)
-    if float((R @ R.mT - eye).abs().max()) > 1e-6 or float(torch.linalg.det(R)) < 0:
-        raise ValueError("orientation must be a rotation matrix (orthonormal, det +1)")
-    return R

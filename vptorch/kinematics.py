@@ -29,8 +29,8 @@ from .cartesian import (
     CartesianViaPoint,
     cartesian_innovation,
     condition_cartesian,
-    rotation_log,
 )
+from .rotations import rotation_log
 
 __all__ = ["ArmKinematics", "CartesianFit", "CartesianViaPoint", "cartesian_innovation",
            "condition_cartesian", "model_path"]

@@ -1,0 +1,61 @@
+r"""Rotations SO(3): the log map, the inverse right Jacobian, orientations as users give them.
+
+Notation as in :mod:`vptorch.cartesian`: a rotation R (3, 3), its rotation vector
+e = log(R) ∈ R³ of angle φ = ‖e‖ ∈ [0, π], and [e]× the skew matrix with [e]× v = e × v.
+"""
+
+from __future__ import annotations
+
+import pytorch_kinematics as pk
+import torch
+
+from ._checks import as_tensor, check_finite
+
+__all__ = ["as_rotation", "right_jacobian_inverse", "rotation_log"]
+
+
+def rotation_log(R: torch.Tensor) -> torch.Tensor:
+    """log(R) as rotation vectors (…, 3) of angle in [0, π], for rotations R (…, 3, 3).
+
+    pytorch_kinematics' ``matrix_to_axis_angle`` alone returns, for 38 % of random
+    rotations (angles above about π/2), the angle 2π − φ about the opposite axis: its
+    quaternion may come out with w < 0. The same rotation, but not the geodesic error the
+    posterior's density and J_r⁻¹ are written for; the quaternion with w ≥ 0 gives it.
+    """
+    return pk.quaternion_to_axis_angle(pk.standardize_quaternion(pk.matrix_to_quaternion(R)))
+
+
+def right_jacobian_inverse(e: torch.Tensor) -> torch.Tensor:
+    r"""J_r⁻¹(e) (…, 3, 3) of SO(3) at rotation vectors e (…, 3).
+
+    J_r⁻¹(e) = I + ½ [e]× + (1/φ² − (1 + cos φ) / (2 φ sin φ)) [e]×², φ = ‖e‖, with the
+    series 1/12 + φ²/720 of the last coefficient near φ = 0.
+    """
+    phi = e.norm(dim=-1, keepdim=True).unsqueeze(-1)  # (…, 1, 1)
+    zero = torch.zeros_like(e[..., 0])
+    x, y, z = e.unbind(-1)
+    skew = torch.stack([zero, -z, y, z, zero, -x, -y, x, zero], -1).unflatten(-1, (3, 3))
+    small = phi < 1e-4
+    safe = torch.where(small, torch.ones_like(phi), phi)
+    exact = 1 / safe**2 - (1 + torch.cos(safe)) / (2 * safe * torch.sin(safe))
+    coefficient = torch.where(small, 1 / 12 + phi**2 / 720, exact)
+    eye = torch.eye(3, dtype=e.dtype, device=e.device)
+    return eye + 0.5 * skew + coefficient * (skew @ skew)
+
+
+def as_rotation(orientation, dtype) -> torch.Tensor:
+    """R (3, 3) from a rotation matrix or a unit quaternion (w, x, y, z), validated."""
+    R = check_finite(as_tensor(orientation, "orientation", dtype=dtype), "orientation")
+    if R.shape == (4,):
+        norm = R.norm()
+        if abs(float(norm) - 1.0) > 1e-6:
+            raise ValueError(f"orientation as a quaternion (w, x, y, z) must have norm 1, got "
+                             f"{float(norm):.6g}")
+        return pk.quaternion_to_matrix(R / norm)
+    if R.shape != (3, 3):
+        raise ValueError(f"orientation must be a rotation matrix (3, 3) or a quaternion "
+                         f"(w, x, y, z), got shape {tuple(R.shape)}")
+    eye = torch.eye(3, dtype=R.dtype)
+    if float((R @ R.mT - eye).abs().max()) > 1e-6 or float(torch.linalg.det(R)) < 0:
+        raise ValueError("orientation must be a rotation matrix (orthonormal, det +1)")
+    return R
