@@ -12,13 +12,14 @@ Notation (Schroecker, Ben Amor, Thomaz, AAMAS 2016; equation numbers are the pap
 Tensors are float64 unless the caller passes another dtype and follow their inputs' device.
 """
 
+from .checkpoint import CheckpointError, CheckpointMismatchError
 from .distributions import LinearGaussian
 from .dmp import DMP
 from .methods import CMAES, CREPS, PIBB, REPS, MixtureREPS, SearchMethod
 from .mixture import MixturePolicy
 from .modules import LinearGaussianModule
 from .policy import DMPPolicy
-from .search import CheckpointError, CheckpointMismatchError, PolicySearch
+from .search import PolicySearch
 from .teachers import ScheduledTeacher, SimulatedTeacher, Teacher
 from .viapoints import ViaPoint, condition_gaussian, observation_model
 

@@ -47,9 +47,9 @@ version: a 5 cm correction of a narrow learnt policy at σ = 1 mm stopped at f =
 from the point, against the mode's f = 45 and 3.4 mm). Narrow learnt policies are where
 this happens: there σ² is stiff against Σ and plain Gauss–Newton stalls. A target
 missed by more than 3 σ is checked with the IK: out of reach, it warns. Orientation errors
-are principal, log(R* Rᵀ) of angle ≤ π (:func:`~vptorch.rotations.rotation_log`); where the position-only mode
-is within ``TIE`` of π from a pose, the tightening is run both ways round (the second from
-the tool turned past π) and the mode of lower f kept.
+are principal, log(R* Rᵀ) of angle ≤ π (:func:`~vptorch.rotations.rotation_log`); where the
+position-only mode is within ``TIE`` of π from a pose, the tightening is run both ways round
+(the second from the tool turned past π) and the mode of lower f kept.
 
 All via-points are handled jointly: one FK and one Jacobian call per iteration for all of
 them. Gradients flow to the targets (and the prior) through the iterations.

@@ -20,10 +20,8 @@ resuming another run's checkpoint or a damaged one raises :class:`CheckpointErro
 
 from __future__ import annotations
 
-import hashlib
 import json
 import os
-import pickle
 import warnings
 from collections.abc import Callable, Sequence
 from pathlib import Path
@@ -33,26 +31,29 @@ import torch
 
 from ._checks import as_options, check_count, check_fraction, check_positive
 from ._fingerprint import digest, json_options, name_of
+from .checkpoint import (
+    HINT,
+    CheckpointError,
+    CheckpointMismatchError,
+    check_fingerprint,
+    check_intact,
+    checksum,
+    fingerprint_of,
+    read_checkpoint,
+    write_checkpoint,
+)
 from .corrections import check_exploration
 from .methods import CREPS, FIT_OPTIONS, REPS, MixtureREPS
 from .mixture import MixturePolicy
 from .policy import DMPPolicy
 from .viapoints import ViaPoint
 
-__all__ = ["CheckpointError", "CheckpointMismatchError", "PolicySearch", "refit_policy"]
+__all__ = ["PolicySearch", "refit_policy"]
 
-_CHECKPOINT_VERSION = 2
+_CHECKPOINT_VERSION = 2  # of the state dict (vptorch.checkpoint checks it)
 _EVALUATION_STREAM = 0x5DEECE66D  # mixed into the seed of the evaluation generator
 #: A correction's fallback component is kept only with at least this posterior weight.
 FALLBACK_KEPT_ABOVE = 1e-6
-
-
-class CheckpointError(ValueError):
-    """A checkpoint that is damaged or was written by another run."""
-
-
-class CheckpointMismatchError(CheckpointError):
-    """A checkpoint written by a run with another fingerprint."""
 
 
 class PolicySearch:
@@ -545,31 +546,14 @@ class PolicySearch:
         }
         for key, value in self.method.state_dict().items():  # e.g. pycma's state
             state[f"method.{key}"] = value
-        state["checksum"] = _checksum(state)
+        state["checksum"] = checksum(state)
         return state
 
     def load_state_dict(self, state: dict) -> None:
         """Resume from :meth:`state_dict`; :class:`CheckpointError` if it is damaged or
         was written by a run with another fingerprint (the differing fields are named)."""
-        if not isinstance(state, dict) or state.get("version") != _CHECKPOINT_VERSION:
-            version = state.get("version") if isinstance(state, dict) else None
-            raise CheckpointError(f"unsupported checkpoint version {version!r} (this vptorch "
-                                  f"writes version {_CHECKPOINT_VERSION})")
-        try:
-            intact = state["checksum"] == _checksum(state)
-        except (KeyError, TypeError, AttributeError, RuntimeError) as err:
-            raise CheckpointError(f"checkpoint lacks a field or holds a wrong type ({err})"
-                                  ) from err
-        if not intact:
-            raise CheckpointError("its checksum does not match its contents")
-        stored = json.loads(state["fingerprint"])
-        differing = sorted(set(stored) | set(self.fingerprint),
-                           key=lambda k: (k != "run_config", k))
-        differing = [k for k in differing if stored.get(k) != self.fingerprint.get(k)]
-        if differing:
-            details = "; ".join(f"{k}: checkpoint {stored.get(k)!r}, this run "
-                                f"{self.fingerprint.get(k)!r}" for k in differing)
-            raise CheckpointMismatchError(f"it was written by another run ({details})")
+        check_intact(state, _CHECKPOINT_VERSION)
+        check_fingerprint(fingerprint_of(state), self.fingerprint)
         self.policy = self._policy_from_state(state)
         self.generator.set_state(state["generator"])
         self.evaluation_generator.set_state(state["evaluation_generator"])
@@ -607,32 +591,19 @@ class PolicySearch:
 
     def load(self, path: str | os.PathLike) -> None:
         """Resume from the checkpoint file ``path`` (see :meth:`load_state_dict`)."""
-        hint = "delete it, or pass --fresh to a train/ script"  # the scripts' option
-        try:
-            state = torch.load(path, weights_only=True)
-        except Exception as err:  # torch raises many kinds for a truncated or garbled file
-            if isinstance(err, EOFError):
-                reason = "the file is empty or cut short"
-            elif isinstance(err, pickle.UnpicklingError):  # not torch's weights_only advice
-                reason = "its contents are not a checkpoint's tensors and JSON"
-            else:
-                reason = f"{type(err).__name__}: {str(err).splitlines()[0][:120]}"
-            raise CheckpointError(f"checkpoint {path} is damaged ({reason}); {hint}") from err
+        state = read_checkpoint(path)
         try:
             self.load_state_dict(state)
         except CheckpointMismatchError as err:
             raise CheckpointMismatchError(f"checkpoint {path} does not fit this run: {err}; "
-                                          f"{hint}") from err
+                                          f"{HINT}") from err
         except CheckpointError as err:
-            raise CheckpointError(f"checkpoint {path} is damaged: {err}; {hint}") from err
+            raise CheckpointError(f"checkpoint {path} is damaged: {err}; {HINT}"
+                                  ) from err
 
     def save(self, path: str | os.PathLike) -> None:
         """Write the checkpoint atomically (a crash mid-write leaves the previous one)."""
-        path = Path(path)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_suffix(path.suffix + ".tmp")
-        torch.save(self.state_dict(), tmp)
-        os.replace(tmp, path)
+        write_checkpoint(self.state_dict(), path)
 
     @property
     def rewards(self) -> list[float]:
@@ -650,20 +621,6 @@ def _parameters(policy) -> list[torch.Tensor]:
     if isinstance(policy, MixturePolicy):
         return [policy.logits] + [t for c in policy.components for t in _parameters(c)]
     return [policy.mean_matrix, policy._unbroadcasted_scale_tril]
-
-
-def _checksum(state: dict) -> str:
-    """SHA-256 of a state dict's contents (all but the checksum), in a fixed order."""
-    h = hashlib.sha256()
-    for key in sorted(k for k in state if k != "checksum"):
-        value = state[key]
-        h.update(key.encode())
-        if isinstance(value, torch.Tensor):
-            h.update(str((value.dtype, tuple(value.shape))).encode())
-            h.update(value.detach().cpu().contiguous().view(torch.uint8).numpy().tobytes())
-        else:
-            h.update(repr(value).encode())
-    return h.hexdigest()
 
 
 def refit_policy(old: DMPPolicy, mean_matrix, *, covariance_matrix=None,

@@ -1,0 +1,102 @@
+"""Checkpoint files: atomic writes, a checksum, a fingerprint of the run, clear refusals.
+
+A checkpoint is a dict of tensors and JSON strings (so ``torch.load(weights_only=True)``
+opens it) with a ``version``, the ``fingerprint`` of the run that wrote it and a SHA-256
+``checksum`` of everything else. :class:`~vptorch.PolicySearch` builds and reads the dict;
+this module writes it, reads it back and says why it refuses one: the file is damaged (cut
+short, empty, not a checkpoint, bytes flipped), or another run wrote it (the differing
+fields named).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import pickle
+from pathlib import Path
+
+import torch
+
+__all__ = ["HINT", "CheckpointError", "CheckpointMismatchError", "check_fingerprint",
+           "check_intact", "checksum", "fingerprint_of", "read_checkpoint",
+           "write_checkpoint"]
+
+#: What to do about a refused checkpoint (``--fresh`` is the train/ scripts' option).
+HINT = "delete it, or pass --fresh to a train/ script"
+
+
+class CheckpointError(ValueError):
+    """A checkpoint that is damaged or was written by another run."""
+
+
+class CheckpointMismatchError(CheckpointError):
+    """A checkpoint written by a run with another fingerprint."""
+
+
+def checksum(state: dict) -> str:
+    """SHA-256 of a state dict's contents (all but the checksum), in a fixed order."""
+    h = hashlib.sha256()
+    for key in sorted(k for k in state if k != "checksum"):
+        value = state[key]
+        h.update(key.encode())
+        if isinstance(value, torch.Tensor):
+            h.update(str((value.dtype, tuple(value.shape))).encode())
+            h.update(value.detach().cpu().contiguous().view(torch.uint8).numpy().tobytes())
+        else:
+            h.update(repr(value).encode())
+    return h.hexdigest()
+
+
+def check_intact(state, version: int) -> None:
+    """Refuse (:class:`CheckpointError`) a state of another version or a wrong checksum."""
+    if not isinstance(state, dict) or state.get("version") != version:
+        found = state.get("version") if isinstance(state, dict) else None
+        raise CheckpointError(f"unsupported checkpoint version {found!r} (this vptorch "
+                              f"writes version {version})")
+    try:
+        intact = state["checksum"] == checksum(state)
+    except (KeyError, TypeError, AttributeError, RuntimeError) as err:
+        raise CheckpointError(f"checkpoint lacks a field or holds a wrong type ({err})"
+                              ) from err
+    if not intact:
+        raise CheckpointError("its checksum does not match its contents")
+
+
+def check_fingerprint(stored: dict, current: dict) -> None:
+    """Refuse (:class:`CheckpointMismatchError`) a fingerprint that differs from ``current``,
+    naming every differing field (``run_config``, the caller's own, first)."""
+    fields = sorted(set(stored) | set(current), key=lambda k: (k != "run_config", k))
+    differing = [k for k in fields if stored.get(k) != current.get(k)]
+    if differing:
+        details = "; ".join(f"{k}: checkpoint {stored.get(k)!r}, this run "
+                            f"{current.get(k)!r}" for k in differing)
+        raise CheckpointMismatchError(f"it was written by another run ({details})")
+
+
+def read_checkpoint(path: str | os.PathLike) -> dict:
+    """The state stored in ``path``; :class:`CheckpointError` naming the path if unreadable."""
+    try:
+        return torch.load(path, weights_only=True)
+    except Exception as err:  # torch raises many kinds for a truncated or garbled file
+        if isinstance(err, EOFError):
+            reason = "the file is empty or cut short"
+        elif isinstance(err, pickle.UnpicklingError):  # not torch's weights_only advice
+            reason = "its contents are not a checkpoint's tensors and JSON"
+        else:
+            reason = f"{type(err).__name__}: {str(err).splitlines()[0][:120]}"
+        raise CheckpointError(f"checkpoint {path} is damaged ({reason}); {HINT}") from err
+
+
+def write_checkpoint(state: dict, path: str | os.PathLike) -> None:
+    """Write ``state`` to ``path`` atomically (a crash mid-write leaves the previous file)."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_suffix(path.suffix + ".tmp")
+    torch.save(state, tmp)
+    os.replace(tmp, path)
+
+
+def fingerprint_of(state: dict) -> dict:
+    """The fingerprint a checkpoint's state carries."""
+    return json.loads(state["fingerprint"])
