@@ -67,8 +67,8 @@ def scipy_creps(R, X, epsilon):
 def dense_kl_bounded_update(old, mean_matrix, covariance_matrix, bound, context,
                             iterations=40):
     """The single-bound M-step with torch's Gaussian KL (a Cholesky per trial step)."""
-    old_A, old_S = old.mean_matrix, old._unbroadcasted_scale_tril @ old._unbroadcasted_scale_tril.mT
-    reference = LinearGaussian(old_A, scale_tril=old._unbroadcasted_scale_tril, context=context)
+    old_A, old_S = old.mean_matrix, old.unbroadcasted_scale_tril @ old.unbroadcasted_scale_tril.mT
+    reference = LinearGaussian(old_A, scale_tril=old.unbroadcasted_scale_tril, context=context)
 
     def kl(alpha):
         pi = LinearGaussian(old_A + alpha * (mean_matrix - old_A),

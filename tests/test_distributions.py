@@ -86,6 +86,11 @@ def test_with_context_and_expand(rng):
     assert expanded.batch_shape == (2, 3) and expanded.sample().shape == (2, 3, 4)
     torch.testing.assert_close(expanded.log_prob(torch.zeros(4)),
                                LinearGaussian(A[:, :1], cov).log_prob(torch.zeros(4)).expand(2, 3))
+    # The factor as given stays one (P, P), shared by the batch; scale_tril is broadcast.
+    L = torch.linalg.cholesky(cov)
+    assert expanded.scale_tril.shape == (2, 3, 4, 4)
+    assert expanded.unbroadcasted_scale_tril.shape == (4, 4)
+    torch.testing.assert_close(expanded.unbroadcasted_scale_tril, L, rtol=1e-12, atol=0)
     # A batch grows as torch's expand allows (new leading sizes, 1 → n), else it is named.
     assert moved.expand((5, 7)).batch_shape == (5, 7)
     for bad in ((3,), (7, 2), ()):

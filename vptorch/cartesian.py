@@ -196,7 +196,7 @@ def condition_cartesian(policy, via_points, *, max_iterations: int = 20,
     tolerance = check_positive(tolerance, "tolerance")
     model = _Model(policy, via_points)
     F = policy.mean_matrix.shape[-1]
-    L = policy._unbroadcasted_scale_tril
+    L = policy.unbroadcasted_scale_tril
 
     def conditioned(H, targets, noise):
         if targets is None:  # the gain K (P, R): the mean's change per unit of target
@@ -403,7 +403,7 @@ class _Model:
         self.is_rotation = torch.tensor([flag for v in via_points
                                          for flag in [False] * 3 + [True] * (v.rows - 3)])
         self.mean = policy.loc
-        self.scale_tril = policy._unbroadcasted_scale_tril
+        self.scale_tril = policy.unbroadcasted_scale_tril
         self.via_points = list(via_points)
 
     def configurations(self, theta: torch.Tensor) -> torch.Tensor:

@@ -191,7 +191,7 @@ def widen_for(policy, via_points, radius: float):
     """
     radius = check_positive(radius, "radius")
     H, residual, noise = _innovation(policy, via_points, "widen")
-    L = policy._unbroadcasted_scale_tril
+    L = policy.unbroadcasted_scale_tril
     HL = H @ L
     V = HL @ HL.mT
     lam = widening_factor(residual, V, noise, radius)
@@ -271,4 +271,4 @@ def deform_for(policy, via_points, deformation, *, exploration: str = "kept"):
     shift = H_d.mT @ torch.cholesky_solve(residual.unsqueeze(-1), chol).squeeze(-1)  # δ̂
     mean_matrix = like.clone()
     mean_matrix[:, -1] += shift / phi[-1]
-    return policy.with_parameters(mean_matrix, policy._unbroadcasted_scale_tril)
+    return policy.with_parameters(mean_matrix, policy.unbroadcasted_scale_tril)

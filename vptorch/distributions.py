@@ -140,6 +140,15 @@ class LinearGaussian(MultivariateNormal):
         """F, the number of context features."""
         return self.mean_matrix.shape[-1]
 
+    @property
+    def unbroadcasted_scale_tril(self) -> torch.Tensor:
+        """L as given, (…, P, P): :attr:`scale_tril` before it is broadcast to the batch.
+
+        An expanded policy (:meth:`expand`, a batch of contexts) shares one factor; the
+        math reads it once. torch keeps the same tensor under a private name.
+        """
+        return self._unbroadcasted_scale_tril
+
     def _shared_state(self) -> dict:
         """Attributes a derived distribution (:meth:`with_context`, :meth:`expand`) keeps."""
         return {}

@@ -271,7 +271,7 @@ class MixturePolicy(Distribution):
         y = targets @ first.context  # (R,)
         out = []
         for c in self.components:
-            HL = H @ c._unbroadcasted_scale_tril
+            HL = H @ c.unbroadcasted_scale_tril
             chol = torch.linalg.cholesky(HL @ HL.mT + torch.diag(noise))
             r = y - (H @ c.loc + offset)
             white = torch.linalg.solve_triangular(chol, r.unsqueeze(-1), upper=False)

@@ -170,7 +170,7 @@ class DMPPolicy(LinearGaussian):
                                            posterior.context)
             return posterior
         mean_matrix, scale_tril, block_diagonal = condition_dmp(
-            self.dmp, self.mean_matrix, self._unbroadcasted_scale_tril, via_points, self.y0,
+            self.dmp, self.mean_matrix, self.unbroadcasted_scale_tril, via_points, self.y0,
             self.yd0, dofs_independent=self._dofs_independent,
         )
         posterior = self._new(mean_matrix, scale_tril, self.context)
@@ -206,7 +206,7 @@ class DMPPolicy(LinearGaussian):
     @lazy_property
     def _dofs_independent(self) -> bool:
         """Whether Σ has no correlation between DoFs (block diagonal), as the paper's priors."""
-        return dofs_independent(self._unbroadcasted_scale_tril, self.dmp.num_dofs,
+        return dofs_independent(self.unbroadcasted_scale_tril, self.dmp.num_dofs,
                                 self.dmp.num_basis + 1)
 
     # ------------------------------------------------------------------ trajectories
@@ -221,7 +221,7 @@ class DMPPolicy(LinearGaussian):
         """
         times = check_times(times, dtype=self.loc.dtype, device=self.loc.device)
         block = self.dmp.basis_map(times, derivative).to(self.loc.dtype)  # (T, K + 1)
-        L = self._unbroadcasted_scale_tril.unflatten(-2, (self.dmp.num_dofs, -1))
+        L = self.unbroadcasted_scale_tril.unflatten(-2, (self.dmp.num_dofs, -1))
         factor = torch.einsum("tk,...dkp->...tdp", block, L)  # M_t L, (…, T, D, P)
         covariance = factor @ factor.mT
         covariance = covariance.expand(self.batch_shape + covariance.shape[-3:])

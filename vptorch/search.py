@@ -533,11 +533,11 @@ class PolicySearch:
             state["logits"] = self.policy.logits.detach().cpu()
             state["mean_matrix"] = torch.stack([c.mean_matrix for c in components]).detach().cpu()
             state["scale_tril"] = torch.stack(
-                [c._unbroadcasted_scale_tril for c in components]).detach().cpu()
+                [c.unbroadcasted_scale_tril for c in components]).detach().cpu()
             state["component_rewards"] = json.dumps(getattr(self, "component_rewards", None))
         else:
             state["mean_matrix"] = self.policy.mean_matrix.detach().cpu()
-            state["scale_tril"] = self.policy._unbroadcasted_scale_tril.detach().cpu()
+            state["scale_tril"] = self.policy.unbroadcasted_scale_tril.detach().cpu()
         state |= {
             "generator": self.generator.get_state(),
             "evaluation_generator": self.evaluation_generator.get_state(),
@@ -620,7 +620,7 @@ def _parameters(policy) -> list[torch.Tensor]:
     """The tensors that define a policy (every component's, for a mixture)."""
     if isinstance(policy, MixturePolicy):
         return [policy.logits] + [t for c in policy.components for t in _parameters(c)]
-    return [policy.mean_matrix, policy._unbroadcasted_scale_tril]
+    return [policy.mean_matrix, policy.unbroadcasted_scale_tril]
 
 
 def refit_policy(old: DMPPolicy, mean_matrix, *, covariance_matrix=None,

@@ -178,7 +178,7 @@ def uncertain_time_mixture(policy, via, nodes: int = DEFAULT_NODES) -> TimeMixtu
     B = via.target_model(F).to(dtype=dtype, device=device)  # (d, F)
     noise = via.variance.to(dtype=dtype, device=device)
 
-    L = policy._unbroadcasted_scale_tril
+    L = policy.unbroadcasted_scale_tril
     A = policy.mean_matrix
     phi = policy.context
     HL = H @ L  # (G, d, P)

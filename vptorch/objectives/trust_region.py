@@ -39,7 +39,7 @@ class _KLSplit:
             raise ValueError(f"mean_matrix must have shape {tuple(old_A.shape)} and "
                              f"covariance_matrix ({P}, {P}), got {tuple(mean_matrix.shape)} and "
                              f"{tuple(covariance_matrix.shape)}")
-        old_L = old._unbroadcasted_scale_tril
+        old_L = old.unbroadcasted_scale_tril
         if old_L.dim() > 2:
             old_L = old_L.reshape(-1, *old_L.shape[-2:])[0]
         self.old_A, self.old_S = old_A, old_L @ old_L.mT
