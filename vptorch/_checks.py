@@ -186,3 +186,21 @@ def check_times(times, name: str = "times", *, dtype=None, device=None) -> torch
 
 def _fmt(expected: Sequence[int | str | None]) -> str:
     return ", ".join("?" if e is None else str(e) for e in expected)
+
+
+def check_state(state, kind: str, keys: Sequence[str]) -> dict:
+    """``state``, a ``kind``.state_dict() with exactly ``keys`` (and ``"kind"``), else a
+    :class:`TypeError` or :class:`ValueError` that names what is wrong."""
+    if not isinstance(state, dict):
+        raise TypeError(f"state must be the dict of {kind}.state_dict(), got "
+                        f"{type(state).__name__}")
+    found = state.get("kind", kind)
+    if found != kind:
+        raise ValueError(f"state is a {found}'s, not a {kind}'s: use {found}.from_state_dict")
+    missing = [k for k in keys if k not in state]
+    unknown = [k for k in state if k not in keys and k != "kind"]
+    if missing or unknown:
+        raise ValueError(f"state is not a {kind}.state_dict(): " + "; ".join(
+            part for part in (f"it lacks {missing}" if missing else "",
+                              f"it has unknown entries {unknown}" if unknown else "") if part))
+    return state

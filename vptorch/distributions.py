@@ -13,7 +13,7 @@ from torch.distributions import Distribution, MultivariateNormal, constraints, r
 from torch.distributions.kl import _kl_multivariatenormal_multivariatenormal
 from torch.distributions.utils import _standard_normal
 
-from ._checks import as_size, as_tensor, check_finite, check_shape
+from ._checks import as_size, as_tensor, check_finite, check_shape, check_state
 
 __all__ = ["LinearGaussian", "cholesky_factor"]
 
@@ -148,6 +148,24 @@ class LinearGaussian(MultivariateNormal):
         math reads it once. torch keeps the same tensor under a private name.
         """
         return self._unbroadcasted_scale_tril
+
+    def state_dict(self) -> dict:
+        """A, L and Φ as tensors (:meth:`from_state_dict` rebuilds the distribution).
+
+        ``torch.save(policy.state_dict(), path)`` writes what ``torch.load(path)`` (with
+        ``weights_only=True``, its default) opens; the rebuilt distribution has the same
+        mean, factor and samples to the last digit.
+        """
+        return {"kind": type(self).__name__, "mean_matrix": self.mean_matrix.detach(),
+                "scale_tril": self._unbroadcasted_scale_tril.detach(),
+                "context": self.context.detach()}
+
+    @classmethod
+    def from_state_dict(cls, state: dict) -> LinearGaussian:
+        """The distribution that wrote ``state`` with :meth:`state_dict`."""
+        state = check_state(state, cls.__name__, ("mean_matrix", "scale_tril", "context"))
+        return cls(state["mean_matrix"], scale_tril=state["scale_tril"],
+                   context=state["context"])
 
     def _shared_state(self) -> dict:
         """Attributes a derived distribution (:meth:`with_context`, :meth:`expand`) keeps."""

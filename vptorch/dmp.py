@@ -38,7 +38,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import torch
 
-from ._checks import as_tensor, check_finite, check_positive, check_shape, check_times
+from ._checks import as_tensor, check_finite, check_positive, check_shape, check_state, check_times
 from ._quadrature import affine_rows
 
 __all__ = ["DMP"]
@@ -187,6 +187,24 @@ class DMP:
                 f"hyper-parameters; build a new DMP(...) for other values"
             )
         super().__setattr__(name, value)
+
+    _STATE_KEYS = ("num_dofs", "num_basis", "alpha", "beta", "alpha_z", "tau", "duration",
+                   "centers", "widths")
+
+    def state_dict(self) -> dict:
+        """The hyper-parameters, as numbers and two tensors (:meth:`from_state_dict`).
+
+        ``torch.save(dmp.state_dict(), path)`` writes what ``torch.load(path)`` (with
+        ``weights_only=True``, its default) opens; the DMP it rebuilds computes the same
+        maps to the last digit.
+        """
+        return {"kind": "DMP", **{k: getattr(self, k) for k in self._STATE_KEYS}}
+
+    @classmethod
+    def from_state_dict(cls, state: dict) -> DMP:
+        """The DMP that wrote ``state`` with :meth:`state_dict`."""
+        state = check_state(state, "DMP", cls._STATE_KEYS)
+        return cls(**{k: state[k] for k in cls._STATE_KEYS})
 
     @property
     def num_params(self) -> int:

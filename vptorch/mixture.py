@@ -58,7 +58,15 @@ from collections.abc import Sequence
 import torch
 from torch.distributions import Distribution, constraints
 
-from ._checks import as_list, as_size, as_tensor, check_count, check_finite, check_fraction
+from ._checks import (
+    as_list,
+    as_size,
+    as_tensor,
+    check_count,
+    check_finite,
+    check_fraction,
+    check_state,
+)
 from .distributions import cholesky_factor
 from .policy import DMPPolicy
 from .timing import DEFAULT_NODES, TimePosterior
@@ -125,6 +133,34 @@ class MixturePolicy(Distribution):
         self.logits = logits - torch.logsumexp(logits, 0)
         self.components = components
         super().__init__(torch.Size(), first.event_shape, validate_args=validate_args)
+
+    def state_dict(self) -> dict:
+        """The logits and every component's :meth:`DMPPolicy.state_dict`
+        (:meth:`from_state_dict`; ``torch.load``'s ``weights_only=True`` opens it)."""
+        mixture = self._unexpanded()
+        return {"kind": "MixturePolicy", "logits": mixture.logits.detach(),
+                "components": [c.state_dict() for c in mixture.components],
+                "batch_shape": list(self.batch_shape)}
+
+    @classmethod
+    def from_state_dict(cls, state: dict) -> MixturePolicy:
+        """The mixture that wrote ``state`` with :meth:`state_dict`, to the last digit.
+
+        Its components share one DMP, rebuilt from the first's hyper-parameters.
+        """
+        state = check_state(state, "MixturePolicy", ("logits", "components", "batch_shape"))
+        components = as_list(state["components"], "state['components']", "DMPPolicy state")
+        if not components:
+            raise ValueError("state['components'] is empty: a mixture has components")
+        first = DMPPolicy.from_state_dict(components[0])
+        rest = [DMPPolicy.from_state_dict(c, dmp=first.dmp) for c in components[1:]]
+        mixture = cls(state["logits"], [first, *rest])
+        # The stored logits are normalised already; normalising again could move their
+        # last digit (as a resumed PolicySearch keeps them).
+        mixture.logits = as_tensor(state["logits"], "state['logits']",
+                                   dtype=mixture.logits.dtype)
+        batch = as_size(state["batch_shape"], "state['batch_shape']")
+        return mixture.expand(batch) if batch else mixture
 
     @classmethod
     def around_samples(cls, prior: DMPPolicy, num_components: int, *,

@@ -19,10 +19,12 @@ from ._checks import (
     check_finite,
     check_positive,
     check_shape,
+    check_state,
     check_times,
 )
 from .corrections import check_exploration, deform_for, widen_for
 from .distributions import LinearGaussian, cholesky_factor
+from .dmp import DMP
 from .timing import DEFAULT_NODES, uncertain_time_mixture
 from .viapoints import (
     ViaPoint,
@@ -110,6 +112,34 @@ class DMPPolicy(LinearGaussian):
 
     def _shared_state(self) -> dict:
         return {"dmp": self.dmp, "y0": self.y0, "yd0": self.yd0}
+
+    def state_dict(self) -> dict:
+        """A, L, Φ, the start state and the DMP's hyper-parameters (:meth:`from_state_dict`).
+
+        Tensors, numbers and strings only: ``torch.save(policy.state_dict(), path)`` writes
+        what ``torch.load(path)`` (``weights_only=True``, its default) opens, in any process;
+        the rebuilt policy has the same mean, factor, samples and paths to the last digit.
+        """
+        return {**super().state_dict(), "dmp": self.dmp.state_dict(),
+                "y0": self.y0.detach(), "yd0": self.yd0.detach()}
+
+    @classmethod
+    def from_state_dict(cls, state: dict, *, dmp=None) -> DMPPolicy:
+        """The policy that wrote ``state`` with :meth:`state_dict`.
+
+        ``dmp``: a DMP to share (its cached maps), e.g. among a mixture's components; it must
+        have the stored hyper-parameters. By default a new one is built from them.
+        """
+        state = check_state(state, "DMPPolicy", ("mean_matrix", "scale_tril", "context",
+                                                 "dmp", "y0", "yd0"))
+        stored = DMP.from_state_dict(state["dmp"])
+        if dmp is None:
+            dmp = stored
+        elif repr(dmp) != repr(stored) or not (torch.equal(dmp.centers, stored.centers)
+                                               and torch.equal(dmp.widths, stored.widths)):
+            raise ValueError(f"dmp must be the stored one ({stored!r}), got {dmp!r}")
+        return cls(dmp, state["mean_matrix"], scale_tril=state["scale_tril"],
+                   context=state["context"], y0=state["y0"], yd0=state["yd0"])
 
     # ------------------------------------------------------------------ conditioning
     def condition(self, via_points: ViaPoint | Sequence[ViaPoint], *,
