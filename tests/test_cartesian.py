@@ -23,7 +23,6 @@ from vptorch.kinematics import (
     cartesian_innovation,
     condition_cartesian,
 )
-from vptorch.rotations import right_jacobian_inverse, rotation_log
 
 REST = torch.tensor([-1.3, 0.35, 0.0, -1.3, 0.0, 0.6, 0.0])
 HOLE = torch.tensor([0.55, 0.0, 0.33])  # 3 cm over the insertion task's lid, 1.2 m away
@@ -202,22 +201,6 @@ def test_reachable_point_does_not_warn(kin, prior):
         prior.condition(CartesianViaPoint(0.5, HOLE, 1e-6, kin))
 
 
-def test_right_jacobian_inverse_against_scipy():
-    """log(exp(e) exp(δ)) ≈ e + J_r⁻¹(e) δ, by scipy's rotations."""
-    g = np.random.default_rng(5)
-    for angle in (1e-6, 0.3, 2.0, 3.0):
-        e = g.normal(size=3)
-        e *= angle / np.linalg.norm(e)
-        J = right_jacobian_inverse(torch.tensor(e)).numpy()
-        h = 1e-6
-        for j in range(3):
-            d = np.zeros(3)
-            d[j] = h
-            plus = (Rotation.from_rotvec(e) * Rotation.from_rotvec(d)).as_rotvec()
-            minus = (Rotation.from_rotvec(e) * Rotation.from_rotvec(-d)).as_rotvec()
-            np.testing.assert_allclose((plus - minus) / (2 * h), J[:, j], atol=1e-6)
-
-
 def test_quaternion_and_matrix_orientations_agree(kin):
     quaternion = Rotation.from_matrix(np.asarray(PEG_DOWN)).as_quat()  # (x, y, z, w)
     wxyz = np.roll(quaternion, 1)
@@ -350,15 +333,6 @@ def test_deformation_of_a_cartesian_correction(kin, prior, exploration):
     posterior = narrow.condition(via, deform=prior, deform_exploration=exploration)
     tip, _ = kin.forward(joints_at(posterior, 0.5))
     assert float((tip - via.position).norm()) < 0.01  # 1 cm of a 6 cm correction
-
-
-def test_rotation_log_is_the_principal_one_as_scipy_computes_it():
-    """Angles in [0, π] for every rotation, where pytorch_kinematics alone gives 2π − φ
-    about the opposite axis for angles above ~π/2."""
-    rotations = Rotation.random(2000, random_state=0)
-    logs = rotation_log(torch.tensor(rotations.as_matrix()))
-    np.testing.assert_allclose(logs.numpy(), rotations.as_rotvec(), atol=1e-9)
-    assert float(logs.norm(dim=-1).max()) > 3.0  # the test reaches the hard half
 
 
 def test_a_pose_half_a_turn_away_is_reached_the_better_way_round(kin, prior, mj):

@@ -15,6 +15,7 @@ from vptorch.objectives import (
     effective_sample_size,
     kl_bounded_update,
     kl_to_uniform,
+    reps_dual,
     reps_weights,
     weighted_fit,
 )
@@ -61,6 +62,25 @@ def test_reps_matches_brute_force_and_kl_equals_epsilon(name, epsilon):
     ref_w = np.exp((R - R.max()) / ref)
     np.testing.assert_allclose(weights.numpy(), ref_w / ref_w.sum(), rtol=1e-4, atol=1e-12)
     assert abs(weights.sum().item() - 1) < 1e-12
+
+
+def test_reps_dual_is_the_numpy_dual_and_its_minimiser_gives_the_weights():
+    """g(η) = η ε + η log((1/N) Σ exp(R_i / η)), written here in NumPy; its minimiser over
+    a fine grid is the η reps_weights returns."""
+    R = reward_sets()["normal"]
+    epsilon = 0.5
+
+    def numpy_dual(eta):
+        a = R / eta
+        return eta * epsilon + eta * (np.log(np.mean(np.exp(a - a.max()))) + a.max())
+
+    for eta in (0.05, 0.3, 1.0, 7.0):
+        ours = reps_dual(torch.tensor(eta, dtype=torch.float64), torch.tensor(R), epsilon)
+        assert ours.item() == pytest.approx(numpy_dual(eta), rel=1e-13)
+    _, eta = reps_weights(torch.tensor(R), epsilon)
+    grid = np.exp(np.linspace(math.log(eta.item()) - 0.05, math.log(eta.item()) + 0.05, 2001))
+    best = grid[np.argmin([numpy_dual(x) for x in grid])]
+    assert abs(best - eta.item()) / eta.item() < 1e-4
 
 
 def test_reps_constant_and_inactive_bound():
@@ -184,6 +204,18 @@ def test_weighted_fit_unbiased_with_context():
     stderr = np.std(estimates) / np.sqrt(draws)
     assert abs(np.mean(estimates) - 2.25) < 4 * stderr
     assert np.mean(biased) < 2.25 * 0.9  # the plain weighted scatter is biased low
+
+
+@pytest.mark.parametrize("shrinkage", [0.3, 1.0])
+def test_weighted_fit_shrinks_towards_the_diagonal_of_the_weighted_scatter(shrinkage):
+    rng = np.random.default_rng(9)
+    theta = rng.normal(size=(60, 5)) @ rng.normal(size=(5, 5))
+    w = rng.uniform(size=60)
+    w /= w.sum()
+    scatter = np.cov(theta.T, aweights=w, bias=True)
+    _, S = weighted_fit(torch.tensor(theta), torch.tensor(w), shrinkage=shrinkage)
+    expected = (1 - shrinkage) * scatter + shrinkage * np.diag(np.diag(scatter))
+    np.testing.assert_allclose(S.numpy(), expected, rtol=1e-10, atol=1e-14)
 
 
 def test_weighted_fit_regularisers_keep_positive_definite():
