@@ -165,6 +165,31 @@ def test_the_deformation_prior_gives_the_models_posterior_mean_and_the_papers_co
                                policy.condition(on_mean).mean, rtol=1e-10, atol=1e-12)
 
 
+def test_a_contextual_policy_is_conditioned_only_where_its_last_feature_is_one(rng):
+    """At Φ = (0.7, 1) a via-point model y*(Φ) = B Φ with the deformation prior gives the
+    model's posterior mean at Φ. At Φ = (0.7, 2) conditioning is refused, by every prior:
+    y* and the start state's offset go into A's constant column (a fixed y* ended at 2 y*,
+    a model at B Φ − c_t)."""
+    narrow = narrow_policy(rng)
+    P = narrow.dmp.num_params
+    A = torch.tensor(rng.normal(size=(P, 2)))
+    X = rng.normal(size=(P, P))
+    sigma_d = X @ X.T / P + np.eye(P)
+    B = torch.tensor(rng.normal(size=(2, 2)))
+    context = torch.tensor([0.7, 1.0], dtype=torch.float64)
+    policy = DMPPolicy(narrow.dmp, A, narrow.covariance_matrix, y0=narrow.y0, context=context)
+    corrected = policy.condition([ViaPoint(0.4, B, 1e-4)], deform=torch.tensor(sigma_d))
+    mean, _, _ = joint_posterior_mean(policy, [ViaPoint(0.4, B @ context, 1e-4)], sigma_d)
+    np.testing.assert_allclose(corrected.mean.numpy(), mean, rtol=1e-8,
+                               atol=1e-9 * np.abs(mean).max())
+    elsewhere = policy.with_context(torch.tensor([0.7, 2.0], dtype=torch.float64))
+    for via in (ViaPoint(0.4, [1.0, -0.5], 1e-4), ViaPoint(0.4, B, 1e-4)):
+        for prior_options in ({}, {"deform": torch.tensor(sigma_d)}, {"widen": 1.0}):
+            with pytest.raises(ValueError, match=r"needs its context's last feature to be "
+                                                 r"the constant 1; .* last feature \[2.0\]"):
+                elsewhere.condition([via], **prior_options)
+
+
 def test_the_deformation_posterior_is_the_models_exact_posterior(rng):
     """exploration="posterior": θ ~ N(μ, Σ + Σ_δ) conditioned, against the joint Gaussian."""
     policy = narrow_policy(rng)

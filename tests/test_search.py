@@ -377,6 +377,10 @@ def test_tasks_and_context_samplers_of_the_wrong_form_are_named():
     with pytest.raises(ValueError, match=r"contexts\(20, generator\) must return features of "
                                          r"shape \(20, 2\).*got \(20, 3\)"):
         search.step()
+    search.contexts = lambda n, generator: torch.rand(n, 2, generator=generator)  # no constant
+    with pytest.raises(ValueError, match=r"contexts\(20, generator\) must return features "
+                                         r"whose last column is the constant 1"):
+        search.step()
     with pytest.raises(ValueError, match="evaluation_contexts must be an integer >= 1"):
         contextual_search(0)
     policy = contextual_search(4).policy

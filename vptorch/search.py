@@ -343,6 +343,9 @@ class PolicySearch:
         if phi.shape != (n, F):
             raise ValueError(f"contexts({n}, generator) must return features of shape ({n}, "
                              f"{F}) (the policy's F), got {tuple(phi.shape)}")
+        if bool((phi[:, -1] != 1).any()):  # the fit's intercept, fixed via-points' y*
+            raise ValueError(f"contexts({n}, generator) must return features whose last "
+                             f"column is the constant 1, got {phi[:3, -1].tolist()}…")
         return phi
 
     def _evaluate(self, theta, context, what: str):
