@@ -164,6 +164,26 @@ def test_simulated_teacher_corrects_the_worst_deviation():
     after = teacher.deviation(policy.condition(corrections))
     assert after.max() < before.max()
     assert SimulatedTeacher(times, ref, variance=1e-4, threshold=1e9).correct(policy, 1) == []
+    # A mean that follows the reference exactly is left alone, even at threshold 0.
+    followed = policy.mean_trajectory(times)
+    assert SimulatedTeacher(times, followed, variance=1e-4, threshold=0.0).correct(
+        policy, 1) == []
+
+
+def test_simulated_teacher_watches_the_first_context_of_a_batch():
+    dmp = DMP(1, 4)
+    times = dmp.time_grid(20)
+    A = torch.randn(dmp.num_params, 2, dtype=torch.float64,
+                    generator=torch.Generator().manual_seed(0))
+    contexts = torch.tensor([[0.3, 1.0], [-2.0, 1.0], [5.0, 1.0]], dtype=torch.float64)
+    policy = DMPPolicy(dmp, A, torch.eye(dmp.num_params, dtype=torch.float64), y0=[0.0],
+                       context=contexts)
+    teacher = SimulatedTeacher(times, torch.zeros(20, 1), variance=1e-4, threshold=0.0)
+    first = policy.with_context(contexts[0])
+    torch.testing.assert_close(teacher.deviation(policy), teacher.deviation(first),
+                               rtol=1e-14, atol=1e-15)  # a batched GEMM: the last digit
+    assert not torch.equal(teacher.deviation(policy),
+                           teacher.deviation(policy.with_context(contexts[-1])))
 
 
 def test_same_seed_same_numbers_and_resume_equals_uninterrupted(tmp_path):

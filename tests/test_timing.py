@@ -139,3 +139,27 @@ def test_bad_timings_are_named():
                                             nodes=nodes)
     assert math.isfinite(policy.condition([ViaPoint(0.5, [1e4, 1e4], 0.1, time_std=0.1)])
                          .mean.abs().max().item())  # a far via-point: no underflow to NaN
+
+
+def test_merging_cuts_the_nodes_into_consecutive_groups_of_equal_mass():
+    """Eight nodes of equal weight into four groups: nodes (0, 1), (2, 3), (4, 5), (6, 7),
+    each the moment-matched Gaussian of its pair (NumPy), each of weight 1/4."""
+    from vptorch.timing import TimeMixture
+
+    rng = np.random.default_rng(4)
+    G, P = 8, 3
+    means = torch.tensor(rng.normal(size=(G, P, 1)))
+    X = rng.normal(size=(G, P, P))
+    covariances = torch.tensor(X @ X.transpose(0, 2, 1) + np.eye(P))
+    times = torch.linspace(0.1, 0.8, G, dtype=torch.float64)
+    log_w = torch.full((G,), -math.log(G), dtype=torch.float64)
+    mixture = TimeMixture(times, log_w, means, covariances, torch.ones(G), torch.tensor(0.0))
+    log_weights, merged_means, merged_covariances = mixture.merged(4, torch.ones(1))
+    np.testing.assert_allclose(log_weights.exp().numpy(), np.full(4, 0.25), rtol=1e-15)
+    for k in range(4):
+        pair = means[2 * k:2 * k + 2, :, 0].numpy()
+        mean = pair.mean(0)
+        spread = pair - mean
+        cov = covariances[2 * k:2 * k + 2].numpy().mean(0) + spread.T @ spread / 2
+        np.testing.assert_allclose(merged_means[k, :, 0].numpy(), mean, rtol=1e-13)
+        np.testing.assert_allclose(merged_covariances[k].numpy(), cov, rtol=1e-13)
