@@ -167,6 +167,10 @@ def test_contexts_lie_in_the_papers_ranges(task):
     sx, sy = phi[:, [0, 2]].norm(dim=1), phi[:, [1, 3]].norm(dim=1)
     assert rotation.abs().max() <= math.pi / 4 + 1e-12
     assert sx.min() >= 0.6 - 1e-12 and sx.max() <= 1.4 + 1e-12 and sy.min() >= 0.6 - 1e-12
+    # ... and fill them: 1000 uniform draws come within 1 % of each end of every range.
+    for value, lo, hi in ((rotation, -math.pi / 4, math.pi / 4), (sx, 0.6, 1.4), (sy, 0.6, 1.4)):
+        assert value.min() < lo + 0.01 * (hi - lo) and value.max() > hi - 0.01 * (hi - lo)
+    assert abs(float(torch.corrcoef(torch.stack([sx, sy]))[0, 1])) < 0.1  # drawn apart
     assert torch.all(phi[:, 4] == 1)
 
 
@@ -196,6 +200,28 @@ def test_demonstration_is_seeded_and_fit_recovers_dmp_paths(task):
     fitted = task.fit_demonstration(task.times, path, ridge=0.0)  # a DMP path is recovered
     torch.testing.assert_close(task.dmp.positions(fitted, task.times, task.y0), path,
                                atol=1e-9, rtol=0)
+
+
+def test_iou_is_intersection_over_union_of_the_pen_and_word_pixels(task):
+    from vptorch import DMPPolicy
+
+    prior = DMPPolicy.from_prior(task.dmp, goal_variance=500.0, weight_variance=1e5, y0=task.y0)
+    theta = prior.condition(task.via_points(12, 1.0)).sample(
+        (4,), generator=torch.Generator().manual_seed(0))
+    ink, target = task.ink(theta), task.target
+    expected = (ink & target).sum((-1, -2)) / (ink | target).sum((-1, -2))
+    torch.testing.assert_close(task.iou(theta), expected.to(torch.float64), rtol=1e-15, atol=0)
+    assert float(expected.min()) > 0.05 and float(expected.max()) < 0.95  # neither 0 nor 1
+
+
+def test_the_clean_path_runs_at_constant_speed_along_the_word(task):
+    """The teacher's path reaches the word's k-th vertex at the time its arc length says."""
+    path = task.path.numpy()
+    arc = np.r_[0.0, np.cumsum(np.linalg.norm(np.diff(path, axis=0), axis=1))]
+    pick = np.unique(np.linspace(0, len(path) - 1, 25).astype(int))
+    pick = pick[np.r_[True, np.diff(arc[pick]) > 0]]  # vertices at distinct arc lengths
+    times = torch.tensor(arc[pick] / arc[-1] * task.dmp.duration)
+    np.testing.assert_allclose(task.clean_path(times).numpy(), path[pick], atol=1e-9)
 
 
 def test_mean_of_via_point_policy_writes_the_word(task):
