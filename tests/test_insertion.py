@@ -138,6 +138,24 @@ def test_joint_paths_are_the_simulated_configurations(task):
     torch.testing.assert_close(task.kinematics.forward(q[0, -1])[0], tip, rtol=0, atol=1e-6)
 
 
+def test_the_reward_is_the_closest_approach_over_the_whole_episode(task):
+    """−(100 min_t ‖tip_t − goal‖)² in cm² over the tip sensor's path: paths that wander
+    pass closest mid-episode, not at the end (there the forward kinematics of the
+    simulated joints, a step apart from the sensor, puts the closest point too)."""
+    rest = torch.tensor(REST, dtype=torch.float64)
+    theta = holding(task, rest).repeat(4, 1)
+    weights = torch.randn(4, 7, task.dmp.num_basis, dtype=torch.float64,
+                          generator=torch.Generator().manual_seed(3))
+    theta.view(4, 7, -1)[:, :, 1:] = 300.0 * weights
+    distance = (task.rollout(theta).tip - task.goal).norm(dim=-1)  # (4, steps)
+    expected = -(100 * distance.min(-1).values) ** 2
+    torch.testing.assert_close(task(theta), expected, rtol=1e-12, atol=0)
+    fk, _ = task.kinematics.forward(task.joint_paths(theta))
+    closest = (fk - task.goal).norm(dim=-1).argmin(-1)
+    assert bool((closest < task.num_steps - 10).any())  # somewhere mid-episode
+    assert (closest - distance.argmin(-1)).abs().max() <= 2
+
+
 @needs_rendering
 def test_offscreen_rendering_draws_the_scene_and_the_paths(task):
     from vptorch.envs import render_scene
