@@ -385,6 +385,50 @@ def test_a_deformation_prior_session_deforms_a_learnt_policy_and_replays(task):
         TeachingSession(task, correction_radius=1.0, correction_deformation=True)
 
 
+def test_undoing_learning_restores_both_random_streams():
+    """Learn 2, learn 2 more, undo, learn 2 again: the very numbers of the first time, on a
+    contextual task (whose mean reward draws evaluation contexts from their own stream)."""
+    task = LetterTeaching(contextual=True)
+    session = TeachingSession(task, seed=4, samples=20, evaluation_contexts=3)
+    session.learn(2)
+    session.wait()
+    session.learn(2)
+    session.wait()
+    first = (session.policy.mean_matrix, list(session.rewards))
+    session.undo()
+    assert session.iteration == 2 and len(session.rewards) == 3
+    session.learn(2)
+    session.wait()
+    assert torch.equal(session.policy.mean_matrix, first[0])
+    assert session.rewards == first[1]
+
+
+def test_a_reset_forgets_the_learning_and_what_it_was_taught(task):
+    """After a reset the iteration count starts again, and the deformation prior of a later
+    correction knows only the via-points taught since (not those folded in before)."""
+    session = TeachingSession(task, seed=5, samples=20, correction_deformation=True)
+    before = [{"time": v.time, "position": v.position.tolist(), "variance": 1.0}
+              for v in task.letters.via_points(10)[:5]]
+    for record in before:
+        session.add_via_point(record)
+    session.learn(1)
+    session.wait()
+    session.reset()
+    state = session.state()
+    assert session.iteration == 0 and state["samples_used"] == 0 and state["iteration"] == 0
+    since = [{"time": v.time, "position": v.position.tolist(), "variance": 1.0}
+             for v in task.letters.via_points(10)[5:]]
+    for record in since:
+        session.add_via_point(record)
+    session.learn(1)
+    session.wait()
+    learnt = session.policy
+    session.add_via_point(CORRECTION)
+    expected = learnt.condition(task.models([CORRECTION]),
+                                deform=task.prior.condition(task.models(since)))
+    torch.testing.assert_close(session.policy.mean_matrix, expected.mean_matrix, rtol=0, atol=0)
+
+
 CORRECTION = {"time": 0.5, "position": [40.0, 10.0], "variance": 0.01}
 
 
