@@ -49,6 +49,40 @@ def test_outputs_and_metrics(kind):
 
 
 @pytest.mark.parametrize("kind", ["reps", "creps"])
+def test_the_loss_is_the_weighted_nll_and_policy_kl_runs_from_the_new_policy(kind):
+    """loss_policy = −Σ_i d_i log π(θ_i | Φ_i) (SciPy's density), and after a step away
+    from the sampler, policy_kl = mean KL(π_new ‖ π_sampler) (closed form in NumPy)."""
+    from scipy.stats import multivariate_normal
+
+    policy, loss, td = make(kind)
+    out = loss(td)
+    weights = loss._batch[1].numpy()  # the batch's REPS weights, as the loss computed them
+    theta = td["action"].numpy()
+    phi = td.get("context", None)
+    A = policy.mean_matrix.detach().numpy().copy()  # the parameter moves below
+    L = policy.scale_tril.detach().numpy()
+    S = L @ L.T
+    means = np.tile(A[:, 0], (len(theta), 1)) if phi is None else phi.numpy() @ A.T
+    log_p = np.array([multivariate_normal(m, S).logpdf(t) for m, t in zip(means, theta,
+                                                                            strict=True)])
+    assert out["loss_policy"].item() == pytest.approx(-(weights * log_p).sum(), rel=1e-10)
+    with torch.no_grad():  # a step away from the sampler
+        policy.mean_matrix.add_(0.3)
+        policy.log_diag.add_(0.2)
+    moved = loss(td)["policy_kl"].item()
+    A1 = policy.mean_matrix.detach().numpy()
+    L1 = policy.scale_tril.detach().numpy()
+    S1 = L1 @ L1.T
+    P = S.shape[0]
+    diffs = (np.tile((A1 - A)[:, 0], (len(theta), 1)) if phi is None
+             else phi.numpy() @ (A1 - A).T)
+    inv = np.linalg.inv(S)
+    kl = 0.5 * (np.trace(inv @ S1) - P + np.linalg.slogdet(S)[1] - np.linalg.slogdet(S1)[1]
+                + np.einsum("np,pq,nq->n", diffs, inv, diffs))
+    assert moved == pytest.approx(kl.mean(), rel=1e-8)
+
+
+@pytest.mark.parametrize("kind", ["reps", "creps"])
 def test_set_keys_renames_every_accepted_key(kind):
     _, loss, td = make(kind)
     expected = loss(td)["loss_policy"]
