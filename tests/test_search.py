@@ -268,6 +268,22 @@ def small_search(**kwargs):
     return PolicySearch(prior7(), quadratic, **options)
 
 
+def test_the_log_entry_reports_the_new_policy_and_the_reward_before_corrections():
+    """``entropy`` is the updated policy's, ½ log det(2πe Σ) in NumPy; with a teacher,
+    ``reward_before_corrections`` is the reward of the update alone: a search without the
+    teacher (same seed, same episodes) ends the iteration there."""
+    via = ViaPoint(0.5, [0.3] * 7, 1e-4)
+    taught = small_search(teacher=ScheduledTeacher({1: [via]}))
+    alone = small_search()
+    entry, plain = taught.step(), alone.step()
+    covariance = alone.policy.covariance_matrix.numpy()
+    expected = 0.5 * np.linalg.slogdet(2 * np.pi * np.e * covariance)[1]
+    assert plain["entropy"] == pytest.approx(expected, rel=1e-9)  # Σ = L Lᵀ rounded
+    assert entry["reward_before_corrections"] == plain["reward"] == alone.mean_reward()
+    assert entry["reward"] == taught.mean_reward() != plain["reward"]
+    assert entry["corrections"] == 1
+
+
 def test_a_teacher_with_another_schedule_is_another_run(tmp_path):
     """The fingerprint held the teacher's type only: a checkpoint of a run corrected at
     iteration 3 resumed one corrected elsewhere, or with other via-points, without a word."""
