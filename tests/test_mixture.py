@@ -617,6 +617,28 @@ def test_mixture_reps_bounds_each_components_step_by_its_kl():
         for a, b in zip(far.components, mixture.components, strict=True))
 
 
+def test_per_component_sampling_counts_and_the_reported_weights():
+    """Each component draws max(2, round(w_k N)) episodes; the info's η is the mean of the
+    components' own REPS temperatures, and with equal counts the combined weights
+    (1/K) Σ_k d⁽ᵏ⁾ are ε from uniform: KL = (1/K) Σ_k [ε + log(N / (K N_k))] = ε."""
+    from vptorch import MixtureREPS
+    from vptorch.objectives import reps_weights
+
+    task, mixture = obstacle_mixture(2, seed=1006)
+    method = MixtureREPS(0.5)
+    lopsided = MixturePolicy(torch.tensor([0.999, 0.001]).log(), mixture.components)
+    method.sample(lopsided, 100, torch.Generator().manual_seed(0))
+    assert torch.bincount(method.owners).tolist() == [100, 2]
+    equal = MixturePolicy(torch.zeros(2), mixture.components)
+    theta = method.sample(equal, 60, torch.Generator().manual_seed(1))
+    owners = method.owners.clone()
+    rewards = task(theta)
+    method.update(equal, theta, rewards)
+    etas = [reps_weights(rewards[owners == k], 0.5)[1].item() for k in range(2)]
+    assert method.info["eta"] == pytest.approx(sum(etas) / 2, rel=1e-12)
+    assert method.info["kl"] == pytest.approx(0.5, abs=1e-6)
+
+
 def test_mixture_methods_and_policies_do_not_mix_and_an_em_checkpoint_is_not_resumed(tmp_path):
     from vptorch import REPS, CheckpointMismatchError, MixtureREPS, PolicySearch
 

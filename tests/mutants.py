@@ -1,0 +1,145 @@
+"""Mutation check of the test suite: does each plausible bug make a test fail?
+
+A test that cannot fail is a defect. Each entry below plants one bug (a sign, a factor, a
+wrong axis, a forgotten reset) in the library, runs the tests that should catch it and puts
+the source back. Every mutant must be killed; a survivor names a test to write. Left out, as
+equivalent: changes below float64's rounding (J_r⁻¹'s φ⁴ series term), changes of which
+draw gets which component (same distribution), a slower IK step (same answer), and
+``deform_for``'s division by Φ's last feature (conditioning now requires it to be 1).
+
+    python tests/mutants.py            # every mutant (about 10 minutes on 2 cores)
+    python tests/mutants.py letters    # those whose file path contains "letters"
+
+It edits the source in place and restores it, also on Ctrl-C; after a hard kill, restore
+the named file with ``git checkout``. Not collected by pytest (it is no test_*.py).
+"""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+
+#: (file, text, mutant text, tests that must fail with the mutant)
+MUTANTS = [
+    ('vptorch/objectives/duals.py', 'torch.special.xlogy(weights, weights * n)', 'torch.special.xlogy(weights, weights)', 'tests/test_objectives_functional.py'),
+    ('vptorch/objectives/duals.py', 'lse = torch.logsumexp(rewards / eta, -1) - math.log(rewards.numel())', 'lse = torch.logsumexp(rewards / eta, -1)', 'tests/test_objectives_functional.py'),
+    ('vptorch/objectives/duals.py', 'return 1.0 / (weights**2).sum(-1)', 'return 1.0 / (weights**2).sum(-1) - 1', 'tests/test_objectives_functional.py tests/test_objectives_reps.py'),
+    ('vptorch/objectives/duals.py', 'return eta * epsilon + v @ features.mean(0) + eta * lse', 'return eta * epsilon + v @ features[0] + eta * lse', 'tests/test_objectives_functional.py'),
+    ('vptorch/objectives/mstep.py', '            leverage = (w**2).sum()', '            leverage = (w**2).sum() * 0', 'tests/test_objectives_functional.py tests/test_objectives_reps.py'),
+    ('vptorch/objectives/mstep.py', 'precision = (float(prior_episodes) / n) * (slopes.T @ slopes) / n', 'precision = (float(prior_episodes) / n) * (slopes.T @ slopes)', 'tests/test_objectives_functional.py'),
+    ('vptorch/objectives/mstep.py', 'covariance = (1 - shrinkage) * covariance + shrinkage * torch.diag(covariance.diagonal())', 'covariance = (1 - shrinkage) * covariance + shrinkage * torch.eye(covariance.shape[0], dtype=covariance.dtype)', 'tests/test_objectives_functional.py'),
+    ('vptorch/viapoints.py', 'return mean_matrix + X @ z, posterior_tril', 'return mean_matrix + 0.999 * X @ z, posterior_tril', 'tests/test_viapoints.py'),
+    ('vptorch/timing.py', 'covariances = L @ L.mT - SigmaHt @ gain_t', 'covariances = L @ L.mT - 0.99 * SigmaHt @ gain_t', 'tests/test_timing.py'),
+    ('vptorch/mixture.py', 'log_w = self.logits + self.marginal_log_likelihoods(fixed)', 'log_w = self.logits + 0.9 * self.marginal_log_likelihoods(fixed)', 'tests/test_mixture.py'),
+    ('vptorch/objectives/mixture_em.py', 'shares[mine, k] = w_k', 'shares[mine, k] = w_k.mean()', 'tests/test_mixture.py tests/test_methods.py'),
+    ('vptorch/search.py', 'context = self._sample_contexts(self.evaluation_contexts, self.evaluation_generator)', 'context = self._sample_contexts(self.evaluation_contexts, self.generator)', 'tests/test_search.py'),
+    ('vptorch/checkpoint.py', '            h.update(value.detach().cpu().contiguous().view(torch.uint8).numpy().tobytes())\n', '', 'tests/test_search.py'),
+    ('vptorch/rotations.py', 'coefficient = torch.where(small, 1 / 12 + phi**2 / 720, exact)', 'coefficient = torch.where(small, 1 / 10 + phi**2 / 720, exact)', 'tests/test_rotations.py'),
+    ('vptorch/rotations.py', 'return pk.quaternion_to_axis_angle(pk.standardize_quaternion(pk.matrix_to_quaternion(R)))', 'return pk.quaternion_to_axis_angle(pk.matrix_to_quaternion(R))', 'tests/test_cartesian.py'),
+    ('vptorch/dmp.py', 'logits = -0.5 * (z.unsqueeze(-1) - centers) ** 2 / widths', 'logits = -0.5 * (z.unsqueeze(-1) - centers) ** 2 / widths.sqrt()', 'tests/test_dmp.py'),
+    ('vptorch/dmp.py', 'psi = torch.softmax(logits, dim=-1) * z.unsqueeze(-1)', 'psi = torch.softmax(logits, dim=-1)', 'tests/test_dmp.py'),
+    ('vptorch/_quadrature.py', 'response = response[..., :, 1] * tau_squared', 'response = response[..., :, 1]', 'tests/test_dmp.py'),
+    ('vptorch/_quadrature.py', 'block = torch.einsum("i,tik->tk", a2, states) + tau_squared * basis(times)', 'block = torch.einsum("i,tik->tk", a2, states)', 'tests/test_dmp.py'),
+    ('vptorch/corrections.py', 'target = radius**2 * residual.shape[0]', 'target = radius**2', 'tests/test_corrections.py'),
+    ('vptorch/corrections.py', 'factor = L + (torch.sqrt(torch.tensor(1.0 + lam, dtype=L.dtype)) - 1) * (L @ Q) @ Q.mT', 'factor = L + (torch.sqrt(torch.tensor(1.0 + lam, dtype=L.dtype)) - 1) * L', 'tests/test_corrections.py'),
+    ('vptorch/corrections.py', 'C = H @ policy.covariance_matrix @ H.mT + H_d @ H.mT + torch.diag(noise)', 'C = H @ policy.covariance_matrix @ H.mT + torch.diag(noise)', 'tests/test_corrections.py'),
+    ('vptorch/corrections.py', '        widened = policy.covariance_matrix + sigma_d\n', '        widened = policy.covariance_matrix + 0.5 * sigma_d\n', 'tests/test_corrections.py'),
+    ('vptorch/timing.py', '- chol.diagonal(dim1=-2, dim2=-1).log().sum(-1)', '- 0.5 * chol.diagonal(dim1=-2, dim2=-1).log().sum(-1)', 'tests/test_timing.py tests/test_mixture.py'),
+    ('vptorch/timing.py', 'log_evidence = torch.logsumexp(log_w, 0) - torch.logsumexp(log_prior, 0)', 'log_evidence = torch.logsumexp(log_w, 0)', 'tests/test_timing.py tests/test_mixture.py'),
+    ('vptorch/timing.py', 'density = density / torch.sum(density * log_quadrature.exp())', 'density = density', 'tests/test_timing.py tests/test_mixture.py'),
+    ('vptorch/timing.py', '    innovation[..., -1] -= offset\n', '', 'tests/test_timing.py'),
+    ('vptorch/timing.py', 'centre = torch.cumsum(w, 0) - 0.5 * w', 'centre = torch.cumsum(w, 0)', 'tests/test_timing.py tests/test_mixture.py'),
+    ('vptorch/timing.py', 'second = self.covariances + spread[:, :, None] * spread[:, None, :]', 'second = self.covariances', 'tests/test_timing.py tests/test_mixture.py'),
+    ('vptorch/timing.py', 'lo = max(0.0, via.time - _TRUNCATION * via.time_std)', 'lo = max(0.0, via.time - 0.5 * _TRUNCATION * via.time_std)', 'tests/test_timing.py'),
+    ('vptorch/methods.py', 'centred = theta - old_mean  # the covariance around the *old* mean (PI^BB)', 'centred = theta - theta.mean(0)', 'tests/test_methods.py tests/test_policy_search_suite.py'),
+    ('vptorch/methods.py', 'weights = torch.softmax(-self.eliteness * scaled, 0)', 'weights = torch.softmax(-0.5 * self.eliteness * scaled, 0)', 'tests/test_methods.py tests/test_policy_search_suite.py'),
+    ('vptorch/objectives/trust_region.py', 'self.mean_at_one = 0.5 * float(whitened.pow(2).sum(0).mean().detach())', 'self.mean_at_one = float(whitened.pow(2).sum(0).mean().detach())', 'tests/test_objectives_functional.py tests/test_objectives_reps.py'),
+    ('vptorch/objectives/trust_region.py', 'return 0.5 * float((x - torch.log1p(x)).sum())', 'return float((x - torch.log1p(x)).sum())', 'tests/test_objectives_functional.py tests/test_objectives_reps.py'),
+    ('vptorch/teachers.py', 'if float(deviation[worst]) <= self.threshold:', 'if float(deviation[worst]) < self.threshold:', 'tests/test_search.py tests/test_letters.py'),
+    ('vptorch/teachers.py', '            policy = policy.condition([via])  # execute the corrected mean again\n', '', 'tests/test_search.py tests/test_letters.py'),
+    ('vptorch/teachers.py', 'mean = mean.reshape(-1, *mean.shape[-2:])[0]', 'mean = mean.reshape(-1, *mean.shape[-2:])[-1]', 'tests/test_search.py tests/test_letters.py'),
+    ('vptorch/envs/letters.py', 'x = start[0] + phi[..., 0] * rel[..., 0] - phi[..., 3] * rel[..., 1]', 'x = start[0] + phi[..., 0] * rel[..., 0] + phi[..., 3] * rel[..., 1]', 'tests/test_letters.py'),
+    ('vptorch/envs/letters.py', '            out_pen.append(d.min(-1).values.mean(-1))\n            out_word.append(d.min(-2).values.mean(-1))', '            out_pen.append(d.min(-2).values.mean(-1))\n            out_word.append(d.min(-1).values.mean(-1))', 'tests/test_letters.py'),
+    ('vptorch/envs/letters.py', 'n = on if self.reward == "paper" else (on - off).clamp_min(0)', 'n = on if self.reward == "paper" else on', 'tests/test_letters.py'),
+    ('vptorch/envs/letters.py', 'return on / (target.sum((-1, -2)).to(on.device) + off).to(torch.float64)', 'return on / (target.sum((-1, -2)).to(on.device)).to(torch.float64)', 'tests/test_letters.py'),
+    ('vptorch/envs/letters.py', 'rotation = (u[:, 0] * 2 - 1) * math.pi / 4', 'rotation = (u[:, 0] * 2 - 1) * math.pi / 8', 'tests/test_letters.py'),
+    ('vptorch/envs/letters.py', 'return context_features(rotation, 0.6 + 0.8 * u[:, 1], 0.6 + 0.8 * u[:, 2])', 'return context_features(rotation, 0.6 + 0.8 * u[:, 1], 0.6 + 0.8 * u[:, 1])', 'tests/test_letters.py'),
+    ('vptorch/envs/letters.py', 's = (times / self.dmp.duration).clamp(0, 1) * arc[-1]', 's = (times / self.dmp.duration) ** 1.1 * arc[-1]', 'tests/test_letters.py'),
+    ('vptorch/envs/letters.py', '        return torch.tensor([[px, 0.0, 0.0, -py, float(self.y0[0])],\n                             [0.0, py, px, 0.0, float(self.y0[1])]]', '        return torch.tensor([[px, 0.0, 0.0, py, float(self.y0[0])],\n                             [0.0, py, px, 0.0, float(self.y0[1])]]', 'tests/test_letters.py'),
+    ('vptorch/mixture.py', 'spread = means - w @ means\n', 'spread = means - means.mean(0)\n', 'tests/test_mixture.py'),
+    ('vptorch/mixture.py', 'out = torch.logsumexp(per + self.logits, -1)', 'out = torch.logsumexp(per, -1) + self.logits.max()', 'tests/test_mixture.py'),
+    ('vptorch/envs/insertion.py', 'rewards = -(100.0 * distance) ** 2', 'rewards = -(100.0 * distance)', 'tests/test_insertion.py'),
+    ('vptorch/envs/insertion.py', 'return (tip - self.goal).norm(dim=-1).min(dim=-1).values', 'return (tip - self.goal).norm(dim=-1)[..., -1]', 'tests/test_insertion.py'),
+    ('vptorch/envs/insertion.py', 'qvel, nan=np.inf)) > 100.0).any(axis=(1, 2))', 'qvel, nan=np.inf)) > 1e9).any(axis=(1, 2))', 'tests/test_insertion.py'),
+    ('vptorch/envs/insertion.py', 'return self.goal + torch.tensor([0.0, 0.0, self.box.lid + height], dtype=torch.float64)', 'return self.goal + torch.tensor([0.0, 0.0, height], dtype=torch.float64)', 'tests/test_insertion.py'),
+    ('vptorch/teach/session.py', '        s.generator.set_state(snap.generator)\n', '', 'tests/test_teach.py tests/test_teach_obstacle.py'),
+    ('vptorch/teach/session.py', '        s.evaluation_generator.set_state(snap.evaluation_generator)\n', '', 'tests/test_teach.py tests/test_teach_obstacle.py'),
+    ('vptorch/teach/session.py', '        self._set_prior_settings(snap.prior)\n', '', 'tests/test_teach.py tests/test_teach_obstacle.py'),
+    ('vptorch/teach/session.py', 'self._base, self._given, self._taught = self.task.prior, [], []', 'self._base, self._given = self.task.prior, []', 'tests/test_teach.py tests/test_teach_obstacle.py'),
+    ('vptorch/teach/session.py', '            self._search.iteration = 0\n', '', 'tests/test_teach.py tests/test_teach_obstacle.py'),
+    ('vptorch/objectives/reps.py', 'loss = -(weights.detach().to(log_prob.dtype) * log_prob).sum()', 'loss = -(weights.detach().to(log_prob.dtype) * log_prob).mean()', 'tests/test_objectives_reps.py tests/test_actor.py tests/test_episodic_env.py'),
+    ('vptorch/objectives/reps.py', '            policy_kl = kl_divergence(fitted, reference).mean()', '            policy_kl = kl_divergence(reference, fitted).mean()', 'tests/test_objectives_reps.py tests/test_actor.py tests/test_episodic_env.py'),
+    ('vptorch/objectives/reps.py', '            policy_kl = kl_divergence(pi, reference).mean()', '            policy_kl = kl_divergence(reference, pi).mean()', 'tests/test_objectives_reps.py tests/test_actor.py tests/test_episodic_env.py'),
+    ('vptorch/objectives/reps.py', '        self._reference = (self.policy.mean_matrix.detach().clone(),', '        self._reference = (self.policy.mean_matrix.detach().clone() * 1.0001,', 'tests/test_objectives_reps.py tests/test_actor.py tests/test_episodic_env.py'),
+    ('vptorch/objectives/reps.py', '            beta = alpha\n', '', 'tests/test_objectives_reps.py tests/test_actor.py tests/test_episodic_env.py'),
+    ('vptorch/modules.py', 'return self.tril_offdiag.tril(-1) + torch.diag(self.log_diag.exp())', 'return self.tril_offdiag.tril(0) + torch.diag(self.log_diag.exp())', 'tests/test_objectives_reps.py tests/test_actor.py tests/test_episodic_env.py'),
+    ('vptorch/distributions.py', 'return self.loc + (self._unbroadcasted_scale_tril @ eps.unsqueeze(-1)).squeeze(-1)', 'return self.loc + (self._unbroadcasted_scale_tril.mT @ eps.unsqueeze(-1)).squeeze(-1)', 'tests/test_distributions.py'),
+    ('vptorch/methods.py', '(-rewards).detach().cpu().double().tolist())', '(rewards).detach().cpu().double().tolist())', 'tests/test_methods.py'),
+    ('vptorch/methods.py', 'covariance = sigma**2 * (L0 @ C @ L0.mT)', 'covariance = sigma * (L0 @ C @ L0.mT)', 'tests/test_methods.py'),
+    ('vptorch/methods.py', 'new = _refit(policy, (mean0 + L0 @ m).unsqueeze(-1), covariance, None)', 'new = _refit(policy, (mean0 + m).unsqueeze(-1), covariance, None)', 'tests/test_methods.py'),
+    ('vptorch/search.py', 'policy_kl = float(torch.distributions.kl_divergence(moved, sampler).mean())', 'policy_kl = float(torch.distributions.kl_divergence(sampler, moved).mean())', 'tests/test_search.py'),
+    ('vptorch/search.py', '                before_corrections = self.mean_reward()\n', '                before_corrections = 0.0\n', 'tests/test_search.py tests/test_letters.py'),
+    ('vptorch/search.py', '"entropy": float(new.entropy().reshape(-1)[0]),', '"entropy": float(old.entropy().reshape(-1)[0]),', 'tests/test_search.py'),
+    ('vptorch/envs/raster.py', 'if dy * dy + dx * dx <= r * r + 1e-9]', 'if dy * dy + dx * dx < r * r - 1e-9]', 'tests/test_letters.py'),
+    ('vptorch/envs/raster.py', 'span = math.floor(r + 1e-9)', 'span = math.floor(r + 1e-9) - 1', 'tests/test_letters.py'),
+    ('vptorch/envs/raster.py', 'pixel = torch.round(points).long() + pad', 'pixel = torch.floor(points).long() + pad', 'tests/test_letters.py'),
+    ('vptorch/envs/raster.py', 'counts = torch.ceil(step.abs().amax(-1) * (2 * math.sqrt(2))).clamp_(1, max_subdivision)', 'counts = torch.ceil(step.abs().amax(-1) * 0.5).clamp_(1, max_subdivision)', 'tests/test_letters.py'),
+    ('vptorch/objectives/mixture_em.py', 'return weights[:, None] * torch.softmax(log_joint, -1), eta', 'return weights[:, None] * torch.softmax(log_joint, 0), eta', 'tests/test_methods.py tests/test_mixture.py tests/test_objectives_functional.py'),
+    ('vptorch/methods.py', 'counts = (policy.weights * samples).round().long().clamp_min(2)', 'counts = (policy.weights * samples).round().long().clamp_min(1)', 'tests/test_methods.py tests/test_mixture.py tests/test_objectives_functional.py'),
+    ('vptorch/methods.py', '            weights = shares.sum(-1) / K\n', '            weights = shares.sum(-1)\n', 'tests/test_methods.py tests/test_mixture.py tests/test_objectives_functional.py'),
+    ('vptorch/methods.py', '            mass = shares.sum(0)\n', '            mass = policy.weights\n', 'tests/test_methods.py tests/test_mixture.py tests/test_objectives_functional.py'),
+    ('vptorch/methods.py', 'if float(w.sum()) <= 1e-12 or float(fn.effective_sample_size(w / w.sum())) < 2:', 'if float(w.sum()) <= 1e-12:', 'tests/test_methods.py tests/test_mixture.py tests/test_objectives_functional.py'),
+    ('vptorch/methods.py', '            eta = etas.mean()\n', '            eta = etas[0]\n', 'tests/test_methods.py tests/test_mixture.py tests/test_objectives_functional.py'),
+]
+
+
+def run(mutants) -> list[int]:
+    survivors = []
+    for i, (path, old, new, tests) in enumerate(mutants):
+        file = ROOT / path
+        source = file.read_text()
+        if source.count(old) != 1:
+            print(f"{i:3d} STALE     {path}: the text to mutate is not there once", flush=True)
+            survivors.append(i)
+            continue
+        file.write_text(source.replace(old, new))
+        try:
+            start = time.perf_counter()
+            result = subprocess.run([sys.executable, "-m", "pytest", "-x", "-q",
+                                     "-p", "no:cacheprovider", *tests.split()],
+                                    cwd=ROOT, capture_output=True, text=True)
+        finally:
+            file.write_text(source)
+        killed = result.returncode != 0
+        first = old.strip().splitlines()[0][:60]
+        print(f"{i:3d} {'killed' if killed else 'SURVIVED'}  {time.perf_counter() - start:4.0f} s"
+              f"  {path}: {first}", flush=True)
+        if not killed:
+            survivors.append(i)
+    return survivors
+
+
+def main() -> None:
+    pattern = sys.argv[1] if len(sys.argv) > 1 else ""
+    chosen = [m for m in MUTANTS if pattern in m[0]]
+    survivors = run(chosen)
+    print(f"{len(chosen) - len(survivors)} of {len(chosen)} mutants killed")
+    sys.exit(1 if survivors else 0)
+
+
+if __name__ == "__main__":
+    main()
