@@ -669,3 +669,25 @@ def test_mixture_methods_and_policies_do_not_mix_and_an_em_checkpoint_is_not_res
     with pytest.raises(CheckpointMismatchError, match="mixture_update"):
         PolicySearch(mixture, task, samples=40, epsilon=1.0, fit_options=fit).run(
             2, checkpoint=path, progress=False)
+
+
+def test_a_contextual_mixture_is_conditioned_only_where_its_last_feature_is_one():
+    """The evidence of a fixed via-point y* at Φ = (0.7, 2) was that of 2 y*: refused, as
+    the components' conditioning is."""
+    dmp = DMP(1, 4)
+    P = dmp.num_params
+    components = [DMPPolicy(dmp, torch.full((P, 2), float(k)), torch.eye(P, dtype=torch.float64),
+                            y0=[0.1], context=torch.tensor([0.7, 2.0])) for k in range(2)]
+    mixture = MixturePolicy(torch.zeros(2), components)
+    via = ViaPoint(0.5, [0.3], 1e-2)
+    uncertain = ViaPoint(0.5, [0.3], 1e-2, time_std=0.05)
+    for call in (lambda: mixture.marginal_log_likelihoods([via]),
+                 lambda: mixture.condition([via]),
+                 lambda: mixture.via_point_time_posterior(uncertain),
+                 lambda: components[0].via_point_time_posterior(uncertain)):
+        with pytest.raises(ValueError, match="last feature to be the constant 1"):
+            call()
+    at_one = MixturePolicy(torch.zeros(2), [c.with_context(torch.tensor([0.7, 1.0],
+                                                                       dtype=torch.float64))
+                                            for c in components])
+    assert at_one.condition([via]).num_components == 2

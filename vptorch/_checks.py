@@ -204,3 +204,18 @@ def check_state(state, kind: str, keys: Sequence[str]) -> dict:
             part for part in (f"it lacks {missing}" if missing else "",
                               f"it has unknown entries {unknown}" if unknown else "") if part))
     return state
+
+
+def check_constant_feature(context: torch.Tensor) -> None:
+    """Refuse a contextual policy's context Φ (…, F) whose last feature is not the constant 1.
+
+    Conditioning (and a via-point's evidence) puts a fixed via-point's y*, the model
+    (0 … 0 y*), and the start state's offset c_t into A's constant column: right only
+    where Φ_F = 1 (elsewhere y* ended at Φ_F y*, a model at B Φ − (Φ_F − 1) c_t).
+    """
+    last = context[..., -1]
+    if bool((last != 1).any()):
+        raise ValueError(
+            "conditioning a contextual policy needs its context's last feature to be the "
+            f"constant 1; this policy's context has last feature {last.flatten()[:3].tolist()}"
+            ": put the constant 1 last in Φ")

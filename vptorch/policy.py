@@ -15,6 +15,7 @@ from torch.distributions.utils import lazy_property
 from ._checks import (
     as_list,
     as_tensor,
+    check_constant_feature,
     check_count,
     check_finite,
     check_positive,
@@ -172,7 +173,7 @@ class DMPPolicy(LinearGaussian):
             return self
         exact = set(map(type, via_points)) == {ViaPoint}  # a C-level pass over the list
         if self.num_features > 1:
-            self._check_constant_feature()
+            check_constant_feature(self.context)
         others = [] if exact else [v for v in via_points if not isinstance(v, ViaPoint)]
         if others:
             # Nonlinear via-points (vptorch.kinematics.CartesianViaPoint) condition through
@@ -222,18 +223,6 @@ class DMPPolicy(LinearGaussian):
         if deform is not None:
             return deform_for(self, via_points, deform, exploration=deform_exploration)
         return self
-
-    def _check_constant_feature(self) -> None:
-        """Conditioning a contextual policy puts a fixed via-point's y* (the model
-        (0 … 0 y*), ``ViaPoint.target_model``) and the start state's offset c_t into the
-        constant column of A: right only where Φ's last feature is 1. Refuse other contexts
-        (they ended at Φ_F y*, and a model's at B Φ − (Φ_F − 1) c_t)."""
-        last = self.context[..., -1]
-        if bool((last != 1).any()):
-            raise ValueError(
-                "conditioning a contextual policy needs its context's last feature to be the "
-                f"constant 1; this policy's context has last feature "
-                f"{last.flatten()[:3].tolist()}: put the constant 1 last in Φ")
 
     def via_point_time_posterior(self, via: ViaPoint, nodes: int = DEFAULT_NODES):
         """The exact posterior of ``via`` at an uncertain time, as a mixture over its time.

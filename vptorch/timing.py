@@ -34,7 +34,7 @@ from typing import NamedTuple
 import numpy as np
 import torch
 
-from ._checks import check_count
+from ._checks import check_constant_feature, check_count
 
 __all__ = ["TimeMixture", "TimePosterior", "time_grid", "uncertain_time_mixture"]
 
@@ -168,6 +168,8 @@ def uncertain_time_mixture(policy, via, nodes: int = DEFAULT_NODES) -> TimeMixtu
     if max(dofs) >= D:
         raise ValueError(f"via-point dofs {dofs} must be < D = {D}")
     F = policy.num_features
+    if F > 1:
+        check_constant_feature(policy.context)
     times, log_quadrature, log_prior = time_grid(via, dmp.duration, nodes,
                                                  dtype=torch.float64, device=device)
     rows = dmp.affine_rows(times, via.derivative).to(dtype)  # (G, K + 3)
