@@ -247,6 +247,13 @@ def test_bad_uses_are_refused(kin, prior):
         prior.expand((2,)).condition(via)
     with pytest.raises(ValueError, match="max_iterations"):
         condition_cartesian(prior, [via], max_iterations=0)
+    P = prior.dmp.num_params
+    contextual = DMPPolicy(prior.dmp, torch.zeros(P, 2, dtype=torch.float64),
+                           prior.covariance_matrix, y0=REST, context=torch.tensor([0.5, 2.0]))
+    for call in (lambda: condition_cartesian(contextual, [via]),
+                 lambda: cartesian_innovation(contextual, [via])):
+        with pytest.raises(ValueError, match="last feature to be the constant 1"):
+            call()
 
 
 def test_another_link_as_the_tool(kin, prior, mj):

@@ -64,7 +64,14 @@ from typing import NamedTuple
 
 import torch
 
-from ._checks import as_list, as_tensor, check_count, check_finite, check_positive
+from ._checks import (
+    as_list,
+    as_tensor,
+    check_constant_feature,
+    check_count,
+    check_finite,
+    check_positive,
+)
 from .rotations import as_rotation, right_jacobian_inverse, rotation_log
 from .viapoints import condition_gaussian
 
@@ -294,6 +301,8 @@ def _checked(policy, via_points, what: str) -> list[CartesianViaPoint]:
     if policy.batch_shape != torch.Size():
         raise ValueError(f"{what} needs an unbatched policy (batch_shape ()), got "
                          f"{tuple(policy.batch_shape)}")
+    if policy.num_features > 1:  # fixed targets go into A's constant column
+        check_constant_feature(policy.context)
     dmp = policy.dmp
     kinematics = via_points[0].kinematics
     if any(v.kinematics is not kinematics for v in via_points):
