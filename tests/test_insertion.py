@@ -180,6 +180,19 @@ def test_an_empty_batch_gives_empty_rewards_not_a_crash(task):
     assert task.rollout(torch.zeros(0, task.num_params)).tip.shape == (0, task.num_steps, 3)
 
 
+def test_tasks_without_contexts_refuse_one():
+    """A context was ignored without a word (the insertion and obstacle tasks have none)."""
+    from vptorch.envs import ObstacleTask
+
+    insertion = InsertionTask(duration=0.2)
+    obstacle = ObstacleTask()
+    for name, task in (("insertion", insertion), ("obstacle", obstacle)):
+        theta = torch.zeros(2, task.dmp.num_params, dtype=torch.float64)
+        assert task(theta).shape == (2,)
+        with pytest.raises(ValueError, match=f"the {name} task has no contexts"):
+            task(theta, torch.ones(2, 2))
+
+
 def test_bad_settings_are_named():
     with pytest.raises(ValueError, match="timestep must be finite and > 0"):
         InsertionTask(timestep=0)

@@ -362,3 +362,21 @@ def test_the_demonstration_fit_is_the_same_in_every_process():
                               env={**__import__("os").environ, "PYTHONHASHSEED": str(seed)},
                               check=True).stdout for seed in (1, 2, 3)}
     assert len(outputs) == 1
+
+
+def test_contexts_of_the_wrong_form_are_named():
+    """A (3, 4) context was used without its constant, a (2, 5) one for 3 θ gave a raw
+    broadcasting error, a NaN context NaN rewards: each is now named."""
+    for reward in ("distance", "paper"):
+        task = LetterTask(contextual=True, reward=reward, num_steps=60)
+        theta = torch.zeros(3, task.dmp.num_params, dtype=torch.float64)
+        one = context_features(0.2, 1.1, 0.9)
+        assert task(theta, one).shape == (3,)  # one context for every θ
+        torch.testing.assert_close(task(theta, one.expand(3, 5)), task(theta, one))
+        for bad, match in ((torch.ones(3, 4), r"shape \(5,\) or \(3, 5\).*got \(3, 4\)"),
+                           (torch.ones(2, 5), r"got \(2, 5\)"),
+                           (torch.full((3, 5), float("nan")), "context must be finite"),
+                           (2 * torch.ones(3, 5), "last feature must be the constant 1")):
+            for call in (task, task.iou, task.distances):
+                with pytest.raises(ValueError, match=match):
+                    call(theta, bad.double())

@@ -245,6 +245,8 @@ class InsertionTask:
         In θ's dtype and on its device, as every other task's rewards; the simulation itself
         runs in float64 on the CPU.
         """
+        if context is not None:
+            raise ValueError("the insertion task has no contexts: call it with theta alone")
         theta = self.dmp.check_theta(theta)
         tip, diverged, _ = self.rollout(theta)
         distance = self.distance(tip)

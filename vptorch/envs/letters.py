@@ -46,7 +46,7 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from .._checks import as_tensor, check_positive
+from .._checks import as_tensor, check_finite, check_positive
 from ..dmp import DMP
 from ..viapoints import ViaPoint
 from .raster import Rasterizer
@@ -192,8 +192,26 @@ class LetterTask:
         y = start[1] + phi[..., 2] * rel[..., 0] + phi[..., 1] * rel[..., 1]
         return torch.stack([x, y], -1)
 
+    def check_context(self, context, n: int | None = None) -> torch.Tensor | None:
+        """Contexts Φ of shape (5,) (one for all) or (n, 5), as :func:`context_features` makes
+        them (finite, the last feature 1), else a ``ValueError`` that says so."""
+        if context is None:
+            return None
+        context = check_finite(as_tensor(context, "context"), "context")
+        if context.shape[-1:] != (5,) or context.dim() > 2 or (
+                n is not None and context.dim() == 2 and context.shape[0] != n):
+            expected = "(5,)" + ("" if n is None else f" or ({n}, 5)")
+            raise ValueError(f"context must be features Φ of shape {expected} "
+                             f"(context_features(rotation, scale_x, scale_y)), got "
+                             f"{tuple(context.shape)}")
+        if bool((context[..., -1] != 1).any()):
+            raise ValueError("context's last feature must be the constant 1, as "
+                             "context_features makes it")
+        return context
+
     def render_target(self, context: torch.Tensor | None = None) -> torch.Tensor:
         """The target image (H, W), or a batch (N, H, W) for contexts Φ (N, 5)."""
+        context = self.check_context(context)
         images: torch.Tensor | None = None
         for stroke in self._pixel_strokes:  # strokes separately: no ink between them
             if context is not None:
@@ -335,10 +353,13 @@ class LetterTask:
 
     def overlap(self, theta, context=None):
         """(pixels on the target, pixels off it), each (…,), for θ (…, P)."""
-        return self._overlap(theta, self._target(context))
+        theta = self.dmp.check_theta(theta)
+        return self._overlap(theta, self._target(context, _batch_size(theta)))
 
-    def _target(self, context) -> torch.Tensor:
-        return self.target if context is None else self.render_target(context)
+    def _target(self, context, n: int | None) -> torch.Tensor:
+        if context is None:
+            return self.target
+        return self.render_target(self.check_context(context, n))
 
     def _overlap(self, theta, target: torch.Tensor):
         ink = self.ink(theta)
@@ -362,6 +383,7 @@ class LetterTask:
 
     def path_distances(self, pens: torch.Tensor, context=None):
         """:meth:`distances` of pen paths (N, T, 2) in pixels (e.g. a demonstration)."""
+        context = self.check_context(context, pens.shape[0])
         word = self.word_points.to(pens)
         out_pen, out_word = [], []
         for start in range(0, pens.shape[0], _DISTANCE_CHUNK):
@@ -375,6 +397,8 @@ class LetterTask:
 
     def __call__(self, theta, context=None) -> torch.Tensor:
         """Rewards (N,) of parameters θ (N, P), at contexts Φ (N, 5) if given."""
+        theta = self.dmp.check_theta(theta)
+        context = self.check_context(context, _batch_size(theta))
         if self.reward == "distance":
             to_word, to_pen = self.distances(theta, context)
             return -(to_word + to_pen)
@@ -383,7 +407,8 @@ class LetterTask:
 
     def iou(self, theta, context=None) -> torch.Tensor:
         """Intersection over union of pen and target ink, (…,): a reward-free quality score."""
-        target = self._target(context)  # rendered once for both counts
+        theta = self.dmp.check_theta(theta)
+        target = self._target(context, _batch_size(theta))  # rendered once for both counts
         on, off = self._overlap(theta, target)
         return on / (target.sum((-1, -2)).to(on.device) + off).to(torch.float64)
 
@@ -393,6 +418,11 @@ class LetterTask:
         u = torch.rand(n, 3, generator=generator, dtype=torch.float64, device=device)
         rotation = (u[:, 0] * 2 - 1) * math.pi / 4
         return context_features(rotation, 0.6 + 0.8 * u[:, 1], 0.6 + 0.8 * u[:, 2])
+
+
+def _batch_size(theta: torch.Tensor) -> int | None:
+    """N of θ (N, P); None for one θ (P,) (or a deeper batch), which a context (5,) fits."""
+    return theta.shape[0] if theta.dim() == 2 else None
 
 
 def _resample_polyline(points: torch.Tensor, spacing: float) -> torch.Tensor:

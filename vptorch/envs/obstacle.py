@@ -76,6 +76,8 @@ class ObstacleTask:
 
     def __call__(self, theta, context=None) -> torch.Tensor:
         """Rewards (N,) of θ (N, P)."""
+        if context is not None:
+            raise ValueError("the obstacle task has no contexts: call it with theta alone")
         paths = self.paths(theta)
         miss = (paths[..., -1, :] - self.goal.to(paths)).pow(2).sum(-1)
         depth = (self.radius - (paths - self.center.to(paths)).norm(dim=-1)).clamp_min(0)
