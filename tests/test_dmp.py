@@ -190,6 +190,16 @@ def test_broadcast_start_state_follows_the_batch_the_start_and_the_dtype():
     # A start that needs a gradient is not kept, and its gradient is the closed form's.
     start = y0.clone().requires_grad_()
     assert torch.autograd.gradcheck(lambda s: dmp.positions(theta, times, s), (start,))
+    # A batch of starts broadcasts with θ's batch, or is named (it was a raw torch error).
+    starts = torch.randn(3, 2, dtype=torch.float64, generator=generator)
+    theta = torch.randn(3, dmp.num_params, dtype=torch.float64, generator=generator)
+    each = torch.stack([fresh.positions(t, times, s) for t, s in zip(theta, starts,
+                                                                     strict=True)])
+    torch.testing.assert_close(dmp.positions(theta, times, starts), each, rtol=1e-12,
+                               atol=1e-12)
+    with pytest.raises(ValueError, match=r"start state's batch shape \(2,\) does not "
+                                         r"broadcast with theta's batch shape \(3,\)"):
+        dmp.positions(theta, times, starts[:2])
 
 
 def test_dmp_pickles_after_use():

@@ -467,7 +467,13 @@ def _batch_shape(a: torch.Size, b: torch.Size) -> torch.Size:
     # ~90 µs call; the hot path almost always has b = () or a = b.
     if a == b or not b:
         return a
-    return b if not a else torch.broadcast_shapes(a, b)
+    if not a:
+        return b
+    try:
+        return torch.broadcast_shapes(a, b)
+    except RuntimeError as err:
+        raise ValueError(f"the start state's batch shape {tuple(b)} does not broadcast with "
+                         f"theta's batch shape {tuple(a)}") from err
 
 
 def _nbytes(grid: _Grid) -> int:
