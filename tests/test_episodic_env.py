@@ -37,3 +37,29 @@ def test_contextual_letters_env_feeds_the_reps_loss():
     loss = REPSLoss(policy, epsilon=0.5)
     loss.set_keys(reward=("next", "reward"))
     assert torch.isfinite(loss(out)["loss_policy"])
+
+
+def test_bad_settings_tasks_and_context_samplers_are_named():
+    """Each gave a raw reshape error or passed NaN rewards to torchrl without a word."""
+    import pytest
+
+    task = LetterTask(contextual=True, num_steps=50)
+    P = task.dmp.num_params
+    with pytest.raises(ValueError, match="num_params must be an integer >= 1"):
+        EpisodicEnv(task, 0)
+    with pytest.raises(ValueError, match="num_features = 5 needs contexts="):
+        EpisodicEnv(task, P, num_features=5)
+    theta = torch.zeros(3, P, dtype=torch.float64)
+    for contexts, match in ((lambda n, g: torch.ones(n, 4), r"shape \(3, 5\), got \(3, 4\)"),
+                            (lambda n, g: torch.full((n, 5), float("nan")), "must be finite"),
+                            (lambda n, g: 2 * torch.ones(n, 5), "last column is the constant 1")):
+        env = EpisodicEnv(task, P, contexts=contexts, num_features=5, batch_size=(3,))
+        with pytest.raises(ValueError, match=match):
+            env.reset()
+    for bad, match in ((lambda th: th[:, :2].sum(-1, keepdim=True).repeat(1, 2),
+                        r"rewards of shape \(3,\) .* got \(3, 2\)"),
+                       (lambda th: torch.full((th.shape[0],), float("nan")),
+                        "the task's rewards must be finite")):
+        env = EpisodicEnv(bad, P, batch_size=(3,))
+        with pytest.raises(ValueError, match=match):
+            env.step(env.reset().set("action", theta))

@@ -16,6 +16,8 @@ from tensordict import TensorDict, TensorDictBase
 from torchrl.data import Categorical, Composite, Unbounded
 from torchrl.envs import EnvBase
 
+from .._checks import check_count, check_finite
+
 __all__ = ["EpisodicEnv"]
 
 
@@ -40,10 +42,15 @@ class EpisodicEnv(EnvBase):
     def __init__(self, task: Callable, num_params: int, *, contexts: Callable | None = None,
                  num_features: int = 1, batch_size=(), dtype=torch.float64,
                  device=None) -> None:
+        num_params = check_count(num_params, "num_params")
+        num_features = check_count(num_features, "num_features")
+        if num_features > 1 and contexts is None:
+            raise ValueError(f"num_features = {num_features} needs contexts=: "
+                             "contexts(n, generator) -> Φ (n, F), drawn at every reset")
         device = torch.device("cpu" if device is None else device)
         super().__init__(batch_size=torch.Size(batch_size), device=device)
         self.task, self.contexts = task, contexts
-        self.num_params, self.num_features, self._dtype = int(num_params), int(num_features), dtype
+        self.num_params, self.num_features, self._dtype = num_params, num_features, dtype
         self._generator = torch.Generator(device=device)
         shape = self.batch_size
         flag = {"shape": (*shape, 1), "dtype": torch.bool, "device": device}
@@ -64,6 +71,13 @@ class EpisodicEnv(EnvBase):
             phi = torch.ones(n, self.num_features, **like)
         else:
             phi = torch.as_tensor(self.contexts(n, self._generator), **like)
+            if phi.shape != (n, self.num_features):
+                raise ValueError(f"contexts({n}, generator) must return features of shape "
+                                 f"({n}, {self.num_features}), got {tuple(phi.shape)}")
+            check_finite(phi, f"contexts({n}, generator)")
+            if bool((phi[:, -1] != 1).any()):
+                raise ValueError(f"contexts({n}, generator) must return features whose last "
+                                 "column is the constant 1")
         return phi.reshape(*self.batch_size, self.num_features)
 
     def _reset(self, tensordict: TensorDictBase | None = None, **kwargs) -> TensorDictBase:
@@ -79,8 +93,13 @@ class EpisodicEnv(EnvBase):
             rewards = self.task(theta)
         else:
             rewards = self.task(theta, self._context.reshape(-1, self.num_features))
-        rewards = torch.as_tensor(rewards, dtype=self._dtype, device=self.device).reshape(
-            *self.batch_size, 1)
+        n = theta.shape[0]
+        rewards = torch.as_tensor(rewards, dtype=self._dtype, device=self.device)
+        if rewards.shape not in ((n,), (n, 1)):
+            raise ValueError(f"the task must return rewards of shape ({n},) for theta of shape "
+                             f"{tuple(theta.shape)}, got {tuple(rewards.shape)}")
+        check_finite(rewards, "the task's rewards")
+        rewards = rewards.reshape(*self.batch_size, 1)
         done = torch.ones(*self.batch_size, 1, dtype=torch.bool, device=self.device)
         return TensorDict({"context": self._context, "is_init": ~done, "reward": rewards,
                            "done": done, "terminated": done.clone(),
