@@ -403,47 +403,44 @@ def test_undoing_learning_restores_both_random_streams():
     assert session.rewards == first[1]
 
 
+CORRECTION = {"time": 0.5, "position": [40.0, 10.0], "variance": 0.01}
+
+
+def word_records(task, count=30, pick=slice(None, None, 3)):
+    """The word's via-points as the page posts them (every third of 30 by default)."""
+    return [{"time": v.time, "position": v.position.tolist(), "variance": 1.0}
+            for v in task.letters.via_points(count)[pick]]
+
+
+def corrected_after_learning(task, session, taught=None, iterations=2):
+    """Teach ``taught`` (default :func:`word_records`), learn, give CORRECTION: (the taught
+    records, the learnt policy before the correction)."""
+    taught = word_records(task) if taught is None else taught
+    for record in taught:
+        session.add_via_point(record)
+    session.learn(iterations)
+    session.wait()
+    learnt = session.policy
+    session.add_via_point(CORRECTION)
+    return taught, learnt
+
+
 def test_a_reset_forgets_the_learning_and_what_it_was_taught(task):
     """After a reset the iteration count starts again, and the deformation prior of a later
     correction knows only the via-points taught since (not those folded in before)."""
     session = TeachingSession(task, seed=5, samples=20, correction_deformation=True)
-    before = [{"time": v.time, "position": v.position.tolist(), "variance": 1.0}
-              for v in task.letters.via_points(10)[:5]]
-    for record in before:
+    for record in word_records(task, 10, slice(0, 5)):
         session.add_via_point(record)
     session.learn(1)
     session.wait()
     session.reset()
     state = session.state()
     assert session.iteration == 0 and state["samples_used"] == 0 and state["iteration"] == 0
-    since = [{"time": v.time, "position": v.position.tolist(), "variance": 1.0}
-             for v in task.letters.via_points(10)[5:]]
-    for record in since:
-        session.add_via_point(record)
-    session.learn(1)
-    session.wait()
-    learnt = session.policy
-    session.add_via_point(CORRECTION)
+    since, learnt = corrected_after_learning(task, session, word_records(task, 10, slice(5, 10)),
+                                             iterations=1)
     expected = learnt.condition(task.models([CORRECTION]),
                                 deform=task.prior.condition(task.models(since)))
     torch.testing.assert_close(session.policy.mean_matrix, expected.mean_matrix, rtol=0, atol=0)
-
-
-CORRECTION = {"time": 0.5, "position": [40.0, 10.0], "variance": 0.01}
-
-
-def corrected_after_learning(task, session):
-    """Teach every third of the word's via-points, learn 2 iterations, give CORRECTION:
-    (the taught records, the learnt policy before the correction)."""
-    taught = [{"time": v.time, "position": v.position.tolist(), "variance": 1.0}
-              for v in task.letters.via_points(30)[::3]]
-    for record in taught:
-        session.add_via_point(record)
-    session.learn(2)
-    session.wait()
-    learnt = session.policy
-    session.add_via_point(CORRECTION)
-    return taught, learnt
 
 
 def test_a_deformation_posterior_session_keeps_exploration_and_replays(task):
