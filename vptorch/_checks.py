@@ -211,11 +211,28 @@ def check_constant_feature(context: torch.Tensor) -> None:
 
     Conditioning (and a via-point's evidence) puts a fixed via-point's y*, the model
     (0 … 0 y*), and the start state's offset c_t into A's constant column: right only
-    where Φ_F = 1 (elsewhere y* ended at Φ_F y*, a model at B Φ − (Φ_F − 1) c_t).
+    where Φ_F = 1 (elsewhere y* ended at Φ_F y*, a model at B Φ − (Φ_F − 1) c_t). A policy
+    without contexts (F = 1) stands at Φ = (1,) and is not checked: no sync on its hot path.
     """
+    if context.shape[-1] == 1:
+        return
     last = context[..., -1]
     if bool((last != 1).any()):
         raise ValueError(
             "conditioning a contextual policy needs its context's last feature to be the "
             f"constant 1; this policy's context has last feature {last.flatten()[:3].tolist()}"
             ": put the constant 1 last in Φ")
+
+
+def check_sampled_contexts(phi: torch.Tensor, n: int, num_features: int) -> torch.Tensor:
+    """Φ from a context sampler ``contexts(n, generator)``: of shape (n, F), finite, and with
+    the constant 1 last (:func:`check_constant_feature`), else a ``ValueError`` naming it."""
+    what = f"contexts({n}, generator)"
+    if phi.shape != (n, num_features):
+        raise ValueError(f"{what} must return features of shape ({n}, {num_features}), got "
+                         f"{tuple(phi.shape)}")
+    check_finite(phi, what)
+    if bool((phi[:, -1] != 1).any()):  # the fit's intercept, fixed via-points' y*
+        raise ValueError(f"{what} must return features whose last column is the constant 1, "
+                         f"got {phi[:3, -1].tolist()}…")
+    return phi

@@ -301,8 +301,7 @@ def _checked(policy, via_points, what: str) -> list[CartesianViaPoint]:
     if policy.batch_shape != torch.Size():
         raise ValueError(f"{what} needs an unbatched policy (batch_shape ()), got "
                          f"{tuple(policy.batch_shape)}")
-    if policy.num_features > 1:  # fixed targets go into A's constant column
-        check_constant_feature(policy.context)
+    check_constant_feature(policy.context)  # fixed targets go into A's constant column
     dmp = policy.dmp
     kinematics = via_points[0].kinematics
     if any(v.kinematics is not kinematics for v in via_points):

@@ -301,8 +301,7 @@ class MixturePolicy(Distribution):
     def marginal_log_likelihoods(self, via_points: Sequence[ViaPoint]) -> torch.Tensor:
         """log N(y*; H μ_k + c, H Σ_k Hᵀ + S) of the via-points under each component, (K,)."""
         first = self.components[0]
-        if first.num_features > 1:
-            check_constant_feature(first.context)
+        check_constant_feature(first.context)
         like = first.mean_matrix
         H, offset, targets, noise = observation_model(
             self.dmp, via_points, first.y0, first.yd0, num_features=first.num_features,

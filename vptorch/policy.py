@@ -172,8 +172,7 @@ class DMPPolicy(LinearGaussian):
         if not via_points:
             return self
         exact = set(map(type, via_points)) == {ViaPoint}  # a C-level pass over the list
-        if self.num_features > 1:
-            check_constant_feature(self.context)
+        check_constant_feature(self.context)
         others = [] if exact else [v for v in via_points if not isinstance(v, ViaPoint)]
         if others:
             # Nonlinear via-points (vptorch.kinematics.CartesianViaPoint) condition through

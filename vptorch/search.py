@@ -29,7 +29,13 @@ from typing import cast
 
 import torch
 
-from ._checks import as_options, check_count, check_fraction, check_positive
+from ._checks import (
+    as_options,
+    check_count,
+    check_fraction,
+    check_positive,
+    check_sampled_contexts,
+)
 from ._fingerprint import digest, json_options, name_of
 from .checkpoint import (
     HINT,
@@ -340,13 +346,7 @@ class PolicySearch:
         except (TypeError, ValueError, RuntimeError) as err:
             raise TypeError(f"contexts({n}, generator) must return features of shape ({n}, "
                             f"{F}), got {type(phi).__name__}") from err
-        if phi.shape != (n, F):
-            raise ValueError(f"contexts({n}, generator) must return features of shape ({n}, "
-                             f"{F}) (the policy's F), got {tuple(phi.shape)}")
-        if bool((phi[:, -1] != 1).any()):  # the fit's intercept, fixed via-points' y*
-            raise ValueError(f"contexts({n}, generator) must return features whose last "
-                             f"column is the constant 1, got {phi[:3, -1].tolist()}…")
-        return phi
+        return check_sampled_contexts(phi, n, F)
 
     def _evaluate(self, theta, context, what: str):
         call = "task(theta)" if context is None else "task(theta, context)"

@@ -168,8 +168,7 @@ def uncertain_time_mixture(policy, via, nodes: int = DEFAULT_NODES) -> TimeMixtu
     if max(dofs) >= D:
         raise ValueError(f"via-point dofs {dofs} must be < D = {D}")
     F = policy.num_features
-    if F > 1:
-        check_constant_feature(policy.context)
+    check_constant_feature(policy.context)
     times, log_quadrature, log_prior = time_grid(via, dmp.duration, nodes,
                                                  dtype=torch.float64, device=device)
     rows = dmp.affine_rows(times, via.derivative).to(dtype)  # (G, K + 3)

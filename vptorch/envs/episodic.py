@@ -16,7 +16,7 @@ from tensordict import TensorDict, TensorDictBase
 from torchrl.data import Categorical, Composite, Unbounded
 from torchrl.envs import EnvBase
 
-from .._checks import check_count, check_finite
+from .._checks import check_count, check_finite, check_sampled_contexts
 
 __all__ = ["EpisodicEnv"]
 
@@ -70,14 +70,8 @@ class EpisodicEnv(EnvBase):
         if self.contexts is None:
             phi = torch.ones(n, self.num_features, **like)
         else:
-            phi = torch.as_tensor(self.contexts(n, self._generator), **like)
-            if phi.shape != (n, self.num_features):
-                raise ValueError(f"contexts({n}, generator) must return features of shape "
-                                 f"({n}, {self.num_features}), got {tuple(phi.shape)}")
-            check_finite(phi, f"contexts({n}, generator)")
-            if bool((phi[:, -1] != 1).any()):
-                raise ValueError(f"contexts({n}, generator) must return features whose last "
-                                 "column is the constant 1")
+            phi = check_sampled_contexts(
+                torch.as_tensor(self.contexts(n, self._generator), **like), n, self.num_features)
         return phi.reshape(*self.batch_size, self.num_features)
 
     def _reset(self, tensordict: TensorDictBase | None = None, **kwargs) -> TensorDictBase:
