@@ -5,7 +5,9 @@ import pytest
 import torch
 
 from vptorch import (
+    CMAES,
     DMP,
+    REPS,
     CheckpointError,
     CheckpointMismatchError,
     DMPPolicy,
@@ -14,6 +16,8 @@ from vptorch import (
     SimulatedTeacher,
     ViaPoint,
 )
+from vptorch.checkpoint import write_checkpoint
+from vptorch.objectives import weighted_fit
 
 DMP7 = DMP(7, 6)  # the insertion task's size: P = 49
 TARGET = torch.linspace(-1, 1, DMP7.num_params)
@@ -260,6 +264,58 @@ def test_bad_tasks_and_options():
             PolicySearch(prior7(), quadratic, samples=10, epsilon=0.5, via_points=via_points)
     with pytest.raises(TypeError, match="fit_options must be a dict"):
         PolicySearch(prior7(), quadratic, samples=10, epsilon=0.5, fit_options=1e-6)
+
+
+def test_bad_fit_options_are_named_before_any_episode_is_run():
+    calls = []
+
+    def counted(theta):
+        calls.append(len(theta))
+        return quadratic(theta)
+
+    bad = [({"ridge": -1.0}, r"fit_options\['ridge'\] must be finite and >= 0"),
+           ({"shrinkage": 2.0}, r"fit_options\['shrinkage'\] must be a number in \[0, 1\]"),
+           ({"shrinkage": "a"}, r"fit_options\['shrinkage'\] must be a number in \[0, 1\]"),
+           ({"min_variance": float("nan")}, r"fit_options\['min_variance'\] must be finite"),
+           ({"prior_episodes": -2}, r"fit_options\['prior_episodes'\] must be finite")]
+    for options, message in bad:
+        with pytest.raises(ValueError, match=message):
+            PolicySearch(prior7(), counted, samples=10, epsilon=0.5, fit_options=options)
+        with pytest.raises(ValueError, match=message):
+            REPS(0.5, fit_options=options)
+    assert calls == []  # refused at construction: no episode (nor the mean's reward) ran
+    with pytest.raises(ValueError, match=r"^shrinkage must be a number in \[0, 1\]"):
+        weighted_fit(torch.randn(5, 3, dtype=torch.float64), torch.ones(5), shrinkage=-0.5)
+
+
+def test_a_seed_beyond_64_bits_is_named():
+    PolicySearch(prior7(), quadratic, samples=10, epsilon=0.5, seed=2**64 - 1)  # the largest
+    with pytest.raises(ValueError, match=r"seed must be an integer in \[0, 2\*\*64\)"):
+        PolicySearch(prior7(), quadratic, samples=10, epsilon=0.5, seed=2**64)
+
+
+def test_the_progress_bar_names_the_method_and_its_measures(capsys):
+    PolicySearch(prior7(), quadratic, samples=12, method=CMAES()).run(1)
+    shown = capsys.readouterr().err
+    assert "CMAES" in shown and "REPS" not in shown and "ess" not in shown  # no weights
+    PolicySearch(prior7(), quadratic, samples=60, epsilon=0.5).run(1)
+    shown = capsys.readouterr().err
+    assert "REPS" in shown and "ess=" in shown and "nan" not in shown
+
+
+def test_a_checkpoint_path_that_is_a_directory_or_a_failed_write_leaves_no_file(tmp_path):
+    search = small_search()
+    with pytest.raises(IsADirectoryError, match=rf"checkpoint {tmp_path} is a directory"):
+        search.run(1, checkpoint=tmp_path, progress=False)
+    assert sorted(p.name for p in tmp_path.parent.iterdir() if p.name.startswith(
+        tmp_path.name)) == [tmp_path.name]  # no sibling "<dir>.tmp" written
+    path = tmp_path / "run.pt"
+    search.save(path)
+    before = path.read_bytes()
+    with pytest.raises(Exception, match="(?i)pickle|lambda"):  # fails inside torch.save
+        write_checkpoint({"unsaveable": lambda: None}, path)
+    assert path.read_bytes() == before  # the previous checkpoint is intact
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["run.pt"]  # and no half file
 
 
 def small_search(**kwargs):

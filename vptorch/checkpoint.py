@@ -74,8 +74,18 @@ def check_fingerprint(stored: dict, current: dict) -> None:
         raise CheckpointMismatchError(f"it was written by another run ({details})")
 
 
+def _file_path(path: str | os.PathLike) -> Path:
+    """``path`` as a Path, refused if it is a directory (a checkpoint is one file)."""
+    path = Path(path)
+    if path.is_dir():
+        raise IsADirectoryError(f"checkpoint {path} is a directory; give a file's path, "
+                                f"e.g. {path / 'search.pt'}")
+    return path
+
+
 def read_checkpoint(path: str | os.PathLike) -> dict:
     """The state stored in ``path``; :class:`CheckpointError` naming the path if unreadable."""
+    path = _file_path(path)
     try:
         return torch.load(path, weights_only=True)
     except Exception as err:  # torch raises many kinds for a truncated or garbled file
@@ -90,11 +100,15 @@ def read_checkpoint(path: str | os.PathLike) -> dict:
 
 def write_checkpoint(state: dict, path: str | os.PathLike) -> None:
     """Write ``state`` to ``path`` atomically (a crash mid-write leaves the previous file)."""
-    path = Path(path)
+    path = _file_path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_suffix(path.suffix + ".tmp")
-    torch.save(state, tmp)
-    os.replace(tmp, path)
+    try:
+        torch.save(state, tmp)
+        os.replace(tmp, path)
+    except BaseException:  # a failed or interrupted write leaves no half file behind
+        tmp.unlink(missing_ok=True)
+        raise
 
 
 def fingerprint_of(state: dict) -> dict:

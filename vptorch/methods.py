@@ -97,7 +97,8 @@ class REPS(SearchMethod):
         self.kl_bound = None if kl_bound is None else check_positive(kl_bound, "kl_bound")
         self.covariance_kl_bound = None if covariance_kl_bound is None else check_positive(
             covariance_kl_bound, "covariance_kl_bound")
-        self.fit_options = as_options(fit_options, "fit_options", FIT_OPTIONS)
+        self.fit_options = fn.check_fit_options(as_options(fit_options, "fit_options",
+                                                           FIT_OPTIONS))
 
     def options(self) -> dict:
         options: dict = {"epsilon": self.epsilon, "kl_bound": self.kl_bound,

@@ -279,6 +279,8 @@ class PolicySearch:
                           else "correction_deformation=True")
         self.correction_exploration = correction_exploration
         self.seed = check_count(seed, "seed", minimum=0)
+        if self.seed >= 2**64:  # torch's generators take 64 bits
+            raise ValueError(f"seed must be an integer in [0, 2**64), got {seed!r}")
         device = (policy.components[0] if isinstance(policy, MixturePolicy) else policy).loc.device
         self.generator = torch.Generator(device=device).manual_seed(self.seed)
         self.evaluation_generator = torch.Generator(device=device).manual_seed(
@@ -491,11 +493,12 @@ class PolicySearch:
 
     # ------------------------------------------------------------------ runs
     def run(self, iterations: int, *, checkpoint: str | os.PathLike | None = None,
-            progress: bool = True, desc: str = "REPS") -> list[dict]:
+            progress: bool = True, desc: str | None = None) -> list[dict]:
         """Run until ``iterations`` iterations in total; resume from ``checkpoint`` if it exists.
 
         The checkpoint is rewritten after every iteration, so an interrupted run (Ctrl-C, a
-        killed job) continues where it stopped with the same numbers.
+        killed job) continues where it stopped with the same numbers. ``progress`` shows a
+        bar labelled ``desc`` (default: the method's class name, e.g. ``CMAES``).
         """
         iterations = check_count(iterations, "iterations", minimum=0)
         if iterations > 2**53:  # beyond a float's integers: a unit mistake, not a budget
@@ -511,14 +514,17 @@ class PolicySearch:
                                  "corrections": 0})
         from tqdm.auto import tqdm  # only for runs: it costs a tenth of a second to import
 
-        bar = tqdm(total=int(iterations), initial=self.iteration, desc=desc, disable=not progress,
-                   leave=False)
+        bar = tqdm(total=int(iterations), initial=self.iteration,
+                   desc=type(self.method).__name__ if desc is None else desc,
+                   disable=not progress, leave=False)
         try:
             while self.iteration < iterations:
                 entry = self.step()
                 bar.update(1)
-                bar.set_postfix(reward=f"{entry['reward']:.4g}",
-                                ess=f"{entry.get('ess', float('nan')):.0f}")
+                shown = {"reward": f"{entry['reward']:.4g}"}
+                if "ess" in entry:  # the weighting methods' effective sample size
+                    shown["ess"] = f"{entry['ess']:.0f}"
+                bar.set_postfix(shown)
                 if checkpoint is not None:
                     self.save(checkpoint)
         finally:

@@ -14,10 +14,11 @@ from .duals import (
     reps_weights,
 )
 from .mixture_em import em_shares, per_component_shares
-from .mstep import weighted_fit
+from .mstep import check_fit_options, weighted_fit
 from .trust_region import decoupled_kl_update, kl_bounded_update
 
 __all__ = [
+    "check_fit_options",
     "creps_dual",
     "creps_weights",
     "decoupled_kl_update",

@@ -19,7 +19,7 @@ import torch
 from .._checks import as_tensor, check_finite, check_positive
 from ._linalg import lstsq
 
-__all__ = ["weighted_fit"]
+__all__ = ["check_fit_options", "weighted_fit"]
 
 
 def _check_weights(weights, n: int) -> torch.Tensor:
@@ -39,6 +39,32 @@ def _check_weights(weights, n: int) -> torch.Tensor:
         raise ValueError("weights must be non-negative with a positive sum")
     return weights / total
 
+
+
+def _check_scalars(ridge, shrinkage, min_variance, prior_episodes, name="{}") -> None:
+    """The scalar options of :func:`weighted_fit`; ``name`` formats each option's name."""
+    check_positive(ridge, name.format("ridge"), allow_zero=True)
+    check_positive(min_variance, name.format("min_variance"), allow_zero=True)
+    try:
+        inside = 0.0 <= float(shrinkage) <= 1.0
+    except (TypeError, ValueError):
+        inside = False
+    if not inside:
+        raise ValueError(f"{name.format('shrinkage')} must be a number in [0, 1], got "
+                         f"{shrinkage!r}")
+    check_positive(prior_episodes, name.format("prior_episodes"), allow_zero=True)
+
+
+def check_fit_options(options: dict, name: str = "fit_options") -> dict:
+    """Check the values of :func:`weighted_fit` keyword options where they are given.
+
+    A search takes them long before its first fit: a bad value is named at once, not after
+    the first iteration's episodes. ``prior_mean_matrix``'s shape is checked by the fit.
+    """
+    scalars = {"ridge": 0.0, "shrinkage": 0.0, "min_variance": 0.0, "prior_episodes": 0.0}
+    given = {key: options[key] for key in scalars if key in options}
+    _check_scalars(**(scalars | given), name=f"{name}[{{!r}}]")
+    return options
 
 
 def weighted_fit(theta, weights, context=None, *, ridge: float = 0.0, shrinkage: float = 0.0,
@@ -96,11 +122,7 @@ def weighted_fit(theta, weights, context=None, *, ridge: float = 0.0, shrinkage:
     w = _check_weights(weights, n)
     if w.dtype != theta.dtype or w.device != theta.device:
         w = w.to(theta)
-    check_positive(ridge, "ridge", allow_zero=True)
-    check_positive(min_variance, "min_variance", allow_zero=True)
-    if not 0.0 <= float(shrinkage) <= 1.0:
-        raise ValueError(f"shrinkage must be in [0, 1], got {shrinkage}")
-    check_positive(prior_episodes, "prior_episodes", allow_zero=True)
+    _check_scalars(ridge, shrinkage, min_variance, prior_episodes)
     if context is None:
         mean = w @ theta
         mean_matrix = mean.unsqueeze(-1)
