@@ -8,7 +8,7 @@ import pytest
 import torch
 from scipy import stats
 
-from vptorch import DMP, DMPPolicy, ViaPoint
+from vptorch import DMP, DMPPolicy, MixturePolicy, ViaPoint
 
 
 def brute_force(policy, via, fine=4_001):
@@ -81,13 +81,22 @@ def test_the_time_posterior_is_the_brute_force_density():
     assert mixture.weights.sum().item() == pytest.approx(1.0, abs=1e-12)
 
 
-def test_a_vanishing_time_std_recovers_the_fixed_time_posterior():
+@pytest.mark.parametrize("time", [0.0, 0.4, 1.0])  # the movement's ends truncate it
+@pytest.mark.parametrize("time_std", [1e-12, 1e-30, 1e-300])  # 1e-30: 0.4 ± 5e-30 is 0.4
+def test_a_vanishing_time_std_recovers_the_fixed_time_posterior(time, time_std):
     policy = letters_like_prior()
-    fixed = policy.condition([ViaPoint(0.4, [0.3, -0.2], 0.01)])
-    blurred = policy.condition([ViaPoint(0.4, [0.3, -0.2], 0.01, time_std=1e-12)])
+    fixed = policy.condition([ViaPoint(time, [0.3, -0.2], 0.01)])
+    blurred = policy.condition([ViaPoint(time, [0.3, -0.2], 0.01, time_std=time_std)])
     torch.testing.assert_close(blurred.mean, fixed.mean, rtol=1e-9, atol=1e-12)
     torch.testing.assert_close(blurred.covariance_matrix, fixed.covariance_matrix, rtol=1e-9,
                                atol=1e-9 * fixed.covariance_matrix.abs().max().item())
+    # A mixture's weights follow the fixed-time marginal likelihoods too.
+    other = policy.condition([ViaPoint(0.7, [0.1, 0.1], 0.01)])
+    mixture = MixturePolicy(torch.zeros(2), [policy, other])
+    at_fixed = mixture.condition([ViaPoint(time, [0.3, -0.2], 0.01)])
+    at_blurred = mixture.condition([ViaPoint(time, [0.3, -0.2], 0.01, time_std=time_std)],
+                                   max_components=2)
+    torch.testing.assert_close(at_blurred.weights, at_fixed.weights, rtol=1e-9, atol=1e-12)
 
 
 def test_the_moments_match_rejection_sampling_of_theta_and_time():

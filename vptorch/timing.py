@@ -139,6 +139,11 @@ def time_grid(via, duration: float, nodes: int = DEFAULT_NODES, *, dtype=torch.f
     else:
         lo = max(0.0, via.time - _TRUNCATION * via.time_std)
         hi = min(duration, via.time + _TRUNCATION * via.time_std)
+        if lo >= hi and lo == via.time <= duration:
+            # time_std below the time's resolution (0.5 ± 5e-30 is 0.5 in floating point):
+            # the fixed time is the exact limit, one node of weight 1.
+            times = torch.tensor([via.time], dtype=dtype, device=device)
+            return times, torch.zeros_like(times), torch.zeros_like(times)
         if lo >= hi:
             raise ValueError(f"the via-point's time {via.time} ± {via.time_std} lies outside "
                              f"the movement [0, {duration}]")
