@@ -6,6 +6,7 @@ autograd (its gradient vanishes at the mode); SVD null spaces and eigenvalues in
 scipy's rotations for the SO(3) Jacobian; torch.autograd.gradcheck for gradients.
 """
 
+import re
 import warnings
 
 import mujoco
@@ -188,11 +189,16 @@ def test_several_via_points_are_reached_jointly(kin, prior, mj):
 
 def test_unreachable_point_warns_with_the_residual_and_stays_finite(kin, prior):
     far = CartesianViaPoint(0.5, [3.0, 0.0, 0.5], 1e-6, kin)  # the arm reaches ~1.4 m
-    with pytest.warns(RuntimeWarning, match=r"out of the arm's reach|not converged"):
+    with pytest.warns(RuntimeWarning, match=r"out of the arm's reach|not converged") as caught:
         posterior, fit = condition_cartesian(prior, [far])
     assert bool(torch.isfinite(posterior.mean_matrix).all())
     assert bool(torch.isfinite(posterior.scale_tril).all())
     assert float(fit.position_error[0]) > 1.0
+    # The warning says how near the IK from the posterior's pose gets: no farther than that
+    # pose's own tool (the IK keeps its nearest iterate), which the mean tool's miss is.
+    said = [str(w.message) for w in caught if "out of the arm's reach" in str(w.message)]
+    nearest = float(re.search(r"no nearer than ([0-9.e+-]+) m", said[0]).group(1))
+    assert 1.0 < nearest <= float(fit.position_error[0]) * (1 + 1e-3)
 
 
 def test_reachable_point_does_not_warn(kin, prior):

@@ -4,6 +4,7 @@ import mujoco
 import numpy as np
 import pytest
 import torch
+from scipy.spatial.transform import Rotation
 
 from vptorch.kinematics import ArmKinematics, model_path
 
@@ -65,6 +66,27 @@ def test_ik_reaches_reachable_poses_and_reports_unreachable(kin):
     assert torch.all(q >= kin.lower) and torch.all(q <= kin.upper)
     q, ok, error = kin.inverse(torch.tensor([2.5, 0.0, 0.5]))  # beyond the arm's reach
     assert not ok.any() and error.item() > 1.0
+
+
+def test_ik_out_of_reach_returns_its_nearest_iterate_never_worse_than_its_start(kin):
+    """Beyond reach the damped steps wander along the joint limits: from a start 1.97 m
+    from (3, 0, 0.5) the last iterate was 2.88 m away. The IK returns its nearest one."""
+    target = torch.tensor([3.0, 0.0, 0.5], dtype=torch.float64)
+    starts = random_q(kin, 8, seed=5)
+    start_errors = (kin.forward(starts)[0] - target).norm(dim=-1)
+    q, ok, error = kin.inverse(target.expand(8, 3), q0=starts, tolerance=1e-3)
+    assert not ok.any()
+    assert (error <= start_errors).all()
+    torch.testing.assert_close(error, (kin.forward(q)[0] - target).norm(dim=-1))  # q's own
+    # With an orientation the nearest is in the combined error the steps reduce.
+    _, R = kin.forward(starts)
+    start_pose = torch.cat([target - kin.forward(starts)[0], torch.zeros(8, 3)], -1)
+    q, _, _ = kin.inverse(target.expand(8, 3), R, q0=starts, tolerance=1e-3)
+    p_end, R_end = kin.forward(q)
+    rotation = torch.stack([torch.from_numpy(Rotation.from_matrix(
+        (R[i] @ R_end[i].mT).numpy()).as_rotvec()) for i in range(8)])
+    end_pose = torch.cat([target - p_end, rotation], -1)
+    assert (end_pose.norm(dim=-1) <= start_pose.norm(dim=-1) * (1 + 1e-12)).all()
 
 
 def test_ik_handles_a_180_degree_rotation_error(kin):

@@ -247,9 +247,9 @@ def condition_cartesian(policy, via_points, *, max_iterations: int = 20,
         other = solve(model.least_squares(result.theta), homotopy=False)
         used = result.iterations + other.iterations
         result = min(result, other, key=lambda r: r.objective)._replace(iterations=used)
-    reached = None
-    if bool((result.errors[0] > 3 * model.sigma).any()):
-        reached = model.reachable(result.configuration)  # or the prior pulls it back
+    reach = None
+    if bool((result.errors[0] > 3 * model.sigma).any()):  # out of reach, or the prior wins
+        reach = model.reach_errors(result.configuration)
     mean_matrix = result.mean_matrix
     if not result.converged:  # centre the last linearisation's posterior at the best point
         shift = result.theta - _at_context(mean_matrix, policy)
@@ -260,7 +260,7 @@ def condition_cartesian(policy, via_points, *, max_iterations: int = 20,
     fit = CartesianFit(result.iterations, result.converged, position_error, orientation_error,
                        result.configuration, result.jacobian)
     if warn:
-        _warn(fit, via_points, max_iterations, reached)
+        _warn(fit, via_points, max_iterations, reach)
     return posterior, fit
 
 
@@ -477,10 +477,11 @@ class _Model:
         return torch.linalg.solve_triangular(self.scale_tril, step.unsqueeze(-1),
                                              upper=False).squeeze(-1)
 
-    def reachable(self, seeds: torch.Tensor) -> torch.Tensor:
-        """(n,) bool: whether the IK, from ``seeds`` (n, D), gets the tool within 1 mm."""
+    def reach_errors(self, seeds: torch.Tensor) -> torch.Tensor:
+        """(n,) how near (metres) the IK, from ``seeds`` (n, D), gets the tool to each point
+        (the nearest of its iterates, so never farther than the seeds' own tools)."""
         with torch.no_grad():
-            reached = torch.zeros(len(self.via_points), dtype=torch.bool)
+            errors = torch.zeros(len(self.via_points), dtype=torch.float64)
             for pose in (False, True):  # the IK takes all orientations or none
                 index = [i for i, o in enumerate(self.orientation) if (o is not None) == pose]
                 if index:
@@ -488,8 +489,8 @@ class _Model:
                         if pose else None
                     _, _, error = self.kinematics.inverse(self.position[index], rotation,
                                                           seeds[index], tolerance=1e-3)
-                    reached[index] = error < 1e-3
-        return reached
+                    errors[index] = error.to(errors)
+        return errors
 
     def other_way_round(self, theta: torch.Tensor) -> list[torch.Tensor]:
         """[θ'] turning the tool the other way round, if an orientation error is near π.
@@ -570,20 +571,23 @@ def _at_context(mean_matrix: torch.Tensor, policy) -> torch.Tensor:
     return (mean_matrix @ policy.context.unsqueeze(-1)).squeeze(-1)
 
 
-def _warn(fit: CartesianFit, via_points, max_iterations: int, reached) -> None:
+def _warn(fit: CartesianFit, via_points, max_iterations: int, reach) -> None:
+    """Warn of non-convergence, and of each point the IK brings the tool no nearer than
+    1 mm to (``reach`` (n,) its distances in metres, if measured)."""
     if not fit.converged:
         worst = int(fit.position_error.argmax())
         warnings.warn(f"Cartesian via-points: not converged after {max_iterations} "
                       f"linearisations; the mean tool misses via_points[{worst}] by "
                       f"{float(fit.position_error[worst]):.3g} m", RuntimeWarning, stacklevel=3)
-    if reached is None:
+    if reach is None:
         return
-    for i, ok in enumerate(reached.tolist()):
-        if not ok:
+    for i, distance in enumerate(reach.tolist()):
+        if not distance < 1e-3:
             warnings.warn(f"Cartesian via-point {i} at {via_points[i].position.tolist()} is "
-                          f"out of the arm's reach (the IK gets no closer than 1 mm); the mean "
-                          f"tool misses it by {float(fit.position_error[i]):.3g} m",
-                          RuntimeWarning, stacklevel=3)
+                          f"out of the arm's reach (the IK from the posterior's pose brings the "
+                          f"tool no nearer than {distance:.3g} m to it); the mean tool misses "
+                          f"it by {float(fit.position_error[i]):.3g} m", RuntimeWarning,
+                          stacklevel=3)
 
 
 def _variance(value, name: str, dtype) -> torch.Tensor:

@@ -132,11 +132,15 @@ class ArmKinematics:
         Returns
         -------
         q : tensor (…, 7)
-            Within the joint limits.
+            Within the joint limits: the last iterate, or an earlier one if that was nearer
+            (in the error the steps reduce, position and rotation stacked). A target out of
+            reach thus gets the nearest pose found, never one farther than ``q0``'s.
         success : tensor (…,) of bool
             Position error ≤ ``tolerance`` m and rotation error ≤ 10·``tolerance`` rad.
         error : tensor (…,)
-            The final position error in metres.
+            The position error of ``q`` in metres.
+
+        The search is local: a target within reach can be missed from a poor ``q0``.
         """
         position = check_finite(as_tensor(position, "position", dtype=self.dtype), "position")
         check_shape(position, "position", [3])
@@ -150,28 +154,43 @@ class ArmKinematics:
             check_shape(rotation, "rotation", [3, 3])
         rows = 6 if rotation is not None else 3
         eye = torch.eye(rows, dtype=self.dtype, device=position.device)
+        best_q, best = q, None  # the nearest iterate: out of reach, the steps wander
         for _ in range(iterations):
-            p, R = self.forward(q)
-            error = position - p
-            if rotation is not None:
-                # log(R* Rᵀ): the rotation that takes the current frame to the target's.
-                rot_error = rotation_log(rotation @ R.mT)
-                error = torch.cat([error, rot_error], -1)
+            error = self._pose_error(q, position, rotation)
+            size = error.norm(dim=-1)
+            if best is None:
+                best = size
+            else:
+                nearer = size < best
+                best_q = torch.where(nearer.unsqueeze(-1), q, best_q)
+                best = torch.where(nearer, size, best)
             J = self.jacobian(q)[..., :rows, :]
             # Damping shrinks with the error: robust far from the target and near
             # singularities, (nearly) Gauss–Newton close to it.
-            lam = damping * (error.norm(dim=-1) / 0.05).clamp(1e-3, 1.0)
+            lam = damping * (size / 0.05).clamp(1e-3, 1.0)
             system = J @ J.mT + (lam**2)[..., None, None] * eye
             dq = J.mT @ torch.linalg.solve(system, error.unsqueeze(-1))
             q = torch.minimum(torch.maximum(q + step * dq.squeeze(-1), self.lower), self.upper)
-            if bool((error.norm(dim=-1) < tolerance * 0.1).all()):
+            if bool((size < tolerance * 0.1).all()):
                 break
+        if best is not None:  # the last step's result, unless an earlier iterate was nearer
+            worse = self._pose_error(q, position, rotation).norm(dim=-1) > best
+            q = torch.where(worse.unsqueeze(-1), best_q, q)
         p, R = self.forward(q)
         pos_error = (position - p).norm(dim=-1)
         success = pos_error <= tolerance
         if rotation is not None:
             success &= rotation_log(rotation @ R.mT).norm(dim=-1) <= 10 * tolerance
         return q, success, pos_error
+
+    def _pose_error(self, q, position, rotation):
+        """(…, 3) or (…, 6): the position error, then log(R* Rᵀ) if a rotation is given
+        (the rotation that takes the current frame to the target's)."""
+        p, R = self.forward(q)
+        error = position - p
+        if rotation is None:
+            return error
+        return torch.cat([error, rotation_log(rotation @ R.mT)], -1)
 
     def tip_moments(self, policy, times):
         r"""Mean (…, T, 3) and covariance (…, T, 3, 3) of the tool path under a joint policy.
