@@ -325,7 +325,7 @@ def build_parser():
     p.add_argument("--trials", type=common.at_least(1), default=10)
     p.add_argument("--budget", type=common.at_least(1), default=None,
                    help="updates per trial (default: the task's)")
-    p.add_argument("--seed", type=int, default=1000, help="trial t uses seed + t")
+    p.add_argument("--seed", type=common.seed, default=1000, help="trial t uses seed + t")
     p.add_argument("--quick", action="store_true",
                    help="2 trials, 5 updates, the cheap tasks only unless --tasks")
     p.add_argument("--out", default="results/policy_search.json")
@@ -339,7 +339,9 @@ def build_parser():
 
 
 def main(argv=None) -> dict:
-    args = build_parser().parse_args(argv)
+    p = build_parser()
+    args = p.parse_args(argv)
+    common.check_out(p, args.out)
     if args.quick:
         args.trials, args.budget = 2, args.budget or 5
         if argv is None or "--tasks" not in argv:

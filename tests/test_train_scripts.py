@@ -240,6 +240,18 @@ def test_the_command_lines_give_usage_errors_not_tracebacks():
     ("teach", ["obstacle", "--fallback-weight", "1.5"],
      "argument --fallback-weight: must be in (0, 1), got 1.5"),
     ("teach", ["obstacle", "--components", "0"], "argument --components: must be >= 1, got 0"),
+    # Named before anything runs (they gave tracebacks after the first trial, or none at all).
+    ("letters", ["--out", "."], "argument --out: . is a directory; give a file's path"),
+    ("multimodal", ["--out", "/proc/vptorch/x.json"],
+     "argument --out: cannot write /proc/vptorch/x.json"),
+    ("insertion", ["--seed", str(2**63)], f"argument --seed: must be < 2**63, got {2**63}"),
+    ("teach", ["letters", "--log", "."], "argument --log: . is a directory"),
+    ("demo", ["--out", "."], "argument --out: . is a directory; give a file's path, e.g. "
+                             "demo.png"),
+    ("demo", ["--variance", "0"], "argument --variance: must be finite and > 0, got 0"),
+    # torchrl's Collector reads a negative total_frames as "forever": it ran without end.
+    ("torchrl_loop", ["--iterations", "-1"], "argument --iterations: must be >= 1, got -1"),
+    ("torchrl_loop", ["--samples", "1"], "argument --samples: must be >= 2, got 1"),
 ])
 def test_options_out_of_range_are_usage_errors(script, args, message, capsys):
     with pytest.raises(SystemExit) as exit_:

@@ -17,6 +17,7 @@ import json
 import math
 import os
 import sys
+import tempfile
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -47,6 +48,32 @@ def at_least(minimum: int):
 
     parse.__name__ = f"integer >= {minimum}"
     return parse
+
+
+def seed(text: str) -> int:
+    """An argparse type: a seed, an integer in [0, 2**63) (scripts add offsets to it, and
+    torch's generators take 64 bits)."""
+    value = at_least(0)(text)
+    if value >= 2**63:
+        raise argparse.ArgumentTypeError(f"must be < 2**63, got {value}")
+    return value
+
+
+def check_out(p: argparse.ArgumentParser, path, option: str = "--out",
+              example: str = "results.json") -> None:
+    """A usage error, before anything runs, unless ``path`` can be written as a file."""
+    if path is None:
+        return
+    path = Path(path)
+    if path.is_dir():
+        p.error(f"argument {option}: {path} is a directory; give a file's path, e.g. "
+                f"{path / example}")
+    try:  # a uniquely named probe beside it: never one a running writer (or worker) uses
+        path.parent.mkdir(parents=True, exist_ok=True)
+        with tempfile.NamedTemporaryFile(dir=path.parent, prefix=f".{path.name}.probe-"):
+            pass
+    except OSError as err:
+        p.error(f"argument {option}: cannot write {path} ({err.strerror or err})")
 
 
 def _number(text: str) -> float:
@@ -103,7 +130,7 @@ def parser(description: str, *, out: str, trials: int, iterations: int, samples:
     """The options of DESIGN.md; ``quick`` holds the ``--quick`` preset's overrides."""
     p = argparse.ArgumentParser(description=description, formatter_class=HelpFormatter)
     p.add_argument("--out", default=out, help="results JSON (figures are written beside it)")
-    p.add_argument("--seed", type=at_least(0), default=0, help="seed of the first trial")
+    p.add_argument("--seed", type=seed, default=0, help="seed of the first trial")
     p.add_argument("--trials", type=at_least(1), default=trials,
                    help="trials per method (rerun with more to extend a finished run)")
     p.add_argument("--iterations", type=at_least(1), default=iterations,
@@ -196,6 +223,7 @@ def kl_bounds(args: argparse.Namespace) -> dict:
 
 def parse(p: argparse.ArgumentParser, argv=None) -> argparse.Namespace:
     args = p.parse_args(argv)
+    check_out(p, args.out)
     if hasattr(args, "word"):
         check_word(p, args)
     if args.quick:

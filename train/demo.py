@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import sys
 from pathlib import Path
 
 import matplotlib
@@ -19,6 +20,9 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import torch  # noqa: E402
 
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+import common  # noqa: E402  (the option types the train/ scripts share)
+
 from vptorch import DMP, DMPPolicy, ViaPoint  # noqa: E402
 
 
@@ -26,10 +30,13 @@ def main(argv=None) -> dict:
     parser = argparse.ArgumentParser(description=__doc__,
                                      formatter_class=argparse.RawTextHelpFormatter)
     parser.add_argument("--out", default="results/demo.png", help="PNG to write")
-    parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--samples", type=int, default=12, help="sample paths to draw")
-    parser.add_argument("--variance", type=float, default=1e-4, help="σ_y of the via-points")
+    parser.add_argument("--seed", type=common.seed, default=0)
+    parser.add_argument("--samples", type=common.at_least(1), default=12,
+                        help="sample paths to draw")
+    parser.add_argument("--variance", type=common.positive_float, default=1e-4,
+                        help="σ_y of the via-points")
     args = parser.parse_args(argv)
+    common.check_out(parser, args.out, example="demo.png")
 
     dmp = DMP(num_dofs=2, num_basis=20)
     # The paper's letter-task prior (Sec. 4.2.1): wide, so the via-points shape the policy.

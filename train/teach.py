@@ -43,7 +43,7 @@ def build_parser():
                    help="address to bind (another than 127.0.0.1 exposes the studio)")
     p.add_argument("--port", type=common.at_least(0), default=8765, help="0 picks a free port")
     p.add_argument("--no-browser", action="store_true", help="do not open a browser")
-    p.add_argument("--seed", type=common.at_least(0), default=0, help="seeds all learning")
+    p.add_argument("--seed", type=common.seed, default=0, help="seeds all learning")
     p.add_argument("--word", default="robot", help="the word to write")
     p.add_argument("--font", default="cursive", help="a Hershey font of hershey-fonts")
     p.add_argument("--reward", choices=["paper", "ink", "distance"], default="paper",
@@ -301,6 +301,8 @@ def serve(args) -> None:
 def main(argv=None):
     p = build_parser()
     args = p.parse_args(argv)
+    common.check_out(p, args.out)
+    common.check_out(p, args.log, "--log", "session.jsonl")
     if args.task == "letters":
         common.check_word(p, args)
     import torch

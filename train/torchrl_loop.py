@@ -9,23 +9,30 @@ one iteration's episodes, ``fit_`` is the closed-form M-step.
 """
 
 import argparse
+import sys
+from pathlib import Path
 
 import torch
 from torchrl.collectors import Collector
 from torchrl.record.loggers import CSVLogger
 
-from vptorch import DMPPolicy, LinearGaussianModule
-from vptorch.envs import EpisodicEnv, LetterTask
-from vptorch.envs.letters import PAPER_GOAL_VARIANCE, PAPER_WEIGHT_VARIANCE
-from vptorch.objectives import REPSLoss
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+import common  # noqa: E402  (the option types the train/ scripts share)
+
+from vptorch import DMPPolicy, LinearGaussianModule  # noqa: E402
+from vptorch.envs import EpisodicEnv, LetterTask  # noqa: E402
+from vptorch.envs.letters import PAPER_GOAL_VARIANCE, PAPER_WEIGHT_VARIANCE  # noqa: E402
+from vptorch.objectives import REPSLoss  # noqa: E402
 
 
 def main(argv=None) -> LinearGaussianModule:
     p = argparse.ArgumentParser(description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--iterations", type=int, default=13)
-    p.add_argument("--samples", type=int, default=150, help="episodes per iteration")
-    p.add_argument("--seed", type=int, default=0)
+    # Checked here: torchrl's Collector reads a negative total_frames as "run forever".
+    p.add_argument("--iterations", type=common.at_least(1), default=13)
+    p.add_argument("--samples", type=common.at_least(2), default=150,
+                   help="episodes per iteration")
+    p.add_argument("--seed", type=common.seed, default=0)
     p.add_argument("--log-dir", default="results/torchrl_loop", help="the CSV logger's folder")
     args = p.parse_args(argv)
     torch.set_num_threads(1)
