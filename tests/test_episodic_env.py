@@ -49,6 +49,11 @@ def test_bad_settings_tasks_and_context_samplers_are_named():
         EpisodicEnv(task, 0)
     with pytest.raises(ValueError, match="num_features = 5 needs contexts="):
         EpisodicEnv(task, P, num_features=5)
+    for size in ((-1,), (0,), (2, 0)):  # a raw torch error at the first reset, or at once
+        with pytest.raises(ValueError, match=r"batch_size must have (non-negative )?sizes"):
+            EpisodicEnv(task, P, batch_size=size)
+    with pytest.raises(TypeError, match=r"batch_size must be a sequence of ints"):
+        EpisodicEnv(task, P, batch_size=5)
     theta = torch.zeros(3, P, dtype=torch.float64)
     for contexts, match in ((lambda n, g: torch.ones(n, 4), r"shape \(3, 5\), got \(3, 4\)"),
                             (lambda n, g: torch.full((n, 5), float("nan")), "must be finite"),

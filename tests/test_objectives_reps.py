@@ -154,6 +154,30 @@ def test_bad_inputs():
                           "context": torch.ones(4, 3)}, [4]))
 
 
+def test_missing_keys_name_where_they_were_looked_for():
+    loss = REPSLoss(LinearGaussianModule(3), epsilon=0.5)
+    with pytest.raises(KeyError, match=r"needs the key 'reward' or \('next', 'reward'\) \(its "
+                                       r"reward key\).*set_keys\(reward=\.\.\.\)"):
+        loss(TensorDict({"action": torch.zeros(5, 3)}, [5]))
+    with pytest.raises(KeyError, match=r"needs the key 'action' \(its action key\)"):
+        loss(TensorDict({"reward": torch.zeros(5)}, [5]))
+
+
+def test_a_fit_too_few_episodes_support_is_named_and_changes_nothing():
+    policy = LinearGaussianModule(4)
+    policy.set(mean_matrix=torch.ones(4, 1, dtype=torch.float64))
+    before = [p.detach().clone() for p in policy.parameters()]
+    loss = REPSLoss(policy, epsilon=0.5)
+    few = batch(policy, n=3)  # 3 episodes, 4 parameters: a singular weighted scatter
+    with pytest.raises(ValueError, match=r"not positive definite \(4 parameters, 3 episodes, "
+                                         r"effective sample size .*min_variance=\.\.\."):
+        loss.fit_(few)
+    for old, new in zip(before, policy.parameters(), strict=True):
+        assert torch.equal(old, new)  # the mean too: set() checks Σ before writing A
+    loss.fit_(few, min_variance=1e-6)  # the hint works
+    assert not torch.equal(before[0], policy.mean_matrix)
+
+
 def test_module_parameterisation():
     module = LinearGaussianModule(3, 2, mean_matrix=torch.ones(3, 2),
                                   covariance_matrix=torch.diag(torch.tensor([1.0, 4.0, 9.0])))

@@ -52,12 +52,15 @@ class LinearGaussianModule(nn.Module):
 
     @torch.no_grad()
     def set(self, *, mean_matrix=None, covariance_matrix=None, scale_tril=None) -> None:
-        """Overwrite A and/or Σ (or its Cholesky factor) in place, e.g. after a closed-form fit."""
+        """Overwrite A and/or Σ (or its Cholesky factor) in place, e.g. after a closed-form fit.
+
+        Everything is validated before anything is written: a bad Σ leaves A as it was too.
+        """
         P, F = self.num_params, self.num_features
         if mean_matrix is not None:
             mean_matrix = as_tensor(mean_matrix, "mean_matrix", dtype=self.mean_matrix.dtype)
             check_shape(mean_matrix, "mean_matrix", [P, F])
-            self.mean_matrix.copy_(check_finite(mean_matrix, "mean_matrix"))
+            check_finite(mean_matrix, "mean_matrix")
         if covariance_matrix is not None:
             covariance_matrix = as_tensor(covariance_matrix, "covariance_matrix",
                                           dtype=self.mean_matrix.dtype)
@@ -69,6 +72,9 @@ class LinearGaussianModule(nn.Module):
             diagonal = scale_tril.diagonal()
             if bool((diagonal <= 0).any()) or not bool(torch.isfinite(scale_tril).all()):
                 raise ValueError("scale_tril must be finite with a strictly positive diagonal")
+        if mean_matrix is not None:
+            self.mean_matrix.copy_(mean_matrix)
+        if scale_tril is not None:
             self.tril_offdiag.copy_(scale_tril.tril(-1))
             self.log_diag.copy_(diagonal.log())
             # exp(log d) is not d to the last bit: keep the factor that was set, valid until

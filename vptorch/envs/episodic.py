@@ -16,7 +16,7 @@ from tensordict import TensorDict, TensorDictBase
 from torchrl.data import Categorical, Composite, Unbounded
 from torchrl.envs import EnvBase
 
-from .._checks import check_count, check_finite, check_sampled_contexts
+from .._checks import as_size, check_count, check_finite, check_sampled_contexts
 
 __all__ = ["EpisodicEnv"]
 
@@ -47,8 +47,12 @@ class EpisodicEnv(EnvBase):
         if num_features > 1 and contexts is None:
             raise ValueError(f"num_features = {num_features} needs contexts=: "
                              "contexts(n, generator) -> Φ (n, F), drawn at every reset")
+        batch_size = as_size(batch_size, "batch_size")
+        if 0 in batch_size:
+            raise ValueError(f"batch_size must have sizes >= 1 (episodes per step), got "
+                             f"{tuple(batch_size)}")
         device = torch.device("cpu" if device is None else device)
-        super().__init__(batch_size=torch.Size(batch_size), device=device)
+        super().__init__(batch_size=batch_size, device=device)
         self.task, self.contexts = task, contexts
         self.num_params, self.num_features, self._dtype = num_params, num_features, dtype
         self._generator = torch.Generator(device=device)

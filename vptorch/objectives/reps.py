@@ -106,8 +106,10 @@ class REPSLoss(LossModule):
         if value is None and name == "reward" and isinstance(key, str):
             value = tensordict.get(("next", key), None)  # where a Collector puts it
         if value is None:
-            raise KeyError(f"{type(self).__name__} needs the key {key!r} ({name}) in its input; "
-                           "rename keys with set_keys()")
+            where = f"{key!r} or {('next', key)!r}" if name == "reward" and isinstance(
+                key, str) else repr(key)
+            raise KeyError(f"{type(self).__name__} needs the key {where} (its {name} key) in "
+                           f"its input; rename keys with set_keys({name}=...)")
         return value.detach()
 
     def _episodes(self, tensordict: TensorDictBase):
@@ -184,7 +186,14 @@ class REPSLoss(LossModule):
             mean_matrix, covariance, alpha = fn.kl_bounded_update(sampler, mean_matrix, covariance,
                                                                kl_bound, context=context)
             beta = alpha
-        self.policy.set(mean_matrix=mean_matrix, covariance_matrix=covariance)
+        try:
+            self.policy.set(mean_matrix=mean_matrix, covariance_matrix=covariance)
+        except ValueError as err:  # the policy is left as it was
+            raise ValueError(
+                f"the fitted covariance is not positive definite ({theta.shape[-1]} "
+                f"parameters, {theta.shape[0]} episodes, effective sample size "
+                f"{float(fn.effective_sample_size(weights)):.1f}); pass min_variance=... or "
+                "shrinkage=... to fit_, or more episodes") from err
         with torch.no_grad():
             fitted = self.policy(context)
             reference = self._sampling_policy(context)
