@@ -6,7 +6,7 @@ import pytest
 import torch
 
 from vptorch import DMP, DMPPolicy, PolicySearch, ScheduledTeacher, ViaPoint
-from vptorch.corrections import widen_for, widening_factor
+from vptorch.corrections import deform_for, widen_for, widening_factor
 
 
 def narrow_policy(rng):
@@ -235,6 +235,22 @@ def test_the_deformation_keeps_the_trajectory_where_the_initial_policy_pinned_it
     shift = (moved - before).norm(dim=-1)
     assert shift[1] > 0.3  # most of the way to the correction by the deformation alone
     assert shift[0] < 1e-3 * shift[1]
+
+
+def test_no_via_points_give_the_priors_own_limits(rng):
+    """With nothing taught (a raw unpack error before): nothing to widen for, and no
+    deformation seen, so the mean stays; the posterior exploration is then Σ + Σ_δ itself."""
+    policy = narrow_policy(rng)
+    deformation = DMPPolicy.from_prior(policy.dmp, goal_variance=0.5, weight_variance=3.0,
+                                       y0=policy.y0)
+    assert widen_for(policy, [], radius=1.0) is policy
+    kept = deform_for(policy, [], deformation)
+    assert torch.equal(kept.mean, policy.mean)
+    torch.testing.assert_close(kept.covariance_matrix, policy.covariance_matrix)
+    wide = deform_for(policy, [], deformation, exploration="posterior")
+    assert torch.equal(wide.mean, policy.mean)
+    torch.testing.assert_close(wide.covariance_matrix, policy.covariance_matrix
+                               + deformation.covariance_matrix, rtol=1e-12, atol=1e-14)
 
 
 def test_bad_deformations_are_named(rng):

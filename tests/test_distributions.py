@@ -193,6 +193,24 @@ def test_log_prob_entropy_and_kl_in_each_dtype_and_device_match_scipy(dtype, rto
     assert kl_divergence(pi, other).item() == pytest.approx(kl_ref, rel=rtol)
 
 
+def test_a_generator_that_is_not_one_is_named_wherever_it_enters():
+    from vptorch import DMP, DMPPolicy, LinearGaussianModule, MixturePolicy
+
+    dmp = DMP(2, 3)
+    policy = DMPPolicy.from_prior(dmp, goal_variance=1.0, weight_variance=1.0,
+                                  y0=torch.zeros(2, dtype=torch.float64))
+    mixture = MixturePolicy(torch.zeros(2), [policy, policy])
+    message = r"generator must be a torch.Generator or None, got int"
+    for draw in (lambda g: policy.sample((2,), generator=g),
+                 lambda g: policy.rsample((2,), generator=g),
+                 lambda g: policy.sample_trajectories(dmp.time_grid(3), (2,), generator=g),
+                 lambda g: mixture.sample((2,), generator=g),
+                 lambda g: LinearGaussianModule(3).as_actor(generator=g)):
+        with pytest.raises(TypeError, match=message):
+            draw(0)
+        draw(torch.Generator().manual_seed(0))  # a real one passes
+
+
 def test_policies_and_modules_name_bad_arguments():
     from vptorch import DMP, DMPPolicy, LinearGaussianModule
 

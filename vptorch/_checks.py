@@ -107,6 +107,14 @@ def check_finite(tensor: torch.Tensor, name: str) -> torch.Tensor:
     return tensor
 
 
+def check_generator(generator, name: str = "generator"):
+    """``generator`` if it is ``None`` or a ``torch.Generator``, else a ``TypeError``."""
+    if generator is not None and not isinstance(generator, torch.Generator):
+        raise TypeError(f"{name} must be a torch.Generator or None, got "
+                        f"{type(generator).__name__}")
+    return generator
+
+
 def check_count(value, name: str, minimum: int = 1) -> int:
     """``value`` as an ``int``, or a ``ValueError`` unless it is an integer >= ``minimum``.
 

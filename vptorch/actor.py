@@ -13,6 +13,8 @@ import torch
 from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 
+from ._checks import check_generator
+
 __all__ = ["LinearGaussianActor"]
 
 
@@ -34,7 +36,7 @@ class LinearGaussianActor(TensorDictModuleBase):
                  context_key="context", action_key="action", log_prob_key=None) -> None:
         super().__init__()
         self.policy = policy
-        self.generator = generator
+        self.generator = check_generator(generator)
         self.context_key, self.action_key, self.log_prob_key = context_key, action_key, \
             log_prob_key
         self.in_keys = [context_key]

@@ -170,6 +170,9 @@ def _innovation(policy, via_points, what: str):
             raise TypeError("via_points must be ViaPoint or CartesianViaPoint items, got "
                             + ", ".join(sorted({type(v).__name__ for v in others})))
         parts.append(hook(policy, others))
+    if not parts:  # no via-points: no rows (nothing to widen for, no deformation seen)
+        like = policy.loc
+        return like.new_zeros(0, like.shape[-1]), like.new_zeros(0), like.new_zeros(0)
     H, residual, noise = (torch.cat(column) for column in zip(*parts, strict=True))
     return H, residual, noise
 

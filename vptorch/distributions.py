@@ -13,7 +13,7 @@ from torch.distributions import Distribution, MultivariateNormal, constraints, r
 from torch.distributions.kl import _kl_multivariatenormal_multivariatenormal
 from torch.distributions.utils import _standard_normal
 
-from ._checks import as_size, as_tensor, check_finite, check_shape, check_state
+from ._checks import as_size, as_tensor, check_finite, check_generator, check_shape, check_state
 
 __all__ = ["LinearGaussian", "cholesky_factor"]
 
@@ -237,7 +237,7 @@ class LinearGaussian(MultivariateNormal):
             eps = _standard_normal(shape, dtype=self.loc.dtype, device=self.loc.device)
         else:
             eps = torch.randn(shape, dtype=self.loc.dtype, device=self.loc.device,
-                              generator=generator)
+                              generator=check_generator(generator))
         return self.loc + (self._unbroadcasted_scale_tril @ eps.unsqueeze(-1)).squeeze(-1)
 
     def sample(self, sample_shape=torch.Size(), generator: torch.Generator | None = None):

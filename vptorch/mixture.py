@@ -66,6 +66,7 @@ from ._checks import (
     check_count,
     check_finite,
     check_fraction,
+    check_generator,
     check_state,
 )
 from .distributions import cholesky_factor
@@ -244,7 +245,7 @@ class MixturePolicy(Distribution):
         n = shape.numel()
         with torch.no_grad():
             choice = torch.multinomial(self.weights, max(n, 1), replacement=True,
-                                       generator=generator)[:n]
+                                       generator=check_generator(generator))[:n]
             draws = torch.stack([c.sample((n,), generator=generator)
                                  for c in self.components])  # (K, n, P)
             theta = draws[choice, torch.arange(n, device=choice.device)]
