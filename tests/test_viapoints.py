@@ -1,5 +1,7 @@
 """Conditioning against the dense joint Gaussian of (θ, y*) and against one-by-one updates."""
 
+import warnings
+
 import numpy as np
 import pytest
 import torch
@@ -190,6 +192,27 @@ def test_via_point_is_reached_and_variance_shrinks():
     assert torch.all(torch.linalg.eigvalsh(cov[0]) < 1e-5)
     prior_cov = prior.trajectory_moments(torch.tensor([0.5]))[1]
     assert torch.all(torch.diagonal(cov[0]) < torch.diagonal(prior_cov[0]))
+
+
+def test_a_via_point_at_the_start_says_it_cannot_move_the_policy():
+    """y(0) = y0 and ẏ(0) = ẏ0 for every θ (the closed form's rows are 0 there), so the
+    posterior is the prior; the acceleration at t = 0 does depend on θ."""
+    dmp = DMP(2, 5)
+    prior = DMPPolicy.from_prior(dmp, goal_variance=1.0, weight_variance=100.0,
+                                 y0=torch.tensor([0.1, -0.2], dtype=torch.float64))
+    for derivative in (0, 1):
+        with pytest.warns(RuntimeWarning, match=r"via_points \[1\] at t = 0 cannot move the "
+                                                 r"policy"):
+            posterior = prior.condition([ViaPoint(0.5, [0.3, 0.3], 1e-2),
+                                         ViaPoint(0.0, [1.0, 1.0], 1e-4, derivative=derivative)])
+        alone = prior.condition([ViaPoint(0.5, [0.3, 0.3], 1e-2)])
+        torch.testing.assert_close(posterior.mean, alone.mean, rtol=1e-12, atol=1e-12)
+        torch.testing.assert_close(posterior.covariance_matrix, alone.covariance_matrix,
+                                   rtol=1e-12, atol=1e-12)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        moved = prior.condition([ViaPoint(0.0, [1.0, 1.0], 1e-4, derivative=2)])
+    assert not torch.allclose(moved.mean, prior.mean)
 
 
 def test_trajectory_moments_against_samples():

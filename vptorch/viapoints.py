@@ -39,6 +39,7 @@ from __future__ import annotations
 
 import functools
 import operator
+import warnings
 from collections.abc import Sequence
 from typing import NamedTuple
 
@@ -297,6 +298,8 @@ def _stack(dmp, via_points, starts: torch.Tensor, num_features: int,
                             f"{type(via_points[i]).__name__}")
     times = list(map(_TIME, via_points))
     derivatives = list(map(_DERIVATIVE, via_points))
+    if 0.0 in times:
+        warn_at_start(times, derivatives)
     if max(times) > limit:
         i = next(i for i, t in enumerate(times) if t > limit)
         raise ValueError(f"via_points[{i}].time = {times[i]} is outside the movement "
@@ -350,6 +353,17 @@ def _stack(dmp, via_points, starts: torch.Tensor, num_features: int,
     noise = torch.cat(list(map(_VARIANCE, via_points)))
     return _Stack(affine, dofs, via_index, offset, targets.to(dtype=dtype, device=device),
                   noise.to(dtype=dtype, device=device))
+
+
+def warn_at_start(times: Sequence[float], derivatives: Sequence[int], stacklevel: int = 5):
+    """Warn of via-points at t = 0 on positions or velocities: M_0 = Ṁ_0 = 0, so y(0) = y0
+    and ẏ(0) = ẏ0 whatever θ, and conditioning on them leaves the policy as it is."""
+    idle = [i for i, (t, k) in enumerate(zip(times, derivatives, strict=True))
+            if t == 0.0 and k < 2]
+    if idle:
+        warnings.warn(f"via_points {idle} at t = 0 cannot move the policy: the movement starts "
+                      "at its start state (y0, ẏ0) whatever θ; give them a time > 0, or "
+                      "another start state", RuntimeWarning, stacklevel=stacklevel)
 
 
 def _dof_indices(dofs) -> list[int]:
