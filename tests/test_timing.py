@@ -81,6 +81,7 @@ def test_the_time_posterior_is_the_brute_force_density():
     assert mixture.weights.sum().item() == pytest.approx(1.0, abs=1e-12)
 
 
+@pytest.mark.filterwarnings("ignore:via_points .* at t = 0 cannot move the policy")  # t = 0
 @pytest.mark.parametrize("time", [0.0, 0.4, 1.0])  # the movement's ends truncate it
 @pytest.mark.parametrize("time_std", [1e-12, 1e-30, 1e-300])  # 1e-30: 0.4 ± 5e-30 is 0.4
 def test_a_vanishing_time_std_recovers_the_fixed_time_posterior(time, time_std):

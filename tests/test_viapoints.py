@@ -226,6 +226,7 @@ def test_trajectory_moments_against_samples():
     assert_sample_moments(samples, mean, cov)
 
 
+@pytest.mark.filterwarnings("ignore:via_points .* at t = 0 cannot move the policy")
 def test_tiny_variance_and_ten_thousand_sequential_via_points(rng):
     dmp = DMP(2, 6)
     policy = DMPPolicy.from_prior(dmp, goal_variance=500.0, weight_variance=1e5, y0=torch.zeros(2))
