@@ -305,6 +305,47 @@ def test_the_log_file_is_written_as_it_grows(task, tmp_path):
         TeachingSession.replay(LetterTeaching("ab"), TeachingSession.read_log(path))
 
 
+def test_a_damaged_log_is_named_and_one_cut_short_replays_up_to_its_last_whole_entry(
+        task, tmp_path):
+    path = tmp_path / "session.jsonl"
+    session = TeachingSession(task, seed=1, samples=20, log_path=path)
+    for index in (2, 5, 8):
+        session.add_via_point(word_point(task, index=index))
+    session.close()
+    whole = path.read_text()
+    # A crash while the last entry was written: its line ends without a newline.
+    cut = tmp_path / "cut.jsonl"
+    cut.write_text(whole[: whole.rstrip("\n").rindex("\n") + 20])
+    with pytest.warns(RuntimeWarning, match=r"line 4 is cut short .* the 3 whole entries"):
+        entries = TeachingSession.read_log(cut)
+    assert entries == TeachingSession.read_log(path)[:3]
+    prefix = TeachingSession.replay(task, entries)
+    two = TeachingSession(task, seed=1, samples=20)  # the session had it stopped there
+    for index in (2, 5):
+        two.add_via_point(word_point(task, index=index))
+    assert torch.equal(prefix.policy.mean_matrix, two.policy.mean_matrix)
+    # A damaged line within the log, or an entry that lacks a field: named, no traceback.
+    lines = whole.splitlines(keepends=True)
+    bad = tmp_path / "bad.jsonl"
+    bad.write_text(lines[0] + "{not json\n" + "".join(lines[2:]))
+    with pytest.raises(TeachingError, match=rf"log {bad} line 2 is not JSON"):
+        TeachingSession.read_log(bad)
+    entries = TeachingSession.read_log(path)
+    del entries[1]["request"]["position"]
+    with pytest.raises(TeachingError, match=r"log entry 1 \('via_point'\) cannot be replayed: "
+                                            r"missing field 'position'"):
+        TeachingSession.replay(task, entries)
+    entries = TeachingSession.read_log(path)
+    del entries[2]["request"]
+    with pytest.raises(TeachingError, match=r"log entry 2 \('via_point'\) cannot be "
+                                            r"replayed: it lacks 'request'"):
+        TeachingSession.replay(task, entries)
+    start = dict(entries[0])
+    del start["seed"]
+    with pytest.raises(TeachingError, match=r"the log's start entry lacks \['seed'\]"):
+        TeachingSession.replay(task, [start])
+
+
 def test_contextual_via_points_become_models(tmp_path):
     task = LetterTeaching(contextual=True)
     session = TeachingSession(task, seed=0, samples=40)

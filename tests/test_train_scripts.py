@@ -259,6 +259,17 @@ def test_options_out_of_range_are_usage_errors(script, args, message, capsys):
     assert exit_.value.code == 2 and message in capsys.readouterr().err
 
 
+def test_replaying_a_damaged_log_is_an_error_message_not_a_traceback(tmp_path, capsys):
+    log = tmp_path / "session.jsonl"
+    log.write_text("{not a log\n")
+    with pytest.raises(SystemExit) as exit_:
+        load("teach").main(["letters", "--replay", str(log), "--no-plot"])
+    assert f"teach.py: error: --replay {log}: log {log} line 1 is not JSON" in str(
+        exit_.value.code)
+    with pytest.raises(SystemExit, match="No such file"):
+        load("teach").main(["letters", "--replay", str(tmp_path / "missing.jsonl")])
+
+
 REFERENCE = Path(__file__).resolve().parents[1] / "results" / "reference"
 
 

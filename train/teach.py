@@ -311,7 +311,12 @@ def main(argv=None):
     # replays to the last digit only with the thread count it was written with.
     torch.set_num_threads(1)
     if args.replay:
-        return replay(args)
+        from vptorch.teach import TeachingError
+
+        try:
+            return replay(args)
+        except (TeachingError, OSError) as err:  # a damaged or missing log: no traceback
+            sys.exit(f"teach.py: error: --replay {args.replay}: {err}")
     serve(args)
     return None
 

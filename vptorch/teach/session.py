@@ -405,6 +405,10 @@ class TeachingSession:
                           "so the numbers can differ in the last digits "
                           f"(torch.set_num_threads({start['threads']}) reproduces them)",
                           RuntimeWarning, stacklevel=2)
+        missing = [key for key in ("seed", "samples", "epsilon", "fit_options",
+                                   "evaluation_contexts") if key not in start]
+        if missing:
+            raise TeachingError(f"the log's start entry lacks {missing}", "log")
         session = cls(task, seed=start["seed"], samples=start["samples"],
                       epsilon=start["epsilon"], fit_options=start["fit_options"],
                       evaluation_contexts=start["evaluation_contexts"], log_path=log_path,
@@ -413,51 +417,85 @@ class TeachingSession:
                       correction_exploration=start.get("correction_exploration", "kept"))
         departed = None  # the first iteration whose reward differs from the log's
         for i, entry in enumerate(entries[1:], start=1):
-            action = entry.get("action")
             before = session.policy
-            if action == "via_point":
-                session._apply_via_point(session._check_via_point(entry["request"]),
-                                         during_learning=entry.get("during_learning", False))
-            elif action == "undo":
-                session.undo()
-            elif action == "redo":
-                session.redo()
-            elif action == "reset":
-                session.reset()
-            elif action == "context":
-                session.set_context(entry["context"])
-            elif action == "correction_prior":
-                session.set_correction_prior(entry["request"])
-            elif action == "learn":
-                session._push_undo()
-                session._record(entry)
-            elif action == "iterate":
-                session._iterate()
-                logged = entry.get("reward")
-                if departed is None and logged is not None and session.rewards[-1] != logged:
-                    departed = entry.get("iteration")
-                    written = start.get("vptorch", "0.1.0 or earlier")
-                    why = (f"the log was written by vptorch {written}, this is {__version__}"
-                           if written != __version__ else "another BLAS, or a changed "
-                           "dependency")
-                    warnings.warn(
-                        f"the replay departs from the log at iteration {departed}: the log "
-                        f"has the mean's reward {logged!r}, the replay {session.rewards[-1]!r} "
-                        f"({why}); what follows is this version's", RuntimeWarning,
-                        stacklevel=2)
-            elif action == "learned":
-                session._record(entry)
-            else:
-                raise TeachingError(f"log entry {i} has an unknown action {action!r}", "log")
+            try:
+                departed = cls._replay_entry(session, entry, start, departed)
+            except (TeachingError, KeyError, TypeError) as err:
+                detail = f"it lacks {err}" if isinstance(err, KeyError) else str(err)
+                raise TeachingError(f"log entry {i} ({entry.get('action')!r}) cannot be "
+                                    f"replayed: {detail}", "log") from err
             if on_action is not None:
                 on_action(session, entry, before)
         return session
 
     @staticmethod
+    def _replay_entry(session, entry: dict, start: dict, departed):
+        """Re-execute one log entry; returns the first iteration whose reward departed from
+        the log's so far (``None`` while none has)."""
+        action = entry.get("action")
+        if action == "via_point":
+            session._apply_via_point(session._check_via_point(entry["request"]),
+                                     during_learning=entry.get("during_learning", False))
+        elif action == "undo":
+            session.undo()
+        elif action == "redo":
+            session.redo()
+        elif action == "reset":
+            session.reset()
+        elif action == "context":
+            session.set_context(entry["context"])
+        elif action == "correction_prior":
+            session.set_correction_prior(entry["request"])
+        elif action == "learn":
+            session._push_undo()
+            session._record(entry)
+        elif action == "iterate":
+            session._iterate()
+            logged = entry.get("reward")
+            if departed is None and logged is not None and session.rewards[-1] != logged:
+                departed = entry.get("iteration")
+                written = start.get("vptorch", "0.1.0 or earlier")
+                why = (f"the log was written by vptorch {written}, this is {__version__}"
+                       if written != __version__ else "another BLAS, or a changed "
+                       "dependency")
+                warnings.warn(
+                    f"the replay departs from the log at iteration {departed}: the log "
+                    f"has the mean's reward {logged!r}, the replay {session.rewards[-1]!r} "
+                    f"({why}); what follows is this version's", RuntimeWarning,
+                    stacklevel=4)  # the caller of replay
+        elif action == "learned":
+            session._record(entry)
+        else:
+            raise TeachingError(f"unknown action {action!r}", "log")
+        return departed
+
+    @staticmethod
     def read_log(path) -> list[dict]:
-        """The entries of a session log (JSON lines), in order."""
+        """The entries of a session log (JSON lines), in order.
+
+        A log cut short by a crash ends in a partial line (no newline): it is left out with
+        a ``RuntimeWarning``, so the session replays up to its last whole entry. Any other
+        line that is not a JSON object raises :class:`TeachingError` naming file and line.
+        """
         with open(path) as f:
-            return [json.loads(line) for line in f if line.strip()]
+            lines = [(n, line) for n, line in enumerate(f, start=1) if line.strip()]
+        entries = []
+        for number, line in lines:
+            try:
+                entry = json.loads(line)
+            except ValueError as err:
+                if number == lines[-1][0] and number > 1 and not line.endswith("\n"):
+                    warnings.warn(f"log {path} line {number} is cut short (a crash while it "
+                                  f"was written?); replaying the {len(entries)} whole entries "
+                                  "before it", RuntimeWarning, stacklevel=2)
+                    break
+                raise TeachingError(f"log {path} line {number} is not JSON ({err})",
+                                    "log") from None
+            if not isinstance(entry, dict):
+                raise TeachingError(f"log {path} line {number} is not a JSON object (an "
+                                    f"entry), got {type(entry).__name__}", "log")
+            entries.append(entry)
+        return entries
 
     # ------------------------------------------------------------------ internals
     def _shown_via_points(self) -> list[dict]:
