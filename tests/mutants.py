@@ -104,6 +104,13 @@ MUTANTS = [
     ('vptorch/methods.py', '            mass = shares.sum(0)\n', '            mass = policy.weights\n', 'tests/test_methods.py tests/test_mixture.py tests/test_objectives_functional.py'),
     ('vptorch/methods.py', 'if float(w.sum()) <= 1e-12 or float(fn.effective_sample_size(w / w.sum())) < 2:', 'if float(w.sum()) <= 1e-12:', 'tests/test_methods.py tests/test_mixture.py tests/test_objectives_functional.py'),
     ('vptorch/methods.py', '            eta = etas.mean()\n', '            eta = etas[0]\n', 'tests/test_methods.py tests/test_mixture.py tests/test_objectives_functional.py'),
+    # Session 17: what misuse found.
+    ('vptorch/kinematics.py', 'q = torch.where(worse.unsqueeze(-1), best_q, q)', 'q = q', 'tests/test_kinematics.py'),
+    ('vptorch/timing.py', 'if lo >= hi and lo == via.time <= duration:', 'if False:', 'tests/test_timing.py'),
+    ('vptorch/modules.py', "        if covariance_matrix is not None:\n            covariance_matrix = as_tensor(", "        if mean_matrix is not None:\n            self.mean_matrix.copy_(mean_matrix)\n        if covariance_matrix is not None:\n            covariance_matrix = as_tensor(", 'tests/test_objectives_reps.py'),
+    ('vptorch/viapoints.py', 'if t == 0.0 and k < 2]', 'if t == 0.0 and k < 1]', 'tests/test_viapoints.py'),
+    ('vptorch/teach/session.py', 'number > 1 and not line.endswith("\\n"):', 'number > 1 and line.endswith("\\n"):', 'tests/test_teach.py'),
+    ('vptorch/objectives/mstep.py', '    _check_scalars(**(scalars | given), name=f"{name}[{{!r}}]")', '    pass', 'tests/test_search.py'),
 ]
 
 
