@@ -259,6 +259,24 @@ def test_options_out_of_range_are_usage_errors(script, args, message, capsys):
     assert exit_.value.code == 2 and message in capsys.readouterr().err
 
 
+def test_plotting_a_damaged_results_file_is_an_error_message_not_a_traceback(tmp_path):
+    reference = json.loads((REFERENCE / "letters.json").read_text())
+    del reference["methods"]["demonstration"]
+    cases = {"not JSON": ("{oops", "is not JSON"),
+             "no experiment": (json.dumps({"a": 1}), "no figures for experiment None"),
+             "a list": ("[1, 2]", "no figures for experiment None"),
+             "a method short": (json.dumps(reference),
+                                "lacks 'demonstration', which the figures of experiment "
+                                "'letters' draw")}
+    for name, (text, message) in cases.items():
+        path = tmp_path / f"{name.replace(' ', '_')}.json"
+        path.write_text(text)
+        with pytest.raises(SystemExit) as exit_:
+            load("plot").main([str(path)])
+        assert f"plot.py: error: {path}" in str(exit_.value.code), name
+        assert message in str(exit_.value.code), name
+
+
 def test_replaying_a_damaged_log_is_an_error_message_not_a_traceback(tmp_path, capsys):
     log = tmp_path / "session.jsonl"
     log.write_text("{not a log\n")

@@ -600,6 +600,11 @@ PLOTS = {"teach_letters": plot_teaching, "teach_insertion": plot_teach_insertion
          "letters_late": plot_late, "letters_contextual": plot_contextual}
 
 
+class ResultsError(ValueError):
+    """A results file that cannot be drawn: not JSON, of no known experiment, or lacking a
+    field its figures need."""
+
+
 def plot_results(path) -> list[Path]:
     """Write the figures for one results file; returns the PNG paths."""
     path = Path(path)
@@ -608,12 +613,19 @@ def plot_results(path) -> list[Path]:
 
         return [Path(p) for p in teach.plot_log(path)]
     with open(path) as f:
-        results = json.load(f)
-    experiment = results.get("experiment")
+        try:
+            results = json.load(f)
+        except ValueError as err:
+            raise ResultsError(f"{path} is not JSON ({err})") from None
+    experiment = results.get("experiment") if isinstance(results, dict) else None
     if experiment not in PLOTS:
-        raise ValueError(f"{path}: no figures for experiment {experiment!r}; "
+        raise ResultsError(f"{path}: no figures for experiment {experiment!r}; "
                          f"known: {sorted(PLOTS)}")
-    return PLOTS[experiment](results, path.with_suffix(""))
+    try:
+        return PLOTS[experiment](results, path.with_suffix(""))
+    except (KeyError, IndexError) as err:
+        raise ResultsError(f"{path} lacks {err}, which the figures of experiment "
+                         f"{experiment!r} draw (a file edited, or of another version?)") from err
 
 
 def main(argv=None) -> None:
@@ -627,7 +639,14 @@ def main(argv=None) -> None:
     for path in args.results:
         if not path.is_file():
             parser.error(f"{path} is not a file")
-        for png in plot_results(path):
+    from vptorch.teach import TeachingError
+
+    for path in args.results:
+        try:
+            pngs = plot_results(path)
+        except (ResultsError, TeachingError) as err:  # a damaged file: said, no traceback
+            sys.exit(f"plot.py: error: {err}")
+        for png in pngs:
             print(png)
 
 
