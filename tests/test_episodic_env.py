@@ -55,6 +55,9 @@ def test_bad_settings_tasks_and_context_samplers_are_named():
     with pytest.raises(TypeError, match=r"batch_size must be a sequence of ints"):
         EpisodicEnv(task, P, batch_size=5)
     theta = torch.zeros(3, P, dtype=torch.float64)
+    clamping = EpisodicEnv(lambda th: th.clamp_(0, 1).sum(-1), P, batch_size=(3,))
+    with pytest.raises(ValueError, match="the task modified its input in place"):
+        clamping.step(clamping.reset().set("action", theta + 2))
     for contexts, match in ((lambda n, g: torch.ones(n, 4), r"shape \(3, 5\), got \(3, 4\)"),
                             (lambda n, g: torch.full((n, 5), float("nan")), "must be finite"),
                             (lambda n, g: 2 * torch.ones(n, 5), "last column is the constant 1")):

@@ -288,6 +288,21 @@ def test_bad_fit_options_are_named_before_any_episode_is_run():
         weighted_fit(torch.randn(5, 3, dtype=torch.float64), torch.ones(5), shrinkage=-0.5)
 
 
+def test_a_task_that_modifies_the_episodes_in_place_is_refused():
+    """Clamping θ in place made the update fit the clamped episodes, not those drawn (its
+    mean 4.9 away from a copying task's), without a word."""
+    def clamping(theta):
+        theta.clamp_(-0.5, 0.5)
+        return quadratic(theta)
+
+    search = PolicySearch(prior7(), clamping, samples=60, epsilon=0.5)
+    with pytest.raises(ValueError, match=r"task\(theta\) for the mean policy modified its "
+                                         r"input in place .* work on a copy"):
+        search.run(1, progress=False)
+    copying = PolicySearch(prior7(), lambda th: clamping(th.clone()), samples=60, epsilon=0.5)
+    copying.run(1, progress=False)  # the same task on a copy runs
+
+
 def test_a_seed_beyond_64_bits_is_named():
     PolicySearch(prior7(), quadratic, samples=10, epsilon=0.5, seed=2**64 - 1)  # the largest
     with pytest.raises(ValueError, match=r"seed must be an integer in \[0, 2\*\*64\)"):

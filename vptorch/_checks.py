@@ -107,6 +107,22 @@ def check_finite(tensor: torch.Tensor, name: str) -> torch.Tensor:
     return tensor
 
 
+def call_unmodifying(fn, *inputs: torch.Tensor, call: str):
+    """``fn(*inputs)``, refused (``ValueError``) if it modified an input in place.
+
+    A task's episodes are fitted after it returns: one that clamps θ in place (``clamp_``)
+    would have the update fit other episodes than those drawn, without a word. Torch's
+    version counters tell, at no cost.
+    """
+    versions = [x._version for x in inputs]
+    out = fn(*inputs)
+    if any(x._version != v for x, v in zip(inputs, versions, strict=True)):
+        raise ValueError(f"{call} modified its input in place (e.g. theta.clamp_); the "
+                         "episodes must stay as drawn, to be fitted: work on a copy "
+                         "(theta.clamp(...))")
+    return out
+
+
 def check_generator(generator, name: str = "generator"):
     """``generator`` if it is ``None`` or a ``torch.Generator``, else a ``TypeError``."""
     if generator is not None and not isinstance(generator, torch.Generator):

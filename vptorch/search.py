@@ -31,6 +31,7 @@ import torch
 
 from ._checks import (
     as_options,
+    call_unmodifying,
     check_count,
     check_fraction,
     check_positive,
@@ -353,7 +354,8 @@ class PolicySearch:
     def _evaluate(self, theta, context, what: str):
         call = "task(theta)" if context is None else "task(theta, context)"
         n = theta.shape[0]
-        raw = self.task(theta) if context is None else self.task(theta, context)
+        inputs = (theta,) if context is None else (theta, context)
+        raw = call_unmodifying(self.task, *inputs, call=f"{call} for {what}")
         try:
             rewards = torch.as_tensor(raw, dtype=theta.dtype, device=theta.device)
         except (TypeError, ValueError, RuntimeError) as err:

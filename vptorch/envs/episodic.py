@@ -16,7 +16,13 @@ from tensordict import TensorDict, TensorDictBase
 from torchrl.data import Categorical, Composite, Unbounded
 from torchrl.envs import EnvBase
 
-from .._checks import as_size, check_count, check_finite, check_sampled_contexts
+from .._checks import (
+    as_size,
+    call_unmodifying,
+    check_count,
+    check_finite,
+    check_sampled_contexts,
+)
 
 __all__ = ["EpisodicEnv"]
 
@@ -87,10 +93,9 @@ class EpisodicEnv(EnvBase):
 
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
         theta = tensordict.get("action").to(self._dtype).reshape(-1, self.num_params)
-        if self.contexts is None:
-            rewards = self.task(theta)
-        else:
-            rewards = self.task(theta, self._context.reshape(-1, self.num_features))
+        inputs = (theta,) if self.contexts is None else (
+            theta, self._context.reshape(-1, self.num_features))
+        rewards = call_unmodifying(self.task, *inputs, call="the task")
         n = theta.shape[0]
         rewards = torch.as_tensor(rewards, dtype=self._dtype, device=self.device)
         if rewards.shape not in ((n,), (n, 1)):
