@@ -479,7 +479,7 @@ class TeachingSession:
         """
         with open(path) as f:
             lines = [(n, line) for n, line in enumerate(f, start=1) if line.strip()]
-        entries = []
+        entries: list[dict] = []
         for number, line in lines:
             try:
                 entry = json.loads(line)
