@@ -691,3 +691,24 @@ def test_a_contextual_mixture_is_conditioned_only_where_its_last_feature_is_one(
                                                                        dtype=torch.float64))
                                             for c in components])
     assert at_one.condition([via]).num_components == 2
+
+
+def test_the_simulated_teacher_watches_a_mixtures_heaviest_component_and_steers_it():
+    """It raised AttributeError (a mixture has no mean_trajectory); the mixture's mean path
+    would average the solutions, so it watches the movement executed: the heaviest one."""
+    from vptorch import SimulatedTeacher
+    from vptorch.envs import ObstacleTask
+
+    task = ObstacleTask()
+    prior = DMPPolicy.from_prior(task.dmp, goal_variance=0.01, weight_variance=400.0,
+                                 y0=task.y0, goal_mean=[1.0, 0.0])
+    above = prior.condition([ViaPoint(0.5, [0.5, 0.3], 1e-3)])
+    below = prior.condition([ViaPoint(0.5, [0.5, -0.3], 1e-3)])
+    mixture = MixturePolicy(torch.tensor([0.0, 1.0]), [above, below])  # below is heavier
+    wanted = above.mean_trajectory(task.times)  # the teacher has the upper path in mind
+    teacher = SimulatedTeacher(task.times, wanted, variance=1e-4, threshold=0.01)
+    by_hand = (below.mean_trajectory(task.times) - wanted).norm(dim=-1)
+    torch.testing.assert_close(teacher.deviation(mixture), by_hand, rtol=0, atol=0)
+    corrections = teacher.correct(mixture, 1)
+    assert [v.time for v in corrections] == [float(task.times[int(by_hand.argmax())])]
+    assert mixture.condition(corrections).weights[0] > 0.99

@@ -13,6 +13,7 @@ import torch
 
 from ._checks import as_list, as_tensor, check_count, check_finite, check_positive, check_times
 from ._fingerprint import describe
+from .mixture import MixturePolicy
 from .viapoints import ViaPoint, is_via_point
 
 __all__ = ["ScheduledTeacher", "SimulatedTeacher", "Teacher"]
@@ -101,7 +102,14 @@ class SimulatedTeacher:
         return describe(self)
 
     def deviation(self, policy) -> torch.Tensor:
-        """Distance of the mean trajectory from the reference at each watched time, (T,)."""
+        """Distance of the mean trajectory from the reference at each watched time, (T,).
+
+        A :class:`~vptorch.MixturePolicy` is watched through its heaviest component's mean,
+        the movement it executes (as its search's reward of the mean): the mixture's own
+        mean trajectory averages the solutions.
+        """
+        if isinstance(policy, MixturePolicy):
+            policy = policy.components[int(policy.weights.argmax())]
         mean = policy.mean_trajectory(self.times.to(policy.loc))
         if mean.dim() > 2:  # a batch of contexts: watch the first one
             mean = mean.reshape(-1, *mean.shape[-2:])[0]
