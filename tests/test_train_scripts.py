@@ -249,6 +249,15 @@ def test_the_command_lines_give_usage_errors_not_tracebacks():
     ("demo", ["--out", "."], "argument --out: . is a directory; give a file's path, e.g. "
                              "demo.png"),
     ("demo", ["--variance", "0"], "argument --variance: must be finite and > 0, got 0"),
+    # A correction after the last iteration never arrived (left out, or moved, silently);
+    # a via-point time beyond the movement was a traceback after the first trial.
+    ("letters_late", ["--late", "5", "--iterations", "2"],
+     "argument --late: 5 is beyond --iterations 2: nothing would arrive"),
+    ("insertion_late", ["--late", "40"], "argument --late: 40 is beyond --iterations 30"),
+    ("multimodal", ["--via-after", "5", "--iterations", "2"],
+     "argument --via-after: 5 is beyond --iterations 2"),
+    ("insertion", ["--via-time", "2.0"], "argument --via-time: must be in (0, 1.0] s"),
+    ("insertion", ["--via-time", "0"], "argument --via-time: must be in (0, 1.0] s"),
     # torchrl's Collector reads a negative total_frames as "forever": it ran without end.
     ("torchrl_loop", ["--iterations", "-1"], "argument --iterations: must be >= 1, got -1"),
     ("torchrl_loop", ["--samples", "1"], "argument --samples: must be >= 2, got 1"),

@@ -59,6 +59,29 @@ def seed(text: str) -> int:
     return value
 
 
+def check_within_iterations(p: argparse.ArgumentParser, args: argparse.Namespace,
+                            name: str, *, moved: bool) -> list[int]:
+    """The iteration counts of option ``name`` (one or several) beyond ``--iterations``.
+
+    Given on the command line, such a count is a usage error (its correction would never
+    arrive); left at its default (e.g. under ``--quick``'s fewer iterations) the script
+    leaves it out, or ``moved`` it to the last iteration, and that is said on stdout.
+    """
+    value = getattr(args, name)
+    counts = value if isinstance(value, list) else [value]
+    beyond = [k for k in counts if k > args.iterations]
+    if not beyond:
+        return []
+    option = "--" + name.replace("_", "-")
+    if value != p.get_default(name):
+        p.error(f"argument {option}: {' '.join(map(str, beyond))} is beyond --iterations "
+                f"{args.iterations}: nothing would arrive")
+    done = f"moved to {args.iterations}" if moved else "left out"
+    print(f"{option} {' '.join(map(str, beyond))} (default) is beyond --iterations "
+          f"{args.iterations}: {done}")
+    return beyond
+
+
 def check_out(p: argparse.ArgumentParser, path, option: str = "--out",
               example: str = "results.json") -> None:
     """A usage error, before anything runs, unless ``path`` can be written as a file."""
@@ -89,6 +112,21 @@ def positive_float(text: str) -> float:
     if not (value > 0 and value < float("inf")):
         raise argparse.ArgumentTypeError(f"must be finite and > 0, got {text}")
     return value
+
+
+def movement_time(duration: float):
+    """An argparse type: a via-point's time in (0, ``duration``] s (at t = 0 every θ starts
+    at the start state, so a via-point there cannot move the policy)."""
+
+    def parse(text: str) -> float:
+        value = _number(text)
+        if not 0 < value <= duration:
+            raise argparse.ArgumentTypeError(f"must be in (0, {duration}] s, the movement "
+                                             f"after its start, got {text}")
+        return value
+
+    parse.__name__ = f"time in (0, {duration}]"
+    return parse
 
 
 def fraction(text: str) -> float:

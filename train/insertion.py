@@ -20,6 +20,7 @@ distance (m) of the final mean.
 from __future__ import annotations
 
 import dataclasses
+import inspect
 import sys
 from pathlib import Path
 
@@ -47,7 +48,8 @@ def build_parser():
                    help="prior, rad²")
     p.add_argument("--weight-variance", type=common.positive_float, default=WEIGHT_VARIANCE,
                    help="prior")
-    p.add_argument("--via-time", type=common.non_negative_float, default=0.5,
+    duration = inspect.signature(InsertionTask).parameters["duration"].default  # the task's
+    p.add_argument("--via-time", type=common.movement_time(duration), default=0.5,
                    help="t* of the via-point, s")
     p.add_argument("--via-height", type=common.finite_float, default=0.03,
                    help="the tip's height above the lid at the via-point, m")

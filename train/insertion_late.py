@@ -72,7 +72,9 @@ def build_parser():
 
 
 def main(argv=None) -> dict:
-    args = common.parse(build_parser(), argv)
+    p = build_parser()
+    args = common.parse(p, argv)
+    common.check_within_iterations(p, args, "late", moved=True)
     config = {k: v for k, v in vars(args).items()
               if k not in ("out", "fresh", "no_plot", "threads")}
     task = InsertionTask(threads=args.threads)

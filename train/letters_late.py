@@ -47,7 +47,9 @@ def build_parser():
 
 
 def main(argv=None) -> dict:
-    args = common.parse(build_parser(), argv)
+    p = build_parser()
+    args = common.parse(p, argv)
+    common.check_within_iterations(p, args, "late", moved=False)
     config = {k: v for k, v in vars(args).items() if k not in ("out", "fresh", "no_plot")}
     task = LetterTask(args.word, reward=args.reward)
     prior = DMPPolicy.from_prior(task.dmp, goal_variance=PAPER_GOAL_VARIANCE,
