@@ -238,6 +238,8 @@ def test_mean_of_via_point_policy_writes_the_word(task):
     (dict(font="nosuchfont"), ValueError, "unknown font"),
     (dict(reward="pixels"), ValueError, "reward"),
     (dict(thickness=0.0), ValueError, "thickness"),
+    (dict(num_steps=0), ValueError, "num_steps must be an integer >= 2"),  # at the 1st call
+    (dict(num_steps=1), ValueError, "num_steps must be an integer >= 2"),  # a point's reward
 ])
 def test_bad_configuration(kwargs, error, match):
     with pytest.raises(error, match=match):
@@ -245,6 +247,8 @@ def test_bad_configuration(kwargs, error, match):
 
 
 def test_bad_parameters(task):
+    with pytest.raises(ValueError, match="seed must be an integer >= 0, got -1"):  # NumPy's
+        task.demonstration(seed=-1)
     with pytest.raises(ValueError, match="theta"):
         task(torch.full((2, task.dmp.num_params), float("nan")))
     with pytest.raises(ValueError, match="theta"):

@@ -12,6 +12,7 @@ import torch
 from conftest import drag
 
 from vptorch import ViaPoint
+from vptorch.envs import ObstacleTask
 from vptorch.teach import ObstacleTeaching, TeachingError, TeachingSession, serve
 from vptorch.teach.obstacle import ORIGIN, PIXELS
 
@@ -155,6 +156,8 @@ def test_the_obstacle_task_names_bad_settings_and_has_no_contexts():
         ObstacleTeaching(components=0)
     with pytest.raises(TeachingError, match="no contexts"):
         ObstacleTeaching().sample_contexts(3, torch.Generator())
+    with pytest.raises(ValueError, match="num_steps must be an integer >= 2, got 0"):
+        ObstacleTask(num_steps=0)
     with pytest.raises(ValueError, match=r"take the correction priors \['policy'\], not "
                                          "'widened'"):
         TeachingSession(ObstacleTeaching(), correction_radius=1.0)

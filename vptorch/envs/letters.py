@@ -46,7 +46,7 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from .._checks import as_tensor, check_finite, check_positive
+from .._checks import as_tensor, check_count, check_finite, check_positive
 from ..dmp import DMP
 from ..viapoints import ViaPoint
 from .raster import Rasterizer
@@ -164,7 +164,7 @@ class LetterTask:
         self.rasterizer = Rasterizer(height, width, thickness)
         self.dmp = DMP(2, num_basis, alpha=LETTER_ALPHA, tau=LETTER_TAU,
                        alpha_z=math.log(1 / LETTER_PHASE_END) / LETTER_TAU)
-        self.times = self.dmp.time_grid(num_steps)
+        self.times = self.dmp.time_grid(check_count(num_steps, "num_steps", minimum=2))
         self._pixel_strokes = [self.to_pixels(s) for s in self.strokes]
         self.path = torch.cat(self._pixel_strokes)  # the strokes joined into one pen path
         self.word_points = torch.cat([_resample_polyline(s, 1.0) for s in self._pixel_strokes])
@@ -301,7 +301,7 @@ class LetterTask:
         ``smoothness`` of the movement) and uneven speed (a smooth random time warp with
         relative speed changes of ``speed_variation``). Seeded.
         """
-        rng = np.random.default_rng(seed)
+        rng = np.random.default_rng(check_count(seed, "seed", minimum=0))
         T = len(self.times)
         u = np.linspace(0, 1, T)
 

@@ -21,7 +21,7 @@ from __future__ import annotations
 
 import torch
 
-from .._checks import check_positive
+from .._checks import check_count, check_positive
 from ..dmp import DMP
 
 __all__ = ["ObstacleTask"]
@@ -48,7 +48,7 @@ class ObstacleTask:
         self.goal_weight = check_positive(goal_weight, "goal_weight")
         self.collision_weight = check_positive(collision_weight, "collision_weight")
         self.dmp = DMP(2, num_basis)
-        self.times = self.dmp.time_grid(num_steps)
+        self.times = self.dmp.time_grid(check_count(num_steps, "num_steps", minimum=2))
         self.y0 = torch.zeros(2, dtype=torch.float64)
         self.goal = torch.tensor([1.0, 0.0], dtype=torch.float64)
         self.center = torch.tensor([0.5, 0.0], dtype=torch.float64)
