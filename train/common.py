@@ -259,7 +259,14 @@ def kl_bounds(args: argparse.Namespace) -> dict:
     return {"kl_bound": args.kl_bound, "covariance_kl_bound": args.covariance_kl_bound}
 
 
-def parse(p: argparse.ArgumentParser, argv=None) -> argparse.Namespace:
+def parse(p: argparse.ArgumentParser, argv=None, *,
+          within_iterations: dict[str, bool] | None = None) -> argparse.Namespace:
+    """Parse, check what can be checked before anything runs, apply ``--quick``.
+
+    ``within_iterations`` maps options that name iterations (``late``) to whether a default
+    beyond ``--iterations`` is moved to the last one (else left out): see
+    :func:`check_within_iterations`.
+    """
     args = p.parse_args(argv)
     check_out(p, args.out)
     if hasattr(args, "word"):
@@ -269,6 +276,8 @@ def parse(p: argparse.ArgumentParser, argv=None) -> argparse.Namespace:
             if getattr(args, key) == p.get_default(key):
                 setattr(args, key, value)
     del args._quick
+    for name, moved in (within_iterations or {}).items():
+        check_within_iterations(p, args, name, moved=moved)
     _logging["kind"] = args.__dict__.pop("logger", "none")  # how to log is not what is run
     _ray["address"] = args.__dict__.pop("ray", None)
     _ray["script"] = sys._getframe(1).f_globals.get("__file__")  # the script calling parse

@@ -72,9 +72,7 @@ def build_parser():
 
 
 def main(argv=None) -> dict:
-    p = build_parser()
-    args = common.parse(p, argv)
-    common.check_within_iterations(p, args, "late", moved=True)
+    args = common.parse(build_parser(), argv, within_iterations={"late": True})
     config = {k: v for k, v in vars(args).items()
               if k not in ("out", "fresh", "no_plot", "threads")}
     task = InsertionTask(threads=args.threads)

@@ -47,9 +47,7 @@ def build_parser():
 
 
 def main(argv=None) -> dict:
-    p = build_parser()
-    args = common.parse(p, argv)
-    common.check_within_iterations(p, args, "late", moved=False)
+    args = common.parse(build_parser(), argv, within_iterations={"late": False})
     config = {k: v for k, v in vars(args).items() if k not in ("out", "fresh", "no_plot")}
     task = LetterTask(args.word, reward=args.reward)
     prior = DMPPolicy.from_prior(task.dmp, goal_variance=PAPER_GOAL_VARIANCE,

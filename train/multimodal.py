@@ -59,9 +59,7 @@ def build_parser():
 
 
 def main(argv=None) -> dict:
-    p = build_parser()
-    args = common.parse(p, argv)
-    common.check_within_iterations(p, args, "via_after", moved=True)
+    args = common.parse(build_parser(), argv, within_iterations={"via_after": True})
     config = {k: v for k, v in vars(args).items() if k not in ("out", "fresh", "no_plot")}
     task = ObstacleTask()
     prior = DMPPolicy.from_prior(task.dmp, goal_variance=0.01, weight_variance=400.0,
