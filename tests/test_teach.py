@@ -346,6 +346,29 @@ def test_a_damaged_log_is_named_and_one_cut_short_replays_up_to_its_last_whole_e
         TeachingSession.replay(task, [start])
 
 
+def test_polling_the_state_draws_the_picture_once_per_policy_and_context():
+    class Counting(LetterTeaching):
+        drawn = 0
+
+        def picture(self, policy, context=None):
+            Counting.drawn += 1
+            return super().picture(policy, context)
+
+    task = Counting(contextual=True)
+    session = TeachingSession(task, seed=0, samples=20)
+    first = session.state()
+    assert session.state() == first and Counting.drawn == 1  # a poll: the same picture
+    session.add_via_point(word_point(task))
+    moved = session.state()
+    assert Counting.drawn == 2 and moved["mean"] != first["mean"]
+    session.set_context({"rotation": 10.0, "scale_x": 1.0, "scale_y": 1.0})
+    session.state()
+    assert Counting.drawn == 3
+    fresh = TeachingSession(LetterTeaching(contextual=True), seed=0, samples=20)
+    fresh.add_via_point(word_point(task))
+    assert fresh.state()["mean"] == moved["mean"]  # what a recomputation draws
+
+
 def test_contextual_via_points_become_models(tmp_path):
     task = LetterTeaching(contextual=True)
     session = TeachingSession(task, seed=0, samples=40)

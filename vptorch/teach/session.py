@@ -139,6 +139,7 @@ class TeachingSession:
         self._running: _Running | None = None
         self._error: str | None = None
         self.context: dict | None = None
+        self._picture: tuple | None = None  # (policy, context, task.picture of them)
         self._base = task.prior
         self._given: list[dict] = []
         self._taught: list[dict] = []  # via-points folded into the base by learning
@@ -183,7 +184,14 @@ class TeachingSession:
     def state(self) -> dict:
         """Everything the page draws, in the task's coordinates (JSON-serialisable)."""
         with self._lock:
-            picture = self.task.picture(self._policy, self.context)
+            # The page polls four times a second; the picture is a function of the policy
+            # (a new object at every change) and the context only: 3.4 ms for the obstacle's
+            # mixture, recomputed only when they change.
+            cached = self._picture
+            if cached is None or cached[0] is not self._policy or cached[1] != self.context:
+                cached = self._picture = (self._policy, self.context,
+                                          self.task.picture(self._policy, self.context))
+            picture = cached[2]
             return {
                 "task": self.task.name,
                 "contextual": self.task.contextual,
