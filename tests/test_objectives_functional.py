@@ -15,6 +15,7 @@ from vptorch.objectives import (
     effective_sample_size,
     kl_bounded_update,
     kl_to_uniform,
+    per_component_shares,
     reps_dual,
     reps_weights,
     weighted_fit,
@@ -107,6 +108,28 @@ def test_bad_epsilon():
     for eps in (0.0, -1.0, float("nan")):
         with pytest.raises(ValueError, match="epsilon"):
             reps_weights(torch.ones(3), eps)
+
+
+def test_inputs_outside_their_domain_are_named():
+    """Each gave an answer: η ≤ 0 a NaN or a negative dual value, an episode owned by no
+    component was left out of every share, and a covariance that is none was stepped
+    towards (its negative eigenvalues clamped)."""
+    rewards = torch.randn(5, dtype=torch.float64)
+    for eta in (0.0, -1.0, float("nan")):
+        with pytest.raises(ValueError, match="eta must be > 0"):
+            reps_dual(eta, rewards, 0.5)
+    with pytest.raises(ValueError, match=r"owners must be component indices in \[0, 3\), "
+                                         r"got 0 … 5"):
+        per_component_shares(rewards, torch.tensor([0, 1, 2, 0, 5]), 3, 0.5)
+    old = LinearGaussian(torch.zeros(4, 1, dtype=torch.float64),
+                         torch.eye(4, dtype=torch.float64))
+    for update in (lambda S: kl_bounded_update(old, torch.ones(4, 1), S, 0.1),
+                   lambda S: decoupled_kl_update(old, torch.ones(4, 1), S, 0.1, 0.01)):
+        with pytest.raises(ValueError, match="covariance_matrix must be positive "
+                                             "semi-definite .* -2"):
+            update(-2 * torch.eye(4, dtype=torch.float64))
+        singular = torch.diag(torch.tensor([1.0, 1.0, 1.0, 0.0], dtype=torch.float64))
+        update(singular)  # semi-definite (a fit with fewer episodes than parameters) is fine
 
 
 def contextual_problem(rng, N=200, extra=0):

@@ -71,7 +71,10 @@ def effective_sample_size(weights: torch.Tensor) -> torch.Tensor:
 def reps_dual(eta, rewards, epsilon):
     """The episodic REPS dual g(η) (for checks and plots); ``eta`` scalar or batch."""
     rewards = _check_rewards(rewards)
-    eta = as_tensor(eta, "eta", dtype=rewards.dtype).unsqueeze(-1)
+    eta = as_tensor(eta, "eta", dtype=rewards.dtype)
+    if not bool((eta > 0).all()):  # NaN too
+        raise ValueError(f"eta must be > 0 (the dual's temperature), got {eta.tolist()}")
+    eta = eta.unsqueeze(-1)
     lse = torch.logsumexp(rewards / eta, -1) - math.log(rewards.numel())
     return eta.squeeze(-1) * (epsilon + lse)
 

@@ -58,6 +58,9 @@ def per_component_shares(rewards, owners, num_components: int, epsilon: float):
     if owners.shape != rewards.shape or owners.is_floating_point():
         raise ValueError(f"owners must be integers of the rewards' shape {tuple(rewards.shape)}, "
                          f"got {owners.dtype} of shape {tuple(owners.shape)}")
+    if owners.numel() and (int(owners.min()) < 0 or int(owners.max()) >= num_components):
+        raise ValueError(f"owners must be component indices in [0, {num_components}), got "
+                         f"{int(owners.min())} … {int(owners.max())}")
     shares = torch.zeros(rewards.shape[0], num_components, dtype=rewards.dtype,
                          device=rewards.device)
     etas = []

@@ -51,6 +51,13 @@ class _KLSplit:
         self.mean_at_one = 0.5 * float(whitened.pow(2).sum(0).mean().detach())
         half = torch.linalg.solve_triangular(old_L, covariance_matrix, upper=False)
         lam = torch.linalg.eigvalsh(torch.linalg.solve_triangular(old_L, half.mT, upper=False))
+        # A singular fit (fewer episodes than parameters) has λ = 0 up to rounding, which the
+        # step search handles (its KL grows without bound as β → 1); a clearly negative λ is
+        # a covariance that is none (it was clamped and stepped towards without a word).
+        smallest, largest = (float(x) for x in torch.stack([lam.min(), lam.max()]).detach())
+        if smallest < -1e-8 * max(1.0, largest):
+            raise ValueError("covariance_matrix must be positive semi-definite (its smallest "
+                             f"eigenvalue relative to the old covariance is {smallest:.3g})")
         self._gap = lam.clamp_min(torch.finfo(lam.dtype).tiny) - 1
 
     def mean(self, alpha: float) -> float:
