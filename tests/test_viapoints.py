@@ -215,6 +215,23 @@ def test_a_via_point_at_the_start_says_it_cannot_move_the_policy():
     assert not torch.allclose(moved.mean, prior.mean)
 
 
+def test_condition_gaussian_names_inputs_that_do_not_fit():
+    """The public low-level update gave a raw matmul error, or NaN for noise <= 0 or NaN H."""
+    P = 4
+    A, L = torch.zeros(P, 1, dtype=torch.float64), torch.eye(P, dtype=torch.float64)
+    H, c = torch.ones(2, P, dtype=torch.float64), torch.zeros(2, dtype=torch.float64)
+    B, noise = torch.zeros(2, 1, dtype=torch.float64), torch.ones(2, dtype=torch.float64)
+    with pytest.raises(ValueError, match=r"condition_gaussian needs .* H \(R, P\)"):
+        condition_gaussian(A, L, torch.ones(2, P + 1, dtype=torch.float64), c, B, noise)
+    for bad in (torch.zeros(2), -torch.ones(2)):
+        with pytest.raises(ValueError, match="noise must be > 0"):
+            condition_gaussian(A, L, H, c, B, bad.to(torch.float64))
+    with pytest.raises(ValueError, match="H must be finite"):
+        condition_gaussian(A, L, H * float("nan"), c, B, noise)
+    mean, _ = condition_gaussian(A, L, H, c, B + 1, noise)  # a fitting problem still runs
+    assert bool(torch.isfinite(mean).all())
+
+
 def test_trajectory_moments_against_samples():
     dmp = DMP(2, 6)
     prior = DMPPolicy.from_prior(dmp, goal_variance=1.0, weight_variance=100.0,

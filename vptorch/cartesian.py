@@ -209,12 +209,13 @@ def condition_cartesian(policy, via_points, *, max_iterations: int = 20,
         if targets is None:  # the gain K (P, R): the mean's change per unit of target
             zero = policy.mean_matrix.new_zeros(policy.mean_matrix.shape[-2], H.shape[0])
             eye = torch.eye(H.shape[0], dtype=H.dtype, device=H.device)
-            return condition_gaussian(zero, L, H, torch.zeros_like(noise), eye, noise)[0]
+            return condition_gaussian(zero, L, H, torch.zeros_like(noise), eye, noise,
+                                      validate=False)[0]
         targets = targets.unsqueeze(-1)
         if F > 1:  # a fixed target, as ViaPoint's B = (0 … 0 y*)
             targets = torch.nn.functional.pad(targets, (F - 1, 0))
         return condition_gaussian(policy.mean_matrix, L, H, torch.zeros_like(targets[:, 0]),
-                                  targets, noise)
+                                  targets, noise, validate=False)
 
     solve = _Solver(policy, model, conditioned, int(max_iterations), tolerance)
     if start is not None:

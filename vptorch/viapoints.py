@@ -208,7 +208,8 @@ def condition_dmp(dmp, mean_matrix: torch.Tensor, scale_tril: torch.Tensor,
     needs_joint = torch.is_grad_enabled() and scale_tril.requires_grad
     if stack.dofs is not None or not dofs_independent or D == 1 or needs_joint:
         mean, tril = condition_gaussian(mean_matrix, scale_tril, _dense(dmp, stack),
-                                        stack.offset, stack.targets, stack.noise)
+                                        stack.offset, stack.targets, stack.noise,
+                                        validate=False)
         return mean, tril, False
     # Rows are ordered (via-point, DoF): DoF j sees the rows m_{t*} of all n via-points.
     n = stack.affine.shape[0]
@@ -219,6 +220,7 @@ def condition_dmp(dmp, mean_matrix: torch.Tensor, scale_tril: torch.Tensor,
         stack.offset.unflatten(-1, (n, D)).mT,  # (…, D, n)
         stack.targets.unflatten(0, (n, D)).transpose(0, 1),  # (D, n, F)
         stack.noise.unflatten(0, (n, D)).mT,  # (D, n)
+        validate=False,
     )
     return mean.flatten(-3, -2), _block_diagonal(tril), True
 
@@ -409,7 +411,8 @@ def _affine_rows(dmp, times: list[float], derivative: int, device) -> torch.Tens
 
 
 def condition_gaussian(mean_matrix: torch.Tensor, scale_tril: torch.Tensor, H: torch.Tensor,
-                       offset: torch.Tensor, targets: torch.Tensor, noise: torch.Tensor):
+                       offset: torch.Tensor, targets: torch.Tensor, noise: torch.Tensor, *,
+                       validate: bool = True):
     r"""Posterior (A_H, L_H) of N(A Φ, L Lᵀ) given targets B Φ = H θ + c + N(0, diag(noise)).
 
     Parameters
@@ -420,6 +423,9 @@ def condition_gaussian(mean_matrix: torch.Tensor, scale_tril: torch.Tensor, H: t
     offset : tensor (…, R)
     targets : tensor (R, F)
     noise : tensor (R,), > 0
+    validate : bool
+        Check the shapes, finiteness and noise (a few host syncs); the library's own callers,
+        which have checked their inputs, pass ``False`` on the hot path.
 
     Returns
     -------
@@ -436,6 +442,8 @@ def condition_gaussian(mean_matrix: torch.Tensor, scale_tril: torch.Tensor, H: t
     (:mod:`vptorch._covariance_form`), where the information form would lose digits as
     ε √SNR. Both give the same posterior; the choice costs one reduction and one read.
     """
+    if validate:
+        _check_gaussian_problem(mean_matrix, scale_tril, H, offset, targets, noise)
     P = scale_tril.shape[-1]
     inv_std = noise.rsqrt().unsqueeze(-1)
     # Work in reversed parameter order (J the reversal), so that the QR's upper factor turns
@@ -468,6 +476,25 @@ def condition_gaussian(mean_matrix: torch.Tensor, scale_tril: torch.Tensor, H: t
     posterior_tril = (X * sign).flip(-1)
     # Eq. (21): A_H = A + Σ_H Hᵀ S^{-1} (innovation) = A + L J (UᵀU)^{-1} (G J)ᵀ w = A + X z.
     return mean_matrix + X @ z, posterior_tril
+
+
+def _check_gaussian_problem(mean_matrix, scale_tril, H, offset, targets, noise) -> None:
+    """The shapes of :func:`condition_gaussian`'s inputs agree, all are finite, noise > 0."""
+    P, F = mean_matrix.shape[-2], mean_matrix.shape[-1]
+    R = H.shape[0] if H.dim() == 2 else None
+    if (scale_tril.shape[-2:] != (P, P) or H.dim() != 2 or H.shape[1] != P
+            or offset.shape[-1:] != (R,) or targets.shape[-2:] != (R, F)
+            or noise.shape[-1:] != (R,)):
+        raise ValueError(
+            f"condition_gaussian needs mean_matrix (…, P, F), scale_tril (…, P, P), H (R, P), "
+            f"offset (…, R), targets (…, R, F), noise (…, R); got {tuple(mean_matrix.shape)}, "
+            f"{tuple(scale_tril.shape)}, {tuple(H.shape)}, {tuple(offset.shape)}, "
+            f"{tuple(targets.shape)}, {tuple(noise.shape)}")
+    for name, value in (("mean_matrix", mean_matrix), ("scale_tril", scale_tril), ("H", H),
+                        ("offset", offset), ("targets", targets), ("noise", noise)):
+        check_finite(value, name)
+    if not bool((noise > 0).all()):
+        raise ValueError("noise must be > 0 (the observations' variances σ_r)")
 
 
 #: A row's signal-to-noise ratio, (H Σ Hᵀ)_rr / σ_r (how much narrower the via-point is than
