@@ -16,6 +16,7 @@ The URDF is the single source for both this module and MuJoCo (:mod:`vptorch.env
 
 from __future__ import annotations
 
+import math
 import os
 import re
 from pathlib import Path
@@ -154,16 +155,14 @@ class ArmKinematics:
             check_shape(rotation, "rotation", [3, 3])
         rows = 6 if rotation is not None else 3
         eye = torch.eye(rows, dtype=self.dtype, device=position.device)
-        best_q, best = q, None  # the nearest iterate: out of reach, the steps wander
+        # The nearest iterate so far: out of reach, the steps wander along the joint limits.
+        best_q, best = q, torch.full(batch, math.inf, dtype=self.dtype, device=q.device)
         for _ in range(iterations):
             error = self._pose_error(q, position, rotation)
             size = error.norm(dim=-1)
-            if best is None:
-                best = size
-            else:
-                nearer = size < best
-                best_q = torch.where(nearer.unsqueeze(-1), q, best_q)
-                best = torch.where(nearer, size, best)
+            nearer = size < best
+            best_q = torch.where(nearer.unsqueeze(-1), q, best_q)
+            best = torch.where(nearer, size, best)
             J = self.jacobian(q)[..., :rows, :]
             # Damping shrinks with the error: robust far from the target and near
             # singularities, (nearly) Gauss–Newton close to it.
@@ -173,9 +172,9 @@ class ArmKinematics:
             q = torch.minimum(torch.maximum(q + step * dq.squeeze(-1), self.lower), self.upper)
             if bool((size < tolerance * 0.1).all()):
                 break
-        if best is not None:  # the last step's result, unless an earlier iterate was nearer
-            worse = self._pose_error(q, position, rotation).norm(dim=-1) > best
-            q = torch.where(worse.unsqueeze(-1), best_q, q)
+        # The last step's result, unless an earlier iterate was nearer.
+        worse = self._pose_error(q, position, rotation).norm(dim=-1) > best
+        q = torch.where(worse.unsqueeze(-1), best_q, q)
         p, R = self.forward(q)
         pos_error = (position - p).norm(dim=-1)
         success = pos_error <= tolerance
