@@ -427,7 +427,7 @@ class TeachingSession:
         for i, entry in enumerate(entries[1:], start=1):
             before = session.policy
             try:
-                departed = cls._replay_entry(session, entry, start, departed)
+                departed = session._replay_entry(entry, start, departed)
             except (TeachingError, KeyError, TypeError) as err:
                 detail = f"it lacks {err}" if isinstance(err, KeyError) else str(err)
                 raise TeachingError(f"log entry {i} ({entry.get('action')!r}) cannot be "
@@ -436,31 +436,30 @@ class TeachingSession:
                 on_action(session, entry, before)
         return session
 
-    @staticmethod
-    def _replay_entry(session, entry: dict, start: dict, departed):
+    def _replay_entry(self, entry: dict, start: dict, departed):
         """Re-execute one log entry; returns the first iteration whose reward departed from
         the log's so far (``None`` while none has)."""
         action = entry.get("action")
         if action == "via_point":
-            session._apply_via_point(session._check_via_point(entry["request"]),
+            self._apply_via_point(self._check_via_point(entry["request"]),
                                      during_learning=entry.get("during_learning", False))
         elif action == "undo":
-            session.undo()
+            self.undo()
         elif action == "redo":
-            session.redo()
+            self.redo()
         elif action == "reset":
-            session.reset()
+            self.reset()
         elif action == "context":
-            session.set_context(entry["context"])
+            self.set_context(entry["context"])
         elif action == "correction_prior":
-            session.set_correction_prior(entry["request"])
+            self.set_correction_prior(entry["request"])
         elif action == "learn":
-            session._push_undo()
-            session._record(entry)
+            self._push_undo()
+            self._record(entry)
         elif action == "iterate":
-            session._iterate()
+            self._iterate()
             logged = entry.get("reward")
-            if departed is None and logged is not None and session.rewards[-1] != logged:
+            if departed is None and logged is not None and self.rewards[-1] != logged:
                 departed = entry.get("iteration")
                 written = start.get("vptorch", "0.1.0 or earlier")
                 why = (f"the log was written by vptorch {written}, this is {__version__}"
@@ -468,11 +467,11 @@ class TeachingSession:
                        "dependency")
                 warnings.warn(
                     f"the replay departs from the log at iteration {departed}: the log "
-                    f"has the mean's reward {logged!r}, the replay {session.rewards[-1]!r} "
+                    f"has the mean's reward {logged!r}, the replay {self.rewards[-1]!r} "
                     f"({why}); what follows is this version's", RuntimeWarning,
                     stacklevel=4)  # the caller of replay
         elif action == "learned":
-            session._record(entry)
+            self._record(entry)
         else:
             raise TeachingError(f"unknown action {action!r}", "log")
         return departed
