@@ -61,9 +61,9 @@ def check_fit_options(options: dict, name: str = "fit_options") -> dict:
     A search takes them long before its first fit: a bad value is named at once, not after
     the first iteration's episodes. ``prior_mean_matrix``'s shape is checked by the fit.
     """
-    scalars = {"ridge": 0.0, "shrinkage": 0.0, "min_variance": 0.0, "prior_episodes": 0.0}
-    given = {key: options[key] for key in scalars if key in options}
-    _check_scalars(**(scalars | given), name=f"{name}[{{!r}}]")
+    given = options.get
+    _check_scalars(given("ridge", 0.0), given("shrinkage", 0.0), given("min_variance", 0.0),
+                   given("prior_episodes", 0.0), name=f"{name}[{{!r}}]")
     return options
 
 
