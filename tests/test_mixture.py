@@ -712,3 +712,15 @@ def test_the_simulated_teacher_watches_a_mixtures_heaviest_component_and_steers_
     corrections = teacher.correct(mixture, 1)
     assert [v.time for v in corrections] == [float(task.times[int(by_hand.argmax())])]
     assert mixture.condition(corrections).weights[0] > 0.99
+
+
+def test_the_heaviest_component_is_the_first_of_the_largest_weights():
+    dmp = DMP(1, 2)
+    prior = DMPPolicy.from_prior(dmp, goal_variance=1.0, weight_variance=1.0,
+                                 y0=torch.zeros(1, dtype=torch.float64))
+    rng = np.random.default_rng(3)
+    for logits in [rng.normal(size=5) for _ in range(20)] + [np.zeros(4), np.log([0.2, 0.4,
+                                                                                   0.4])]:
+        mixture = MixturePolicy(torch.tensor(logits), [prior] * len(logits))
+        weights = np.exp(logits - logits.max())  # NumPy's own softmax, up to a factor
+        assert mixture.heaviest == int(np.flatnonzero(weights == weights.max())[0])

@@ -185,6 +185,12 @@ class MixturePolicy(Distribution):
         return self.logits.exp()
 
     @property
+    def heaviest(self) -> int:
+        """k of the heaviest component (the first of equal ones): the movement a mixture
+        executes when one is chosen, what its search rewards and its teacher watches."""
+        return int(self.logits.argmax())
+
+    @property
     def num_components(self) -> int:
         """K, the number of components."""
         return len(self.components)
@@ -280,7 +286,7 @@ class MixturePolicy(Distribution):
     def mode(self):
         raise NotImplementedError(
             "a Gaussian mixture's mode has no closed form (the heaviest component's mean is "
-            "components[int(logits.argmax())].mean)")
+            "components[heaviest].mean)")
 
     # ------------------------------------------------------------------ trajectories
     def component_trajectory_moments(self, times, derivative: int = 0):

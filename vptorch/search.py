@@ -388,7 +388,7 @@ class PolicySearch:
             means = torch.stack([c.loc for c in self.policy.components])
             rewards = self._evaluate(means, None, "the components' means")
             self.component_rewards = rewards.tolist()
-            return float(rewards[int(self.policy.weights.argmax())])
+            return float(rewards[self.policy.heaviest])
         if self.contexts is None:
             theta = self.policy.mean_matrix[..., 0].reshape(1, -1)
             return float(self._evaluate(theta, None, "the mean policy")[0])

@@ -109,7 +109,7 @@ class SimulatedTeacher:
         mean trajectory averages the solutions.
         """
         if isinstance(policy, MixturePolicy):
-            policy = policy.components[int(policy.weights.argmax())]
+            policy = policy.components[policy.heaviest]
         mean = policy.mean_trajectory(self.times.to(policy.loc))
         if mean.dim() > 2:  # a batch of contexts: watch the first one
             mean = mean.reshape(-1, *mean.shape[-2:])[0]

@@ -123,7 +123,7 @@ class ObstacleTeaching(SingleContext):
         stds = covariances.diagonal(dim1=-2, dim2=-1).clamp_min(0).sqrt() * PIXELS
         means = self.to_pixels(means)
         weights = policy.weights
-        heaviest = int(weights.argmax())
+        heaviest = policy.heaviest
         generator = torch.Generator().manual_seed(DISPLAY_SEED)
         samples = self.task.dmp.positions(
             policy.sample((self.display_samples,), generator=generator), self.times,
