@@ -100,12 +100,13 @@ class TimeMixture(NamedTuple):
                                     device=w.device).index_add_(
             0, group, share[:, None, None] * self.mean_matrices)
         spread = (self.mean_matrices - mean_matrices[group]) @ context  # (G, P)
-        second = self.covariances + spread[:, :, None] * spread[:, None, :]
+        # Σ_g + s_g s_gᵀ, weighted, in one (G, P, P) buffer: fresh ones cost page faults.
+        second = (spread[:, :, None] * spread[:, None, :]).add_(self.covariances)
         covariances = torch.zeros((M, *self.covariances.shape[1:]), dtype=w.dtype,
                                   device=w.device).index_add_(0, group,
-                                                              share[:, None, None] * second)
+                                                              second.mul_(share[:, None, None]))
         keep = mass > 0  # a group of nodes whose weights all underflowed holds nothing
-        covariances = 0.5 * (covariances + covariances.mT)
+        covariances = torch.add(covariances, covariances.mT).mul_(0.5)
         return mass[keep].log(), mean_matrices[keep], covariances[keep]
 
 
@@ -196,8 +197,14 @@ def uncertain_time_mixture(policy, via, nodes: int = DEFAULT_NODES) -> TimeMixtu
     innovation[..., -1] -= offset
     gain_t = torch.cholesky_solve(SigmaHt.mT, chol)  # (G, d, P): S⁻¹ H Σ
     mean_matrices = A + gain_t.mT @ innovation  # Eq. (21) per node
-    covariances = L @ L.mT - SigmaHt @ gain_t  # Eq. (20) per node
-    covariances = 0.5 * (covariances + covariances.mT)
+    # Eq. (20) per node, symmetrised: C_g = 0.5 (Σ − X_g) + 0.5 (Σ − X_g)ᵀ, X_g = Σ Hᵀ S⁻¹ H Σ.
+    # The G (P, P) tensors are megabytes each, and a fresh one costs page faults beyond its
+    # arithmetic: two passes into two buffers (0.9 ms here) instead of four into four (3 ms).
+    # Halving is exact, so each entry rounds as 0.5 ((Σ − X) + (Σ − X)ᵀ) did (bar subnormals).
+    half_sigma = (L @ L.mT).mul_(0.5)
+    X = torch.matmul(SigmaHt, gain_t)
+    half = torch.sub(half_sigma, X, alpha=0.5, out=X)  # 0.5 (Σ − X_g), in X's memory
+    covariances = torch.add(half, half.mT)
     residual = innovation @ phi  # (G, d): y* − m_g at the policy's context
     white = torch.linalg.solve_triangular(chol, residual.unsqueeze(-1), upper=False)
     log_likelihood = -0.5 * (white.squeeze(-1).pow(2).sum(-1) + d * math.log(2 * math.pi)) \
