@@ -8,6 +8,7 @@ scipy's rotations for the SO(3) Jacobian; torch.autograd.gradcheck for gradients
 
 import re
 import warnings
+from pathlib import Path
 
 import mujoco
 import numpy as np
@@ -173,6 +174,26 @@ def test_joint_and_cartesian_via_points_condition_together(kin, prior):
     reference, _ = condition_cartesian(prior.condition([joint]), [cartesian])
     torch.testing.assert_close(together.mean_matrix, reference.mean_matrix, rtol=0, atol=0)
     torch.testing.assert_close(together.scale_tril, reference.scale_tril, rtol=0, atol=0)
+
+
+def test_a_cartesian_via_point_at_the_start_is_warned_of_once_at_the_callers_line(kin, prior):
+    """It was untested: through DMPPolicy.condition it named the Cartesian list's index, and
+    called directly its stack level pointed inside the library."""
+    tip = kin.forward(prior.y0)[0]  # where the start state puts the tool
+    joint = ViaPoint(0.2, torch.zeros(7), 1e-3)
+    at_start = CartesianViaPoint(0.0, tip, 1e-6, kin)
+    marker = " at t = 0 cannot move the policy"
+
+    def named(call):
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")  # repeats too, which the default filter hides
+            call()
+        return [(Path(w.filename).name, str(w.message).split(marker)[0]) for w in caught
+                if marker in str(w.message)]
+
+    here = Path(__file__).name
+    assert named(lambda: prior.condition([joint, at_start])) == [(here, "via_points [1]")]
+    assert named(lambda: condition_cartesian(prior, [at_start])) == [(here, "via_points [0]")]
 
 
 def test_several_via_points_are_reached_jointly(kin, prior, mj):

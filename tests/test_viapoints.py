@@ -1,13 +1,21 @@
 """Conditioning against the dense joint Gaussian of (θ, y*) and against one-by-one updates."""
 
 import warnings
+from pathlib import Path
 
 import numpy as np
 import pytest
 import torch
 from conftest import assert_sample_moments
 
-from vptorch import DMP, DMPPolicy, ViaPoint, condition_gaussian, observation_model
+from vptorch import (
+    DMP,
+    DMPPolicy,
+    MixturePolicy,
+    ViaPoint,
+    condition_gaussian,
+    observation_model,
+)
 
 
 def random_policy(rng, dmp, F=1, context=None):
@@ -213,6 +221,40 @@ def test_a_via_point_at_the_start_says_it_cannot_move_the_policy():
         warnings.simplefilter("error")
         moved = prior.condition([ViaPoint(0.0, [1.0, 1.0], 1e-4, derivative=2)])
     assert not torch.allclose(moved.mean, prior.mean)
+
+
+def start_warnings(call):
+    """The t = 0 warnings ``call()`` gives: (file name, the via-points named) of each."""
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")  # repeats too, which the default filter would hide
+        call()
+    marker = " at t = 0 cannot move the policy"
+    return [(Path(w.filename).name, str(w.message).split(marker)[0]) for w in caught
+            if marker in str(w.message)]
+
+
+def test_a_via_point_at_the_start_is_warned_of_once_at_the_callers_line():
+    """Each step below the call warned again (a mixture once per component), from inside the
+    library, and numbered the via-points of its own sub-list (the fixed-time ones)."""
+    dmp = DMP(2, 5)
+    y0 = torch.tensor([0.1, -0.2], dtype=torch.float64)
+    prior = DMPPolicy.from_prior(dmp, goal_variance=1.0, weight_variance=100.0, y0=y0)
+    later = ViaPoint(0.5, [0.3, 0.3], 1e-2)
+    unsure = ViaPoint(0.5, [0.3, 0.3], 1e-2, time_std=0.1)
+    start = ViaPoint(0.0, y0, 1e-4)
+    mixture = MixturePolicy(torch.zeros(2), [prior, prior.condition([later])])
+    calls = {
+        "fixed": lambda: prior.condition([later, start]),
+        "uncertain first": lambda: prior.condition([unsure, start]),
+        "widened": lambda: prior.condition([later, start], widen=2.0),
+        "deformed": lambda: prior.condition([later, start], deform=prior),
+        "mixture": lambda: mixture.condition([unsure, start]),
+        "batched mixture with fallback": lambda: mixture.expand((3,)).condition(
+            [unsure, start], fallback=prior, drop_fallback_below=0.5),
+    }
+    for name, call in calls.items():
+        assert start_warnings(call) == [(Path(__file__).name, "via_points [1]")], name
+    assert start_warnings(lambda: mixture.condition([later, unsure])) == []
 
 
 def test_condition_gaussian_names_inputs_that_do_not_fit():

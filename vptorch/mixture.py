@@ -72,7 +72,14 @@ from ._checks import (
 from .distributions import cholesky_factor
 from .policy import DMPPolicy
 from .timing import DEFAULT_NODES, TimePosterior
-from .viapoints import ViaPoint, observation_model, split_by_timing
+from .viapoints import (
+    ViaPoint,
+    idle_at_start,
+    observation_model,
+    split_by_timing,
+    start_warnings_silenced,
+    warn_idle_at_start,
+)
 
 __all__ = ["MixturePolicy"]
 
@@ -373,20 +380,35 @@ class MixturePolicy(Distribution):
             drop_fallback_below = check_fraction(drop_fallback_below, "drop_fallback_below")
         if not via_points:
             return self
+        idle = idle_at_start(via_points)
+        if not idle:
+            return self._condition(via_points, max_components, nodes, fallback, fallback_weight,
+                                   drop_fallback_below)
+        # Said once, at the caller's line: each component's conditioning (and the evidence's)
+        # would say it again, from inside this module.
+        warn_idle_at_start(idle, stacklevel=2)
+        with start_warnings_silenced():
+            return self._condition(via_points, max_components, nodes, fallback, fallback_weight,
+                                   drop_fallback_below)
+
+    def _condition(self, via_points: list[ViaPoint], max_components: int | None, nodes: int,
+                   fallback: DMPPolicy | None, fallback_weight: float,
+                   drop_fallback_below: float | None) -> MixturePolicy:
+        """:meth:`condition` for checked options."""
         if self.batch_shape:  # one posterior, shared by the whole batch again
-            return self._unexpanded().condition(
-                via_points, max_components=max_components, nodes=nodes, fallback=fallback,
-                fallback_weight=fallback_weight,
-                drop_fallback_below=drop_fallback_below).expand(self.batch_shape)
+            return self._unexpanded()._condition(
+                via_points, max_components, nodes, fallback, fallback_weight,
+                drop_fallback_below).expand(self.batch_shape)
         if fallback is not None:
-            widened = self.with_component(fallback, fallback_weight).condition(
-                via_points, max_components=max_components, nodes=nodes)
+            widened = self.with_component(fallback, fallback_weight)._condition(
+                via_points, max_components, nodes, None, fallback_weight, None)
             if drop_fallback_below is None:
                 return widened
             # Both are conditioned: the one without the fallback is not the other minus its
             # last components, as max_components splits each component by the count K
             # (K + 1 with the fallback). The fallback's posterior components come last.
-            posterior = self.condition(via_points, max_components=max_components, nodes=nodes)
+            posterior = self._condition(via_points, max_components, nodes, None,
+                                        fallback_weight, None)
             added = widened.num_components - posterior.num_components
             kept = float(widened.weights[-added:].sum()) >= drop_fallback_below
             return widened if kept else posterior

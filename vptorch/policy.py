@@ -31,8 +31,11 @@ from .viapoints import (
     ViaPoint,
     condition_dmp,
     dofs_independent,
+    idle_at_start,
     is_via_point,
     split_by_timing,
+    start_warnings_silenced,
+    warn_idle_at_start,
 )
 
 __all__ = ["DMPPolicy"]
@@ -171,6 +174,17 @@ class DMPPolicy(LinearGaussian):
                       else as_list(via_points, "via_points", "ViaPoint"))
         if not via_points:
             return self
+        idle = idle_at_start(via_points)
+        if not idle:
+            return self._condition(via_points, widen, deform, deform_exploration)
+        # Said once, at the caller's line and with the caller's indices: the steps below
+        # (fixed times first, Cartesian ones last, a correction prior) would each say it.
+        warn_idle_at_start(idle, stacklevel=2)
+        with start_warnings_silenced():
+            return self._condition(via_points, widen, deform, deform_exploration)
+
+    def _condition(self, via_points: list, widen, deform, deform_exploration) -> DMPPolicy:
+        """:meth:`condition` for a non-empty list."""
         exact = set(map(type, via_points)) == {ViaPoint}  # a C-level pass over the list
         check_constant_feature(self.context)
         others = [] if exact else [v for v in via_points if not isinstance(v, ViaPoint)]

@@ -37,6 +37,7 @@ gave; give such corrections a larger σ_y.
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import operator
 import warnings
@@ -363,9 +364,39 @@ def warn_at_start(times: Sequence[float], derivatives: Sequence[int], stacklevel
     idle = [i for i, (t, k) in enumerate(zip(times, derivatives, strict=True))
             if t == 0.0 and k < 2]
     if idle:
-        warnings.warn(f"via_points {idle} at t = 0 cannot move the policy: the movement starts "
-                      "at its start state (y0, ẏ0) whatever θ; give them a time > 0, or "
-                      "another start state", RuntimeWarning, stacklevel=stacklevel)
+        warn_idle_at_start(idle, stacklevel)
+
+
+def idle_at_start(via_points: Sequence) -> list[int]:
+    """Indices of the items of ``via_points`` that :func:`warn_at_start` warns of.
+
+    Fixed-time :class:`ViaPoint` items on positions or velocities, and items of other kinds
+    with a time (a Cartesian via-point is on positions); not those at an uncertain time,
+    whose prior spreads them over the movement.
+    """
+    times = [getattr(via, "time", None) for via in via_points]
+    if 0.0 not in times:  # the common case: one pass, no per-item test
+        return []
+    return [i for i, (via, t) in enumerate(zip(via_points, times, strict=True))
+            if t == 0.0 and not getattr(via, "has_uncertain_time", False)
+            and getattr(via, "derivative", 0) < 2]
+
+
+def warn_idle_at_start(idle: list[int], stacklevel: int) -> None:
+    """The warning of :func:`warn_at_start` for the via-points of indices ``idle``;
+    ``stacklevel`` as :func:`warnings.warn`'s, were it called in this function's place."""
+    warnings.warn(f"via_points {idle} at t = 0 cannot move the policy: the movement starts "
+                  "at its start state (y0, ẏ0) whatever θ; give them a time > 0, or "
+                  "another start state", RuntimeWarning, stacklevel=stacklevel + 1)
+
+
+@contextlib.contextmanager
+def start_warnings_silenced():
+    """Within: no :func:`warn_at_start` warnings (a caller that has given its own once)."""
+    with warnings.catch_warnings():
+        warnings.filterwarnings("ignore", r"via_points .* at t = 0 cannot move the policy",
+                                RuntimeWarning)
+        yield
 
 
 def _dof_indices(dofs) -> list[int]:
