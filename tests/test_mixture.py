@@ -594,6 +594,29 @@ def test_mixture_reps_in_ones_own_loop_is_policy_search_to_the_last_digit():
         assert search.history[-1]["lost_support"] == method.info["lost_support"]
 
 
+def test_a_mixture_searchs_log_entry_has_the_reward_before_corrections():
+    """It lacked the key the single Gaussian's entry has: the reward of the update alone,
+    which a search without the teacher (same seed, same episodes) ends the iteration at."""
+    from vptorch import PolicySearch, ScheduledTeacher
+
+    task, mixture = obstacle_mixture(2, seed=1006)
+
+    def make(**kwargs):
+        return PolicySearch(mixture, task, samples=40, epsilon=1.0, seed=5,
+                            fit_options={"min_variance": 1e-6}, **kwargs)
+
+    taught = make(teacher=ScheduledTeacher({2: [ViaPoint(0.5, [0.5, 0.35], 1e-3)]}))
+    alone = make()
+    taught.run(2, progress=False)
+    alone.run(2, progress=False)
+    assert "reward_before_corrections" not in taught.history[1]  # [0]: the initial policy
+    entry, plain = taught.history[2], alone.history[2]
+    assert entry["corrections"] == 1
+    assert entry["reward_before_corrections"] == plain["reward"] == alone.mean_reward()
+    assert entry["reward"] == taught.mean_reward()
+    assert entry["weights"] != plain["weights"]
+
+
 def test_mixture_reps_bounds_each_components_step_by_its_kl():
     from vptorch import MixtureREPS
 

@@ -151,6 +151,18 @@ class PolicySearch:
         JSON-serialisable description of what else defines the run (the task's settings, a
         script's options). It joins the checkpoint's fingerprint, so a checkpoint of a run
         with other settings is refused instead of resumed.
+
+    Attributes
+    ----------
+    history : list of dict
+        One log entry per iteration. The first, the initial policy's, has ``iteration`` (0),
+        ``samples`` (episodes so far), ``reward`` (:meth:`mean_reward`) and ``corrections``
+        (how many the teacher gave); each later one also ``sample_reward_mean`` and
+        ``sample_reward_max`` (the iteration's episodes), the method's ``info`` (REPS:
+        ``eta``, ``kl``, ``ess``), and ``reward_before_corrections`` when the teacher gave
+        some. A single Gaussian's adds ``policy_kl`` (KL(new ‖ old) at the iteration's
+        contexts) and ``entropy``; a mixture's ``component_rewards``, ``weights`` and
+        ``lost_support`` (the components left without episodes).
     """
 
     component_rewards: list[float]  # a mixture's: every component's mean reward, when known
@@ -452,9 +464,12 @@ class PolicySearch:
         info = dict(self.method.info)
         self.iteration += 1
         corrections = []
+        before_corrections = None
         if self.teacher is not None:
             corrections = list(self.teacher.correct(new, self.iteration))
             if corrections:
+                self.policy = new
+                before_corrections = self.mean_reward()
                 new = self._condition_mixture(new, corrections)
         self.policy = new
         entry = {
@@ -469,6 +484,8 @@ class PolicySearch:
             **info,
             "corrections": len(corrections),
         }
+        if before_corrections is not None:
+            entry["reward_before_corrections"] = before_corrections
         self.history.append(entry)
         return entry
 
