@@ -257,6 +257,29 @@ def test_a_via_point_at_the_start_is_warned_of_once_at_the_callers_line():
     assert start_warnings(lambda: mixture.condition([later, unsure])) == []
 
 
+def test_a_policy_without_contexts_moved_off_its_context_is_not_conditioned():
+    """F = 1 was not checked: at Φ = (2,) the via-point went into A's one column and the mean
+    passed through twice the via-point (0.6 for 0.3). Now refused as for F > 1."""
+    dmp = DMP(2, 3)
+    prior = DMPPolicy.from_prior(dmp, goal_variance=1.0, weight_variance=10.0,
+                                 y0=torch.zeros(2, dtype=torch.float64))
+    via = ViaPoint(0.5, [0.3, 0.3], 1e-4)
+    at_one = prior.condition([via]).mean_trajectory(torch.tensor([0.5], dtype=torch.float64))
+    torch.testing.assert_close(at_one, torch.full((1, 2), 0.3, dtype=torch.float64),
+                               rtol=0, atol=1e-4)  # σ_y = 1e-4 against a prior of 10
+    for context in ([2.0], [[1.0], [2.0]]):
+        moved = prior.with_context(torch.tensor(context, dtype=torch.float64))
+        for call in (lambda p: p.condition([via]),
+                     lambda p: p.condition([ViaPoint(0.5, [0.3, 0.3], 1e-4, time_std=0.1)]),
+                     lambda p: p.condition([via], widen=1.0)):
+            with pytest.raises(ValueError, match=r"last feature to be the constant 1; .* "
+                                                 r"last feature \[(1.0, )?2.0\]"):
+                call(moved)
+    moved = prior.with_context(torch.tensor([2.0], dtype=torch.float64))
+    with pytest.raises(ValueError, match=r"last feature to be the constant 1; .* \[2.0\]"):
+        MixturePolicy(torch.zeros(2), [moved, moved]).condition([via])
+
+
 def test_condition_gaussian_names_inputs_that_do_not_fit():
     """The public low-level update gave a raw matmul error, or NaN for noise <= 0 or NaN H."""
     P = 4

@@ -236,14 +236,14 @@ def check_constant_feature(context: torch.Tensor) -> None:
     Conditioning (and a via-point's evidence) puts a fixed via-point's y*, the model
     (0 … 0 y*), and the start state's offset c_t into A's constant column: right only
     where Φ_F = 1 (elsewhere y* ended at Φ_F y*, a model at B Φ − (Φ_F − 1) c_t). A policy
-    without contexts (F = 1) stands at Φ = (1,) and is not checked: no sync on its hot path.
+    without contexts (F = 1) too: it stands at Φ = (1,) unless moved (``with_context``), and
+    conditioning it at Φ = (2,) put its mean through twice the via-point. One read, about
+    2 µs, where conditioning takes a millisecond and reads more than once already.
     """
-    if context.shape[-1] == 1:
-        return
     last = context[..., -1]
     if bool((last != 1).any()):
         raise ValueError(
-            "conditioning a contextual policy needs its context's last feature to be the "
+            "conditioning a policy needs its context's last feature to be the "
             f"constant 1; this policy's context has last feature {last.flatten()[:3].tolist()}"
             ": put the constant 1 last in Φ")
 
