@@ -427,15 +427,7 @@ class PolicySearch:
         moved = new if context is None else new.with_context(context)
         policy_kl = float(torch.distributions.kl_divergence(moved, sampler).mean())
         self.iteration += 1
-        corrections = []
-        before_corrections = None
-        if self.teacher is not None:
-            corrections = list(self.teacher.correct(new, self.iteration))
-            if corrections:
-                self.policy = new
-                before_corrections = self.mean_reward()
-                new = self.corrected(new, corrections)
-        self.policy = new
+        new, corrections, before_corrections = self._taught(new, self.corrected)
         entry = {
             "iteration": self.iteration,
             "samples": self.iteration * self.samples,
@@ -454,6 +446,20 @@ class PolicySearch:
         self.history.append(entry)
         return entry
 
+    def _taught(self, new, condition):
+        """The updated policy ``new`` after the teacher's corrections (``condition(new,
+        corrections)``), made the search's policy: ``(policy, corrections, reward before
+        them or None)``."""
+        corrections = [] if self.teacher is None else list(
+            self.teacher.correct(new, self.iteration))
+        before_corrections = None
+        if corrections:
+            self.policy = new
+            before_corrections = self.mean_reward()
+            new = condition(new, corrections)
+        self.policy = new
+        return new, corrections, before_corrections
+
     def _mixture_step(self) -> dict:
         """One iteration for a mixture: the method (:class:`~vptorch.methods.MixtureREPS`)
         draws the episodes and updates every component; then the teacher's corrections."""
@@ -463,15 +469,7 @@ class PolicySearch:
         new = self.method.update(old, theta, rewards)
         info = dict(self.method.info)
         self.iteration += 1
-        corrections = []
-        before_corrections = None
-        if self.teacher is not None:
-            corrections = list(self.teacher.correct(new, self.iteration))
-            if corrections:
-                self.policy = new
-                before_corrections = self.mean_reward()
-                new = self._condition_mixture(new, corrections)
-        self.policy = new
+        new, corrections, before_corrections = self._taught(new, self._condition_mixture)
         entry = {
             "iteration": self.iteration,
             "samples": (self.history[-1]["samples"] if self.history else 0) + theta.shape[0],
