@@ -289,6 +289,35 @@ def test_the_distance_reward_is_the_two_sided_mean_distance():
     assert (gaps <= 1.0 + 1e-9).sum() >= len(gaps) - len(task.strokes)
 
 
+def test_the_distance_reward_equals_torch_cdists_minima_bit_for_bit():
+    """The reward takes cdist's matrix-product formula to its minima before the root: every
+    stored run's rewards stay as they were, for paths past and below cdist's 25-point
+    switch, words moved by contexts, and with a gradient (where cdist itself runs)."""
+    rng = np.random.default_rng(1)
+    task = LetterTask(reward="distance", contextual=True)
+    word = task.word_points
+    for T in (3, 25, 26, 300):
+        pens = torch.tensor(rng.uniform(0, 80, size=(20, T, 2)))
+        context = task.sample_contexts(20, torch.Generator().manual_seed(T))
+        for phi in (None, context):
+            target = word.expand(20, *word.shape) if phi is None else task.transform(word, phi)
+            d = torch.cdist(pens, target)
+            to_word, to_pen = task.path_distances(pens, phi)
+            assert torch.equal(to_word, d.min(-1).values.mean(-1)), (T, phi is None)
+            assert torch.equal(to_pen, d.min(-2).values.mean(-1)), (T, phi is None)
+    dash = LetterTask("-", reward="distance")  # both sides below 25 points: cdist's own path
+    few = torch.tensor(rng.uniform(0, 30, size=(4, 12, 2)))
+    d = torch.cdist(few, dash.word_points.expand(4, *dash.word_points.shape))
+    assert dash.word_points.shape[0] < 25
+    assert all(torch.equal(a, b) for a, b in zip(
+        dash.path_distances(few), (d.min(-1).values.mean(-1), d.min(-2).values.mean(-1)),
+        strict=True))
+    with_grad = torch.tensor(rng.uniform(0, 80, size=(2, 300, 2)), requires_grad=True)
+    to_word, to_pen = task.path_distances(with_grad)
+    (to_word + to_pen).sum().backward()
+    assert torch.isfinite(with_grad.grad).all() and with_grad.grad.abs().sum() > 0
+
+
 def test_the_distance_reward_ranks_a_clean_tracing_above_every_scribble():
     task = LetterTask(reward="distance")
     times = task.times

@@ -62,6 +62,38 @@ REWARDS = ("paper", "ink", "distance")
 _DISTANCE_CHUNK = 16  # samples per pairwise-distance block: bounds memory at ~30 MB
 
 
+def _nearest_distances(pen: torch.Tensor, word: torch.Tensor, buffer: torch.Tensor | None):
+    """Mean nearest-point distances (pen → word, word → pen), each (n,), for the points
+    ``pen`` (n, T, 2) and ``word`` (n, M, 2): ``torch.cdist``'s minima, bit for bit.
+
+    Past 25 points on either side cdist computes d² = [−2x, ‖x‖², 1] · [y, 1, ‖y‖²] as one
+    matrix product, then √ max(d², 0) of every pair. That map is monotone, so taking it of
+    the minima instead gives the same numbers with a root per point, not per pair; ``amin``
+    skips the indices ``min`` finds. 2.3× faster here (150 pens of 300 points, 313 word
+    points), and checked against ``torch.cdist`` in the tests. Below that size, and when a
+    gradient is wanted (cdist's is 0 at a zero distance, the root's is not), cdist itself.
+    The products go into ``buffer`` (at least (n, T, M)), if given: megabytes, which a
+    fresh tensor per chunk would page-fault into memory again each time.
+    """
+    if _uses_products(pen, word):
+        pen_norm = pen.pow(2).sum(-1, keepdim=True)
+        word_norm = word.pow(2).sum(-1, keepdim=True)
+        squared = torch.matmul(  # (n, T, M)
+            torch.cat([pen.mul(-2), pen_norm, torch.ones_like(pen_norm)], -1),
+            torch.cat([word, torch.ones_like(word_norm), word_norm], -1).mT,
+            out=None if buffer is None else buffer[: pen.shape[0]])
+        return (squared.amin(-1).clamp_min_(0).sqrt_().mean(-1),
+                squared.amin(-2).clamp_min_(0).sqrt_().mean(-1))
+    d = torch.cdist(pen, word)
+    return d.amin(-1).mean(-1), d.amin(-2).mean(-1)
+
+
+def _uses_products(pen: torch.Tensor, word: torch.Tensor) -> bool:
+    """Whether :func:`_nearest_distances` takes the product formula for these points."""
+    return (pen.shape[-2] > 25 or word.shape[-2] > 25) and not (
+        torch.is_grad_enabled() and (pen.requires_grad or word.requires_grad))
+
+
 def word_strokes(word: str, font: str = "cursive") -> list[np.ndarray]:
     """The strokes of ``word`` in ``font``: polylines (n_i, 2) in font units, y upwards."""
     from HersheyFonts import HersheyFonts
@@ -386,13 +418,16 @@ class LetterTask:
         context = self.check_context(context, pens.shape[0])
         word = self.word_points.to(pens)
         out_pen, out_word = [], []
+        buffer = pens.new_empty(min(_DISTANCE_CHUNK, pens.shape[0]), pens.shape[-2],
+                                word.shape[0]) if _uses_products(pens, word) else None
         for start in range(0, pens.shape[0], _DISTANCE_CHUNK):
             pen = pens[start : start + _DISTANCE_CHUNK]
             target = word if context is None else self.transform(
                 word, context[start : start + _DISTANCE_CHUNK].to(pens))
-            d = torch.cdist(pen, target.expand(pen.shape[0], *target.shape[-2:]))
-            out_pen.append(d.min(-1).values.mean(-1))
-            out_word.append(d.min(-2).values.mean(-1))
+            to_word, to_pen = _nearest_distances(
+                pen, target.expand(pen.shape[0], *target.shape[-2:]), buffer)
+            out_pen.append(to_word)
+            out_word.append(to_pen)
         return torch.cat(out_pen), torch.cat(out_word)
 
     def __call__(self, theta, context=None) -> torch.Tensor:
