@@ -252,8 +252,12 @@ def test_a_via_point_at_the_start_is_warned_of_once_at_the_callers_line():
         "batched mixture with fallback": lambda: mixture.expand((3,)).condition(
             [unsure, start], fallback=prior, drop_fallback_below=0.5),
     }
+    calls["the observation model"] = lambda: observation_model(dmp, [later, start], y0)
     for name, call in calls.items():
         assert start_warnings(call) == [(Path(__file__).name, "via_points [1]")], name
+    velocity = ViaPoint(0.0, [0.0, 0.0], 1e-4, derivative=1)  # ẏ(0) = ẏ0 whatever θ too
+    assert start_warnings(lambda: prior.condition([later, velocity])) == [
+        (Path(__file__).name, "via_points [1]")]
     assert start_warnings(lambda: mixture.condition([later, unsure])) == []
 
 

@@ -317,7 +317,7 @@ def _checked(policy, via_points, what: str) -> list[CartesianViaPoint]:
                              f"[0, {dmp.duration}]")
     times = [v.time for v in via_points]
     if 0.0 in times:  # q(0) = y0: the tool starts where the start state puts it
-        warn_at_start(times, [0] * len(times), stacklevel=4)  # at condition_cartesian's caller
+        warn_at_start(times, [0] * len(times), stacklevel=3)  # at condition_cartesian's caller
     return via_points
 
 

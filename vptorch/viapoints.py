@@ -358,13 +358,22 @@ def _stack(dmp, via_points, starts: torch.Tensor, num_features: int,
                   noise.to(dtype=dtype, device=device))
 
 
-def warn_at_start(times: Sequence[float], derivatives: Sequence[int], stacklevel: int = 5):
+def warn_at_start(times: Sequence[float], derivatives: Sequence[int], stacklevel: int = 3):
     """Warn of via-points at t = 0 on positions or velocities: M_0 = Ṁ_0 = 0, so y(0) = y0
-    and ẏ(0) = ẏ0 whatever θ, and conditioning on them leaves the policy as it is."""
+    and ẏ(0) = ẏ0 whatever θ, and conditioning on them leaves the policy as it is.
+
+    ``stacklevel`` counts as :func:`warnings.warn`'s would, called where this function is
+    called (the default, 3: from :func:`observation_model`'s helper, at its caller's line).
+    """
     idle = [i for i, (t, k) in enumerate(zip(times, derivatives, strict=True))
-            if t == 0.0 and k < 2]
+            if _cannot_move(t, k)]
     if idle:
-        warn_idle_at_start(idle, stacklevel)
+        warn_idle_at_start(idle, stacklevel + 1)
+
+
+def _cannot_move(time: float, derivative: int) -> bool:
+    """Whether a via-point at ``time`` on this derivative is one the policy cannot move."""
+    return time == 0.0 and derivative < 2
 
 
 def idle_at_start(via_points: Sequence) -> list[int]:
@@ -378,13 +387,13 @@ def idle_at_start(via_points: Sequence) -> list[int]:
     if 0.0 not in times:  # the common case: one pass, no per-item test
         return []
     return [i for i, (via, t) in enumerate(zip(via_points, times, strict=True))
-            if t == 0.0 and not getattr(via, "has_uncertain_time", False)
-            and getattr(via, "derivative", 0) < 2]
+            if not getattr(via, "has_uncertain_time", False)
+            and _cannot_move(t, getattr(via, "derivative", 0))]
 
 
 def warn_idle_at_start(idle: list[int], stacklevel: int) -> None:
     """The warning of :func:`warn_at_start` for the via-points of indices ``idle``;
-    ``stacklevel`` as :func:`warnings.warn`'s, were it called in this function's place."""
+    ``stacklevel`` counts as :func:`warnings.warn`'s would, called where this is called."""
     warnings.warn(f"via_points {idle} at t = 0 cannot move the policy: the movement starts "
                   "at its start state (y0, ẏ0) whatever θ; give them a time > 0, or "
                   "another start state", RuntimeWarning, stacklevel=stacklevel + 1)
