@@ -59,7 +59,7 @@ LETTER_PHASE_END = 0.5  # z at the end of the movement
 PAPER_GOAL_VARIANCE = 500.0
 PAPER_WEIGHT_VARIANCE = 1e5
 REWARDS = ("paper", "ink", "distance")
-_DISTANCE_CHUNK = 16  # samples per pairwise-distance block: bounds memory at ~30 MB
+_DISTANCE_CHUNK = 16  # samples per pairwise-distance block: 12 MB for 300 × 313 points
 
 
 def _nearest_distances(pen: torch.Tensor, word: torch.Tensor, buffer: torch.Tensor | None):
@@ -69,8 +69,9 @@ def _nearest_distances(pen: torch.Tensor, word: torch.Tensor, buffer: torch.Tens
     Past 25 points on either side cdist computes d² = [−2x, ‖x‖², 1] · [y, 1, ‖y‖²] as one
     matrix product, then √ max(d², 0) of every pair. That map is monotone, so taking it of
     the minima instead gives the same numbers with a root per point, not per pair; ``amin``
-    skips the indices ``min`` finds. 2.3× faster here (150 pens of 300 points, 313 word
-    points), and checked against ``torch.cdist`` in the tests. Below that size, and when a
+    skips the indices ``min`` finds. 2.7–3.9× faster for 150 pens of 300 points against 313
+    word points (``benchmarks/bench_letters.py``), and checked against ``torch.cdist`` in the
+    tests. Below that size, and when a
     gradient is wanted (cdist's is 0 at a zero distance, the root's is not), cdist itself.
     The products go into ``buffer`` (at least (n, T, M)), if given: megabytes, which a
     fresh tensor per chunk would page-fault into memory again each time.
