@@ -371,7 +371,7 @@ def warn_at_start(times: Sequence[float], derivatives: Sequence[int], stacklevel
         warn_idle_at_start(idle, stacklevel + 1)
 
 
-def _cannot_move(time: float, derivative: int) -> bool:
+def _cannot_move(time: float | None, derivative: int) -> bool:
     """Whether a via-point at ``time`` on this derivative is one the policy cannot move."""
     return time == 0.0 and derivative < 2
 
