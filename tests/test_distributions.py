@@ -193,6 +193,30 @@ def test_log_prob_entropy_and_kl_in_each_dtype_and_device_match_scipy(dtype, rto
     assert kl_divergence(pi, other).item() == pytest.approx(kl_ref, rel=rtol)
 
 
+def test_an_empty_batch_has_an_empty_log_density_with_validation_on():
+    """torch's support check reshapes an empty value ambiguously (pytorch/pytorch#194548):
+    log_prob of (0, P) raised a raw RuntimeError, for torch's MultivariateNormal too. The
+    densities of a batch with one more row, cut to none, are the reference."""
+    from vptorch import DMP, DMPPolicy, MixturePolicy
+
+    dmp = DMP(2, 3)
+    prior = DMPPolicy.from_prior(dmp, goal_variance=1.0, weight_variance=10.0,
+                                 y0=torch.zeros(2, dtype=torch.float64))
+    policy = DMPPolicy(dmp, prior.mean_matrix, prior.covariance_matrix, y0=prior.y0,
+                       validate_args=True)
+    mixture = MixturePolicy(torch.zeros(2), [policy, policy], validate_args=True)
+    plain = LinearGaussian(torch.zeros(3, 1), torch.eye(3), validate_args=True)
+    for distribution, P in ((policy, 8), (mixture, 8), (plain, 3)):
+        one = distribution.log_prob(torch.zeros(1, P, dtype=torch.float64))
+        none = distribution.log_prob(torch.zeros(0, P, dtype=torch.float64))
+        assert none.shape == (0,) and none.dtype == one.dtype
+        assert torch.equal(none, one[:0])
+        with pytest.raises(ValueError, match="event_shape"):  # the shape checks still apply
+            distribution.log_prob(torch.zeros(0, P + 1, dtype=torch.float64))
+    with pytest.raises(ValueError, match="support"):  # and the support check, with entries
+        policy.log_prob(torch.full((1, 8), float("nan"), dtype=torch.float64))
+
+
 def test_a_generator_that_is_not_one_is_named_wherever_it_enters():
     from vptorch import DMP, DMPPolicy, LinearGaussianModule, MixturePolicy
 

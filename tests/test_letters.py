@@ -318,6 +318,20 @@ def test_the_distance_reward_equals_torch_cdists_minima_bit_for_bit():
     assert torch.isfinite(with_grad.grad).all() and with_grad.grad.abs().sum() > 0
 
 
+def test_an_empty_batch_gets_empty_rewards_with_every_reward():
+    """The distance reward raised torch.cat's "expected a non-empty list" for no samples;
+    the overlap rewards and the insertion task return an empty tensor, as it now does."""
+    for reward in ("paper", "ink", "distance"):
+        for contextual in (False, True):
+            task = LetterTask(reward=reward, contextual=contextual)
+            theta = torch.zeros(0, task.dmp.num_params, dtype=torch.float64)
+            context = torch.zeros(0, 5, dtype=torch.float64) if contextual else None
+            rewards = task(theta, context)
+            assert rewards.shape == (0,) and rewards.dtype == torch.float64, (reward, contextual)
+    to_word, to_pen = LetterTask().path_distances(torch.zeros(0, 300, 2, dtype=torch.float64))
+    assert to_word.shape == to_pen.shape == (0,)
+
+
 def test_the_distance_reward_ranks_a_clean_tracing_above_every_scribble():
     task = LetterTask(reward="distance")
     times = task.times

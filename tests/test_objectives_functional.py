@@ -273,6 +273,13 @@ def test_weighted_fit_bad_input(bad, match):
         weighted_fit(torch.zeros(5, 3), **kwargs)
 
 
+def test_weighted_fit_names_an_empty_batch():
+    """No episodes gave torch's "min(): Expected reduction dim" from the weights' check."""
+    with pytest.raises(ValueError, match=r"theta must hold at least one episode, got shape "
+                                         r"\(0, 3\)"):
+        weighted_fit(torch.zeros(0, 3), torch.zeros(0))
+
+
 def test_ess_and_kl_to_uniform():
     w = torch.tensor([0.5, 0.5, 0.0, 0.0])
     assert effective_sample_size(w).item() == pytest.approx(2.0)

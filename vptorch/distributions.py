@@ -8,6 +8,8 @@ demand and Σ is never inverted explicitly.
 
 from __future__ import annotations
 
+import contextlib
+
 import torch
 from torch.distributions import Distribution, MultivariateNormal, constraints, register_kl
 from torch.distributions.kl import _kl_multivariatenormal_multivariatenormal
@@ -19,6 +21,23 @@ __all__ = ["LinearGaussian", "cholesky_factor"]
 
 _SYMMETRY_TOLERANCE = {torch.float64: 1e-6, torch.float32: 1e-4, torch.float16: 1e-2,
                        torch.bfloat16: 1e-1}
+
+
+class EmptyBatchValidation:
+    """A distribution mix-in: ``validate_args`` accepts an empty batch of values.
+
+    torch's support check reshapes the value to (…, -1), ambiguous for zero entries
+    (pytorch/pytorch#194548): ``log_prob`` of a (0, P) batch raised a raw ``RuntimeError``
+    (torch's own ``MultivariateNormal`` too). The shape checks come first and still apply;
+    no entry of an empty value can lie outside the support.
+    """
+
+    def _validate_sample(self, value) -> None:
+        if not (isinstance(value, torch.Tensor) and value.numel() == 0):
+            return super()._validate_sample(value)  # type: ignore[misc]
+        # A RuntimeError here is the support check's reshape, after the shape checks passed.
+        with contextlib.suppress(RuntimeError):
+            super()._validate_sample(value)  # type: ignore[misc]
 
 
 def cholesky_factor(covariance_matrix: torch.Tensor, name: str = "covariance_matrix"):
@@ -39,7 +58,7 @@ def cholesky_factor(covariance_matrix: torch.Tensor, name: str = "covariance_mat
     return factor.contiguous()
 
 
-class LinearGaussian(MultivariateNormal):
+class LinearGaussian(EmptyBatchValidation, MultivariateNormal):
     r"""A Gaussian over θ whose mean is linear in context features: N(θ; A Φ, Σ).
 
     .. math::

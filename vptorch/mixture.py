@@ -69,7 +69,7 @@ from ._checks import (
     check_generator,
     check_state,
 )
-from .distributions import cholesky_factor
+from .distributions import EmptyBatchValidation, cholesky_factor
 from .policy import DMPPolicy
 from .timing import DEFAULT_NODES, TimePosterior
 from .viapoints import (
@@ -84,7 +84,7 @@ from .viapoints import (
 __all__ = ["MixturePolicy"]
 
 
-class MixturePolicy(Distribution):
+class MixturePolicy(EmptyBatchValidation, Distribution):
     """A mixture of :class:`~vptorch.DMPPolicy` components over θ.
 
     Parameters

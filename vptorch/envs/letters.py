@@ -418,6 +418,8 @@ class LetterTask:
         """:meth:`distances` of pen paths (N, T, 2) in pixels (e.g. a demonstration)."""
         context = self.check_context(context, pens.shape[0])
         word = self.word_points.to(pens)
+        if not pens.shape[0]:  # no samples: no distances (torch.cat of no chunks fails)
+            return pens.new_empty(0), pens.new_empty(0)
         out_pen, out_word = [], []
         buffer = pens.new_empty(min(_DISTANCE_CHUNK, pens.shape[0]), pens.shape[-2],
                                 word.shape[0]) if _uses_products(pens, word) else None

@@ -119,6 +119,8 @@ def weighted_fit(theta, weights, context=None, *, ridge: float = 0.0, shrinkage:
     if theta.dim() != 2:
         raise ValueError(f"theta must have shape (N, P), got {tuple(theta.shape)}")
     n = theta.shape[0]
+    if not n:
+        raise ValueError(f"theta must hold at least one episode, got shape {tuple(theta.shape)}")
     w = _check_weights(weights, n)
     if w.dtype != theta.dtype or w.device != theta.device:
         w = w.to(theta)
