@@ -128,6 +128,10 @@ def test_bad_parameters():
         LinearGaussian(A * float("inf"), torch.eye(3))
     with pytest.raises(ValueError, match="mean_matrix must have shape"):
         LinearGaussian(torch.zeros(3), torch.eye(3))
+    # F = 0 was a mean of 0 whatever the context, silently; P = 0 a raw torch error.
+    for empty in (torch.zeros(3, 0), torch.zeros(0, 1)):
+        with pytest.raises(ValueError, match=r"with P, F >= 1, got \((3, 0|0, 1)\)"):
+            LinearGaussian(empty, torch.eye(empty.shape[0]), context=torch.zeros(empty.shape[1]))
     with pytest.raises(ValueError, match="scale_tril must have a strictly positive diagonal"):
         LinearGaussian(A, scale_tril=torch.zeros(3, 3))
     with pytest.raises(ValueError, match="exactly one"):

@@ -266,6 +266,7 @@ def test_weighted_fit_regularisers_keep_positive_definite():
     (dict(shrinkage=2.0), "shrinkage"),
     (dict(ridge=-1.0), "ridge"),
     (dict(context=torch.ones(4, 2)), "context"),
+    (dict(context=torch.ones(5, 0)), r"context must have shape \(5, F\) with F >= 1"),
 ])
 def test_weighted_fit_bad_input(bad, match):
     kwargs = dict(weights=torch.ones(5)) | bad
@@ -523,8 +524,9 @@ def test_mixture_shares_in_each_dtype_and_device_match_numpy(dtype, rtol, device
 
 
 @pytest.mark.parametrize("features, match", [
-    (torch.ones(7, 2), r"features must have shape \(6, F\), got \(7, 2\)"),
-    (torch.ones(6), r"features must have shape \(6, F\), got \(6,\)"),
+    (torch.ones(7, 2), r"features must have shape \(6, F\) with F >= 1, got \(7, 2\)"),
+    (torch.ones(6), r"features must have shape \(6, F\) with F >= 1, got \(6,\)"),
+    (torch.ones(6, 0), r"features must have shape \(6, F\) with F >= 1, got \(6, 0\)"),
     (torch.full((6, 2), float("nan")), "features must be finite"),
 ])
 def test_creps_weights_names_features_of_the_wrong_form(features, match):

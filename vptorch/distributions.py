@@ -112,6 +112,9 @@ class LinearGaussian(EmptyBatchValidation, MultivariateNormal):
             )
         check_finite(mean_matrix, "mean_matrix")
         P, F = mean_matrix.shape[-2:]
+        if not P or not F:  # F = 0 is a mean of 0 whatever the context
+            raise ValueError(f"mean_matrix must have shape (..., P, F) with P, F >= 1, got "
+                             f"{tuple(mean_matrix.shape)}")
         if (covariance_matrix is None) == (scale_tril is None):
             raise ValueError("exactly one of covariance_matrix and scale_tril must be given")
         if scale_tril is not None:

@@ -204,8 +204,9 @@ def creps_weights(rewards, features, epsilon: float, *, tol: float = 1e-9,
     epsilon = check_positive(epsilon, "epsilon")
     features = check_finite(as_tensor(features, "features", dtype=rewards.dtype), "features")
     n = rewards.numel()
-    if features.dim() != 2 or features.shape[0] != n:
-        raise ValueError(f"features must have shape ({n}, F), got {tuple(features.shape)}")
+    if features.dim() != 2 or features.shape[0] != n or not features.shape[1]:
+        raise ValueError(f"features must have shape ({n}, F) with F >= 1, got "
+                         f"{tuple(features.shape)}")
     F = features.shape[1]
     # Work in float64 on the inputs' device, on centred, scaled features and rewards in
     # [-1, 0]: the Φ̂ term cancels against the shift inside the log-sum-exp, and the

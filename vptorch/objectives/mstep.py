@@ -133,8 +133,9 @@ def weighted_fit(theta, weights, context=None, *, ridge: float = 0.0, shrinkage:
             leverage = (w**2).sum()
     else:
         context = check_finite(as_tensor(context, "context", dtype=theta.dtype), "context")
-        if context.dim() != 2 or context.shape[0] != n:
-            raise ValueError(f"context must have shape ({n}, F), got {tuple(context.shape)}")
+        if context.dim() != 2 or context.shape[0] != n or not context.shape[1]:
+            raise ValueError(f"context must have shape ({n}, F) with F >= 1 (the constant 1 "
+                             f"last), got {tuple(context.shape)}")
         F = context.shape[1]
         if prior_episodes > 0:
             if prior_mean_matrix is None:
