@@ -242,3 +242,35 @@ def test_the_context_sampler_and_creps_baseline_features_join_the_fingerprint():
     assert plain.fingerprint["contexts"].endswith("<locals>.contexts")
     method = CREPS(1.0, baseline_features=quadratic)
     assert method.options()["baseline_features"].endswith("quadratic")
+
+
+def test_every_update_names_episodes_of_the_wrong_form():
+    """In a loop of one's own, a θ of another P met a misleading "covariance not positive
+    definite (7 parameters)" (REPS) or torch's and pycma's errors, and NaN rewards passed
+    CMA-ES and PI^BB unnoticed. Each update now names the method and the expected form."""
+    from vptorch import MixturePolicy
+    from vptorch.methods import MixtureREPS
+
+    prior, task, _ = small_problem()
+    P = prior.event_shape[0]
+    theta = prior.sample((10,), generator=torch.Generator().manual_seed(0))
+    rewards = task(theta)
+    mixture = MixturePolicy(torch.zeros(2), [prior, prior])
+    owners = torch.arange(2).repeat_interleave(5)
+    floor = {"min_variance": 1e-6}  # 10 episodes for P = 12
+    cases = [(REPS(0.5, fit_options=floor), prior, {}), (PIBB(), prior, {}),
+             (CMAES(), prior, {}), (MixtureREPS(0.5, fit_options=floor), mixture,
+                                     {"owners": owners})]
+    for method, policy, extra in cases:
+        name = type(method).__name__
+        bad = {
+            "another P": (theta[:, :-1], rewards),
+            "fewer rewards": (theta, rewards[:-1]),
+            "no episodes": (theta[:0], rewards[:0]),
+        }
+        for t, r in bad.values():
+            with pytest.raises(ValueError, match=rf"{name}.update needs theta \(N, {P}\)"):
+                method.update(policy, t, r, **extra)
+        with pytest.raises(ValueError, match="rewards must be finite"):
+            method.update(policy, theta, torch.full_like(rewards, float("nan")), **extra)
+        method.update(policy, theta, rewards.unsqueeze(-1), **extra)  # (N, 1) as before

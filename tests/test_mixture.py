@@ -681,8 +681,9 @@ def test_mixture_methods_and_policies_do_not_mix_and_an_em_checkpoint_is_not_res
     theta = mixture.sample((10,))
     with pytest.raises(ValueError, match="needs owners"):
         method.update(mixture, theta, task(theta))
-    with pytest.raises(ValueError, match=r"needs theta \(N, P\) and rewards \(N,\), got "
-                                         r"\(10, 18\) and \(9,\)"):
+    with pytest.raises(ValueError, match=r"needs theta \(N, 18\) \(this policy's P\) and "
+                                         r"rewards \(N,\) with N >= 1, got \(10, 18\) and "
+                                         r"\(9,\)"):
         MixtureREPS(1.0, update="em").update(mixture, theta, task(theta)[:9])
     # The update rule defines the run: an EM checkpoint is refused by a per-component search.
     path = tmp_path / "em.pt"

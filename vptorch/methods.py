@@ -40,7 +40,7 @@ from typing import Any
 
 import torch
 
-from ._checks import as_options, as_tensor, check_count, check_positive
+from ._checks import as_options, as_tensor, check_count, check_finite, check_positive
 from ._fingerprint import json_options, name_of
 from .mixture import MixturePolicy
 from .objectives import functional as fn
@@ -113,6 +113,7 @@ class REPS(SearchMethod):
         return weights, eta
 
     def update(self, policy, theta, rewards, context=None):
+        theta, rewards = _checked_episodes(type(self).__name__, policy, theta, rewards)
         weights, eta = self.weights(rewards, context)
         options = self.fit_options
         if options.get("prior_episodes") and options.get("prior_mean_matrix") is None:
@@ -203,6 +204,7 @@ class PIBB(SearchMethod):
     def update(self, policy, theta, rewards, context=None):
         if context is not None:
             raise ValueError("PIBB is not contextual: use CREPS for contexts")
+        theta, rewards = _checked_episodes("PIBB", policy, theta, rewards)
         costs = -rewards
         spread = costs.max() - costs.min()
         scaled = (costs - costs.min()) / spread if float(spread) > 0 else torch.zeros_like(costs)
@@ -262,6 +264,7 @@ class CMAES(SearchMethod):
     def update(self, policy, theta, rewards, context=None):
         if context is not None:
             raise ValueError("CMAES is not contextual: use CREPS for contexts")
+        theta, rewards = _checked_episodes("CMAES", policy, theta, rewards, minimum=2)
         if self._returned is not policy or self._es.popsize != theta.shape[0]:
             self._restart(policy, theta.shape[0])  # the first update, or a correction
         mean0, L0 = self._frame
@@ -371,10 +374,7 @@ class MixtureREPS(SearchMethod):
         if context is not None:
             raise ValueError("MixtureREPS is not contextual: a MixturePolicy searches one "
                              "context")
-        theta, rewards = as_tensor(theta, "theta"), as_tensor(rewards, "rewards")
-        if theta.dim() != 2 or rewards.shape != theta.shape[:1]:
-            raise ValueError(f"MixtureREPS.update needs theta (N, P) and rewards (N,), got "
-                             f"{tuple(theta.shape)} and {tuple(rewards.shape)}")
+        theta, rewards = _checked_episodes("MixtureREPS", policy.components[0], theta, rewards)
         K = policy.num_components
         epsilon = self.epsilon
         if self.update_rule == "per_component":
@@ -405,6 +405,27 @@ class MixtureREPS(SearchMethod):
         self.info = {"eta": float(eta), "kl": float(fn.kl_to_uniform(weights)),
                      "ess": float(fn.effective_sample_size(weights)), "lost_support": lost}
         return MixturePolicy(mass.clamp_min(torch.finfo(mass.dtype).tiny).log(), components)
+
+
+def _checked_episodes(method: str, policy, theta, rewards, *, minimum: int = 1):
+    """``(theta, rewards)`` of an update, or a ``ValueError`` naming the method and the form.
+
+    θ (N, P) with the policy's P and rewards (N,) (or (N, 1)), both finite, N ≥ ``minimum``:
+    a loop of one's own (not :class:`~vptorch.PolicySearch`, which checks them) got
+    pycma's or torch's errors for a wrong P or N, and NaN rewards passed CMA-ES and PI^BB
+    unnoticed.
+    """
+    P = policy.event_shape[0]
+    theta = check_finite(as_tensor(theta, "theta"), "theta")
+    rewards = as_tensor(rewards, "rewards")
+    if rewards.dim() == 2 and rewards.shape[-1] == 1:
+        rewards = rewards.squeeze(-1)
+    if theta.dim() != 2 or theta.shape[1] != P or rewards.shape != theta.shape[:1] or \
+            theta.shape[0] < minimum:
+        raise ValueError(f"{method}.update needs theta (N, {P}) (this policy's P) and rewards "
+                         f"(N,) with N >= {minimum}, got {tuple(theta.shape)} and "
+                         f"{tuple(rewards.shape)}")
+    return theta, check_finite(rewards, "rewards")
 
 
 def _check_mixture(policy) -> None:
