@@ -130,6 +130,14 @@ def test_inputs_outside_their_domain_are_named():
             update(-2 * torch.eye(4, dtype=torch.float64))
         singular = torch.diag(torch.tensor([1.0, 1.0, 1.0, 0.0], dtype=torch.float64))
         update(singular)  # semi-definite (a fit with fewer episodes than parameters) is fine
+        # An asymmetric Σ was bounded as its lower triangle (eigvalsh reads one), and the
+        # step went towards the asymmetric matrix: a "covariance" that is none, returned.
+        asymmetric = torch.eye(4, dtype=torch.float64)
+        asymmetric[0, 1] = 0.5
+        with pytest.raises(ValueError, match="covariance_matrix must be symmetric, got a "
+                                             "relative asymmetry of 0.5"):
+            update(asymmetric)
+        update(asymmetric + asymmetric.T - torch.eye(4, dtype=torch.float64))  # symmetric
 
 
 def contextual_problem(rng, N=200, extra=0):

@@ -40,16 +40,22 @@ class EmptyBatchValidation:
             super()._validate_sample(value)  # type: ignore[misc]
 
 
+def check_symmetric(matrix: torch.Tensor, name: str) -> None:
+    """Raise ``ValueError`` naming ``matrix`` (…, P, P) unless it is symmetric to its dtype's
+    rounding, relative to its largest entry."""
+    # Relative to the largest entry, as torch's positive_definite constraint (atol 1e-6 on
+    # the entries): a fit that rounds to 5e-9 asymmetry in float64 is symmetric.
+    scale = matrix.abs().amax().clamp_min(torch.finfo(matrix.dtype).tiny)
+    asym = (matrix - matrix.mT).abs().amax()
+    if bool(asym > _SYMMETRY_TOLERANCE.get(matrix.dtype, 1e-6) * scale):
+        raise ValueError(f"{name} must be symmetric, got a relative asymmetry of "
+                         f"{float(asym / scale):.3g}")
+
+
 def cholesky_factor(covariance_matrix: torch.Tensor, name: str = "covariance_matrix"):
     """Cholesky factor of a symmetric positive-definite matrix, or a ``ValueError`` naming it."""
     check_finite(covariance_matrix, name)
-    # Relative to the largest entry, as torch's positive_definite constraint (atol 1e-6 on
-    # the entries): a fit that rounds to 5e-9 asymmetry in float64 is symmetric.
-    scale = covariance_matrix.abs().amax().clamp_min(torch.finfo(covariance_matrix.dtype).tiny)
-    asym = (covariance_matrix - covariance_matrix.mT).abs().amax()
-    if bool(asym > _SYMMETRY_TOLERANCE.get(covariance_matrix.dtype, 1e-6) * scale):
-        raise ValueError(f"{name} must be symmetric, got a relative asymmetry of "
-                         f"{float(asym / scale):.3g}")
+    check_symmetric(covariance_matrix, name)
     factor, info = torch.linalg.cholesky_ex(covariance_matrix)
     if bool((info != 0).any()):
         raise ValueError(f"{name} must be positive definite (its Cholesky factorisation failed)")

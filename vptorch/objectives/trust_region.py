@@ -13,7 +13,7 @@ import math
 import torch
 
 from .._checks import as_tensor, check_finite, check_positive
-from ..distributions import LinearGaussian
+from ..distributions import LinearGaussian, check_symmetric
 
 __all__ = ["decoupled_kl_update", "kl_bounded_update"]
 
@@ -39,6 +39,9 @@ class _KLSplit:
             raise ValueError(f"mean_matrix must have shape {tuple(old_A.shape)} and "
                              f"covariance_matrix ({P}, {P}), got {tuple(mean_matrix.shape)} and "
                              f"{tuple(covariance_matrix.shape)}")
+        # eigvalsh reads one triangle: an asymmetric Σ was bounded as its lower half, and the
+        # step returned towards the asymmetric one.
+        check_symmetric(covariance_matrix, "covariance_matrix")
         old_L = old.unbroadcasted_scale_tril
         if old_L.dim() > 2:
             old_L = old_L.reshape(-1, *old_L.shape[-2:])[0]
