@@ -73,7 +73,7 @@ from ._checks import (
     check_positive,
 )
 from .rotations import as_rotation, right_jacobian_inverse, rotation_log
-from .viapoints import condition_gaussian, warn_at_start
+from .viapoints import condition_gaussian, idle_at_start, warn_idle_at_start
 
 __all__ = ["CartesianFit", "CartesianViaPoint", "cartesian_innovation", "condition_cartesian"]
 
@@ -315,9 +315,9 @@ def _checked(policy, via_points, what: str) -> list[CartesianViaPoint]:
         if via.time > limit:
             raise ValueError(f"via_points[{i}].time = {via.time} is outside the movement "
                              f"[0, {dmp.duration}]")
-    times = [v.time for v in via_points]
-    if 0.0 in times:  # q(0) = y0: the tool starts where the start state puts it
-        warn_at_start(times, [0] * len(times), stacklevel=3)  # at condition_cartesian's caller
+    idle = idle_at_start(via_points)  # q(0) = y0: the tool starts where the start state puts it
+    if idle:
+        warn_idle_at_start(idle, stacklevel=3)  # at condition_cartesian's caller
     return via_points
 
 

@@ -391,20 +391,22 @@ def idle_at_start(via_points: Sequence) -> list[int]:
             and _cannot_move(t, getattr(via, "derivative", 0))]
 
 
+_AT_START = "at t = 0 cannot move the policy"  # the warning's words, and what silences it
+
+
 def warn_idle_at_start(idle: list[int], stacklevel: int) -> None:
     """The warning of :func:`warn_at_start` for the via-points of indices ``idle``;
     ``stacklevel`` counts as :func:`warnings.warn`'s would, called where this is called."""
-    warnings.warn(f"via_points {idle} at t = 0 cannot move the policy: the movement starts "
-                  "at its start state (y0, ẏ0) whatever θ; give them a time > 0, or "
-                  "another start state", RuntimeWarning, stacklevel=stacklevel + 1)
+    warnings.warn(f"via_points {idle} {_AT_START}: the movement starts at its start state "
+                  "(y0, ẏ0) whatever θ; give them a time > 0, or another start state",
+                  RuntimeWarning, stacklevel=stacklevel + 1)
 
 
 @contextlib.contextmanager
 def start_warnings_silenced():
     """Within: no :func:`warn_at_start` warnings (a caller that has given its own once)."""
     with warnings.catch_warnings():
-        warnings.filterwarnings("ignore", r"via_points .* at t = 0 cannot move the policy",
-                                RuntimeWarning)
+        warnings.filterwarnings("ignore", rf"via_points .* {_AT_START}", RuntimeWarning)
         yield
 
 
