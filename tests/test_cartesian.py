@@ -76,6 +76,17 @@ def test_tight_via_point_is_reached_as_mujoco_measures_it(kin, prior, mj, orient
         assert angle < 1e-3
 
 
+
+@pytest.mark.parametrize("target", [[0.55, 0.0, 0.33], [0.4, 0.4, 0.5], [0.3, -0.5, 0.2],
+                                    [0.6, 0.2, 0.6]])
+def test_far_targets_are_reached_in_a_dozen_linearisations(kin, prior, mj, target):
+    """1.0–1.2 m from the prior's path at σ = 0.1 mm: 11–14 linearisations here (the second-
+    order correction the wrong way round needs 12–22)."""
+    posterior, fit = condition_cartesian(prior, [CartesianViaPoint(0.5, target, 1e-8, kin)])
+    assert fit.converged and fit.iterations <= 16
+    p, _ = mujoco_tip(mj, joints_at(posterior, 0.5).numpy())
+    assert np.linalg.norm(p - np.array(target)) < 1e-6
+
 @pytest.mark.parametrize("tolerance, relative", [(1e-6, 1e-3), (1e-10, 1e-6)])
 def test_posterior_mean_is_a_stationary_point_of_the_posterior(kin, prior, tolerance, relative):
     """∇f = 0 at the mode, f written out here: ½‖L⁻¹(θ − μ)‖² + ½‖p* − FK(q(θ))‖²/σ²."""
@@ -219,7 +230,56 @@ def test_unreachable_point_warns_with_the_residual_and_stays_finite(kin, prior):
     # pose's own tool (the IK keeps its nearest iterate), which the mean tool's miss is.
     said = [str(w.message) for w in caught if "out of the arm's reach" in str(w.message)]
     nearest = float(re.search(r"no nearer than ([0-9.e+-]+) m", said[0]).group(1))
-    assert 1.0 < nearest <= float(fit.position_error[0]) * (1 + 1e-3)
+    assert 1.0 < nearest <= float(f"{float(fit.position_error[0]):.3g}")  # as rounded
+
+
+@pytest.fixture(scope="module")
+def out_of_reach(kin, prior, mj):
+    """A point 3 m away (the arm reaches ~1.4 m), and the mode of f for it written out with
+    MuJoCo's kinematics, found by SciPy's trust-region reflective least squares (not the
+    library's MINPACK Levenberg–Marquardt) from the prior's mean."""
+    from scipy.optimize import least_squares
+
+    via = CartesianViaPoint(0.5, [3.0, 0.0, 0.5], 1e-6, kin)
+    L, mu = prior.scale_tril.numpy(), prior.loc.numpy()
+
+    def f(theta):
+        white = np.linalg.solve(L, theta - mu)
+        r = mujoco_residual(mj, prior, via, theta)
+        return 0.5 * (white @ white + (r**2).sum() / 1e-6)
+
+    def whitened_residuals(u):
+        return np.concatenate([u, mujoco_residual(mj, prior, via, mu + L @ u) / 1e-3])
+
+    u = least_squares(whitened_residuals, np.zeros(mu.size), method="trf").x
+    return via, f, f(mu + L @ u)
+
+
+@pytest.mark.parametrize("max_iterations", [1, 2])
+def test_an_unconverged_fit_still_ends_at_the_best_compromise(prior, mj, out_of_reach,
+                                                              max_iterations):
+    """Out of reach, with the iterations cut short: the mean is the mode of f to 1e-3, and
+    no worse than the Gauss–Newton point of its last linearisation, which no line search
+    tried. (Runs used to be compared at those points while the mean was centred at the last
+    accepted one: out of reach, that kept a run at 2.6 times the mode's f.)"""
+    via, f, mode = out_of_reach
+    with pytest.warns(RuntimeWarning) as caught:
+        posterior, fit = condition_cartesian(prior, [via], max_iterations=max_iterations)
+    assert not fit.converged and any("not converged" in str(w.message) for w in caught)
+    best = f(posterior.loc.numpy())
+    assert best <= mode * (1 + 1e-3)
+    # The Gauss–Newton point of the fit's last linearisation (at q_k, with J_k: the prior
+    # conditioned on H θ = H θ_k + r(θ_k), H = J_k M, in NumPy) is no better.
+    L, mu = prior.scale_tril.numpy(), prior.loc.numpy()
+    cov = L @ L.T
+    M, c = prior.dmp.linear_map(torch.tensor([via.time]), prior.y0)  # q(t*) = M θ + c
+    q, J = fit.configuration[0].numpy(), fit.jacobian[0, :3].numpy()
+    H = J @ M[0].numpy()
+    p, _ = mujoco_tip(mj, q)
+    target = J @ (q - c[0].numpy()) + (via.position.numpy() - p)
+    gain = cov @ H.T @ np.linalg.inv(H @ cov @ H.T + 1e-6 * np.eye(3))
+    newton = f(mu + gain @ (target - H @ mu))
+    assert best <= newton * (1 + 1e-9)
 
 
 def test_reachable_point_does_not_warn(kin, prior):
@@ -316,6 +376,37 @@ def test_innovation_is_the_linearisation_at_the_mean(kin, prior, mj, orientation
                    for e in np.eye(mu.size)], -1)  # −∂r/∂θ
     np.testing.assert_allclose(H.numpy(), fd, atol=1e-6 * np.abs(fd).max())
     np.testing.assert_array_equal(S.numpy(), via.noise.numpy())
+
+
+def test_a_pose_mode_is_stationary_with_each_rows_own_variance(kin, prior, mj):
+    """∇f = 0 at the mode of a pose via-point whose position is loose (σ² = 1e-4 m²) and
+    orientation tight (σ_ω² = 1e-6 rad²), f written out with MuJoCo's kinematics and
+    SciPy's rotation log, its gradient by central differences; and the fit's errors are
+    MuJoCo's distance and SciPy's angle at the posterior mean."""
+    variance, orientation_variance = 1e-4, 1e-6
+    via = CartesianViaPoint(0.5, HOLE, variance, kin, orientation=PEG_DOWN,
+                            orientation_variance=orientation_variance)
+    posterior, fit = condition_cartesian(prior, [via], tolerance=1e-10, max_iterations=60)
+    assert fit.converged
+    noise = np.array([variance] * 3 + [orientation_variance] * 3)
+    L, mu = prior.scale_tril.numpy(), prior.loc.numpy()
+
+    def f(theta):
+        white = np.linalg.solve(L, theta - mu)
+        r = mujoco_residual(mj, prior, via, theta)
+        return 0.5 * (white @ white + (r**2 / noise).sum())
+
+    mode, step = posterior.loc.numpy(), 1e-6
+    grad = np.array([(f(mode + step * e) - f(mode - step * e)) / (2 * step)
+                     for e in np.eye(mode.size)])
+    pull = np.linalg.solve(L.T, np.linalg.solve(L, mode - mu))  # the prior's gradient
+    assert np.linalg.norm(grad) < 1e-3 * np.linalg.norm(pull)
+    r = mujoco_residual(mj, prior, via, mode)
+    np.testing.assert_allclose(float(fit.position_error[0]), np.linalg.norm(r[:3]),
+                               rtol=0, atol=2e-8)  # MJCF vs URDF: nm
+    np.testing.assert_allclose(float(fit.orientation_error[0]), np.linalg.norm(r[3:]),
+                               rtol=0, atol=2e-8)
+    assert np.linalg.norm(r[:3]) > 1e-4  # the loose position is not pinned: z counts too
 
 
 def linear_distance(H, r, S, cov):

@@ -1,5 +1,6 @@
 """The torchrl adapter, checked with torchrl's own check_env_specs on the real tasks."""
 
+import numpy as np
 import torch
 from torchrl.envs.utils import check_env_specs
 
@@ -37,6 +38,24 @@ def test_contextual_letters_env_feeds_the_reps_loss():
     loss = REPSLoss(policy, epsilon=0.5)
     loss.set_keys(reward=("next", "reward"))
     assert torch.isfinite(loss(out)["loss_policy"])
+
+
+def test_the_seed_sets_the_contexts_drawn():
+    """set_seed(s) replays the contexts of s, and another seed draws others."""
+    task = LetterTask(contextual=True, num_steps=50)
+    env = EpisodicEnv(task, task.dmp.num_params, contexts=task.sample_contexts, num_features=5,
+                      batch_size=(4,))
+
+    def contexts(seed):
+        env.set_seed(seed)
+        return env.reset()["context"]
+
+    first = contexts(1)
+    assert torch.equal(contexts(1), first)
+    assert not torch.equal(contexts(2), first)
+    # The reference: the sampler itself, from a generator seeded alike.
+    np.testing.assert_array_equal(
+        first.numpy(), task.sample_contexts(4, torch.Generator().manual_seed(1)).numpy())
 
 
 def test_bad_settings_tasks_and_context_samplers_are_named():

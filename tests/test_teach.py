@@ -130,7 +130,7 @@ BAD_REQUESTS = [
     *(("/api/via-points", via_body(**extra), field) for extra, field in (
         ({"time_std": 0}, "time_std"), ({"time_std": "a"}, "time_std"),
         ({"time_std": 5}, "time_std"), ({"time_window": [0.6, 0.2]}, "time_window"),
-        ({"time_window": 0.2}, "time_window"),
+        ({"time_window": 0.2}, "time_window"), ({"time_window": [0.4, 0.4]}, "time_window"),
         ({"time_std": 0.1, "time_window": [0.2, 0.6]}, "time_window"),
         ({"position": [1e300, 2]}, "position"), ({"position": [1, -1e10]}, "position"),
         ({"position": [1e10], "dofs": [1]}, "position"),

@@ -42,9 +42,10 @@ that takes ~11 linearisations and ~40 ms. Several via-points that each pull far 
 prior's path can leave Gauss–Newton in a curved valley of f; if it has not converged
 within ``max_iterations``, MINPACK's Levenberg–Marquardt (``scipy.optimize.least_squares``)
 finds the mode and Gauss–Newton polishes it at σ² from the start (~0.2–0.6 s for two such
-points; the homotopy there would loosen σ first and leave the mode, as it did until this
-version: a 5 cm correction of a narrow learnt policy at σ = 1 mm stopped at f = 137, 1.6 cm
-from the point, against the mode's f = 45 and 3.4 mm). Narrow learnt policies are where
+points; ~2 s out of reach, where it stops after 30 P evaluations). The homotopy there would
+loosen σ first and leave the mode, as an earlier version did (a 5 cm correction of a narrow
+learnt policy at σ = 1 mm stopped at f = 137, 1.6 cm from the point, against the mode's
+f = 45 and 3.4 mm). Narrow learnt policies are where
 this happens: there σ² is stiff against Σ and plain Gauss–Newton stalls. A target
 missed by more than 3 σ is checked with the IK: out of reach, it warns. Orientation errors
 are principal, log(R* Rᵀ) of angle ≤ π (:func:`~vptorch.rotations.rotation_log`); where the
@@ -251,12 +252,7 @@ def condition_cartesian(policy, via_points, *, max_iterations: int = 20,
     reach = None
     if bool((result.errors[0] > 3 * model.sigma).any()):  # out of reach, or the prior wins
         reach = model.reach_errors(result.configuration)
-    mean_matrix = result.mean_matrix
-    if not result.converged:  # centre the last linearisation's posterior at the best point
-        shift = result.theta - _at_context(mean_matrix, policy)
-        mean_matrix = mean_matrix + torch.nn.functional.pad(
-            shift.unsqueeze(-1), (F - 1, 0))
-    posterior = policy.with_parameters(mean_matrix, result.scale_tril)
+    posterior = policy.with_parameters(result.mean_matrix, result.scale_tril)
     position_error, orientation_error = model.errors(posterior.loc.detach())
     fit = CartesianFit(result.iterations, result.converged, position_error, orientation_error,
                        result.configuration, result.jacobian)
@@ -323,7 +319,7 @@ def _checked(policy, via_points, what: str) -> list[CartesianViaPoint]:
 
 class _Result(NamedTuple):
     theta: torch.Tensor  # the last accepted point
-    mean_matrix: torch.Tensor
+    mean_matrix: torch.Tensor  # its posterior's, centred at theta unless converged
     scale_tril: torch.Tensor
     iterations: int
     converged: bool
@@ -383,8 +379,16 @@ class _Solver:
             elif alpha < 0.25:
                 level = min(level * 10, 1.0)
             previous = residual if final else None
+        loc = _at_context(mean_matrix, policy)
+        if not converged:
+            # The last linearisation's Gauss–Newton point was never tried by a line search:
+            # its posterior is centred at the last accepted point instead, and runs are
+            # compared there (comparing at the one and returning the other kept the worse
+            # run: out of reach, f 2.6 times the mode's).
+            mean_matrix = mean_matrix + torch.nn.functional.pad(
+                (theta - loc).unsqueeze(-1), (mean_matrix.shape[-1] - 1, 0))
+            loc = theta
         with torch.no_grad():
-            loc = _at_context(mean_matrix, policy)
             objective = float(model.objective(loc, model.noise))
             errors = model.errors(loc)
         return _Result(theta, mean_matrix, scale_tril, iterations, converged, objective,
@@ -526,7 +530,12 @@ class _Model:
         return [theta + self.scale_tril @ u]
 
     def least_squares(self, theta: torch.Tensor) -> torch.Tensor:
-        """The mode of f from θ by MINPACK's Levenberg–Marquardt, in whitened coordinates."""
+        """The mode of f from θ by MINPACK's Levenberg–Marquardt, in whitened coordinates.
+
+        At most 30 P evaluations: the hard reachable cases measured take 180–940, while for a
+        point out of reach LM crawls along the stretched arm's valley to any limit (f lower
+        by 2e-5 relative after 4,900 evaluations, 7 s, than after 1,000, 1.5 s).
+        """
         from scipy.optimize import least_squares
 
         L, mean = self.scale_tril.detach(), self.mean.detach()
@@ -550,7 +559,7 @@ class _Model:
 
         start = self.whitened(theta.detach() - mean).cpu().numpy()
         solution = least_squares(residuals, start, jac=jacobian, method="lm", xtol=1e-12,
-                                 ftol=1e-12, gtol=1e-12, max_nfev=100 * size)
+                                 ftol=1e-12, gtol=1e-12, max_nfev=30 * size)
         return point(solution.x)
 
     def best(self, theta: torch.Tensor, steps: torch.Tensor, noise) -> int | None:
