@@ -139,6 +139,25 @@ MUTANTS = [
     ('vptorch/teach/requests.py', 'if not -10 * size <= value <= 11 * size:', 'if not -10 * size <= value:', 'tests/test_teach.py'),
     ('vptorch/teach/requests.py', 'if not 0 <= t0 < t1 <= duration:', 'if not 0 <= t0 <= t1 <= duration:', 'tests/test_teach.py'),
     ('vptorch/cartesian.py', 'ftol=1e-12, gtol=1e-12, max_nfev=30 * size)', 'ftol=1e-12, gtol=1e-12, max_nfev=2 * size)', 'tests/test_cartesian.py'),
+    # Session 19, second round: policies, the IK, fingerprints, checksums, the letters studio.
+    ('vptorch/policy.py', 'posterior = self.condition(fixed) if fixed else self', 'posterior = self', 'tests/test_timing.py tests/test_viapoints.py'),
+    ('vptorch/policy.py', 'block = self.dmp.basis_map(times, derivative).to(self.loc.dtype)', 'block = self.dmp.basis_map(times, 0).to(self.loc.dtype)', 'tests/test_distributions.py tests/test_viapoints.py tests/test_dmp.py'),
+    ('vptorch/policy.py', '            mean[:, 0] = goal_mean', '            mean[:, -1] = goal_mean', 'tests/test_distributions.py tests/test_viapoints.py tests/test_mixture.py'),
+    ('vptorch/policy.py', 'return kind.condition_policy(prior.condition(linear), others)', 'return kind.condition_policy(prior, others)', 'tests/test_cartesian.py'),
+    ('vptorch/kinematics.py', '            success &= rotation_log(rotation @ R.mT).norm(dim=-1) <= 10 * tolerance\n', '', 'tests/test_kinematics.py'),
+    ('vptorch/kinematics.py', 'lam = damping * (size / 0.05).clamp(1e-3, 1.0)', 'lam = damping', 'tests/test_kinematics.py'),
+    ('vptorch/kinematics.py', 'return p, J @ cov_q @ J.mT', 'return p, J @ cov_q', 'tests/test_kinematics.py tests/test_cartesian.py tests/test_teach_insertion.py'),
+    ('vptorch/search.py', '"kl_bound": self.kl_bound, "covariance_kl_bound": self.covariance_kl_bound,', '', 'tests/test_search.py'),
+    ('vptorch/search.py', '            "initial_policy": digest(*_parameters(self.policy)),\n', '', 'tests/test_search.py'),
+    ('vptorch/search.py', '            fingerprint["max_components"] = self.max_components\n', '            pass\n', 'tests/test_search.py tests/test_mixture.py'),
+    ('vptorch/search.py', '            "fit_options": options,', '', 'tests/test_search.py'),
+    ('vptorch/search.py', '"correction_radius": self.correction_radius,', '', 'tests/test_search.py'),
+    ('vptorch/checkpoint.py', '            h.update(str((value.dtype, tuple(value.shape))).encode())\n', '', 'tests/test_search.py'),
+    ('vptorch/checkpoint.py', 'differing = [k for k in fields if stored.get(k) != current.get(k)]', 'differing = [k for k in fields if k in stored and stored.get(k) != current.get(k)]', 'tests/test_search.py'),
+    ('vptorch/teach/letters.py', 'variance = min(g["variance"] for g in group)', 'variance = max(g["variance"] for g in group)', 'tests/test_teach.py'),
+    ('vptorch/teach/letters.py', 'if distinct >= phis.shape[1]:', 'if distinct > phis.shape[1]:', 'tests/test_teach.py'),
+    ('vptorch/teach/letters.py', 'std = covariance.diagonal(dim1=-2, dim2=-1).clamp_min(0).sqrt()', 'std = covariance.diagonal(dim1=-2, dim2=-1).clamp_min(0)', 'tests/test_teach.py'),
+    ('vptorch/distributions.py', '            self.context.expand(batch_shape + (self.num_features,)),', '            self.context,', 'tests/test_distributions.py tests/test_mixture.py'),
 ]
 
 

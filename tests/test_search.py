@@ -11,6 +11,7 @@ from vptorch import (
     CheckpointError,
     CheckpointMismatchError,
     DMPPolicy,
+    MixturePolicy,
     PolicySearch,
     ScheduledTeacher,
     SimulatedTeacher,
@@ -392,6 +393,52 @@ def test_a_checkpoint_of_another_run_is_refused_naming_the_fields(tmp_path):
                      fit_options={"min_variance": 1e-6}).run(
             3, checkpoint=path, progress=False)
     small_search().run(3, checkpoint=path, progress=False)  # the same run resumes
+
+
+@pytest.mark.parametrize("option, value", [
+    ("kl_bound", 0.1), ("covariance_kl_bound", 0.05), ("correction_radius", 2.0),
+    ("correction_deformation", True)])
+def test_each_search_option_is_part_of_the_run(tmp_path, option, value):
+    """A checkpoint written without the option is another run's for a search with it."""
+    path = tmp_path / "run.pt"
+    small_search().run(1, checkpoint=path, progress=False)
+    with pytest.raises(CheckpointMismatchError, match=rf"{option}: checkpoint"):
+        small_search(**{option: value}).run(2, checkpoint=path, progress=False)
+
+
+def test_a_mixtures_component_cap_is_part_of_the_run(tmp_path):
+    """max_components enters the fingerprint only when set: a checkpoint without it is
+    another run's for a search with it, and one with another cap likewise."""
+    path = tmp_path / "run.pt"
+
+    def mixture_search(**kwargs):
+        mixture = MixturePolicy.around_samples(prior7(), 2,
+                                               generator=torch.Generator().manual_seed(0))
+        return PolicySearch(mixture, quadratic, samples=30, epsilon=0.5,
+                            fit_options={"min_variance": 1e-6}, **kwargs)
+
+    mixture_search().run(1, checkpoint=path, progress=False)
+    for cap in (4, 8):
+        with pytest.raises(CheckpointMismatchError, match="max_components: checkpoint None"):
+            mixture_search(max_components=cap).run(2, checkpoint=path, progress=False)
+    path.unlink()
+    mixture_search(max_components=4).run(1, checkpoint=path, progress=False)
+    with pytest.raises(CheckpointMismatchError, match="max_components: checkpoint 4, this run 8"):
+        mixture_search(max_components=8).run(2, checkpoint=path, progress=False)
+
+
+@pytest.mark.parametrize("change", ["reshaped", "reinterpreted"])
+def test_a_tensor_stored_with_another_shape_or_type_is_damage(tmp_path, change):
+    """The same bytes as another shape ((49, 1) as (1, 49)) or type (float64 as int64) fail
+    the checksum: it covers each tensor's dtype and shape, not only its bytes."""
+    path = tmp_path / "run.pt"
+    small_search().run(1, checkpoint=path, progress=False)
+    state = torch.load(path, weights_only=True)
+    A = state["mean_matrix"]
+    state["mean_matrix"] = A.reshape(1, -1) if change == "reshaped" else A.view(torch.int64)
+    torch.save(state, path)
+    with pytest.raises(CheckpointError, match="checksum does not match"):
+        small_search().run(2, checkpoint=path, progress=False)
 
 
 def damaged_copies(data: bytes, generator_state: bytes) -> dict:

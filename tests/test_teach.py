@@ -387,18 +387,32 @@ def test_contextual_via_points_become_models(tmp_path):
     # Five contexts at one time: one least-squares model, recovering the exact one.
     session.reset()
     rng = np.random.default_rng(0)
-    for _ in range(5):
+    for variance in (0.04, 0.01, 0.09, 0.04, 0.04):
         c = {"rotation": float(rng.uniform(-45, 45)), "scale_x": float(rng.uniform(0.6, 1.4)),
              "scale_y": float(rng.uniform(0.6, 1.4))}
         y = task.letters.transform(point.position[None], task.context_features(c)[None])[0, 0]
-        session.add_via_point({"time": point.time, "position": y.tolist(), "variance": 0.01,
-                               "context": c})
+        session.add_via_point({"time": point.time, "position": y.tolist(),
+                               "variance": variance, "context": c})
     (model,) = task.models(session.via_points)
     exact = task.letters.via_point_models(10)[3].position
     torch.testing.assert_close(model.position, exact, rtol=1e-9, atol=1e-9)
+    # The model is as sure as the surest of the points it fits (all agree with it here).
+    np.testing.assert_allclose(model.variance.numpy(), 0.01)
     for bad in (math.nan, 10**400, True, "30"):
         with pytest.raises(TeachingError, match="context.rotation"):
             session.set_context({"rotation": bad, "scale_x": 1, "scale_y": 1})
+
+
+def test_the_picture_draws_the_standard_deviation_of_the_sampled_paths(task):
+    """``std`` (px) against 20,000 paths sampled by the test: within 3 % (the sampling error
+    of a standard deviation is 0.5 % here), at every drawn time but the start."""
+    policy = task.prior.condition(task.letters.via_points(10)[:3])
+    picture = task.picture(policy, None)
+    times = torch.tensor(picture["times"])
+    paths = policy.dmp.positions(policy.sample((20_000,), generator=torch.Generator()
+                                               .manual_seed(1)), times, policy.y0)
+    drawn, sampled = np.array(picture["std"])[1:], paths.std(0).numpy()[1:]
+    np.testing.assert_allclose(drawn, sampled, rtol=0.03, atol=1e-3)
 
 
 def test_a_correction_prior_session_replays_and_widens_only_a_narrow_policy(task):

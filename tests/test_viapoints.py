@@ -638,3 +638,56 @@ def test_a_near_exact_row_repeated_more_often_than_parameters_is_one_row():
     noise = torch.full((13,), 1e-30, dtype=torch.float64)
     exact = exact_posterior(A, L, H13, offset13, targets13, noise, digits=150)
     assert_exact(condition_gaussian(A, L, H13, offset13, targets13, noise), exact, rtol=1e-13)
+
+
+def test_fixed_and_uncertain_via_points_in_one_call_condition_on_both():
+    """In any order, one call equals the fixed ones first and then the uncertain one (the
+    likelihoods multiply), and the fixed one is reached (σ = 1e-3)."""
+    dmp = DMP(2, 10)
+    prior = DMPPolicy.from_prior(dmp, goal_variance=1.0, weight_variance=100.0,
+                                 y0=torch.zeros(2))
+    fixed = ViaPoint(0.3, [0.5, -0.2], 1e-6)
+    unsure = ViaPoint(0.7, [0.1, 0.4], 1e-4, time_std=0.05)
+    one_by_one = prior.condition([fixed]).condition([unsure])
+    for order in ([fixed, unsure], [unsure, fixed]):
+        both = prior.condition(order)
+        torch.testing.assert_close(both.mean_matrix, one_by_one.mean_matrix, rtol=1e-12,
+                                   atol=1e-12)
+        torch.testing.assert_close(both.covariance_matrix, one_by_one.covariance_matrix,
+                                   rtol=1e-12, atol=1e-12)
+        reached = both.mean_trajectory(torch.tensor([0.3]))[0]
+        assert float((reached - torch.tensor([0.5, -0.2])).abs().max()) < 1e-2
+
+
+@pytest.mark.parametrize("derivative", [0, 1, 2])
+def test_trajectory_moments_of_each_derivative_against_autograd(rng, derivative):
+    """Cov y^(k)(t) = J Σ Jᵀ with J = ∂y^(k)(t)/∂θ by autograd through the DMP's map."""
+    dmp = DMP(2, 5)
+    policy = random_policy(rng, dmp)
+    times = torch.tensor([0.1, 0.45, 0.8])
+    mean, cov = policy.trajectory_moments(times, derivative)
+
+    def path(theta):
+        return dmp.trajectory(theta, times, policy.y0, policy.yd0, derivative)
+
+    J = torch.autograd.functional.jacobian(path, policy.loc)  # (T, D, P)
+    expected = torch.einsum("tip,pq,tjq->tij", J, policy.covariance_matrix, J)
+    torch.testing.assert_close(cov, expected, rtol=1e-10, atol=1e-10 * float(expected.abs().max()))
+    torch.testing.assert_close(mean, path(policy.loc), rtol=0, atol=0)
+
+
+def test_from_prior_puts_the_goal_mean_where_the_movement_ends():
+    """The DMP's goal g is θ_j's first entry: the mean path of from_prior(goal_mean=g)
+    is Eq. (1)'s solution (DOP853, conftest.ode_solve) with that goal and no forcing."""
+    from conftest import ode_solve
+
+    dmp = DMP(2, 6)
+    y0, goal = torch.tensor([0.2, -0.1]), torch.tensor([1.0, 0.5])
+    prior = DMPPolicy.from_prior(dmp, goal_variance=0.01, weight_variance=400.0, y0=y0,
+                                 goal_mean=goal)
+    times = dmp.time_grid(20)
+    theta = torch.zeros(2, 7)
+    theta[:, 0] = goal
+    reference, _, _ = ode_solve(dmp, theta.reshape(-1), times, y0, torch.zeros(2))
+    np.testing.assert_allclose(prior.mean_trajectory(times).numpy(), reference, rtol=1e-8,
+                               atol=1e-9)
