@@ -4,8 +4,9 @@ A test that cannot fail is a defect. Each entry below plants one bug (a sign, a 
 wrong axis, a forgotten reset) in the library, runs the tests that should catch it and puts
 the source back. Every mutant must be killed; a survivor names a test to write. Left out, as
 equivalent: changes below float64's rounding (J_r⁻¹'s φ⁴ series term), changes of which
-draw gets which component (same distribution), a slower IK step (same answer), and
-``deform_for``'s division by Φ's last feature (conditioning now requires it to be 1).
+draw gets which component (same distribution), a slower IK step (same answer),
+``deform_for``'s division by Φ's last feature (conditioning now requires it to be 1), and a
+studio's reset that keeps the search's history (the session never reads it).
 
     python tests/mutants.py            # every mutant (about 10 minutes on 2 cores)
     python tests/mutants.py letters    # those whose file path contains "letters"
@@ -158,6 +159,17 @@ MUTANTS = [
     ('vptorch/teach/letters.py', 'if distinct >= phis.shape[1]:', 'if distinct > phis.shape[1]:', 'tests/test_teach.py'),
     ('vptorch/teach/letters.py', 'std = covariance.diagonal(dim1=-2, dim2=-1).clamp_min(0).sqrt()', 'std = covariance.diagonal(dim1=-2, dim2=-1).clamp_min(0)', 'tests/test_teach.py'),
     ('vptorch/distributions.py', '            self.context.expand(batch_shape + (self.num_features,)),', '            self.context,', 'tests/test_distributions.py tests/test_mixture.py'),
+    # Session 19, third round: the three studios' pictures and the session's bookkeeping.
+    ('vptorch/teach/obstacle.py', 'out.append(ViaPoint(g["time"], position, g["variance"] / PIXELS**2,', 'out.append(ViaPoint(g["time"], position, g["variance"] / PIXELS,', 'tests/test_teach_obstacle.py'),
+    ('vptorch/teach/obstacle.py', 'ORIGIN[1] - value / PIXELS', 'ORIGIN[1] + value / PIXELS', 'tests/test_teach_obstacle.py'),
+    ('vptorch/teach/obstacle.py', 'stds = covariances.diagonal(dim1=-2, dim2=-1).clamp_min(0).sqrt() * PIXELS', 'stds = covariances.diagonal(dim1=-2, dim2=-1).clamp_min(0).sqrt()', 'tests/test_teach_obstacle.py'),
+    ('vptorch/teach/obstacle.py', '"mean": rounded(means[heaviest], 4),', '"mean": rounded(means[0], 4),', 'tests/test_teach_obstacle.py'),
+    ('vptorch/teach/insertion.py', 'std = covariance.diagonal(dim1=-2, dim2=-1).clamp_min(0).sqrt()', 'std = covariance.diagonal(dim1=-2, dim2=-1).clamp_min(0)', 'tests/test_teach_insertion.py'),
+    ('vptorch/teach/session.py', '        self._redo.clear()\n', '', 'tests/test_teach.py tests/test_teach_obstacle.py'),
+    ('vptorch/teach/session.py', 'others = models[:i] + models[i + 1:]', 'others = models', 'tests/test_teach.py tests/test_teach_obstacle.py'),
+    ('vptorch/teach/session.py', '            with self._lock:\n                self._apply_pending()\n                self._record({"action": "learned"', '            with self._lock:\n                self._record({"action": "learned"', 'tests/test_teach.py tests/test_teach_obstacle.py'),
+    ('vptorch/teach/session.py', 'if departed is None and logged is not None and self.rewards[-1] != logged:', 'if False:', 'tests/test_teach.py tests/test_teach_obstacle.py tests/test_train_scripts.py'),
+    ('vptorch/teach/session.py', 'self._taught = self._taught + self._given', 'self._taught = self._given', 'tests/test_teach.py tests/test_teach_obstacle.py'),
 ]
 
 

@@ -100,6 +100,12 @@ def test_undo_redo_and_reset_restore_policies_exactly(studio, task):
     status, state = call(studio, "/api/reset", {})
     assert status == 200 and state["via_points"] == [] and session.policy is task.prior
     assert call(studio, "/api/undo", {})[0] == 200 and session.policy is one
+    # A new action after an undo starts a new branch: the undone one cannot come back.
+    call(studio, "/api/undo", {})
+    call(studio, "/api/via-points", word_point(task, index=7))
+    status, answer = call(studio, "/api/redo", {})
+    assert status == 400 and answer["field"] == "redo" and not call(studio, "/api/state")[1][
+        "can_redo"]
 
 
 def via_body(**fields) -> bytes:
@@ -292,6 +298,50 @@ def test_a_via_point_at_an_uncertain_time_replays_and_reports_when(task):
             other.add_via_point({"time": 0.5, "position": [40.0, 10.0], "variance": 1.0,
                                  "time_std": 0.05})
         assert err.value.field == field and other.via_points == []
+
+
+def test_when_a_via_point_is_passed_is_asked_of_the_policy_given_the_others(task):
+    """The time posterior shown for an uncertain via-point is the policy conditioned on the
+    other via-points (not on itself), as DMPPolicy.via_point_time_posterior reports it."""
+    session = TeachingSession(task, seed=4, samples=40)
+    taught = task.letters.via_points(30)
+    others = [{"time": v.time, "position": v.position.tolist(), "variance": 1.0}
+              for v in taught[:12] + taught[13:]]
+    unsure = {"time": taught[12].time + 0.03, "position": taught[12].position.tolist(),
+              "variance": 1.0, "time_std": 0.05}
+    for record in [*others[:5], unsure, *others[5:]]:
+        session.add_via_point(record)
+    (shown,) = [v for v in session.state()["via_points"] if "time_posterior" in v]
+    given = task.prior.condition([ViaPoint(r["time"], r["position"], r["variance"])
+                                  for r in others])
+    at = given.via_point_time_posterior(ViaPoint(unsure["time"], unsure["position"], 1.0,
+                                                 time_std=0.05))
+    np.testing.assert_allclose(shown["time_posterior"]["density"], at.density.numpy(),
+                               rtol=0, atol=2e-6)  # the page's 6 decimals
+
+
+def test_a_via_point_posted_during_the_last_iteration_is_applied_when_learning_ends():
+    """A teacher posts a via-point while the only iteration runs (from inside it, so the
+    timing is certain): it waits, and is applied when the run ends, not left pending until
+    the next one."""
+
+    class Posting(LetterTeaching):
+        session, answer = None, None
+
+        def reward(self, theta, context=None):
+            if self.session is not None and self.session.running and self.answer is None:
+                self.answer = self.session.add_via_point(word_point(self))
+            return super().reward(theta, context)
+
+    task = Posting()
+    session = task.session = TeachingSession(task, seed=2, samples=40)
+    session.learn(1)
+    session.wait()
+    assert task.answer == {"applied": False, "pending": 1}
+    state = session.state()
+    assert state["pending"] == 0 and len(state["via_points"]) == 1 and not state["running"]
+    late = [e for e in session.log if e["action"] == "via_point"]
+    assert len(late) == 1 and late[0]["during_learning"] and late[0]["iteration"] == 1
 
 
 def test_the_log_file_is_written_as_it_grows(task, tmp_path):

@@ -120,6 +120,30 @@ def test_session_replays_exactly(task, tmp_path):
                                rtol=0, atol=0)
 
 
+def test_the_tube_is_the_tips_standard_deviation(task):
+    """``tip_std`` (linearised) against 20,000 tip paths of a narrow policy sampled by the
+    test through MuJoCo's kinematics: the tube's radius within 3 %."""
+    narrow = task.prior.with_parameters(task.prior.mean_matrix, task.prior.scale_tril * 0.01)
+    picture = task.picture(narrow)
+    times = torch.tensor(picture["times"])
+    joints = narrow.sample_trajectories(times, (20_000,),
+                                        generator=torch.Generator().manual_seed(3))
+    model = build_model()
+    data = mujoco.MjData(model)
+    step = 10  # every tenth drawn time
+    tips = np.empty((joints.shape[0], len(range(0, len(times), step)), 3))
+    for n, path in enumerate(joints[:, ::step].numpy()):
+        for i, q in enumerate(path):
+            data.qpos[:] = q
+            mujoco.mj_kinematics(model, data)
+            tips[n, i] = data.site("tip").xpos
+    # The tube's radius, √(Σ σ_i²): the axes along which J moves the tip dominate it (along
+    # the others the linearisation's std is small, and second-order terms show).
+    drawn = np.linalg.norm(np.array(picture["tip_std"])[::step], axis=-1)
+    sampled = np.linalg.norm(tips.std(0), axis=-1)
+    np.testing.assert_allclose(drawn[1:], sampled[1:], rtol=0.03)
+
+
 def test_tube_rings_lie_around_the_path_at_the_given_radii():
     pytest.importorskip("viser")
     from vptorch.teach.scene import tube

@@ -70,6 +70,33 @@ def test_the_page_sees_every_component_and_a_via_point_picks_a_solution_exactly(
     assert session.policy is base
 
 
+def test_the_page_draws_each_components_spread_in_pixels_and_the_heaviest_as_the_mean(
+        learnt):
+    """Each component's ``std`` against 20,000 of its own paths sampled by the test, in page
+    pixels (400 per task unit), within 3 %; ``mean``/``std`` are the heaviest component's."""
+    task, session = learnt
+    k, request = upper_point(task, session)
+    session.add_via_point(request)  # the weight moves to component k (not the first)
+    try:
+        state = session.state()
+        weights = [c["weight"] for c in state["components"]]
+        heaviest = max(range(len(weights)), key=weights.__getitem__)
+        assert heaviest == k != 0
+        assert state["mean"] == state["components"][k]["mean"]
+        assert state["std"] == state["components"][k]["std"]
+        times = torch.tensor(state["times"])
+        generator = torch.Generator().manual_seed(2)
+        for part, component in zip(state["components"], session.policy.components,
+                                   strict=True):
+            paths = task.task.dmp.positions(component.sample((20_000,), generator=generator),
+                                            times, task.task.y0)
+            sampled = task.to_pixels(paths).std(0)[1:]  # the start is fixed: std 0
+            torch.testing.assert_close(torch.tensor(part["std"])[1:], sampled, rtol=0.03,
+                                       atol=1e-3)
+    finally:
+        session.undo()
+
+
 def test_a_via_point_at_an_uncertain_time_splits_the_mixture_to_its_cap_exactly(learnt):
     task, session = learnt
     k, request = upper_point(task, session, lift=10.0)
