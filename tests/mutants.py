@@ -170,6 +170,17 @@ MUTANTS = [
     ('vptorch/teach/session.py', '            with self._lock:\n                self._apply_pending()\n                self._record({"action": "learned"', '            with self._lock:\n                self._record({"action": "learned"', 'tests/test_teach.py tests/test_teach_obstacle.py'),
     ('vptorch/teach/session.py', 'if departed is None and logged is not None and self.rewards[-1] != logged:', 'if False:', 'tests/test_teach.py tests/test_teach_obstacle.py tests/test_train_scripts.py'),
     ('vptorch/teach/session.py', 'self._taught = self._taught + self._given', 'self._taught = self._given', 'tests/test_teach.py tests/test_teach_obstacle.py'),
+    # Session 19, fourth round: the mixture's moments and densities, the scripts' resuming.
+    ('vptorch/mixture.py', '        return self._batched(torch.einsum("k,kpq->pq", w, covariances) + torch.einsum(\n            "k,kp,kq->pq", w, spread, spread), 2)', '        return self._batched(torch.einsum("k,kpq->pq", w, covariances) + 0 * torch.einsum(\n            "k,kp,kq->pq", w, spread, spread), 2)', 'tests/test_mixture.py'),
+    ('vptorch/mixture.py', '        covariance = torch.einsum("k,ktde->tde", w, covariances) + torch.einsum(', '        covariance = torch.einsum("k,ktde->tde", w, covariances) + 0 * torch.einsum(', 'tests/test_mixture.py'),
+    ('vptorch/mixture.py', 'out = torch.logsumexp(per + self.logits, -1)', 'out = torch.logsumexp(per + self.weights, -1)', 'tests/test_mixture.py'),
+    ('vptorch/mixture.py', '                       - 0.5 * len(r) * math.log(2 * math.pi))', '                       )', 'tests/test_mixture.py'),
+    ('vptorch/mixture.py', 'logits = torch.cat([self.logits + math.log1p(-weight),', 'logits = torch.cat([self.logits,', 'tests/test_mixture.py tests/test_search.py'),
+    ('train/common.py', 'EXTENDABLE = ("trials", "quick")', 'EXTENDABLE = ("trials", "quick", "iterations")', 'tests/test_train_scripts.py'),
+    ('train/common.py', '    if fresh:\n        for checkpoint in checkpoint_paths(path):\n            checkpoint.unlink()\n', '', 'tests/test_train_scripts.py'),
+    ('train/common.py', '            checkpoint.unlink(missing_ok=True)\n', '', 'tests/test_train_scripts.py'),
+    ('train/common.py', '            search.fingerprint["run_config"] = {"experiment": results["experiment"],\n                                                "method": name, "config": config}\n', '', 'tests/test_train_scripts.py'),
+    ('train/common.py', 'if t >= len(results["methods"].get(name, {}).get("rewards", []))]', 'if t > len(results["methods"].get(name, {}).get("rewards", []))]', 'tests/test_train_scripts.py'),
 ]
 
 

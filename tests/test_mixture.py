@@ -22,9 +22,8 @@ def two_modes(rng):
     return MixturePolicy(torch.tensor([0.3, -0.2]), comps)
 
 
-def dense(mixture, vias):
-    """Per component, the textbook conditioning of the joint Gaussian of (θ, y*), and the
-    posterior weights w_k N(y*; m_k, C_k) / Z, all in NumPy from DMP.linear_map."""
+def dense_observations(mixture, vias):
+    """H, c, y*, R of the via-points, in NumPy from DMP.linear_map."""
     dmp = mixture.dmp
     first = mixture.components[0]
     rows, offs, ys, noise = [], [], [], []
@@ -36,7 +35,21 @@ def dense(mixture, vias):
             offs.append(c[0, d].item())
             ys.append(v.position[i].item())
             noise.append(v.variance[i].item())
-    H, c, y, R = np.array(rows), np.array(offs), np.array(ys), np.diag(noise)
+    return np.array(rows), np.array(offs), np.array(ys), np.diag(noise)
+
+
+def dense_evidence(mixture, vias):
+    """log N(y*; H μ_k + c, H Σ_k Hᵀ + R) of each component, by SciPy."""
+    H, c, y, R = dense_observations(mixture, vias)
+    return np.array([stats.multivariate_normal(H @ comp.mean.numpy() + c, H @ comp.
+                     covariance_matrix.numpy() @ H.T + R).logpdf(y)
+                     for comp in mixture.components])
+
+
+def dense(mixture, vias):
+    """Per component, the textbook conditioning of the joint Gaussian of (θ, y*), and the
+    posterior weights w_k N(y*; m_k, C_k) / Z, all in NumPy from DMP.linear_map."""
+    H, c, y, R = dense_observations(mixture, vias)
     log_w, means, covs = [], [], []
     w0 = np.exp(mixture.logits.numpy())
     for k, comp in enumerate(mixture.components):
@@ -65,6 +78,13 @@ def test_conditioning_matches_the_dense_reference():
     vias = [ViaPoint(0.4, [0.5, -0.3], 0.05), ViaPoint(0.8, [1.0], 0.02, dofs=[1])]
     posterior = mixture.condition(vias)
     assert_matches_dense(posterior, mixture, vias)
+
+
+def test_the_marginal_log_likelihoods_are_the_via_points_densities():
+    mixture = two_modes(np.random.default_rng(0))
+    vias = [ViaPoint(0.4, [0.5, -0.3], 0.05), ViaPoint(0.8, [1.0], 0.02, dofs=[1])]
+    np.testing.assert_allclose(mixture.marginal_log_likelihoods(vias).numpy(),
+                               dense_evidence(mixture, vias), rtol=1e-10)
 
 
 def test_joint_equals_sequential_and_a_via_point_picks_a_mode():

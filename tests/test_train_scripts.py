@@ -195,6 +195,58 @@ def test_checkpoints_of_other_settings_are_refused_and_fresh_removes_them(tmp_pa
                                        ["rewards"]) == 1
 
 
+def test_only_the_trial_count_extends_a_results_file(tmp_path):
+    """Another trial count (or --quick) keeps the trials done; any other option, such as
+    the iterations, starts over."""
+    common = load("common")
+    path = tmp_path / "run.json"
+    done = {"m": {"samples": [0, 10], "rewards": [[-2.0, -1.0]]}}
+    common.save(path, {"experiment": "x", "config": {"iterations": 1, "trials": 1},
+                       "methods": done})
+    kept = common.load_or_start(path, "x", {"iterations": 1, "trials": 4}, fresh=False)
+    assert kept["methods"] == done and kept["config"]["trials"] == 4
+    assert common.load_or_start(path, "x", {"iterations": 2, "trials": 1},
+                                fresh=False)["methods"] == {}
+
+
+def test_a_trial_checkpoint_belongs_to_its_scripts_settings(tmp_path):
+    """A trial interrupted under one script config (here a reward only the script knows of)
+    is not resumed under another, even with the results file gone; the same one resumes."""
+    from vptorch import DMP, DMPPolicy, PolicySearch
+    from vptorch.checkpoint import CheckpointMismatchError
+
+    common = load("common")
+    prior = DMPPolicy.from_prior(DMP(1, 3), goal_variance=1.0, weight_variance=1.0,
+                                 y0=torch.zeros(1))
+    calls = {"n": 0, "stop_at": 4}
+
+    def task(theta):
+        calls["n"] += 1
+        if calls["n"] == calls["stop_at"]:
+            raise KeyboardInterrupt  # Ctrl-C in the second iteration
+        return -theta.pow(2).sum(-1)
+
+    methods = {"m": lambda seed: PolicySearch(prior, task, samples=10, epsilon=0.5,
+                                              seed=seed, fit_options={"min_variance": 1e-8})}
+    path = tmp_path / "run.json"
+
+    def results(reward):
+        return {"experiment": "x", "config": {"reward": reward, "trials": 1}, "methods": {}}
+
+    with pytest.raises(KeyboardInterrupt):
+        common.run_trials(results("paper"), path, methods, trials=1, iterations=5, seed=0,
+                          checkpoints=True)
+    assert len(common.checkpoint_paths(path)) == 1
+    path.unlink(missing_ok=True)
+    with pytest.raises(CheckpointMismatchError, match="run_config"):
+        common.run_trials(results("distance"), path, methods, trials=1, iterations=5,
+                          seed=0, checkpoints=True)
+    resumed = common.run_trials(results("paper"), path, methods, trials=1, iterations=5,
+                                seed=0, checkpoints=True)
+    assert len(resumed["methods"]["m"]["rewards"][0]) == 6 and not common.checkpoint_paths(
+        path)
+
+
 def test_more_trials_extend_a_finished_run_and_a_finished_run_says_so(tmp_path, capsys):
     out = tmp_path / "letters.json"
     module = load("letters")
