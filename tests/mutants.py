@@ -181,6 +181,13 @@ MUTANTS = [
     ('train/common.py', '            checkpoint.unlink(missing_ok=True)\n', '', 'tests/test_train_scripts.py'),
     ('train/common.py', '            search.fingerprint["run_config"] = {"experiment": results["experiment"],\n                                                "method": name, "config": config}\n', '', 'tests/test_train_scripts.py'),
     ('train/common.py', 'if t >= len(results["methods"].get(name, {}).get("rewards", []))]', 'if t > len(results["methods"].get(name, {}).get("rewards", []))]', 'tests/test_train_scripts.py'),
+    # Session 19, fifth round: the widening's rank, the benchmark suite, the studio's server.
+    ('vptorch/corrections.py', 'Q = U[:, singular > singular.max() * torch.finfo(singular.dtype).eps * max(HL.shape)]', 'Q = U[:, singular > 0]', 'tests/test_corrections.py tests/test_cartesian.py'),
+    ('vptorch/corrections.py', 'scale_tril = R.mT * R.diagonal().sign()  # a positive diagonal', 'scale_tril = R.mT  # a positive diagonal', 'tests/test_corrections.py tests/test_cartesian.py'),
+    ('benchmarks/policy_search.py', 'bounds = {"kl_bound": 1.0, "covariance_kl_bound": 0.5} if name.endswith("_kl") else {}', 'bounds = {}', 'tests/test_policy_search_suite.py'),
+    ('benchmarks/policy_search.py', 'return None if not hit else hit[0] * samples', 'return None if not hit else (hit[0] + 1) * samples', 'tests/test_policy_search_suite.py'),
+    ('vptorch/teach/server.py', 'if length > MAX_BODY:', 'if False:', 'tests/test_teach.py'),
+    ('vptorch/teach/server.py', 'if not isinstance(body, dict) or set(body) != {"iterations"}:', 'if not isinstance(body, dict) or "iterations" not in body:', 'tests/test_teach.py'),
 ]
 
 

@@ -76,6 +76,25 @@ def test_widening_is_rank_r_and_leaves_uncorrelated_outputs_alone(rng):
     assert u @ S2 @ u == pytest.approx(u @ S @ u, rel=1e-10)
 
 
+def test_a_correction_given_twice_widens_in_its_own_directions_only(rng):
+    """The same via-point twice: H has rank 2 of 4 rows, and Σ' − Σ = λ Σ Hᵀ V⁺ H Σ (NumPy's
+    pseudo-inverse) has rank 2; a basis Q with the rounding-level directions of H L in it
+    would widen those as much."""
+    policy = narrow_policy(rng)
+    probe = ViaPoint(0.5, [0.0, 0.0], 1e-6)
+    H1, m, _ = predictive(policy, probe)
+    via = ViaPoint(0.5, (m + [0.3, -0.2]).tolist(), 1e-6)
+    widened = widen_for(policy, [via, via], 1.5)
+    S, S2 = policy.covariance_matrix.numpy(), widened.covariance_matrix.numpy()
+    H = np.vstack([H1, H1])
+    V = H @ S @ H.T
+    r = np.concatenate([via.position.numpy() - m] * 2)
+    lam = widening_factor(torch.tensor(r), torch.tensor(V), torch.full((4,), 1e-6), 1.5)
+    expected = lam * S @ H.T @ np.linalg.pinv(V, rcond=1e-10) @ H @ S
+    np.testing.assert_allclose(S2 - S, expected, rtol=1e-7, atol=1e-10 * np.abs(expected).max())
+    assert np.linalg.matrix_rank(S2 - S, tol=1e-9 * np.abs(S2 - S).max()) == 2
+
+
 def test_the_factor_matches_a_brute_force_scan():
     rng = np.random.default_rng(3)
     X = rng.normal(size=(3, 3))

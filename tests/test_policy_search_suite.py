@@ -31,6 +31,20 @@ def timeless(results):
     return results
 
 
+def test_the_kl_variants_bound_the_m_step_and_the_threshold_counts_updates():
+    """``reps_kl`` is REPS with the decoupled trust region (mean 1, covariance 0.5) and plain
+    ``reps`` without; a curve first at the threshold after k updates took k × N episodes."""
+    suite = load_suite()
+    task = suite.make_task("viapoint_1d")
+    bounded, plain = suite.make_method("reps_kl", task), suite.make_method("reps", task)
+    assert (bounded.kl_bound, bounded.covariance_kl_bound) == (1.0, 0.5)
+    assert (plain.kl_bound, plain.covariance_kl_bound) == (None, None)
+    assert bounded.epsilon == plain.epsilon
+    assert suite.episodes_to([-3.0, -2.0, -0.5, -0.1], 10, -1.0) == 20
+    assert suite.episodes_to([-0.5], 10, -1.0) == 0  # the start already there
+    assert suite.episodes_to([-3.0, -2.0], 10, -1.0) is None
+
+
 def test_smoke_run_writes_the_schema_the_table_and_resumes(tmp_path):
     suite = load_suite()
     out = tmp_path / "ps.json"

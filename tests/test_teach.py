@@ -150,6 +150,9 @@ BAD_REQUESTS = [
     ("/api/learn", b'{"iterations": "3"}', "iterations"),
     ("/api/learn", b"{}", "iterations"),
     ("/api/learn", b'{"iterations": 100000}', "iterations"),
+    ("/api/learn", b'{"iterations": 2, "samples": 5}', "iterations"),
+    # A valid request padded past the 1 MiB limit: refused unread, not parsed.
+    ("/api/via-points", via_body() + b" " * (1 << 20), "body"),
     ("/api/pause", b"", "pause"),
     ("/api/context", b'{"rotation": 10, "scale_x": 1, "scale_y": 1}', "context"),
     ("/api/correction-prior", b"{}", "body"),
