@@ -188,6 +188,12 @@ MUTANTS = [
     ('benchmarks/policy_search.py', 'return None if not hit else hit[0] * samples', 'return None if not hit else (hit[0] + 1) * samples', 'tests/test_policy_search_suite.py'),
     ('vptorch/teach/server.py', 'if length > MAX_BODY:', 'if False:', 'tests/test_teach.py'),
     ('vptorch/teach/server.py', 'if not isinstance(body, dict) or set(body) != {"iterations"}:', 'if not isinstance(body, dict) or "iterations" not in body:', 'tests/test_teach.py'),
+    # Session 19, sixth round: the multimodal goals' definitions, the contexts, the grid.
+    ('train/multimodal.py', 'np.abs(m[name]["offset_at_obstacle"]) < 0.5 * radius))', 'np.abs(m[name]["offset_at_obstacle"]) < radius))', 'tests/test_train_scripts.py::test_the_multimodal_goals_count_what_they_say tests/test_train_scripts.py::test_multimodal_script_runs_and_reports_its_goals'),
+    ('train/multimodal.py', 'if w >= 0.1 and r >= max(rewards) - 0.1 * abs(prior_reward)]', 'if w >= 0.1 and r >= max(rewards) - 0.1 * prior_reward]', 'tests/test_train_scripts.py::test_the_multimodal_goals_count_what_they_say tests/test_train_scripts.py::test_multimodal_script_runs_and_reports_its_goals'),
+    ('train/multimodal.py', 'entry.setdefault("collides", []).append(bool(task(policy.mean[None])[0] < -0.5))', 'entry.setdefault("collides", []).append(bool(task(policy.mean[None])[0] < -5))', 'tests/test_train_scripts.py::test_the_multimodal_goals_count_what_they_say tests/test_train_scripts.py::test_multimodal_script_runs_and_reports_its_goals'),
+    ('vptorch/envs/letters.py', 'rotation = (u[:, 0] * 2 - 1) * math.pi / 4', 'rotation = u[:, 0] * math.pi / 4', 'tests/test_letters.py tests/test_search.py'),
+    ('vptorch/dmp.py', 'return torch.linspace(0.0, self.duration, int(num_steps), dtype=dtype, device=device)', 'return torch.linspace(0.0, self.duration, int(num_steps) + 1, dtype=dtype, device=device)[:-1]', 'tests/test_dmp.py tests/test_letters.py'),
 ]
 
 

@@ -277,3 +277,11 @@ def test_maps_in_each_dtype_and_device_match_the_ode(dtype, rtol, device, rng):
     assert M.dtype == c.dtype == dtype and M.device.type == device
     np.testing.assert_allclose((M @ theta + c).double().cpu().numpy(), y_ode, rtol=rtol,
                                atol=rtol * np.abs(y_ode).max())
+
+
+def test_the_time_grid_spans_the_whole_movement():
+    """num_steps times from 0 to the duration, both ends included, evenly spaced."""
+    dmp = DMP(1, 3, duration=2.5)
+    grid = dmp.time_grid(6)
+    np.testing.assert_array_equal(grid.numpy(), np.linspace(0.0, 2.5, 6))
+    assert grid[0] == 0.0 and grid[-1] == 2.5

@@ -492,8 +492,34 @@ def test_multimodal_script_runs_and_reports_its_goals(tmp_path):
         f"{name}_ends_between_the_modes" for name in ("single", "single_pibb", "single_cmaes",
                                                       "single_demonstrations")}
     for name in ("single", "single_pibb", "single_cmaes", "single_demonstrations"):
-        assert len(results["methods"][name]["final_paths"]) == 2  # one final path per trial
+        entry = results["methods"][name]
+        assert len(entry["final_paths"]) == 2  # one final path per trial
+        # The stored collision flag is the final mean's reward below −0.5.
+        assert entry["collides"] == [rewards[-1] < -0.5 for rewards in entry["rewards"]]
     assert all((tmp_path / f"mm_{kind}.png").exists() for kind in ("modes", "rewards", "single"))
+
+
+def test_the_multimodal_goals_count_what_they_say():
+    """Each measure on hand-made trials, counted here by their definitions (docs/results.md):
+    between the modes |offset| < r/2; in the obstacle, a final mean's reward below −0.5;
+    both kept, a component on each side with weight ≥ 0.1 and reward within 0.1 |prior's|
+    of the best; the via-point's share of trials with ≥ 0.99 of the weight above."""
+    goals = load("multimodal").goals
+    single = {"offset_at_obstacle": [0.05, 0.15, -0.09, 0.3],
+              "rewards": [[-30.0, -0.4], [-30.0, -0.6], [-30.0, -4.0], [-30.0, -0.1]]}
+    mixture = {"sides": [[1, -1], [1, -1], [1, 1], [1, -1]],
+               "component_rewards": [[-1.0, -3.0], [-1.0, -5.0], [-1.0, -1.0], [-1.0, -1.0]],
+               "weights": [[0.5, 0.5], [0.5, 0.5], [0.5, 0.5], [0.95, 0.05]]}
+    taught = {"upper_weight_after_via_point": [0.995, 0.98, 0.999],
+              "lower_updated_after_via_point": [False, True, False]}
+    out = goals({"methods": {"single": single, "mixture": mixture,
+                             "mixture_via_point": taught}}, prior_reward=-30.0, radius=0.2)
+    assert out["single_ends_between_the_modes"] == 0.5  # 0.05 and −0.09 of 0.1
+    assert out["single_ends_in_the_obstacle"] == 0.5  # −0.6 and −4.0
+    assert out["mixture_keeps_both_solutions"] == 0.25  # only the first trial (−3 ≥ −1 − 3)
+    assert out["via_point_upper_weight_min"] == 0.98
+    assert out["via_point_upper_weight_0.99_share"] == 2 / 3
+    assert out["lower_components_updated_after_via_point"] == 1 / 3
 
 
 def test_the_multimodal_demonstrations_pass_both_sides_and_their_imitation_averages_them():

@@ -205,7 +205,9 @@ def goals(results: dict, prior_reward: float, radius: float) -> dict:
     m = results["methods"]
     out = {}
     for name in (n for n in m if n.startswith("single")):
-        out[f"{name}_ends_in_the_obstacle"] = float(np.mean(m[name]["collides"]))
+        # In the disc or grazing it: the final mean's reward below −0.5.
+        final = np.asarray([rewards[-1] for rewards in m[name]["rewards"]])
+        out[f"{name}_ends_in_the_obstacle"] = float(np.mean(final < -0.5))
         # Between the modes: its mean path within half the radius of the straight line.
         out[f"{name}_ends_between_the_modes"] = float(np.mean(
             np.abs(m[name]["offset_at_obstacle"]) < 0.5 * radius))
