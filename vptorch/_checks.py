@@ -107,6 +107,11 @@ def check_finite(tensor: torch.Tensor, name: str) -> torch.Tensor:
     return tensor
 
 
+def as_finite_tensor(value, name: str, *, dtype=None, device=None) -> torch.Tensor:
+    """:func:`as_tensor`, then :func:`check_finite`: a real, finite tensor named ``name``."""
+    return check_finite(as_tensor(value, name, dtype=dtype, device=device), name)
+
+
 def call_unmodifying(fn, *inputs: torch.Tensor, call: str):
     """``fn(*inputs)``, refused (``ValueError``) if it modified an input in place.
 

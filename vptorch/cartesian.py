@@ -66,11 +66,10 @@ from typing import NamedTuple
 import torch
 
 from ._checks import (
+    as_finite_tensor,
     as_list,
-    as_tensor,
     check_constant_feature,
     check_count,
-    check_finite,
     check_positive,
 )
 from .rotations import as_rotation, right_jacobian_inverse, rotation_log
@@ -121,7 +120,7 @@ class CartesianViaPoint:
                             f"got {type(kinematics).__name__}")
         self.kinematics, self.link = kinematics, link
         dtype = kinematics.dtype
-        position = check_finite(as_tensor(position, "position", dtype=dtype), "position")
+        position = as_finite_tensor(position, "position", dtype=dtype)
         if position.shape != (3,):
             raise ValueError(f"position must have shape (3,) (metres), got "
                              f"{tuple(position.shape)}")
@@ -220,7 +219,7 @@ def condition_cartesian(policy, via_points, *, max_iterations: int = 20,
 
     solve = _Solver(policy, model, conditioned, int(max_iterations), tolerance)
     if start is not None:
-        start = check_finite(as_tensor(start, "start", dtype=policy.loc.dtype), "start")
+        start = as_finite_tensor(start, "start", dtype=policy.loc.dtype)
         if start.shape != policy.loc.shape:
             raise ValueError(f"start must be θ of shape {tuple(policy.loc.shape)}, got "
                              f"{tuple(start.shape)}")
@@ -604,7 +603,7 @@ def _warn(fit: CartesianFit, via_points, max_iterations: int, reach) -> None:
 
 
 def _variance(value, name: str, dtype) -> torch.Tensor:
-    value = check_finite(as_tensor(value, name, dtype=dtype), name)
+    value = as_finite_tensor(value, name, dtype=dtype)
     if value.dim() == 0:
         value = value.expand(3)
     if value.shape != (3,):

@@ -38,7 +38,15 @@ from dataclasses import dataclass, field
 import numpy as np
 import torch
 
-from ._checks import as_tensor, check_finite, check_positive, check_shape, check_state, check_times
+from ._checks import (
+    as_finite_tensor,
+    as_tensor,
+    check_finite,
+    check_positive,
+    check_shape,
+    check_state,
+    check_times,
+)
 from ._quadrature import affine_rows
 
 __all__ = ["DMP"]
@@ -139,7 +147,7 @@ class DMP:
             # equal share of the movement.
             instants = torch.linspace(0.0, self.duration, K, dtype=torch.float64)
             centers = torch.exp(-self.tau * self.alpha_z * instants)
-        centers = check_finite(as_tensor(centers, "centers", dtype=torch.float64), "centers")
+        centers = as_finite_tensor(centers, "centers", dtype=torch.float64)
         if centers.shape != (K,):
             raise ValueError(f"centers must have shape ({K},), got {tuple(centers.shape)}")
         if widths is None:
@@ -148,7 +156,7 @@ class DMP:
             else:
                 spacing = (centers[1:] - centers[:-1]).abs()
                 widths = torch.cat([spacing, spacing[-1:]]) ** 2
-        widths = check_finite(as_tensor(widths, "widths", dtype=torch.float64), "widths")
+        widths = as_finite_tensor(widths, "widths", dtype=torch.float64)
         if widths.shape != (K,):
             raise ValueError(f"widths must have shape ({K},), got {tuple(widths.shape)}")
         if bool((widths <= 0).any()):

@@ -24,7 +24,7 @@ from pathlib import Path
 import pytorch_kinematics as pk
 import torch
 
-from ._checks import as_tensor, check_finite, check_shape
+from ._checks import as_finite_tensor, as_tensor, check_finite, check_shape
 from .cartesian import (
     CartesianFit,
     CartesianViaPoint,
@@ -143,15 +143,14 @@ class ArmKinematics:
 
         The search is local: a target within reach can be missed from a poor ``q0``.
         """
-        position = check_finite(as_tensor(position, "position", dtype=self.dtype), "position")
+        position = as_finite_tensor(position, "position", dtype=self.dtype)
         check_shape(position, "position", [3])
         batch = position.shape[:-1]
         q = torch.zeros(*batch, self.num_joints, dtype=self.dtype, device=position.device)
         if q0 is not None:
             q = self._check_q(q0).expand_as(q).clone()
         if rotation is not None:
-            rotation = check_finite(as_tensor(rotation, "rotation", dtype=self.dtype),
-                                    "rotation")
+            rotation = as_finite_tensor(rotation, "rotation", dtype=self.dtype)
             check_shape(rotation, "rotation", [3, 3])
         rows = 6 if rotation is not None else 3
         eye = torch.eye(rows, dtype=self.dtype, device=position.device)

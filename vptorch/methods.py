@@ -40,7 +40,14 @@ from typing import Any
 
 import torch
 
-from ._checks import as_options, as_tensor, check_count, check_finite, check_positive
+from ._checks import (
+    as_finite_tensor,
+    as_options,
+    as_tensor,
+    check_count,
+    check_finite,
+    check_positive,
+)
 from ._fingerprint import json_options, name_of
 from .mixture import MixturePolicy
 from .objectives import functional as fn
@@ -416,7 +423,7 @@ def _checked_episodes(method: str, policy, theta, rewards, *, minimum: int = 1):
     unnoticed.
     """
     P = policy.event_shape[0]
-    theta = check_finite(as_tensor(theta, "theta"), "theta")
+    theta = as_finite_tensor(theta, "theta")
     rewards = as_tensor(rewards, "rewards")
     if rewards.dim() == 2 and rewards.shape[-1] == 1:
         rewards = rewards.squeeze(-1)

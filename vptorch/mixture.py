@@ -59,12 +59,12 @@ import torch
 from torch.distributions import Distribution, constraints
 
 from ._checks import (
+    as_finite_tensor,
     as_list,
     as_size,
     as_tensor,
     check_constant_feature,
     check_count,
-    check_finite,
     check_fraction,
     check_generator,
     check_state,
@@ -117,8 +117,7 @@ class MixturePolicy(EmptyBatchValidation, Distribution):
         components = as_list(components, "components", "DMPPolicy")
         if not components or not all(isinstance(c, DMPPolicy) for c in components):
             raise TypeError("components must be a non-empty sequence of DMPPolicy")
-        logits = check_finite(as_tensor(logits, "logits",
-                                        dtype=components[0].mean_matrix.dtype), "logits")
+        logits = as_finite_tensor(logits, "logits", dtype=components[0].mean_matrix.dtype)
         if logits.shape != (len(components),):
             raise ValueError(f"logits must have shape ({len(components)},) for "
                              f"{len(components)} components, got {tuple(logits.shape)}")

@@ -13,11 +13,10 @@ import torch
 from torch.distributions.utils import lazy_property
 
 from ._checks import (
+    as_finite_tensor,
     as_list,
-    as_tensor,
     check_constant_feature,
     check_count,
-    check_finite,
     check_positive,
     check_shape,
     check_state,
@@ -73,11 +72,11 @@ class DMPPolicy(LinearGaussian):
             )
         self.dmp = dmp
         like = self.mean_matrix
-        self.y0 = check_finite(as_tensor(y0, "y0", dtype=like.dtype, device=like.device), "y0")
+        self.y0 = as_finite_tensor(y0, "y0", dtype=like.dtype, device=like.device)
         check_shape(self.y0, "y0", [dmp.num_dofs])
         if yd0 is None:
             yd0 = torch.zeros_like(self.y0)
-        self.yd0 = check_finite(as_tensor(yd0, "yd0", dtype=like.dtype, device=like.device), "yd0")
+        self.yd0 = as_finite_tensor(yd0, "yd0", dtype=like.dtype, device=like.device)
         check_shape(self.yd0, "yd0", [dmp.num_dofs])
 
     @classmethod
@@ -98,8 +97,7 @@ class DMPPolicy(LinearGaussian):
         variances[:, 0] = float(goal_variance)
         mean = torch.zeros(dmp.num_dofs, K1, dtype=dtype, device=device)
         if goal_mean is not None:
-            goal_mean = check_finite(as_tensor(goal_mean, "goal_mean", dtype=dtype,
-                                               device=device), "goal_mean")
+            goal_mean = as_finite_tensor(goal_mean, "goal_mean", dtype=dtype, device=device)
             if goal_mean.shape != (dmp.num_dofs,):
                 raise ValueError(f"goal_mean must have shape ({dmp.num_dofs},), got "
                                  f"{tuple(goal_mean.shape)}")

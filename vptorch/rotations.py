@@ -9,7 +9,7 @@ from __future__ import annotations
 import pytorch_kinematics as pk
 import torch
 
-from ._checks import as_tensor, check_finite
+from ._checks import as_finite_tensor
 
 __all__ = ["as_rotation", "right_jacobian_inverse", "rotation_log"]
 
@@ -45,7 +45,7 @@ def right_jacobian_inverse(e: torch.Tensor) -> torch.Tensor:
 
 def as_rotation(orientation, dtype) -> torch.Tensor:
     """R (3, 3) from a rotation matrix or a unit quaternion (w, x, y, z), validated."""
-    R = check_finite(as_tensor(orientation, "orientation", dtype=dtype), "orientation")
+    R = as_finite_tensor(orientation, "orientation", dtype=dtype)
     if R.shape == (4,):
         norm = R.norm()
         if abs(float(norm) - 1.0) > 1e-6:

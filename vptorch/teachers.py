@@ -11,7 +11,13 @@ from typing import Protocol, runtime_checkable
 
 import torch
 
-from ._checks import as_list, as_tensor, check_count, check_finite, check_positive, check_times
+from ._checks import (
+    as_finite_tensor,
+    as_list,
+    check_count,
+    check_positive,
+    check_times,
+)
 from ._fingerprint import describe
 from .mixture import MixturePolicy
 from .viapoints import ViaPoint, is_via_point
@@ -87,7 +93,7 @@ class SimulatedTeacher:
     def __init__(self, times, reference, *, variance: float, threshold: float,
                  max_corrections: int = 1, every: int = 1) -> None:
         self.times = check_times(times)
-        reference = check_finite(as_tensor(reference, "reference"), "reference")
+        reference = as_finite_tensor(reference, "reference")
         if reference.dim() != 2 or reference.shape[0] != self.times.shape[0]:
             raise ValueError(f"reference must have shape ({self.times.shape[0]}, D), got "
                              f"{tuple(reference.shape)}")

@@ -46,7 +46,7 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from .._checks import as_tensor, check_count, check_finite, check_positive
+from .._checks import as_finite_tensor, as_tensor, check_count, check_positive
 from ..dmp import DMP
 from ..viapoints import ViaPoint
 from .raster import Rasterizer
@@ -230,7 +230,7 @@ class LetterTask:
         them (finite, the last feature 1), else a ``ValueError`` that says so."""
         if context is None:
             return None
-        context = check_finite(as_tensor(context, "context"), "context")
+        context = as_finite_tensor(context, "context")
         if context.shape[-1:] != (5,) or context.dim() > 2 or (
                 n is not None and context.dim() == 2 and context.shape[0] != n):
             expected = "(5,)" + ("" if n is None else f" or ({n}, 5)")

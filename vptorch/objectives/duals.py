@@ -33,7 +33,7 @@ import warnings
 import numpy as np
 import torch
 
-from .._checks import as_tensor, check_finite, check_positive
+from .._checks import as_finite_tensor, as_tensor, check_finite, check_positive
 from ._linalg import lstsq
 
 __all__ = [
@@ -202,7 +202,7 @@ def creps_weights(rewards, features, epsilon: float, *, tol: float = 1e-9,
     """
     rewards = _check_rewards(rewards)
     epsilon = check_positive(epsilon, "epsilon")
-    features = check_finite(as_tensor(features, "features", dtype=rewards.dtype), "features")
+    features = as_finite_tensor(features, "features", dtype=rewards.dtype)
     n = rewards.numel()
     if features.dim() != 2 or features.shape[0] != n or not features.shape[1]:
         raise ValueError(f"features must have shape ({n}, F) with F >= 1, got "

@@ -16,7 +16,7 @@ import math
 
 import torch
 
-from .._checks import as_tensor, check_finite, check_positive
+from .._checks import as_finite_tensor, as_tensor, check_finite, check_positive
 from ._linalg import lstsq
 
 __all__ = ["check_fit_options", "weighted_fit"]
@@ -115,7 +115,7 @@ def weighted_fit(theta, weights, context=None, *, ridge: float = 0.0, shrinkage:
     Σ d_i (-log N(θ_i; A Φ_i, Σ)); with ``prior_episodes > 0`` the mean is the MAP estimate
     under the slope prior, and Σ the weighted scatter of its residuals.
     """
-    theta = check_finite(as_tensor(theta, "theta"), "theta")
+    theta = as_finite_tensor(theta, "theta")
     if theta.dim() != 2:
         raise ValueError(f"theta must have shape (N, P), got {tuple(theta.shape)}")
     n = theta.shape[0]
@@ -132,7 +132,7 @@ def weighted_fit(theta, weights, context=None, *, ridge: float = 0.0, shrinkage:
         if unbiased:
             leverage = (w**2).sum()
     else:
-        context = check_finite(as_tensor(context, "context", dtype=theta.dtype), "context")
+        context = as_finite_tensor(context, "context", dtype=theta.dtype)
         if context.dim() != 2 or context.shape[0] != n or not context.shape[1]:
             raise ValueError(f"context must have shape ({n}, F) with F >= 1 (the constant 1 "
                              f"last), got {tuple(context.shape)}")

@@ -12,7 +12,7 @@ import math
 
 import torch
 
-from .._checks import as_tensor, check_finite, check_positive
+from .._checks import as_finite_tensor, check_positive
 from ..distributions import LinearGaussian, check_symmetric
 
 __all__ = ["decoupled_kl_update", "kl_bounded_update"]
@@ -30,11 +30,9 @@ class _KLSplit:
     def __init__(self, old: LinearGaussian, mean_matrix, covariance_matrix, context) -> None:
         old_A = old.mean_matrix
         P = old_A.shape[-2]
-        mean_matrix = check_finite(as_tensor(mean_matrix, "mean_matrix", dtype=old_A.dtype),
-                                   "mean_matrix")
-        covariance_matrix = check_finite(
-            as_tensor(covariance_matrix, "covariance_matrix", dtype=old_A.dtype),
-            "covariance_matrix")
+        mean_matrix = as_finite_tensor(mean_matrix, "mean_matrix", dtype=old_A.dtype)
+        covariance_matrix = as_finite_tensor(covariance_matrix, "covariance_matrix",
+                                             dtype=old_A.dtype)
         if mean_matrix.shape != old_A.shape or covariance_matrix.shape != (P, P):
             raise ValueError(f"mean_matrix must have shape {tuple(old_A.shape)} and "
                              f"covariance_matrix ({P}, {P}), got {tuple(mean_matrix.shape)} and "
