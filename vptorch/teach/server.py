@@ -173,7 +173,10 @@ class StudioServer(ThreadingHTTPServer):
 
     def start(self) -> threading.Thread:
         """Serve in a background thread (for tests and notebooks)."""
-        thread = threading.Thread(target=self.serve_forever, daemon=True)
+        # A 50 ms poll: stop() returns within it (serve_forever's 0.5 s default was half a
+        # second per studio test).
+        thread = threading.Thread(target=self.serve_forever, kwargs={"poll_interval": 0.05},
+                                  daemon=True)
         thread.start()
         return thread
 
