@@ -194,6 +194,9 @@ MUTANTS = [
     ('train/multimodal.py', 'entry.setdefault("collides", []).append(bool(task(policy.mean[None])[0] < -0.5))', 'entry.setdefault("collides", []).append(bool(task(policy.mean[None])[0] < -5))', 'tests/test_train_scripts.py::test_the_multimodal_goals_count_what_they_say tests/test_train_scripts.py::test_multimodal_script_runs_and_reports_its_goals'),
     ('vptorch/envs/letters.py', 'rotation = (u[:, 0] * 2 - 1) * math.pi / 4', 'rotation = u[:, 0] * math.pi / 4', 'tests/test_letters.py tests/test_search.py'),
     ('vptorch/dmp.py', 'return torch.linspace(0.0, self.duration, int(num_steps), dtype=dtype, device=device)', 'return torch.linspace(0.0, self.duration, int(num_steps) + 1, dtype=dtype, device=device)[:-1]', 'tests/test_dmp.py tests/test_letters.py'),
+    # Session 19, seventh round: the torchrl loss's batch cache and its trust-region report.
+    ('vptorch/objectives/reps.py', 'a.shape == b.shape and torch.equal(a, b) for a, b in zip(cached[0], inputs,', 'a.shape == b.shape for a, b in zip(cached[0], inputs,', 'tests/test_objectives_reps.py tests/test_actor.py tests/test_episodic_env.py'),
+    ('vptorch/objectives/reps.py', '"alpha_covariance": torch.tensor(beta, dtype=torch.float64)', '"alpha_covariance": torch.tensor(alpha, dtype=torch.float64)', 'tests/test_objectives_reps.py tests/test_actor.py tests/test_episodic_env.py'),
 ]
 
 

@@ -219,3 +219,30 @@ def test_losses_in_each_dtype_match_the_closed_form_m_step(kind, dtype):
     out["loss_policy"].backward()
     grad = max(p.grad.abs().max().item() for p in policy.parameters())
     assert grad < (1e-3 if dtype == torch.float32 else 1e-8)  # the fit is the minimiser
+
+
+@pytest.mark.parametrize("kind", ["reps", "creps"])
+def test_each_new_batch_of_the_same_shape_is_weighted_anew(kind):
+    """A Collector's batches all have one shape: the second batch's metrics and fit are its
+    own (creps_weights / weighted_fit on its episodes), not the first's, and its policy_kl
+    runs from the policy that sampled it (the fitted one)."""
+    from vptorch.objectives import reps_weights
+
+    policy, loss, first = make(kind)
+    loss.fit_(first)
+    context = first.get("context", None)
+    second = batch(policy, seed=1, context=context)
+    assert second["action"].shape == first["action"].shape
+    out = loss(second)
+    theta, rewards = second["action"], second["reward"]
+    if context is None:
+        weights, eta = reps_weights(rewards, 0.5)
+    else:
+        weights, eta, _ = creps_weights(rewards, context, 0.5)
+    torch.testing.assert_close(out["eta"], eta, rtol=1e-12, atol=0)
+    assert out["policy_kl"].item() == pytest.approx(0.0, abs=1e-12)  # the sampler: unchanged
+    loss.fit_(second)
+    mean_matrix, covariance = weighted_fit(theta, weights, context)
+    torch.testing.assert_close(policy.mean_matrix.detach(), mean_matrix, rtol=1e-10, atol=1e-12)
+    L = policy.scale_tril.detach()
+    torch.testing.assert_close(L @ L.mT, covariance, rtol=1e-8, atol=1e-12)
