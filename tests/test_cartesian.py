@@ -242,11 +242,7 @@ def out_of_reach(kin, prior, mj):
 
     via = CartesianViaPoint(0.5, [3.0, 0.0, 0.5], 1e-6, kin)
     L, mu = prior.scale_tril.numpy(), prior.loc.numpy()
-
-    def f(theta):
-        white = np.linalg.solve(L, theta - mu)
-        r = mujoco_residual(mj, prior, via, theta)
-        return 0.5 * (white @ white + (r**2).sum() / 1e-6)
+    f = mujoco_objective(mj, prior, via, 1e-6)
 
     def whitened_residuals(u):
         return np.concatenate([u, mujoco_residual(mj, prior, via, mu + L @ u) / 1e-3])
@@ -362,6 +358,20 @@ def mujoco_residual(mj, policy, via, theta):
     return np.concatenate(parts)
 
 
+def mujoco_objective(mj, policy, via, noise):
+    """f(θ) = ½ ‖L⁻¹(θ − μ)‖² + ½ Σ_i r_i² / σ_i², r by :func:`mujoco_residual` and ``noise``
+    σ² per row (a scalar, or one per row): the posterior's negative log density, up to a
+    constant."""
+    L, mu = policy.scale_tril.numpy(), policy.loc.numpy()
+
+    def f(theta):
+        white = np.linalg.solve(L, theta - mu)
+        r = mujoco_residual(mj, policy, via, theta)
+        return 0.5 * (white @ white + (r**2 / noise).sum())
+
+    return f
+
+
 @pytest.mark.parametrize("orientation", [None, PEG_DOWN], ids=["position", "pose"])
 def test_innovation_is_the_linearisation_at_the_mean(kin, prior, mj, orientation):
     """H, r against MuJoCo's forward kinematics differentiated by central differences."""
@@ -390,11 +400,7 @@ def test_a_pose_mode_is_stationary_with_each_rows_own_variance(kin, prior, mj):
     assert fit.converged
     noise = np.array([variance] * 3 + [orientation_variance] * 3)
     L, mu = prior.scale_tril.numpy(), prior.loc.numpy()
-
-    def f(theta):
-        white = np.linalg.solve(L, theta - mu)
-        r = mujoco_residual(mj, prior, via, theta)
-        return 0.5 * (white @ white + (r**2 / noise).sum())
+    f = mujoco_objective(mj, prior, via, noise)
 
     mode, step = posterior.loc.numpy(), 1e-6
     grad = np.array([(f(mode + step * e) - f(mode - step * e)) / (2 * step)
