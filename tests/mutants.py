@@ -8,7 +8,7 @@ draw gets which component (same distribution), a slower IK step (same answer),
 ``deform_for``'s division by Φ's last feature (conditioning now requires it to be 1), and a
 studio's reset that keeps the search's history (the session never reads it).
 
-    python tests/mutants.py            # every mutant (about 10 minutes on 2 cores)
+    python tests/mutants.py            # every mutant (about an hour on 2 cores)
     python tests/mutants.py letters    # those whose file path contains "letters"
 
 It edits the source in place and restores it, also on Ctrl-C; after a hard kill, restore
@@ -197,6 +197,68 @@ MUTANTS = [
     # Session 19, seventh round: the torchrl loss's batch cache and its trust-region report.
     ('vptorch/objectives/reps.py', 'a.shape == b.shape and torch.equal(a, b) for a, b in zip(cached[0], inputs,', 'a.shape == b.shape for a, b in zip(cached[0], inputs,', 'tests/test_objectives_reps.py tests/test_actor.py tests/test_episodic_env.py'),
     ('vptorch/objectives/reps.py', '"alpha_covariance": torch.tensor(beta, dtype=torch.float64)', '"alpha_covariance": torch.tensor(alpha, dtype=torch.float64)', 'tests/test_objectives_reps.py tests/test_actor.py tests/test_episodic_env.py'),
+    # Session 20, eighth round: modules without mutants (fingerprints, rendering, the 3-D
+    # scene, the module's exact factor, symmetry, trust region, IK, the letters script).
+    ('vptorch/_fingerprint.py', 'h.update(t.detach().to("cpu", torch.float64)', 'h.update(t.detach().to("cpu", torch.float32)', 'tests/test_search.py tests/test_state_dict.py tests/test_corrections.py'),
+    ('vptorch/_fingerprint.py', '        if isinstance(value, torch.Tensor):\n            value = digest(value)\n        elif isinstance(value, tuple', '        if isinstance(value, torch.Tensor):\n            value = "Tensor"\n        elif isinstance(value, tuple', 'tests/test_search.py tests/test_corrections.py tests/test_timing.py'),
+    ('vptorch/envs/render.py', '    model = copy.copy(model)  # a brighter', '    model = model  # a brighter', 'tests/test_insertion.py'),
+    ('vptorch/envs/render.py', '        data.qpos[:] = qpos', '        data.qpos[:] = 0 * qpos', 'tests/test_insertion.py'),
+    ('vptorch/teach/scene.py', '"variance": float(self.variance.value / 100.0) ** 2}', '"variance": float(self.variance.value / 100.0)}', 'tests/test_teach_insertion.py tests/test_teach_insertion_browser.py'),
+    ('vptorch/teach/scene.py', '            state["correction_prior"]["prior"])', '            )', 'tests/test_teach_insertion.py tests/test_teach_insertion_browser.py'),
+    ('vptorch/teach/scene.py', 'q = np.array([np.interp(t, times, joints[:, k]) for k in range(joints.shape[1])])', 'q = joints[0]', 'tests/test_teach_insertion.py tests/test_teach_insertion_browser.py'),
+    ('vptorch/teach/scene.py', '        self._place_marker(self.session.state(), move_gizmo=False)', '        pass', 'tests/test_teach_insertion.py tests/test_teach_insertion_browser.py'),
+    ('vptorch/modules.py', 'exact[1] == self.tril_offdiag._version and exact[2] == self.log_diag._version', 'True', 'tests/test_actor.py tests/test_objectives_reps.py tests/test_distributions.py'),
+    ('vptorch/rotations.py', 'or float(torch.linalg.det(R)) < 0:', 'or float(torch.linalg.det(R)) < -2:', 'tests/test_rotations.py tests/test_cartesian.py'),
+    ('vptorch/distributions.py', 'bool(asym > _SYMMETRY_TOLERANCE.get(matrix.dtype, 1e-6) * scale)', 'bool(asym > _SYMMETRY_TOLERANCE.get(matrix.dtype, 1e-6))', 'tests/test_distributions.py'),
+    ('vptorch/distributions.py', '        new._batch_shape, new._event_shape = batch, loc.shape[-1:]\n        new._validate_args = self._validate_args', '        new._batch_shape, new._event_shape = batch, loc.shape[-1:]\n        new._validate_args = False', 'tests/test_distributions.py tests/test_viapoints.py'),
+    ('vptorch/objectives/trust_region.py', '    if kl(1.0) <= bound:\n        return 1.0', '    if kl(1.0) <= bound * 1.5:\n        return 1.0', 'tests/test_objectives_functional.py tests/test_objectives_reps.py'),
+    ('vptorch/objectives/trust_region.py', '        self._gap = lam.clamp_min(torch.finfo(lam.dtype).tiny) - 1', '        self._gap = lam.clamp_min(1e-3) - 1', 'tests/test_objectives_functional.py tests/test_objectives_reps.py'),
+    ('vptorch/kinematics.py', '        worse = self._pose_error(q, position, rotation).norm(dim=-1) > best\n        q = torch.where(worse.unsqueeze(-1), best_q, q)', '        pass', 'tests/test_kinematics.py tests/test_insertion.py'),
+    ('vptorch/kinematics.py', '        return p, J @ cov_q @ J.mT', '        return p, J @ cov_q.diagonal(dim1=-2, dim2=-1).diag_embed() @ J.mT', 'tests/test_kinematics.py tests/test_teach_insertion.py'),
+    ('vptorch/kinematics.py', '            success &= rotation_log(rotation @ R.mT).norm(dim=-1) <= 10 * tolerance', '            pass', 'tests/test_kinematics.py'),
+    ('train/letters.py', '    jitter = S * torch.randn(len(vias), generator=g, dtype=torch.float64)', '    jitter = 0 * torch.randn(len(vias), generator=g, dtype=torch.float64)', 'tests/test_train_scripts.py'),
+    ('train/letters.py', '    g = torch.Generator().manual_seed(10_000 + seed)', '    g = torch.Generator().manual_seed(10_000)', 'tests/test_train_scripts.py'),
+    ('train/letters.py', '        entry.setdefault("final_iou", []).append(float(task.iou(search.policy.mean)))', '        entry.setdefault("final_iou", []).append(float(task.iou(search.policy.mean * 0)))', 'tests/test_train_scripts.py'),
+    ('vptorch/_quadrature.py', '    t_max = max(float(times.max()), panel_width)  # at least one panel', '    t_max = max(float(times.max()), panel_width) * 0.5', 'tests/test_dmp.py'),
+    ('vptorch/actor.py', '        pi = self.policy(context.to(mean_matrix))', '        pi = self.policy(context.to(mean_matrix) * 0 + 1)', 'tests/test_actor.py'),
+    # Session 20, ninth round: the training scripts' measures and figures' data, the
+    # obstacle's side and reward, the insertion task's distance and via-point height.
+    ('train/letters_contextual.py', '    i, j = torch.triu_indices(4, 4)', '    i, j = torch.triu_indices(4, 4, 1)', 'tests/test_train_scripts.py'),
+    ('train/letters_contextual.py', '    improvement = 1 - float(ctx[-1] / ctx[0])', '    improvement = 1 - float(ctx[-1] / ctx[1])', 'tests/test_train_scripts.py'),
+    ('train/letters_contextual.py', '            entry.setdefault("final_iou", []).append(sum(final) / len(final))', '            entry.setdefault("final_iou", []).append(max(final))', 'tests/test_train_scripts.py'),
+    ('train/letters_contextual.py', '    return task.iou(contexts @ policy.mean_matrix.mT, contexts).tolist()', '    return task.iou(contexts @ policy.mean_matrix.mT, None).tolist()', 'tests/test_train_scripts.py'),
+    ('train/letters_late.py', '        entry.setdefault("reward_before", []).append(run.history[k]["reward_before_corrections"])', '        entry.setdefault("reward_before", []).append(run.history[k - 1]["reward_before_corrections"])', 'tests/test_train_scripts.py'),
+    ('train/letters_late.py', '        out[name] = {"added_at_iteration": k, "jump": float(R[k] - R[k - 1]),', '        out[name] = {"added_at_iteration": k, "jump": float(R[k + 1] - R[k]),', 'tests/test_train_scripts.py'),
+    ('train/letters_late.py', '                     "over_half_only": float(R[k] - base[k]),', '                     "over_half_only": float(R[k] - base[k - 1]),', 'tests/test_train_scripts.py'),
+    ('train/insertion.py', '            closest = int((tip[0] - task.goal).norm(dim=-1).argmin())', '            closest = int((tip[0] - task.goal).norm(dim=-1).argmax())', 'tests/test_train_scripts.py'),
+    ('train/insertion.py', '            entry["tip_path"] = tip[0, ::5].tolist()', '            entry["tip_path"] = tip[0, 5::5].tolist()', 'tests/test_train_scripts.py'),
+    ('vptorch/envs/obstacle.py', '        return torch.where(y >= 0, 1.0, -1.0).to(y.dtype)', '        return torch.where(y > 0.05, 1.0, -1.0).to(y.dtype)', 'tests/test_mixture.py tests/test_teach_obstacle.py tests/test_train_scripts.py'),
+    ('vptorch/envs/obstacle.py', '        miss = (paths[..., -1, :] - self.goal.to(paths)).pow(2).sum(-1)', '        miss = (paths[..., -2, :] - self.goal.to(paths)).pow(2).sum(-1)', 'tests/test_mixture.py tests/test_teach_obstacle.py'),
+    ('vptorch/envs/insertion.py', '        return (tip - self.goal).norm(dim=-1).min(dim=-1).values', '        return (tip - self.goal).norm(dim=-1)[..., -1]', 'tests/test_insertion.py tests/test_train_scripts.py'),
+    ('vptorch/envs/insertion.py', '        return self.goal + torch.tensor([0.0, 0.0, self.box.lid + height], dtype=torch.float64)', '        return self.goal + torch.tensor([0.0, 0.0, height], dtype=torch.float64)', 'tests/test_insertion.py tests/test_teach_insertion.py'),
+    # Session 20, tenth round: the search's log and reward of a mixture, the methods'
+    # options (C-REPS's baseline features, PI^BB's floor, CMA-ES's restart), teachers.
+    ('vptorch/search.py', '            "sample_reward_max": float(rewards.max()),\n            **{k: info[k] for k in ("eta", "kl") if k in info},', '            "sample_reward_max": float(rewards.min()),\n            **{k: info[k] for k in ("eta", "kl") if k in info},', 'tests/test_search.py tests/test_methods.py tests/test_mixture.py tests/test_corrections.py'),
+    ('vptorch/search.py', '            "sample_reward_mean": float(rewards.mean()),\n            "sample_reward_max": float(rewards.max()),\n            **{k: info[k]', '            "sample_reward_mean": float(rewards.median()),\n            "sample_reward_max": float(rewards.max()),\n            **{k: info[k]', 'tests/test_search.py tests/test_methods.py tests/test_mixture.py tests/test_corrections.py'),
+    ('vptorch/search.py', '            if self.iteration > iterations:', '            if self.iteration >= iterations:', 'tests/test_search.py tests/test_methods.py tests/test_mixture.py tests/test_corrections.py'),
+    ('vptorch/search.py', '            return float(rewards[self.policy.heaviest])', '            return float(rewards.max())', 'tests/test_search.py tests/test_methods.py tests/test_mixture.py tests/test_corrections.py'),
+    ('vptorch/search.py', '            self.policy = new\n            before_corrections = self.mean_reward()', '            before_corrections = self.mean_reward()', 'tests/test_search.py tests/test_methods.py tests/test_mixture.py tests/test_corrections.py tests/test_train_scripts.py'),
+    ('vptorch/methods.py', '                     "alpha_covariance": beta}', '                     "alpha_covariance": alpha}', 'tests/test_search.py tests/test_methods.py tests/test_mixture.py tests/test_corrections.py tests/test_objectives_reps.py'),
+    ('vptorch/methods.py', '            options = options | {"prior_mean_matrix": policy.mean_matrix}', '            options = options | {"prior_mean_matrix": policy.mean_matrix * 0}', 'tests/test_search.py tests/test_methods.py tests/test_mixture.py tests/test_corrections.py'),
+    ('vptorch/methods.py', '        features = context if self.baseline_features is None else self.baseline_features(\n            context)', '        features = context', 'tests/test_search.py tests/test_methods.py tests/test_mixture.py tests/test_corrections.py'),
+    ('vptorch/methods.py', '        covariance = covariance + torch.diag((self.min_variance - diagonal).clamp_min(0))', '        covariance = covariance + torch.diag(self.min_variance + 0 * diagonal)', 'tests/test_search.py tests/test_methods.py tests/test_mixture.py tests/test_corrections.py tests/test_policy_search_suite.py'),
+    ('vptorch/methods.py', '        if self._returned is not policy or self._es.popsize != theta.shape[0]:', '        if self._returned is None or self._es.popsize != theta.shape[0]:', 'tests/test_search.py tests/test_methods.py tests/test_mixture.py tests/test_corrections.py'),
+    ('vptorch/teachers.py', '        if iteration % self.every:', '        if (iteration + 1) % self.every:', 'tests/test_search.py tests/test_methods.py tests/test_mixture.py tests/test_corrections.py tests/test_letters.py'),
+    ('vptorch/teachers.py', '            policy = policy.components[policy.heaviest]', '            policy = policy.components[0]', 'tests/test_search.py tests/test_methods.py tests/test_mixture.py tests/test_corrections.py tests/test_letters.py tests/test_teach_obstacle.py'),
+    # Session 20, eleventh round: the late insertion's measures, the scripts' common
+    # helpers, the arm's picture and pose fields, the session's undo while learning.
+    ('train/insertion_late.py', '    tip, _ = task.kinematics.forward(policy.mean_trajectory(torch.tensor([SHAFT_TIME])))', '    tip, _ = task.kinematics.forward(policy.mean_trajectory(torch.tensor([HOLE_TIME])))', 'tests/test_train_scripts.py'),
+    ('train/insertion_late.py', '            row["gain"] = float(np.median(R[:, -1] - np.asarray(entry["reward_before"])))', '            row["gain"] = float(np.median(R[:, -2] - np.asarray(entry["reward_before"])))', 'tests/test_train_scripts.py'),
+    ('train/common.py', '                logger.log_scalar(f"{prefix}/{key}", float(value), step=int(entry["iteration"]))', '                logger.log_scalar(f"{prefix}/{key}", float(value), step=0)', 'tests/test_train_scripts.py'),
+    ('train/common.py', '    return ["".join("1" if v else "0" for v in row) for row in image.tolist()]', '    return ["".join("0" if v else "1" for v in row) for row in image.tolist()]', 'tests/test_train_scripts.py tests/test_teach.py'),
+    ('vptorch/teach/insertion.py', '        samples, _ = self.kinematics.forward(joints)', '        samples, _ = self.kinematics.forward(joints * 0 + policy.mean_trajectory(self.times))', 'tests/test_teach_insertion.py'),
+    ('vptorch/teach/insertion.py', '            out["orientation"] = [x / norm for x in q]', '            out["orientation"] = q', 'tests/test_teach_insertion.py'),
+    ('vptorch/teach/session.py', '"can_undo": bool(self._undo) and not self.running,', '"can_undo": bool(self._undo),', 'tests/test_teach.py tests/test_teach_obstacle.py tests/test_teach_insertion.py'),
 ]
 
 

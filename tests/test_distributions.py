@@ -163,6 +163,58 @@ def test_symmetry_check_scales_with_the_dtype(dtype, asymmetry):
                                                                         dtype=dtype))
 
 
+@pytest.mark.parametrize("scale", [1e8, 1e-8])
+def test_symmetry_is_judged_relative_to_the_matrix(scale):
+    """The tolerance is relative to the largest entry, whatever the units: a 1e8-sized
+    covariance with 1e-9 relative asymmetry (0.1 absolute) is symmetric, a 1e-8-sized one
+    with 1e-3 relative asymmetry (1e-11 absolute) is not."""
+    S = scale * torch.tensor([[2.0, 0.3], [0.3, 1.0]], dtype=torch.float64)
+    rounding, real = S.clone(), S.clone()
+    rounding[1, 0] *= 1 + 1e-9
+    real[1, 0] *= 1 + 1e-2
+    LinearGaussian(torch.zeros(2, 1, dtype=torch.float64), rounding)
+    with pytest.raises(ValueError, match="symmetric"):
+        LinearGaussian(torch.zeros(2, 1, dtype=torch.float64), real)
+
+
+def test_derived_distributions_keep_validate_args():
+    """with_parameters, with_context and expand build their distribution without
+    __init__: each keeps the value checks of log_prob that validate_args asked for."""
+    A = torch.zeros(3, 2, dtype=torch.float64)
+    pi = LinearGaussian(A, torch.eye(3, dtype=torch.float64), context=torch.ones(2),
+                        validate_args=True)
+    derived = [pi.with_parameters(A + 1, pi.unbroadcasted_scale_tril),
+               pi.with_context(torch.ones(4, 2)), pi.expand((5,))]
+    for d in derived:
+        with pytest.raises(ValueError):
+            d.log_prob(torch.full((3,), float("nan"), dtype=torch.float64))
+    loose = LinearGaussian(A, torch.eye(3, dtype=torch.float64), context=torch.ones(2),
+                           validate_args=False).with_context(torch.ones(2))
+    assert bool(torch.isnan(loose.log_prob(torch.full((3,), float("nan"),
+                                                      dtype=torch.float64))))
+
+
+def test_a_modules_scale_tril_follows_an_optimiser_step():
+    """The factor :meth:`set` wrote is returned exactly only while the parameters are those
+    it wrote; after an optimiser's step, L is rebuilt from them (checked by hand)."""
+    from vptorch import LinearGaussianModule
+
+    S = torch.tensor([[2.0, 0.3], [0.3, 1.0]], dtype=torch.float64)
+    module = LinearGaussianModule(2, covariance_matrix=S)
+    with torch.no_grad():
+        torch.testing.assert_close(module.scale_tril, torch.linalg.cholesky(S), rtol=0,
+                                   atol=1e-15)
+    optimiser = torch.optim.SGD(module.parameters(), lr=0.1)
+    loss = -module().log_prob(torch.tensor([1.0, -2.0], dtype=torch.float64))
+    loss.backward()
+    optimiser.step()
+    with torch.no_grad():
+        by_hand = torch.diag(module.log_diag.exp())
+        by_hand[1, 0] = module.tril_offdiag[1, 0]
+        assert not torch.allclose(by_hand, torch.linalg.cholesky(S))
+        torch.testing.assert_close(module.scale_tril, by_hand, rtol=0, atol=0)
+
+
 def core_devices():
     return ["cpu"] + (["cuda"] if torch.cuda.is_available() else [])
 

@@ -173,6 +173,27 @@ def test_offscreen_rendering_draws_the_scene_and_the_paths(task):
         render_scene(task.model, np.zeros(3))
 
 
+@needs_rendering
+def test_rendering_poses_the_arm_and_leaves_the_callers_model_alone():
+    """The picture is of the configuration asked for: the arm turned a quarter turn about
+    its base joint covers other pixels. The brighter headlight is the picture's own."""
+    from vptorch.envs import render_scene
+    from vptorch.envs.insertion import build_model
+
+    model = build_model()  # the module's task model may have been rendered before
+    ambient = model.vis.headlight.ambient.copy()
+    diffuse = model.vis.headlight.diffuse.copy()
+    rest = render_scene(model, REST, width=160, height=120)
+    turned = np.array(REST)
+    turned[0] += np.pi / 2
+    other = render_scene(model, turned, width=160, height=120)
+    assert np.array_equal(rest, render_scene(model, REST, width=160, height=120))
+    moved = np.abs(rest.astype(int) - other.astype(int)).max(-1) > 60
+    assert moved.mean() > 0.02  # the arm left some pixels and covered others
+    assert np.array_equal(model.vis.headlight.ambient, ambient)
+    assert np.array_equal(model.vis.headlight.diffuse, diffuse)
+
+
 def test_an_empty_batch_gives_empty_rewards_not_a_crash(task):
     """``task(torch.zeros(0, 49))`` killed the interpreter (segmentation fault, rc 139)."""
     rewards = task(torch.zeros(0, task.num_params))

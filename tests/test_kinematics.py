@@ -97,6 +97,25 @@ def test_ik_handles_a_180_degree_rotation_error(kin):
     assert ok
 
 
+def test_ik_success_needs_the_orientation_too(kin, mj):
+    """A start at the target's position but a quarter turn off its orientation, cut to one
+    short step: the position is met, the orientation is not (MuJoCo's rotation of the
+    result, compared by SciPy), and success says no; without the rotation it says yes."""
+    model, data = mj
+    tip = model.body("peg_tip").id
+    q0 = random_q(kin, 1, seed=3)[0]
+    p, R = kin.forward(q0)
+    turned = torch.tensor(Rotation.from_euler("x", 90, degrees=True).as_matrix()) @ R
+    q, ok, error = kin.inverse(p, turned, q0=q0, iterations=1, step=1e-3, tolerance=1e-2)
+    data.qpos[:] = q.numpy()
+    mujoco.mj_kinematics(model, data)
+    reached = Rotation.from_matrix(data.xmat[tip].reshape(3, 3))
+    off = (Rotation.from_matrix(turned.numpy()) * reached.inv()).magnitude()
+    assert float(error) <= 1e-2 and off > 1.0 and not bool(ok)
+    _, ok, _ = kin.inverse(p, q0=q0, iterations=1, step=1e-3, tolerance=1e-2)
+    assert bool(ok)
+
+
 def test_bad_inputs(kin):
     with pytest.raises(ValueError, match="q"):
         kin.forward(torch.zeros(6))

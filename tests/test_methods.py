@@ -20,6 +20,7 @@ from vptorch import (
     ScheduledTeacher,
     ViaPoint,
 )
+from vptorch.objectives import creps_weights
 
 cma = pytest.importorskip("cma")
 REFERENCE = Path(__file__).resolve().parents[1] / "results" / "reference"
@@ -89,6 +90,13 @@ def test_pibb_update_matches_its_formulas_in_numpy():
     cov = 0.5 * prior.covariance_matrix.numpy() + 0.5 * (d.T * w) @ d
     np.testing.assert_allclose(new.loc.numpy(), mean, rtol=1e-12, atol=1e-12)
     np.testing.assert_allclose(new.covariance_matrix.numpy(), cov, rtol=1e-10, atol=1e-10)
+    # The floor lifts only the variances below it, to it, and leaves the rest of Σ.
+    floor = float(np.median(np.diag(cov)))
+    floored = PIBB(eliteness=10.0, learning_rate=0.5, min_variance=floor).update(
+        prior, theta, rewards).covariance_matrix.numpy()
+    expected = cov + np.diag(np.maximum(floor - np.diag(cov), 0.0))
+    np.testing.assert_allclose(floored, expected, rtol=1e-10, atol=1e-10)
+    assert (np.diag(cov) < floor).any() and (np.diag(cov) > floor).any()
 
 
 def test_cmaes_is_pycma_in_the_policy_frame():
@@ -242,6 +250,15 @@ def test_the_context_sampler_and_creps_baseline_features_join_the_fingerprint():
     assert plain.fingerprint["contexts"].endswith("<locals>.contexts")
     method = CREPS(1.0, baseline_features=quadratic)
     assert method.options()["baseline_features"].endswith("quadratic")
+    # And the weights are the contextual dual's on those features, not on Φ itself.
+    phi = contexts(40, torch.Generator().manual_seed(0))
+    theta = prior.with_context(phi).sample(generator=torch.Generator().manual_seed(1))
+    rewards = task(theta, phi) - 3 * phi[:, 0] ** 2  # a baseline that is quadratic in Φ
+    weights, _ = method.weights(rewards, phi)
+    expected, _, _ = creps_weights(rewards, quadratic(phi), 1.0)
+    on_phi, _, _ = creps_weights(rewards, phi, 1.0)
+    torch.testing.assert_close(weights, expected, rtol=0, atol=0)
+    assert float((weights - on_phi).abs().max()) > 1e-3
 
 
 def test_every_update_names_episodes_of_the_wrong_form():

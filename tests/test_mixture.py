@@ -4,7 +4,7 @@ weights from the marginal likelihoods; log-space weights; sampling and densities
 import numpy as np
 import pytest
 import torch
-from conftest import assert_sample_moments
+from conftest import assert_sample_moments, ode_solve
 from scipy import stats
 
 from vptorch import DMP, DMPPolicy, MixturePolicy, ViaPoint
@@ -366,6 +366,47 @@ def test_the_obstacle_task_has_two_solutions_and_punishes_their_average():
     assert task.offset(down).item() == -task.offset(up).item()
     assert r_up.item() == pytest.approx(r_down.item(), rel=1e-12)  # symmetric
     assert r_mid < r_up - 1.0  # the average drives through the obstacle
+
+
+def test_the_obstacle_reward_is_its_definition_on_the_ode_solution():
+    """R = −(w_g ‖y(T) − g‖² + w_c mean_t max(0, r − ‖y(t) − c‖)² / r²) on paths integrated
+    from Eq. (1) (DOP853), for paths near and through the disc; and the side is the sign
+    of y at x = 0.5, however small (0.01 above or below the centre)."""
+    task, prior = obstacle_prior()
+    thetas = [prior.condition([ViaPoint(0.5, [0.5, y], 1e-6)]).mean for y in
+              (0.35, 0.1, 0.01, -0.01, -0.3)]
+    thetas.append(prior.sample(generator=torch.Generator().manual_seed(0)))
+    rewards = task(torch.stack(thetas))
+    for theta, reward in zip(thetas, rewards, strict=True):
+        y, _, _ = ode_solve(task.dmp, theta.numpy(), task.times.numpy(), task.y0.numpy(),
+                            np.zeros(2))
+        miss = np.sum((y[-1] - [1.0, 0.0]) ** 2)
+        depth = np.maximum(0.0, 0.2 - np.linalg.norm(y - [0.5, 0.0], axis=1))
+        expected = -(100.0 * miss + 1000.0 * np.mean((depth / 0.2) ** 2))
+        assert float(reward) == pytest.approx(expected, rel=1e-8, abs=1e-10)
+    sides = task.side(torch.stack(thetas[:5])).tolist()
+    assert sides == [1.0, 1.0, 1.0, -1.0, -1.0]
+    assert abs(task.offset(thetas[2]).item() - 0.01) < 0.005
+
+
+def test_a_mixture_is_judged_and_watched_by_its_heaviest_component():
+    """The search's reward of the mean and a simulated teacher both follow the heaviest
+    component, the movement a mixture executes, even when a lighter one is better."""
+    from vptorch import PolicySearch, SimulatedTeacher
+
+    task, prior = obstacle_prior()
+    through = prior.condition([ViaPoint(0.5, [0.5, 0.0], 1e-6)])  # into the disc
+    above = prior.condition([ViaPoint(0.5, [0.5, 0.35], 1e-6)])
+    mixture = MixturePolicy(torch.log(torch.tensor([0.2, 0.8])), [above, through])
+    search = PolicySearch(mixture, task, samples=20, epsilon=1.0, seed=0)
+    r_above, r_through = task(torch.stack([above.loc, through.loc])).tolist()
+    assert r_above > r_through  # the lighter component is the better one
+    assert search.mean_reward() == r_through
+    assert search.component_rewards == [r_above, r_through]
+    reference = above.mean_trajectory(task.times)
+    teacher = SimulatedTeacher(task.times, reference, variance=1e-4, threshold=0.0)
+    expected = (through.mean_trajectory(task.times) - reference).norm(dim=-1)
+    torch.testing.assert_close(teacher.deviation(mixture), expected, rtol=0, atol=0)
 
 
 def test_em_reports_the_component_that_loses_its_support_and_per_component_keeps_both():

@@ -306,6 +306,22 @@ def test_kl_bounded_update_meets_the_bound():
     assert alpha == 1.0
 
 
+@pytest.mark.parametrize("excess", [1.01, 1.2, 1.45])
+def test_a_full_step_just_beyond_the_bound_is_shortened_to_it(excess):
+    """A fit whose full step's KL (torch's, from the two Gaussians) exceeds the bound by a
+    little is stepped towards only as far as the bound, never taken whole."""
+    P = 4
+    old = LinearGaussian(torch.zeros(P, 1, dtype=torch.float64),
+                         torch.eye(P, dtype=torch.float64))
+    fit_A = torch.full((P, 1), 0.2, dtype=torch.float64)
+    fit_S = torch.diag(torch.tensor([0.8, 1.1, 0.9, 1.3], dtype=torch.float64))
+    full = torch.distributions.kl_divergence(LinearGaussian(fit_A, fit_S), old).item()
+    bound = full / excess
+    A, S, alpha = kl_bounded_update(old, fit_A, fit_S, bound)
+    kl = torch.distributions.kl_divergence(LinearGaussian(A, S), old).item()
+    assert alpha < 1 and kl == pytest.approx(bound, rel=1e-9)
+
+
 def random_gaussian(rng, P, F=1):
     A = torch.tensor(rng.normal(size=(P, F)))
     B = torch.tensor(rng.normal(size=(P, P)))

@@ -1,5 +1,7 @@
 """Algorithm 1: convergence on known problems, teachers, reproducibility, checkpoints."""
 
+import warnings
+
 import numpy as np
 import pytest
 import torch
@@ -173,6 +175,10 @@ def test_simulated_teacher_corrects_the_worst_deviation():
     followed = policy.mean_trajectory(times)
     assert SimulatedTeacher(times, followed, variance=1e-4, threshold=0.0).correct(
         policy, 1) == []
+    # every = 3: corrections after iterations 3 and 6 only (1-based, as Algorithm 1).
+    sparse = SimulatedTeacher(times, ref, variance=1e-4, threshold=0.05, every=3)
+    assert [bool(sparse.correct(policy, k)) for k in range(1, 8)] == [
+        False, False, True, False, False, True, False]
 
 
 def test_simulated_teacher_watches_the_first_context_of_a_batch():
@@ -354,6 +360,12 @@ def test_the_log_entry_reports_the_new_policy_and_the_reward_before_corrections(
     assert entry["reward_before_corrections"] == plain["reward"] == alone.mean_reward()
     assert entry["reward"] == taught.mean_reward() != plain["reward"]
     assert entry["corrections"] == 1
+    # The episodes' statistics: the search draws its episodes from torch.Generator seeded
+    # with its seed (what LinearGaussianActor documents), so they are drawn again here.
+    episodes = prior7().sample((30,), generator=torch.Generator().manual_seed(0))
+    returns = quadratic(episodes)
+    assert plain["sample_reward_mean"] == pytest.approx(float(returns.mean()), rel=1e-12)
+    assert plain["sample_reward_max"] == float(returns.max())
 
 
 def test_a_teacher_with_another_schedule_is_another_run(tmp_path):
@@ -393,6 +405,24 @@ def test_a_checkpoint_of_another_run_is_refused_naming_the_fields(tmp_path):
                      fit_options={"min_variance": 1e-6}).run(
             3, checkpoint=path, progress=False)
     small_search().run(3, checkpoint=path, progress=False)  # the same run resumes
+
+
+def test_a_prior_one_rounding_step_away_is_another_run(tmp_path):
+    """The fingerprint's digest is of every float64 bit: a prior whose mean differs in the
+    last bit of one entry (a float32 digest would round it away) is refused."""
+    path = tmp_path / "run.pt"
+    small_search().run(2, checkpoint=path, progress=False)
+    prior = prior7()
+    nudged = prior.mean_matrix.clone()
+    nudged[3, 0] = torch.nextafter(nudged[3, 0], torch.tensor(1.0, dtype=nudged.dtype))
+    assert nudged[3, 0] != prior.mean_matrix[3, 0]
+    assert nudged[3, 0].float() == prior.mean_matrix[3, 0].float()  # equal in float32
+    other = PolicySearch(DMPPolicy(DMP7, nudged, scale_tril=prior.unbroadcasted_scale_tril,
+                                   y0=torch.zeros(7)),
+                         quadratic, samples=30, epsilon=0.5, seed=0,
+                         fit_options={"min_variance": 1e-6})
+    with pytest.raises(CheckpointMismatchError, match="initial_policy"):
+        other.run(3, checkpoint=path, progress=False)
 
 
 @pytest.mark.parametrize("option, value", [
@@ -474,6 +504,9 @@ def test_running_fewer_iterations_than_the_checkpoint_holds_says_so(tmp_path):
     with pytest.warns(UserWarning, match="already holds 4 iterations, more than the 2"):
         history = small_search().run(2, checkpoint=path, progress=False)
     assert len(history) == 5
+    with warnings.catch_warnings():  # as many as it holds: nothing to say
+        warnings.simplefilter("error")
+        assert len(small_search().run(4, checkpoint=path, progress=False)) == 5
 
 
 def contextual_search(evaluation_contexts, seed=0):

@@ -201,6 +201,7 @@ def test_learning_advances_and_a_via_point_posted_meanwhile_lands_between_iterat
     call(studio, "/api/via-points", word_point(task, index=4))
     status, state = call(studio, "/api/learn", {"iterations": 6})
     assert status == 200 and state["running"]
+    assert not state["can_undo"] and not state["can_redo"]  # the page greys both out
     assert call(studio, "/api/learn", {"iterations": 1})[0] == 400  # already running
     assert call(studio, "/api/undo", {})[0] == 400  # not while learning
     status, answer = call(studio, "/api/via-points", word_point(task, index=8))

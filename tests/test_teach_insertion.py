@@ -120,6 +120,37 @@ def test_session_replays_exactly(task, tmp_path):
                                rtol=0, atol=0)
 
 
+def test_the_pictures_sampled_tip_paths_are_the_policys_samples(task):
+    """The grey paths are tips of joint paths drawn from the policy (seeded), through the
+    arm's kinematics: for the prior, MuJoCo's tips of the same draws, spread about the mean."""
+    from vptorch.teach.insertion import DISPLAY_SEED
+
+    picture = task.picture(task.prior)
+    samples = np.asarray(picture["tip_samples"])  # (S, T, 3)
+    joints = task.prior.sample_trajectories(task.times, (samples.shape[0],),
+                                            generator=torch.Generator().manual_seed(
+                                                DISPLAY_SEED))
+    model = build_model()
+    data = mujoco.MjData(model)
+    for s, path in enumerate(joints.numpy()):
+        for t in (0, len(path) // 2, len(path) - 1):
+            data.qpos[:] = path[t]
+            mujoco.mj_kinematics(model, data)
+            np.testing.assert_allclose(samples[s, t], data.site("tip").xpos, atol=1e-5)
+    spread = np.abs(samples - np.asarray(picture["tip_mean"])).max()
+    assert spread > 0.01  # samples, not copies of the mean
+
+
+def test_an_orientation_is_stored_normalised(task):
+    """A quaternion within 1e-3 of unit norm is accepted, and logged divided by its norm."""
+    fields = task.check_via_point_fields({"orientation": [1.0005, 0.0, 0.0, 0.0]})
+    assert fields["orientation"] == [1.0, 0.0, 0.0, 0.0]
+    q = [0.5, 0.5, 0.5, 0.5004]
+    norm = float(np.linalg.norm(q))
+    assert task.check_via_point_fields({"orientation": q})["orientation"] == [
+        x / norm for x in q]
+
+
 def test_the_tube_is_the_tips_standard_deviation(task):
     """``tip_std`` (linearised) against 20,000 tip paths of a narrow policy sampled by the
     test through MuJoCo's kinematics: the tube's radius within 3 %."""
@@ -225,6 +256,76 @@ def test_the_scene_redraws_from_several_threads_at_once():
     finally:
         scene.stop()
         session.close()
+
+
+@pytest.fixture
+def scene(task):
+    """A real viser scene over a fresh session, polling every 20 ms."""
+    pytest.importorskip("viser")
+    pytest.importorskip("yourdfpy")
+    import socket
+
+    from vptorch.teach.scene import InsertionScene
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    session = TeachingSession(task, seed=0, samples=10, epsilon=0.5)
+    scene = InsertionScene(session, port=port, poll=0.02)
+    yield scene
+    scene.stop()
+    session.close()
+
+
+def wait_for(condition, seconds=5.0):
+    import time
+
+    deadline = time.monotonic() + seconds
+    while not condition() and time.monotonic() < deadline:
+        time.sleep(0.02)
+    return condition()
+
+
+def test_the_scenes_request_is_the_gizmos_target_in_metres_at_the_sliders_time(scene):
+    """σ is typed in cm: the request's variance is (σ / 100)² m²; the position is the
+    gizmo's target, the orientation its unit quaternion."""
+    scene.variance.value = 2.0
+    scene.time_slider.value = 0.3
+    scene.target_position = np.array([0.5, -0.1, 0.4])
+    scene.target_wxyz = np.array([2.0, 0.0, 0.0, 0.0])  # normalised in the request
+    request = scene.via_point_request(pose=True)
+    assert request["time"] == 0.3 and request["position"] == [0.5, -0.1, 0.4]
+    assert request["variance"] == pytest.approx(4e-4, rel=1e-12)
+    assert request["orientation"] == [1.0, 0.0, 0.0, 0.0]
+    assert "orientation" not in scene.via_point_request(pose=False)
+
+
+def test_a_correction_prior_set_through_the_api_reaches_the_menu(scene):
+    """Only the prior changes between the two switches (can_undo is already on): the
+    poller still redraws, and the menu follows."""
+    from vptorch.corrections import PRIOR_LABELS
+
+    session = scene.session
+    first, second = [c for c in session.state()["correction_prior"]["choices"]
+                     if c != "policy"][:2]
+    session.set_correction_prior({"prior": first})
+    assert wait_for(lambda: scene.prior_menu.value == PRIOR_LABELS[first])
+    session.set_correction_prior({"prior": second})
+    assert wait_for(lambda: scene.prior_menu.value == PRIOR_LABELS[second])
+
+
+def test_play_ends_with_the_arm_back_at_the_sliders_time(scene):
+    """After the roll-out's animation the arm shows the mean policy's joints at the
+    slider's time again: the policy's own mean trajectory there, to the scene's linear
+    interpolation between its 60 display times (~1e-4 rad)."""
+    t = float(scene.time_slider.value)  # 0.5, where the scene opens
+    expected = scene.session.policy.mean_trajectory(torch.tensor([t]))[0].numpy()
+    assert wait_for(lambda: scene.arm_configuration is not None and np.allclose(
+        scene.arm_configuration, expected, atol=1e-3))
+    scene.play()
+    np.testing.assert_allclose(scene.arm_configuration, expected, atol=1e-3)
+    final = scene.teaching.mean_rollout(scene.session.policy).numpy()[-1]
+    assert np.abs(final - expected).max() > 0.01  # the animation ends elsewhere
 
 
 def test_a_correction_of_the_learnt_arm_goes_through_each_prior(studio, task):

@@ -5,6 +5,7 @@ import json
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 import torch
 from conftest import offscreen_rendering
@@ -52,6 +53,45 @@ def test_letters_script_runs_plots_and_resumes(tmp_path):
     again = module.main(["--out", str(out), *TINY, "--no-plot"])  # nothing left to run
     assert again["methods"] == results["methods"]
     assert again["seconds"] - seconds < 1.0
+    # Each trial's final IoU is of its final mean: trial 0's, from its stored path.
+    from vptorch.envs import LetterTask
+
+    task = LetterTask("robot")
+    for entry in results["methods"].values():
+        ink = task.rasterizer(torch.tensor(entry["final_path"], dtype=torch.float64))
+        on = int((ink & task.target).sum())
+        union = int(task.target.sum()) + int(ink.sum()) - on
+        assert entry["final_iou"][0] == pytest.approx(on / union, rel=1e-12)
+
+
+def test_letters_via_points_at_uncertain_times_are_the_words_points_at_jittered_times():
+    """With --via-time-std S, each trial's teacher gives the word's points at its own
+    jittered times (seeded per trial), stated at the nominal times with time_std = S."""
+    from argparse import Namespace
+
+    from vptorch.envs import LetterTask
+
+    module = load("letters")
+    task = LetterTask("robot")
+    args = Namespace(via_points=8, via_variance=1.0, via_time_std=0.05)
+    nominal = task.via_points(8, 1.0)
+    trials = [module.teacher_via_points(task, args, seed) for seed in (0, 1)]
+    fine = torch.linspace(0, task.dmp.duration, 20_001, dtype=torch.float64)
+    word = task.clean_path(fine)
+    for given in trials:
+        assert [v.time for v in given["via_points"]] == [v.time for v in nominal]
+        assert all(v.time_std == pytest.approx(0.05 * task.dmp.duration)
+                   for v in given["via_points"])
+        for v, fixed in zip(given["via_points"], given["via_points_fixed_time"], strict=True):
+            assert torch.equal(v.position, fixed.position) and fixed.time_std is None
+            on_the_word = (word - v.position).norm(dim=-1)
+            assert float(on_the_word.min()) < 0.05  # a point of the word (pixels) ...
+        moved = torch.stack([(v.position - e.position).norm()
+                             for v, e in zip(given["via_points"], nominal, strict=True)])
+        assert float(moved.max()) > 1.0  # ... but not at the stated times
+    other = torch.stack([(a.position - b.position).norm() for a, b in zip(
+        trials[0]["via_points"], trials[1]["via_points"], strict=True)])
+    assert float(other.max()) > 1.0  # another trial, other jitter
 
 
 def test_letters_script_takes_another_method(tmp_path):
@@ -73,6 +113,16 @@ def test_letters_late_script(tmp_path):
     for entry in results["methods"].values():  # legibility, measured per trial
         assert len(entry["final_iou"]) == 2 and all(0 < x < 1 for x in entry["final_iou"])
     assert (tmp_path / "late_fig6.png").exists() and (tmp_path / "late_words.png").exists()
+    # Until the late via-points arrive, late_1 is half_only's search (same seed, same
+    # episodes): the reward of iteration 1's update alone is half_only's reward there.
+    methods = results["methods"]
+    half = np.asarray(methods["half_only"]["rewards"])
+    assert methods["late_1"]["reward_before"] == pytest.approx(half[:, 1], rel=1e-12)
+    R = np.mean(methods["late_1"]["rewards"], 0)
+    gain = results["gains"]["late_1"]
+    assert gain["jump"] == pytest.approx(R[1] - R[0], rel=1e-12)
+    assert gain["over_half_only"] == pytest.approx(R[1] - half.mean(0)[1], rel=1e-12)
+    assert gain["final_gain"] == pytest.approx(R[-1] - half[:, 1].mean(), rel=1e-12)
 
 
 def test_insertion_late_script(tmp_path):
@@ -88,7 +138,39 @@ def test_insertion_late_script(tmp_path):
         assert [r[1] for r in entry["rewards"]] == entry["corrected_reward"]
         assert all(0 < m < 1 for m in entry["corrected_miss"] + entry["final_miss"])
     assert "corrected_miss_cm" in results["summary"]["late_policy"]
+    for name, row in results["summary"].items():  # medians over the trials, as defined
+        entry = results["methods"][name]
+        R = np.asarray(entry["rewards"])
+        assert row["final_reward"] == pytest.approx(np.median(R[:, -1]), rel=1e-12)
+        assert row["final_miss_cm"] == pytest.approx(100 * np.median(entry["final_miss"]))
+        if name != "hole_only":
+            gain = np.median(R[:, -1] - np.asarray(entry["reward_before"]))
+            assert row["gain"] == pytest.approx(gain, rel=1e-12)
     assert (tmp_path / "late_rewards.png").exists() and (tmp_path / "late_paths.png").exists()
+
+
+def test_the_insertion_corrections_miss_is_measured_at_its_time_by_mujoco():
+    """shaft_miss: the mean's tip at t = 0.8 s (MuJoCo's kinematics of its joints there)
+    from the point 3 cm below the goal."""
+    import mujoco
+
+    from vptorch import DMPPolicy, ViaPoint
+    from vptorch.envs.insertion import InsertionTask, build_model
+
+    module = load("insertion_late")
+    task = InsertionTask(threads=1)
+    prior = DMPPolicy.from_prior(task.dmp, goal_variance=module.GOAL_VARIANCE,
+                                 weight_variance=module.WEIGHT_VARIANCE, y0=task.y0)
+    hole = task.hole_via_point_configuration(0.03)
+    policy = prior.condition([ViaPoint(0.8, hole, 1e-6)])
+    model = build_model()
+    data = mujoco.MjData(model)
+    data.qpos[:] = policy.mean_trajectory(torch.tensor([0.8]))[0].numpy()
+    mujoco.mj_kinematics(model, data)
+    point = task.goal.numpy() + [0.0, 0.0, 0.03]
+    expected = np.linalg.norm(data.site("tip").xpos - point)
+    assert module.shaft_miss(task, policy) == pytest.approx(expected, abs=1e-6)
+    assert 0.05 < expected < 0.07  # at the via-point 3 cm over the lid: 6 cm above it
 
 
 def test_letters_contextual_script(tmp_path):
@@ -100,6 +182,62 @@ def test_letters_contextual_script(tmp_path):
                             samples={"contextual_reps": 60, "single_context": 30})
     assert results["goals"]["episodes"] == {"contextual_reps": 120, "single_context": 60}
     assert (tmp_path / "ctx_fig8.png").exists()
+    # The goals, recomputed from the stored curves and IoUs by their definitions.
+    methods, goals = results["methods"], results["goals"]
+    ctx = np.mean(methods["contextual_reps"]["rewards"], 0)
+    single = np.mean(methods["single_context"]["rewards"], 0)
+    iou = np.asarray(methods["contextual_reps"]["final_iou_contexts"])  # (trials, contexts)
+    assert iou.shape == (2, 4)
+    assert goals["improvement"] == pytest.approx(1 - ctx[-1] / ctx[0], rel=1e-12)
+    assert goals["gap_to_single_context"] == pytest.approx(ctx[-1] / single[-1] - 1, rel=1e-12)
+    assert methods["contextual_reps"]["final_iou"] == pytest.approx(iou.mean(1), rel=1e-12)
+    assert goals["final_iou"] == pytest.approx(iou.mean(), rel=1e-12)
+    assert goals["share_of_contexts_iou_0.6"] == np.mean(iou >= 0.6)
+
+
+def test_a_results_images_rows_read_back_as_the_image():
+    """common.image_rows writes a boolean image as 0/1 strings; the plots read "1" as ink."""
+    image = torch.rand(5, 7, generator=torch.Generator().manual_seed(0)) > 0.5
+    rows = load("common").image_rows(image)
+    assert rows[0] == "".join("1" if v else "0" for v in image[0].tolist())
+    assert np.array_equal(load("plot")._target({"target": rows}), image.numpy())
+
+
+def test_the_contextual_legibility_is_each_contexts_own_iou():
+    """iou_at_contexts: the mean at each context against the word that context transforms,
+    one context at a time, the union counted here."""
+    from vptorch import DMPPolicy
+    from vptorch.envs import LetterTask
+    from vptorch.envs.letters import context_features
+
+    task = LetterTask("robot", contextual=True)
+    models = task.fit_via_point_models(8, 1.0, generator=torch.Generator().manual_seed(0))
+    prior = DMPPolicy.from_prior(task.dmp, goal_variance=500.0, weight_variance=1e5,
+                                 y0=task.y0, num_features=5,
+                                 context=context_features(0.0, 1.0, 1.0))
+    policy = prior.condition(models)
+    contexts = task.sample_contexts(3, torch.Generator().manual_seed(1))
+    ours = load("letters_contextual").iou_at_contexts(task, policy, contexts)
+    for phi, value in zip(contexts, ours, strict=True):
+        ink = task.ink(policy.with_context(phi).mean)
+        target = task.render_target(phi[None])[0]
+        on = int((ink & target).sum())
+        assert value == pytest.approx(on / (int(ink.sum()) + int(target.sum()) - on),
+                                      rel=1e-12)
+    assert max(ours) - min(ours) > 0.01  # the contexts differ, and so do their words
+
+
+def test_the_contextual_baselines_features_are_every_monomial_up_to_degree_two():
+    """(Φ₁…Φ₄, Φ_i Φ_j for i ≤ j, 1): 15 columns, listed here with itertools."""
+    from itertools import combinations_with_replacement
+
+    phi = torch.cat([torch.rand(6, 4, dtype=torch.float64), torch.ones(6, 1,
+                                                                   dtype=torch.float64)], 1)
+    by_hand = [phi[:, i] for i in range(4)]
+    by_hand += [phi[:, i] * phi[:, j] for i, j in combinations_with_replacement(range(4), 2)]
+    by_hand.append(phi[:, 4])
+    features = load("letters_contextual").quadratic_features(phi)
+    torch.testing.assert_close(features, torch.stack(by_hand, 1), rtol=0, atol=0)
 
 
 def test_plot_rejects_unknown_experiments(tmp_path):
@@ -117,6 +255,23 @@ def test_insertion_script_runs_a_method_subset_then_the_rest(tmp_path):
     assert set(results["methods"]) == {"via_points"}
     first = results["methods"]["via_points"]
     assert len(first["final_distance"]) == 2 and all(d > 0 for d in first["final_distance"])
+    # The picture's arm pose is trial 0's closest approach: MuJoCo's tip there is at the
+    # final distance; the tip path is every fifth step of the roll-out, from its start.
+    import mujoco
+
+    from vptorch.envs.insertion import build_model
+
+    model = build_model()
+    data = mujoco.MjData(model)
+    data.qpos[:] = first["arm_pose"]
+    mujoco.mj_kinematics(model, data)
+    goal = np.asarray(results["scene"]["goal"])
+    assert np.linalg.norm(data.site("tip").xpos - goal) == pytest.approx(
+        first["final_distance"][0], abs=1e-4)  # the arm's pose vs the simulated tip
+    data.qpos[:] = module.InsertionTask().y0.numpy()
+    mujoco.mj_kinematics(model, data)
+    np.testing.assert_allclose(first["tip_path"][0], data.site("tip").xpos, atol=1e-4)
+    assert len(first["tip_path"]) == -(-module.InsertionTask().num_steps // 5)
     both = module.main(["--out", str(out), *TINY])  # resumes: only no_via_points runs
     assert both["methods"]["via_points"]["rewards"] == first["rewards"]
     check_results(out, "insertion", ["via_points", "no_via_points"])

@@ -71,6 +71,18 @@ def build_parser():
     return p
 
 
+def shaft_point(task: InsertionTask) -> torch.Tensor:
+    """The correction's point (3,): 3 cm down the hole's shaft, below the goal's lid."""
+    return task.goal + torch.tensor([0.0, 0.0, SHAFT_HEIGHT], dtype=torch.float64)
+
+
+def shaft_miss(task: InsertionTask, policy) -> float:
+    """How far (m) the mean's tip, by the arm's kinematics, is from the correction's point
+    at the correction's time."""
+    tip, _ = task.kinematics.forward(policy.mean_trajectory(torch.tensor([SHAFT_TIME])))
+    return float((tip[0] - shaft_point(task)).norm())
+
+
 def main(argv=None) -> dict:
     args = common.parse(build_parser(), argv, within_iterations={"late": True})
     config = {k: v for k, v in vars(args).items()
@@ -81,7 +93,7 @@ def main(argv=None) -> dict:
     above = task.above_hole(0.03)
     hole = CartesianViaPoint(HOLE_TIME, above, 1e-3, task.kinematics, orientation=PEG_DOWN,
                              orientation_variance=1e-2)
-    shaft_position = task.goal + torch.tensor([0.0, 0.0, SHAFT_HEIGHT], dtype=torch.float64)
+    shaft_position = shaft_point(task)
     shaft = CartesianViaPoint(SHAFT_TIME, shaft_position, SHAFT_VARIANCE, task.kinematics)
     late = min(args.late, args.iterations)
 
@@ -94,15 +106,11 @@ def main(argv=None) -> dict:
 
     names = ["hole_only"] + [f"late_{p}" for p in args.priors]
 
-    def miss(policy) -> float:
-        tip, _ = task.kinematics.forward(policy.mean_trajectory(torch.tensor([SHAFT_TIME])))
-        return float((tip[0] - shaft_position).norm())
-
     def on_trial(name, trial, run, entry):
         mean = run.policy.mean[None]
         tip = task.rollout(mean).tip
         entry.setdefault("final_distance", []).append(float(task.distance(tip)[0]))
-        entry.setdefault("final_miss", []).append(miss(run.policy))
+        entry.setdefault("final_miss", []).append(shaft_miss(task, run.policy))
         if trial == 0:
             entry["tip_path"] = tip[0, ::5].tolist()
         if name == "hole_only":
@@ -112,7 +120,7 @@ def main(argv=None) -> dict:
             run.history[late]["reward_before_corrections"])
         # The correction again, as the search made it (deterministic), to measure it.
         corrected = run.corrected(run.teacher.corrected, [shaft])
-        entry.setdefault("corrected_miss", []).append(miss(corrected))
+        entry.setdefault("corrected_miss", []).append(shaft_miss(task, corrected))
         entry.setdefault("corrected_reward", []).append(float(task(corrected.mean[None])[0]))
         if trial == 0:
             entry["corrected_tip_path"] = task.rollout(corrected.mean[None]).tip[0, ::5].tolist()

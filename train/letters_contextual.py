@@ -71,6 +71,12 @@ def quadratic_features(phi: torch.Tensor) -> torch.Tensor:
     return torch.cat([phi[:, :4], phi[:, i] * phi[:, j], phi[:, 4:]], 1)
 
 
+def iou_at_contexts(task: LetterTask, policy, contexts: torch.Tensor) -> list[float]:
+    """The IoU of the policy's mean at each context (F,) of ``contexts`` (N, F) with the word
+    as that context transforms it."""
+    return task.iou(contexts @ policy.mean_matrix.mT, contexts).tolist()
+
+
 def main(argv=None) -> dict:
     args = common.parse(build_parser(), argv)
     config = {k: v for k, v in vars(args).items() if k not in ("out", "fresh", "no_plot")}
@@ -109,15 +115,12 @@ def main(argv=None) -> dict:
     iou_contexts = task.sample_contexts(args.evaluation_contexts,
                                         torch.Generator().manual_seed(7_000_000 + args.seed))
 
-    def iou_at_contexts(policy) -> list[float]:
-        return task.iou(iou_contexts @ policy.mean_matrix.mT, iou_contexts).tolist()
-
     def on_trial(name, trial, search, entry):
         if name == "contextual_reps":
-            final = iou_at_contexts(search.policy)
+            final = iou_at_contexts(task, search.policy, iou_contexts)
             entry.setdefault("final_iou_contexts", []).append(final)
             entry.setdefault("final_iou", []).append(sum(final) / len(final))
-            initial_iou = iou_at_contexts(contextual_prior.condition(models))
+            initial_iou = iou_at_contexts(task, contextual_prior.condition(models), iou_contexts)
             entry.setdefault("initial_iou", []).append(sum(initial_iou) / len(initial_iou))
         else:
             entry.setdefault("final_iou", []).append(float(task.iou(search.policy.mean)))

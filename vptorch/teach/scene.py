@@ -47,6 +47,15 @@ class InsertionScene:
         Where viser serves (``port=0`` is not supported by viser: pick a free one).
     poll : float
         Seconds between checks of the session for changes (learning in the background).
+
+    Attributes
+    ----------
+    target_position, target_wxyz : ndarray or None
+        Where the teacher dragged the gizmo (m) and its orientation (w, x, y, z); ``None``
+        until a drag, and again after a via-point is added.
+    arm_configuration : ndarray (7,) or None
+        The joint angles the arm shows: the mean at the slider's time, or a frame of
+        :meth:`play`.
     """
 
     def __init__(self, session: TeachingSession, *, host: str = "127.0.0.1", port: int = 8080,
@@ -56,6 +65,7 @@ class InsertionScene:
         self.server = viser.ViserServer(host=host, port=port, verbose=False)
         self.target_position: np.ndarray | None = None  # where the teacher put the gizmo
         self.target_wxyz: np.ndarray | None = None
+        self.arm_configuration: np.ndarray | None = None  # the joint angles the arm shows
         self.message = ""
         self._drawn: tuple | None = None
         self._lock = threading.Lock()
@@ -191,7 +201,7 @@ class InsertionScene:
         joints = self.teaching.mean_rollout(self.session.policy).numpy()
         step = max(1, int(round(len(joints) / (self.teaching.duration * PLAY_FPS))))
         for q in joints[::step]:
-            self.arm.update_cfg(q)
+            self._pose_arm(q)
             time.sleep(1.0 / PLAY_FPS)
         self._place_marker(self.session.state(), move_gizmo=False)
 
@@ -255,11 +265,15 @@ class InsertionScene:
         point = np.array([np.interp(t, times, mean[:, k]) for k in range(3)])
         q = np.array([np.interp(t, times, joints[:, k]) for k in range(joints.shape[1])])
         self.marker.position = tuple(point)
-        self.arm.update_cfg(q)
+        self._pose_arm(q)
         if move_gizmo:
             _, R = self.teaching.kinematics.forward(q)
             self.gizmo.position = tuple(point)
             self.gizmo.wxyz = tuple(viser.transforms.SO3.from_matrix(R.numpy()).wxyz)
+
+    def _pose_arm(self, q: np.ndarray) -> None:
+        self.arm_configuration = np.asarray(q, dtype=float)
+        self.arm.update_cfg(self.arm_configuration)
 
     def _target_markdown(self) -> str:
         if self.target_position is None:

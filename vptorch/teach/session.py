@@ -643,8 +643,10 @@ class TeachingSession:
         """A mixture task's conditioning options, the search's own (its fallback, its cap)."""
         return self._search.correction_options()
 
-    def _append_reward(self) -> None:
-        self.rewards.append(self._search.mean_reward())
+    def _append_reward(self, reward: float | None = None) -> None:
+        """The reward curve's next point: ``reward`` (an iteration's own) or the mean policy's
+        reward now, at the roll-outs used so far."""
+        self.rewards.append(self._search.mean_reward() if reward is None else reward)
         self.reward_samples.append(self.iteration * self.samples)
 
     def _iterate(self) -> None:
@@ -654,8 +656,7 @@ class TeachingSession:
         self._taught = self._taught + self._given
         self._base, self._given = self._search.policy, []
         self._policy = self._base
-        self.rewards.append(entry["reward"])
-        self.reward_samples.append(self.iteration * self.samples)
+        self._append_reward(entry["reward"])
         self._record({"action": "iterate", "iteration": self.iteration,
                       "reward": entry["reward"]})
 
