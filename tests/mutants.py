@@ -259,6 +259,10 @@ MUTANTS = [
     ('vptorch/teach/insertion.py', '        samples, _ = self.kinematics.forward(joints)', '        samples, _ = self.kinematics.forward(joints * 0 + policy.mean_trajectory(self.times))', 'tests/test_teach_insertion.py'),
     ('vptorch/teach/insertion.py', '            out["orientation"] = [x / norm for x in q]', '            out["orientation"] = q', 'tests/test_teach_insertion.py'),
     ('vptorch/teach/session.py', '"can_undo": bool(self._undo) and not self.running,', '"can_undo": bool(self._undo),', 'tests/test_teach.py tests/test_teach_obstacle.py tests/test_teach_insertion.py'),
+    # Session 20: finite rewards whose span overflows float64 (REPS's and PI^BB's scale).
+    ('vptorch/objectives/duals.py', '        r = r / unit\n', '', 'tests/test_objectives_functional.py'),
+    ('vptorch/objectives/duals.py', '    eta = spread * math.exp(x) * unit', '    eta = spread * math.exp(x)', 'tests/test_objectives_functional.py'),
+    ('vptorch/methods.py', '            costs = costs / costs.abs().max()', '            pass', 'tests/test_methods.py'),
 ]
 
 

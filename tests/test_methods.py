@@ -99,6 +99,21 @@ def test_pibb_update_matches_its_formulas_in_numpy():
     assert (np.diag(cov) < floor).any() and (np.diag(cov) > floor).any()
 
 
+def test_pibb_takes_rewards_whose_span_overflows():
+    """Finite rewards between −1.7e308 and 1.7e308 met "covariance not positive definite
+    (effective sample size nan)": PI^BB's normalised costs are scale-free, so the update is
+    the one of the rewards divided by 1.7e308 (its formulas in NumPy, as above)."""
+    prior, _, _ = small_problem()
+    theta = prior.sample((25,), generator=torch.Generator().manual_seed(1))
+    unit = np.random.default_rng(2).uniform(-1, 1, size=25)
+    unit[:2] = [-1.0, 1.0]
+    new = PIBB(min_variance=0.0).update(prior, theta, torch.tensor(unit * 1.7e308))
+    cost = -unit
+    s = np.exp(-10.0 * (cost - cost.min()) / (cost.max() - cost.min()))
+    w = s / s.sum()
+    np.testing.assert_allclose(new.loc.numpy(), w @ theta.numpy(), rtol=1e-12, atol=1e-12)
+
+
 def test_cmaes_is_pycma_in_the_policy_frame():
     """Our update equals pycma told the whitened episodes by hand, mapped back."""
     prior, task, keyframes = small_problem()

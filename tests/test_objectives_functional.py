@@ -466,6 +466,25 @@ def test_creps_is_scale_free_to_the_float64_limits(scale):
     torch.testing.assert_close(v[:-1] / scale, v1[:-1], rtol=1e-8, atol=1e-12)
 
 
+def test_rewards_spanning_beyond_float_range_still_get_their_weights():
+    """Finite rewards between −1.7e308 and 1.7e308 (their span overflows) gave NaN weights
+    and η = ∞ from reps_weights without a word. The weights are the brute-force dual's of
+    the rewards divided by 1.7e308, and η that one's times 1.7e308."""
+    R = np.random.default_rng(13).normal(size=150)
+    R = R / np.abs(R).max()
+    scale = 1.7e308
+    weights, eta = reps_weights(torch.tensor(R * scale), 0.5)
+    ref = brute_eta(R, 0.5)
+    ref_w = np.exp((R - R.max()) / ref)
+    np.testing.assert_allclose(weights.numpy(), ref_w / ref_w.sum(), rtol=1e-4, atol=1e-12)
+    assert abs(kl_to_uniform(weights).item() - 0.5) < 1e-6
+    assert eta.item() == pytest.approx(ref * scale, rel=1e-5)
+    features = torch.cat([torch.tensor(R[:, None] ** 2), torch.ones(150, 1)], 1)
+    w, _, _ = creps_weights(torch.tensor(R * scale), features, 0.5)
+    torch.testing.assert_close(w, creps_weights(torch.tensor(R), features, 0.5)[0],
+                               rtol=1e-9, atol=1e-15)
+
+
 def core_devices():
     return ["cpu"] + (["cuda"] if torch.cuda.is_available() else [])
 

@@ -35,6 +35,7 @@ conditions the current search distribution before the next update.
 from __future__ import annotations
 
 import inspect
+import math
 import pickle
 from typing import Any
 
@@ -213,8 +214,11 @@ class PIBB(SearchMethod):
             raise ValueError("PIBB is not contextual: use CREPS for contexts")
         theta, rewards = _checked_episodes("PIBB", policy, theta, rewards)
         costs = -rewards
-        spread = costs.max() - costs.min()
-        scaled = (costs - costs.min()) / spread if float(spread) > 0 else torch.zeros_like(costs)
+        spread = float(costs.max() - costs.min())
+        if not math.isfinite(spread):  # finite costs whose span overflows (1e308 and -1e308):
+            costs = costs / costs.abs().max()  # the normalised costs below are scale-free
+            spread = float(costs.max() - costs.min())
+        scaled = (costs - costs.min()) / spread if spread > 0 else torch.zeros_like(costs)
         weights = torch.softmax(-self.eliteness * scaled, 0)  # s_i / Σ s, Stulp & Sigaud
         old_mean = policy.loc
         mean = weights @ theta

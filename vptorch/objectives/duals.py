@@ -47,7 +47,8 @@ __all__ = [
 
 _CREPS_STALL = 1e-7  # gradient residual below which a stalled C-REPS solve is converged
 
-def _check_rewards(rewards) -> torch.Tensor:
+def _reward_vector(rewards) -> torch.Tensor:
+    """``rewards`` as a tensor (N,) (an (N, 1) column squeezed), N ≥ 1; not yet checked finite."""
     rewards = as_tensor(rewards, "rewards")
     if rewards.dim() == 2 and rewards.shape[-1] == 1:
         rewards = rewards.squeeze(-1)
@@ -55,7 +56,11 @@ def _check_rewards(rewards) -> torch.Tensor:
         raise ValueError(f"rewards must have shape (N,), got {tuple(rewards.shape)}")
     if rewards.numel() == 0:
         raise ValueError("rewards must hold at least one episode, got an empty tensor")
-    return check_finite(rewards, "rewards")
+    return rewards
+
+
+def _check_rewards(rewards) -> torch.Tensor:
+    return check_finite(_reward_vector(rewards), "rewards")
 
 def kl_to_uniform(weights: torch.Tensor) -> torch.Tensor:
     """KL(d ‖ uniform) = Σ d_i log(N d_i) of normalised weights (N,): the REPS bound."""
@@ -98,8 +103,7 @@ def reps_weights(rewards, epsilon: float, *, tol: float = 1e-10, max_iter: int =
         the dual decreases towards η → 0 and the weights are uniform over the best episodes —
         which includes constant rewards (uniform weights).
     """
-    rewards = _check_rewards(rewards)
-    epsilon = check_positive(epsilon, "epsilon")
+    rewards = _reward_vector(rewards)
     n = rewards.numel()
     # The solve runs in float64 whatever the rewards' dtype (a float32 softmax would limit
     # the KL's accuracy), on their device: on the CPU through a NumPy view of the same
@@ -111,10 +115,21 @@ def reps_weights(rewards, epsilon: float, *, tol: float = 1e-10, max_iter: int =
     if r.dtype != torch.float64:
         r = r.to(torch.float64)
     r = r.numpy() if on_cpu else r
-    shifted = r - r.max()
-    spread = float(-shifted.min())
+    top, low = r.max(), r.min()
+    spread = float(top) - float(low)  # = -min(r - max r): rounding is monotonic
+    unit = 1.0  # the rewards' scale, where it must be divided out first
+    if not math.isfinite(spread):  # max and min carry a NaN or ±Inf reward here ...
+        check_finite(rewards, "rewards")
+        # ... or finite rewards span beyond float range (1e308 and -1e308 gave NaN weights).
+        # The weights are scale-free: (R, η) and (R / c, η / c) give the same.
+        unit = float(xp.abs(r).max())
+        r = r / unit
+        top, low = r.max(), r.min()
+        spread = float(top) - float(low)
+    epsilon = check_positive(epsilon, "epsilon")
+    shifted = r - top
     best = shifted == 0
-    count = int(best.sum())
+    count = int(xp.count_nonzero(best))
     if spread == 0.0 or epsilon >= math.log(n / count) - tol:
         weights = torch.as_tensor(best, device=rewards.device).to(rewards.dtype) / count
         return weights, rewards.new_zeros(())
@@ -122,9 +137,13 @@ def reps_weights(rewards, epsilon: float, *, tol: float = 1e-10, max_iter: int =
     values = shifted / spread
     log_n = math.log(n)
 
+    # Each evaluation writes into the same two buffers (w's is returned as the weights).
+    a_buffer, w_buffer, multiply, exp = xp.empty_like(values), xp.empty_like(values), \
+        xp.multiply, xp.exp
+
     def kl_at(x: float):
-        a = values * math.exp(-x)  # R / η with η = spread · e^x
-        w = xp.exp(a)
+        a = multiply(values, math.exp(-x), out=a_buffer)  # R / η with η = spread · e^x
+        w = exp(a, out=w_buffer)
         total = float(total_of(w))  # >= 1: the best episode has a = 0
         w /= total
         mean = float(w @ a)
@@ -161,7 +180,7 @@ def reps_weights(rewards, epsilon: float, *, tol: float = 1e-10, max_iter: int =
                 f"reps_weights did not converge in max_iter={max_iter} Newton steps: "
                 f"|KL(d || uniform) - epsilon| = {abs(kl - epsilon):.3g} > tol = {tol:g}",
                 RuntimeWarning, stacklevel=2)
-    eta = spread * math.exp(x)
+    eta = spread * math.exp(x) * unit  # η of the rewards as given (may round to inf)
     weights = torch.from_numpy(w) if on_cpu else w  # float64, on the rewards' device
     if weights.dtype != rewards.dtype:
         weights = weights.to(rewards.dtype)
