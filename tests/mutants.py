@@ -263,6 +263,12 @@ MUTANTS = [
     ('vptorch/objectives/duals.py', '        r = r / unit\n', '', 'tests/test_objectives_functional.py'),
     ('vptorch/objectives/duals.py', '    eta = spread * math.exp(x) * unit', '    eta = spread * math.exp(x)', 'tests/test_objectives_functional.py'),
     ('vptorch/methods.py', '            costs = costs / costs.abs().max()', '            pass', 'tests/test_methods.py'),
+    # Session 20, twelfth round (all killed at once): the per-DoF fast path's test of
+    # independence and of gradients, the covariance form's choice, the start-state cache.
+    ('vptorch/viapoints.py', '    blocks_left = (scale_tril[..., j * W : (j + 1) * W, : j * W] for j in range(1, D))', '    blocks_left = (scale_tril[..., j * W : (j + 1) * W, : j * W] for j in range(2, D))', 'tests/test_viapoints.py tests/test_distributions.py tests/test_corrections.py'),
+    ('vptorch/viapoints.py', '    needs_joint = torch.is_grad_enabled() and scale_tril.requires_grad', '    needs_joint = False', 'tests/test_viapoints.py tests/test_distributions.py tests/test_corrections.py'),
+    ('vptorch/viapoints.py', '    return bool((touched > distinct).any())', '    return bool((touched >= distinct).any())', 'tests/test_viapoints.py tests/test_distributions.py tests/test_corrections.py'),
+    ('vptorch/dmp.py', '            _same(recent[2], yd0) if yd0 is not None else recent[2] is None', '            True', 'tests/test_dmp.py'),
 ]
 
 
