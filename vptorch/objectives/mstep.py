@@ -16,7 +16,7 @@ import math
 
 import torch
 
-from .._checks import as_finite_tensor, as_tensor, check_finite, check_positive
+from .._checks import as_finite_tensor, as_tensor, check_positive
 from ._linalg import lstsq
 
 __all__ = ["check_fit_options", "weighted_fit"]
@@ -140,9 +140,8 @@ def weighted_fit(theta, weights, context=None, *, ridge: float = 0.0, shrinkage:
         if prior_episodes > 0:
             if prior_mean_matrix is None:
                 raise ValueError("prior_episodes > 0 needs prior_mean_matrix (P, F)")
-            prior_mean_matrix = check_finite(
-                as_tensor(prior_mean_matrix, "prior_mean_matrix", dtype=theta.dtype),
-                "prior_mean_matrix")
+            prior_mean_matrix = as_finite_tensor(prior_mean_matrix, "prior_mean_matrix",
+                                                 dtype=theta.dtype)
             if tuple(prior_mean_matrix.shape) != (theta.shape[1], F):
                 raise ValueError(f"prior_mean_matrix must have shape ({theta.shape[1]}, {F}), "
                                  f"got {tuple(prior_mean_matrix.shape)}")
