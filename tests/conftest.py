@@ -1,4 +1,5 @@
 import os
+import socket
 
 os.environ.setdefault("MUJOCO_GL", "egl")  # offscreen rendering, before mujoco loads
 
@@ -39,6 +40,13 @@ def ode_solve(dmp, theta, times, y0, yd0):
     states = sol.y.T
     acc = np.stack([rhs(t, x)[D:] for t, x in zip(times, states, strict=True)])
     return states[:, :D], states[:, D:], acc
+
+
+def free_port() -> int:
+    """A free TCP port on the loopback (viser takes no port 0)."""
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
 
 
 @pytest.fixture

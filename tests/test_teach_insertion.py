@@ -11,6 +11,7 @@ import mujoco
 import numpy as np
 import pytest
 import torch
+from conftest import free_port
 
 from vptorch.envs.insertion import build_model
 from vptorch.teach import InsertionTeaching, TeachingSession, serve
@@ -225,16 +226,12 @@ def test_the_scene_redraws_from_several_threads_at_once():
     removed: redraws are serialised."""
     pytest.importorskip("viser")
     pytest.importorskip("yourdfpy")
-    import socket
     import threading
 
     from vptorch.teach.scene import InsertionScene
 
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        port = s.getsockname()[1]
     session = TeachingSession(InsertionTeaching(threads=1), seed=0, samples=10, epsilon=0.5)
-    scene = InsertionScene(session, port=port, poll=0.01)
+    scene = InsertionScene(session, port=free_port(), poll=0.01)
     errors = []
     state = session.state()
 
@@ -263,15 +260,10 @@ def scene(task):
     """A real viser scene over a fresh session, polling every 20 ms."""
     pytest.importorskip("viser")
     pytest.importorskip("yourdfpy")
-    import socket
-
     from vptorch.teach.scene import InsertionScene
 
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        port = s.getsockname()[1]
     session = TeachingSession(task, seed=0, samples=10, epsilon=0.5)
-    scene = InsertionScene(session, port=port, poll=0.02)
+    scene = InsertionScene(session, port=free_port(), poll=0.02)
     yield scene
     scene.stop()
     session.close()

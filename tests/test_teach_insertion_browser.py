@@ -5,11 +5,11 @@ real browser, the real session. As viser's own end-to-end tests (tests/e2e/ in i
 repository), it waits for "Connecting..." to go and reads window.__viserMutable."""
 
 import shutil
-import socket
 from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import free_port
 
 playwright = pytest.importorskip("playwright.sync_api")
 viser = pytest.importorskip("viser")
@@ -34,12 +34,6 @@ PROJECT = """([name, points]) => {
 }"""
 HAS_NODE = """(name) => { const m = window.__viserMutable;
   return !!(m && m.nodeRefFromName && m.nodeRefFromName[name] != null && m.camera); }"""
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 @pytest.fixture(scope="module")
