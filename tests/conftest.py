@@ -49,6 +49,37 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
+def assert_json_close(actual, expected, rtol: float, path: str = "") -> None:
+    """``actual`` equals the JSON-like ``expected`` in every key, length and non-float, and
+    in every float to ``rtol`` relative (of the larger magnitude); the message names the path.
+
+    For stored references replayed where the arithmetic differs from the machine that wrote
+    them: MKL picks its kernels by CPU (an AMD EPYC here runs its AVX2 path), so the same
+    code moves the last digits, which conditioning and learning then amplify.
+    """
+    if isinstance(expected, dict):
+        assert isinstance(actual, dict) and actual.keys() == expected.keys(), path
+        for key in expected:
+            assert_json_close(actual[key], expected[key], rtol, f"{path}/{key}")
+    elif isinstance(expected, list):
+        assert isinstance(actual, list) and len(actual) == len(expected), path
+        for i, (a, e) in enumerate(zip(actual, expected, strict=True)):
+            assert_json_close(a, e, rtol, f"{path}[{i}]")
+    elif isinstance(expected, float) and not isinstance(actual, bool):
+        assert isinstance(actual, (int, float)), path
+        scale = max(abs(actual), abs(expected))
+        assert abs(actual - expected) <= rtol * scale, (
+            f"{path}: {actual!r} against {expected!r} (relative "
+            f"{abs(actual - expected) / scale:.3g} > {rtol:g})")
+    else:
+        assert actual == expected, f"{path}: {actual!r} against {expected!r}"
+
+
+def departures(caught) -> list[str]:
+    """The replay's "departs from the log" warnings among ``caught`` (warning records)."""
+    return [str(w.message) for w in caught if "departs from the log" in str(w.message)]
+
+
 @pytest.fixture
 def rng():
     return np.random.default_rng(0)

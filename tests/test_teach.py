@@ -151,7 +151,7 @@ BAD_REQUESTS = [
     ("/api/learn", b"{}", "iterations"),
     ("/api/learn", b'{"iterations": 100000}', "iterations"),
     ("/api/learn", b'{"iterations": 2, "samples": 5}', "iterations"),
-    # A valid request padded past the 1 MiB limit: refused unread, not parsed.
+    # A valid request padded past the 1 MiB limit: refused, read only to be dropped.
     ("/api/via-points", via_body() + b" " * (1 << 20), "body"),
     ("/api/pause", b"", "pause"),
     ("/api/context", b'{"rotation": 10, "scale_x": 1, "scale_y": 1}', "context"),
@@ -174,6 +174,36 @@ def test_bad_input_is_a_400_naming_the_field_and_changes_nothing(studio, path, b
     assert raw_state(studio) == before  # byte-identical
     assert len(studio.session.log) == log_length
     assert call(studio, "/api/state")[0] == 200  # and the server lives on
+
+
+def raw_request(server, head: bytes, body: bytes = b"") -> bytes:
+    """Send bytes that urllib would not (a negative Content-Length, a body cut short)."""
+    import socket
+
+    host, port = server.server_address[:2]
+    with socket.create_connection((host, port), timeout=10) as sock:
+        sock.sendall(head + body)
+        answer = b""
+        while chunk := sock.recv(65536):  # the server closes after its answer
+            answer += chunk
+    return answer
+
+
+def test_a_negative_or_oversized_content_length_is_a_400_and_the_connection_closes(studio):
+    """read(-1) waited for the client to close; an oversized body sent in full met a reset."""
+    before = raw_state(studio)
+    for length in (-1, -5):  # -1 hung the handler, -5 was a 500
+        head = f"POST /api/via-points HTTP/1.1\r\nHost: x\r\nContent-Length: {length}\r\n\r\n"
+        answer = raw_request(studio, head.encode())
+        assert answer.startswith(b"HTTP/1.1 400") and b"Connection: close" in answer
+        assert json.loads(answer.split(b"\r\n\r\n", 1)[1])["error"] == \
+            f"Content-Length must be >= 0, got {length}"
+    size = (1 << 20) + 10
+    head = f"POST /api/via-points HTTP/1.1\r\nHost: x\r\nContent-Length: {size}\r\n\r\n"
+    for _ in range(5):  # the reset was a race: lost in 2 of 3 runs before
+        answer = raw_request(studio, head.encode(), b" " * size)
+        assert answer.startswith(b"HTTP/1.1 400") and b"larger than" in answer
+    assert raw_state(studio) == before
 
 
 def test_unknown_pages_and_methods(studio):

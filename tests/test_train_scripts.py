@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
-from conftest import offscreen_rendering
+from conftest import assert_json_close, departures, offscreen_rendering
 
 TRAIN = Path(__file__).resolve().parents[1] / "train"
 
@@ -528,46 +528,66 @@ def test_teach_serves_and_prints_its_address(tmp_path):
     assert json.loads(log.read_text().splitlines()[0])["action"] == "start"
 
 
-def test_replaying_the_reference_log_reproduces_its_results_and_draws_fig7(tmp_path):
+def replay_reference(tmp_path, task, *extra):
+    """Replay ``results/reference/teach_TASK.jsonl`` (in ``tmp_path``): the results, the
+    stored ones, and whether the replay departed from the log (another machine's arithmetic:
+    the log's rewards are compared with the replay's at every iteration)."""
     import shutil
+    import warnings
 
-    log = tmp_path / "teach_letters.jsonl"
-    shutil.copy(REFERENCE / "teach_letters.jsonl", log)
-    results = load("teach").main(["letters", "--replay", str(log), "--no-browser", "--no-plot"])
-    stored = json.loads((REFERENCE / "teach_letters.json").read_text())
-    assert results["methods"] == stored["methods"]  # the same rewards, to the last digit
-    assert results["digest"] == stored["digest"]
+    log = tmp_path / f"teach_{task}.jsonl"
+    shutil.copy(REFERENCE / f"teach_{task}.jsonl", log)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        results = load("teach").main([task, "--replay", str(log), "--no-browser", "--no-plot",
+                                      *extra])
+    stored = json.loads((REFERENCE / f"teach_{task}.json").read_text())
+    results = json.loads(json.dumps(results))  # tuples as lists, as in the stored file
+    return log, results, stored, bool(departures(caught))
+
+
+def test_replaying_the_reference_log_reproduces_its_results_and_draws_fig7(tmp_path):
+    log, results, stored, departed = replay_reference(tmp_path, "letters")
+    if departed:
+        assert_json_close(results["methods"], stored["methods"], 1e-6)
+    else:
+        assert results["methods"] == stored["methods"]  # the same rewards, to the last digit
+    # The mean after 32 near-exact via-points amplifies the BLAS's last digits: 2e-8 relative
+    # where MKL took other kernels (an AMD EPYC's AVX2 path); its rewards stayed equal.
+    assert_json_close(results["digest"], stored["digest"], 1e-6)
+    assert_json_close(results["figure"], stored["figure"], 1e-6)
     assert len([c for c in results["figure"]["corrections"] if c["iteration"] >= 1]) == 2
     pngs = load("plot").plot_results(log)  # a log goes straight to its figures
     assert {p.name for p in pngs} == {"teach_letters_fig7.png", "teach_letters_session.png"}
 
 
 def test_replaying_the_arm_reference_log_reproduces_it_and_draws_it(tmp_path):
-    import shutil
-
-    log = tmp_path / "teach_insertion.jsonl"
-    shutil.copy(REFERENCE / "teach_insertion.jsonl", log)
-    results = load("teach").main(["insertion", "--replay", str(log), "--no-browser",
-                                  "--no-plot", "--threads", "1"])
-    stored = json.loads((REFERENCE / "teach_insertion.json").read_text())
-    assert results["methods"] == stored["methods"]  # rewards and tip paths, to the last digit
-    assert results["digest"] == stored["digest"]
+    log, results, stored, departed = replay_reference(tmp_path, "insertion", "--threads", "1")
+    if not departed:  # the arithmetic of the machine that wrote it: every digit
+        assert results["methods"] == stored["methods"]  # rewards and tip paths
+        assert results["digest"] == stored["digest"]
+    else:
+        # Elsewhere the contacts amplify the last digits (1e-14 at the second iteration,
+        # 1e-6 at the third, a few % by the end): the same session, the same outcome.
+        ours, theirs = results["methods"]["teacher"], stored["methods"]["teacher"]
+        assert_json_close(results["methods"]["prior"], stored["methods"]["prior"], 1e-9)
+        assert ours["samples"] == theirs["samples"]
+        assert_json_close(ours["rewards"][0][:2], theirs["rewards"][0][:2], 1e-9)
+        assert ours["rewards"][0][-1] > -4.0  # within 2 cm of the goal (reward in cm^2) ...
+        assert ours["final_distance"][0] < 0.02  # ... as the stored session ends
+        assert len(ours["tip_path"]) == len(theirs["tip_path"])
     pngs = load("plot").plot_results(log.with_suffix(".json"))
     assert {p.name for p in pngs} == {"teach_insertion_scene.png",
                                       "teach_insertion_render.png"}
 
 
 def test_replaying_the_obstacle_reference_log_reproduces_it_and_draws_it(tmp_path):
-    import shutil
-
-    log = tmp_path / "teach_obstacle.jsonl"
-    shutil.copy(REFERENCE / "teach_obstacle.jsonl", log)
-    results = load("teach").main(["obstacle", "--replay", str(log), "--no-browser",
-                                  "--no-plot"])
-    stored = json.loads((REFERENCE / "teach_obstacle.json").read_text())
-    assert results["methods"] == stored["methods"]  # rewards and weights, to the last digit
-    assert results["digest"] == stored["digest"]
-    assert results["figure"] == stored["figure"]
+    log, results, stored, departed = replay_reference(tmp_path, "obstacle")
+    for key in ("methods", "digest", "figure"):
+        if departed:  # another machine's arithmetic: 1e-12 in the rewards, 3e-11 in a path
+            assert_json_close(results[key], stored[key], 1e-8)
+        else:
+            assert results[key] == stored[key]  # rewards and weights, to the last digit
     (correction,) = results["figure"]["corrections"]
     assert max(correction["after"]["weights"]) > 0.99  # one via-point picked one solution
     pngs = load("plot").plot_results(log.with_suffix(".json"))

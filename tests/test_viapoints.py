@@ -324,7 +324,10 @@ def test_tiny_variance_and_ten_thousand_sequential_via_points(rng):
     assert torch.isfinite(L).all() and torch.isfinite(policy.mean).all()
     assert torch.all(L.diagonal() > 0)
     cov = policy.covariance_matrix
-    torch.testing.assert_close(cov, cov.mT, rtol=0, atol=0)
+    # Σ = L Lᵀ is symmetric up to the GEMM's rounding: exactly with some of MKL's kernels,
+    # within an ulp of its entries with others (its AVX2 path on an AMD EPYC: 2e-19 of 1e-3).
+    torch.testing.assert_close(cov, cov.mT, rtol=0,
+                               atol=4 * torch.finfo(cov.dtype).eps * float(cov.abs().max()))
     # Positive definite: a Cholesky factorisation of Σ_H itself succeeds.
     assert torch.linalg.cholesky_ex(cov).info == 0
     # The many contradicting targets at each time are averaged: the mean path sits between them.

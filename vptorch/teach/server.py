@@ -28,6 +28,9 @@ from .task import TeachingError
 __all__ = ["StudioServer", "serve"]
 
 MAX_BODY = 1 << 20
+# An oversized body is read and dropped up to this size before the 400 goes out: a client
+# still sending would otherwise meet a reset (broken pipe) instead of the answer.
+DRAIN_LIMIT = 16 * MAX_BODY
 STATIC = {"/": "index.html", "/index.html": "index.html", "/app.js": "app.js",
           "/style.css": "style.css"}
 TYPES = {".html": "text/html; charset=utf-8", ".js": "text/javascript; charset=utf-8",
@@ -48,6 +51,8 @@ class _Handler(BaseHTTPRequestHandler):
         self.send_header("Content-Type", content_type)
         self.send_header("Content-Length", str(len(body)))
         self.send_header("Cache-Control", "no-store")
+        if self.close_connection:
+            self.send_header("Connection", "close")
         self.end_headers()
         self.wfile.write(body)
 
@@ -95,7 +100,11 @@ class _Handler(BaseHTTPRequestHandler):
             length = int(length or 0)
         except ValueError:
             raise TeachingError("Content-Length must be an integer", "body") from None
+        if length < 0:  # read(-1) would wait for the client to close
+            self.close_connection = True
+            raise TeachingError(f"Content-Length must be >= 0, got {length}", "body")
         if length > MAX_BODY:
+            self._discard(length)
             raise TeachingError(f"the body is larger than {MAX_BODY} bytes", "body")
         raw = self.rfile.read(length) if length else b""
         if not raw.strip():
@@ -107,6 +116,17 @@ class _Handler(BaseHTTPRequestHandler):
         except RecursionError:
             raise TeachingError("the body nests too deeply to be a studio request",
                                 "body") from None
+
+    def _discard(self, length: int) -> None:
+        """Drop an oversized body unread (up to ``DRAIN_LIMIT`` bytes); the connection then
+        closes, since what follows a body cut short is not a request."""
+        self.close_connection = True
+        remaining = min(length, DRAIN_LIMIT)
+        while remaining > 0:
+            chunk = self.rfile.read(min(remaining, 1 << 16))
+            if not chunk:
+                break
+            remaining -= len(chunk)
 
     def do_PUT(self) -> None:  # noqa: N802
         self._error(405, "use GET for /api/state and /api/log, POST for actions")
