@@ -145,6 +145,8 @@ BAD_REQUESTS = [
     ("/api/undo", b"", "undo"),
     ("/api/redo", b"", "redo"),
     ("/api/undo", b'{"x": 1}', "body"),
+    # A repeated key is valid JSON that json.loads would settle by its last value.
+    ("/api/via-points", b'{"time": 0.5, "position": [1, 2], "variance": 1, "time": 0.3}', "time"),
     ("/api/learn", b'{"iterations": 0}', "iterations"),
     ("/api/learn", b'{"iterations": 2.5}', "iterations"),
     ("/api/learn", b'{"iterations": "3"}', "iterations"),
@@ -669,6 +671,19 @@ def test_the_correction_prior_switches_mid_session_undoes_and_replays(task):
     with pytest.raises(TeachingError, match="undo the ones at an uncertain time") as err:
         session.set_correction_prior({"prior": "deformed"})
     assert err.value.field == "prior" and session.correction_prior == "policy"
+
+
+def test_a_radius_that_no_correction_can_meet_is_a_400_naming_the_radius(studio, task):
+    """The given via-points are conditioned again under the new prior; when that fails,
+    the radius is at fault (it named the via-point's position before)."""
+    assert call(studio, "/api/via-points", word_point(task))[0] == 200
+    before = raw_state(studio)
+    status, answer = call(studio, "/api/correction-prior", {"prior": "widened",
+                                                            "radius": 1e-320})
+    assert status == 400 and answer["field"] == "radius"
+    assert answer["error"].startswith("radius: the via-points given since the last learning")
+    assert raw_state(studio) == before
+    assert call(studio, "/api/correction-prior", {"prior": "widened", "radius": 0.5})[0] == 200
 
 
 def test_a_contextual_session_offers_no_deformation():

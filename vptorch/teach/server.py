@@ -110,7 +110,10 @@ class _Handler(BaseHTTPRequestHandler):
         if not raw.strip():
             return None
         try:
-            return json.loads(raw, parse_constant=_reject_constant)
+            return json.loads(raw, parse_constant=_reject_constant,
+                              object_pairs_hook=_unique_keys)
+        except TeachingError:  # NaN, or a repeated key: said as such
+            raise
         except (ValueError, UnicodeDecodeError) as err:
             raise TeachingError(f"the body is not valid JSON ({err})", "body") from None
         except RecursionError:
@@ -136,6 +139,16 @@ class _Handler(BaseHTTPRequestHandler):
 
 def _reject_constant(name: str):
     raise TeachingError(f"{name} is not a number the studio accepts", "body")
+
+
+def _unique_keys(pairs: list) -> dict:
+    """A JSON object as a dict, refusing a repeated key (json would keep its last value)."""
+    seen = set()
+    for key, _ in pairs:
+        if key in seen:
+            raise TeachingError(f"the body gives {key!r} twice", key)
+        seen.add(key)
+    return dict(pairs)
 
 
 def _no_body(body, what: str) -> None:

@@ -296,7 +296,14 @@ class TeachingSession:
             if record["prior"] != "policy" and any(map(has_uncertain_time, self._given)):
                 raise TeachingError("prior: the correction priors take via-points at fixed "
                                     "times; undo the ones at an uncertain time first", "prior")
-            policy = self._condition(self._given, settings)  # raises before anything changes
+            try:  # raises before anything changes
+                policy = self._condition(self._given, settings)
+            except TeachingError as err:  # the new prior's fault, not a via-point's
+                field = "radius" if "radius" in record else "prior"
+                raise TeachingError(
+                    f"{field}: the via-points given since the last learning cannot be "
+                    f"conditioned on under {json.dumps(record)}: {err.__cause__ or err}",
+                    field) from err
             self._push_undo()
             self._set_prior_settings(settings)
             if policy is not self._policy:
