@@ -233,6 +233,23 @@ def test_unreachable_point_warns_with_the_residual_and_stays_finite(kin, prior):
     assert 1.0 < nearest <= float(f"{float(fit.position_error[0]):.3g}")  # as rounded
 
 
+def test_weights_300_orders_apart_leave_the_fallback_finite(kin, prior, mj):
+    """A point out of reach, and one position given twice with σ² = 1e-300 and 1e300 m²:
+    the inverse σ span 1e-150 to 1e150, and a Levenberg–Marquardt step left float range
+    ("q must be finite" from inside scipy, a 400 in the arm's studio). The fallback now
+    keeps the best point Gauss–Newton found."""
+    vias = [CartesianViaPoint(0.5, [100.0, 0.0, 0.3], 1e-6, kin),
+            CartesianViaPoint(0.5, HOLE, 1e-300, kin), CartesianViaPoint(0.5, HOLE, 1e300, kin)]
+    with pytest.warns(RuntimeWarning) as caught:
+        posterior, fit = condition_cartesian(prior, vias)
+    said = " ".join(str(w.message) for w in caught)
+    assert "not converged" in said and "via-point 0 at [100.0, 0.0, 0.3] is out of" in said
+    assert bool(torch.isfinite(posterior.mean_matrix).all())
+    assert bool(torch.isfinite(posterior.scale_tril).all())
+    tip, _ = mujoco_tip(mj, joints_at(posterior, 0.5).numpy())
+    assert np.linalg.norm(tip - HOLE.numpy()) < 1e-6  # the near-exact point, met
+
+
 @pytest.fixture(scope="module")
 def out_of_reach(kin, prior, mj):
     """A point 3 m away (the arm reaches ~1.4 m), and the mode of f for it written out with

@@ -545,8 +545,11 @@ class _Model:
             return mean + L @ torch.as_tensor(u, dtype=L.dtype, device=L.device)
 
         def residuals(u):
+            theta = point(u)
+            if not bool(torch.isfinite(theta).all()):
+                raise _Diverged
             with torch.no_grad():
-                r, _ = self.residuals(self.configurations(point(u)))
+                r, _ = self.residuals(self.configurations(theta))
             return torch.cat([torch.as_tensor(u, dtype=L.dtype), r * inv_sigma]).cpu().numpy()
 
         def jacobian(u):
@@ -557,8 +560,13 @@ class _Model:
             return torch.cat([eye, rows]).cpu().numpy()
 
         start = self.whitened(theta.detach() - mean).cpu().numpy()
-        solution = least_squares(residuals, start, jac=jacobian, method="lm", xtol=1e-12,
-                                 ftol=1e-12, gtol=1e-12, max_nfev=30 * size)
+        try:
+            solution = least_squares(residuals, start, jac=jacobian, method="lm", xtol=1e-12,
+                                     ftol=1e-12, gtol=1e-12, max_nfev=30 * size)
+        except _Diverged:
+            # Weights far apart (σ² of 1e-300 and 1e-6 m²) can send a step past float range:
+            # the fallback has found nothing better than θ, which stays the best compromise.
+            return theta
         return point(solution.x)
 
     def best(self, theta: torch.Tensor, steps: torch.Tensor, noise) -> int | None:
@@ -576,6 +584,10 @@ class _Model:
         angle = errors.norm(dim=-1)
         given = torch.tensor([o is not None for o in self.orientation])
         return p, torch.where(given, angle, torch.full_like(angle, math.nan))
+
+
+class _Diverged(Exception):
+    """A Levenberg–Marquardt step left float range (raised through scipy, caught above)."""
 
 
 def _at_context(mean_matrix: torch.Tensor, policy) -> torch.Tensor:
