@@ -6,7 +6,8 @@ the source back. Every mutant must be killed; a survivor names a test to write. 
 equivalent: changes below float64's rounding (J_r⁻¹'s φ⁴ series term), changes of which
 draw gets which component (same distribution), a slower IK step (same answer),
 ``deform_for``'s division by Φ's last feature (conditioning now requires it to be 1), and a
-studio's reset that keeps the search's history (the session never reads it).
+studio's reset that keeps the search's history (the session never reads it), and
+``train/demo.py``'s standard deviation taken over the smaller DoF (its two DoFs' are equal).
 
     python tests/mutants.py            # every mutant (about an hour on 2 cores)
     python tests/mutants.py letters    # those whose file path contains "letters"
@@ -269,6 +270,17 @@ MUTANTS = [
     ('vptorch/viapoints.py', '    needs_joint = torch.is_grad_enabled() and scale_tril.requires_grad', '    needs_joint = False', 'tests/test_viapoints.py tests/test_distributions.py tests/test_corrections.py'),
     ('vptorch/viapoints.py', '    return bool((touched > distinct).any())', '    return bool((touched >= distinct).any())', 'tests/test_viapoints.py tests/test_distributions.py tests/test_corrections.py'),
     ('vptorch/dmp.py', '            _same(recent[2], yd0) if yd0 is not None else recent[2] is None', '            True', 'tests/test_dmp.py'),
+    # Round 13: the studio server's new limits, the Cartesian fallback, three scripts.
+    ('vptorch/teach/server.py', 'if length < 0:', 'if length < -1:', 'tests/test_teach.py'),
+    ('vptorch/teach/server.py', '            self._discard(length)\n', '', 'tests/test_teach.py'),
+    ('vptorch/teach/server.py', '        if self.close_connection:\n            self.send_header("Connection", "close")\n', '', 'tests/test_teach.py'),
+    ('vptorch/teach/server.py', '        seen.add(key)\n', '', 'tests/test_teach.py'),
+    ('vptorch/teach/session.py', 'field = "radius" if "radius" in record else "prior"', 'field = "prior"', 'tests/test_teach.py'),
+    ('vptorch/cartesian.py', 'raise _Diverged', 'pass', 'tests/test_cartesian.py'),
+    ('train/torchrl_loop.py', 'reward = float(task(policy.mean_matrix.detach().T)[0])', 'reward = float(task(start.mean_matrix.T)[0])', 'tests/test_train_scripts.py::test_the_torchrl_loop_equals_policy_search_to_the_last_digit'),
+    ('train/torchrl_loop.py', 'logger.log_scalar(key, float(metrics[key]), step=iteration)', 'logger.log_scalar(key, float(metrics["eta"]), step=iteration)', 'tests/test_train_scripts.py::test_the_torchrl_loop_equals_policy_search_to_the_last_digit'),
+    ('train/demo.py', 'dist = (mean - targets).norm(dim=-1)', 'dist = (mean - targets).abs().max(dim=-1).values', 'tests/test_train_scripts.py::test_demo_writes_a_figure'),
+    ('train/teach.py', 'closest = int((rollout.tip[0] - insertion.goal).norm(dim=-1).argmin())', 'closest = int((rollout.tip[0] - insertion.goal).norm(dim=-1).argmax())', 'tests/test_train_scripts.py::test_replaying_the_arm_reference_log_reproduces_it_and_draws_it'),
 ]
 
 

@@ -205,6 +205,7 @@ def test_a_negative_or_oversized_content_length_is_a_400_and_the_connection_clos
     for _ in range(5):  # the reset was a race: lost in 2 of 3 runs before
         answer = raw_request(studio, head.encode(), b" " * size)
         assert answer.startswith(b"HTTP/1.1 400") and b"larger than" in answer
+        assert answer.count(b"HTTP/1.1 ") == 1  # the body dropped, not read as requests
     assert raw_state(studio) == before
 
 

@@ -26,6 +26,21 @@ def test_demo_writes_a_figure(tmp_path):
     summary = load("demo").main(["--out", str(out), "--samples", "3"])
     assert out.stat().st_size > 10_000
     assert max(summary["posterior"]["distance"]) < 0.05 < min(summary["prior"]["distance"][:3])
+    # What it prints, recomputed: the Euclidean distance of the posterior's mean to each
+    # keyframe, and the larger DoF's standard deviation there, from 40,000 sampled paths.
+    from vptorch import DMP, DMPPolicy, ViaPoint
+
+    keyframes = np.array([(0.2, 0.5, 0.6), (0.45, 1.2, 0.2), (0.7, 0.6, -0.5), (1.0, 0.0, 0.0)])
+    prior = DMPPolicy.from_prior(DMP(num_dofs=2, num_basis=20), goal_variance=500.0,
+                                 weight_variance=1e5, y0=torch.zeros(2, dtype=torch.float64))
+    posterior = prior.condition([ViaPoint(t, [x, y], 1e-4) for t, x, y in keyframes])
+    times = torch.tensor(keyframes[:, 0])
+    mean = posterior.mean_trajectory(times).numpy()
+    np.testing.assert_allclose(summary["posterior"]["distance"],
+                               np.sqrt(((mean - keyframes[:, 1:]) ** 2).sum(-1)), rtol=1e-9)
+    paths = posterior.sample_trajectories(times, (40_000,),
+                                          generator=torch.Generator().manual_seed(0)).numpy()
+    np.testing.assert_allclose(summary["posterior"]["std"], paths.std(0).max(-1), rtol=0.02)
 
 
 TINY = ["--trials", "2", "--iterations", "2", "--samples", "30"]
@@ -566,7 +581,22 @@ def test_replaying_the_arm_reference_log_reproduces_it_and_draws_it(tmp_path):
     if not departed:  # the arithmetic of the machine that wrote it: every digit
         assert results["methods"] == stored["methods"]  # rewards and tip paths
         assert results["digest"] == stored["digest"]
-    else:
+    # The arm is drawn where its tip comes nearest the goal: its commanded pose puts the tip
+    # (MuJoCo's kinematics) beside the drawn path's point nearest the goal, up to the
+    # controller's tracking and the path's subsampling (the path spans 1.2 m).
+    import mujoco
+
+    from vptorch.envs.insertion import build_model
+
+    model = build_model()
+    data = mujoco.MjData(model)
+    data.qpos[:] = results["methods"]["teacher"]["arm_pose"]
+    mujoco.mj_kinematics(model, data)
+    goal = np.asarray(results["scene"]["goal"])
+    path = np.asarray(results["methods"]["teacher"]["tip_path"])
+    nearest = path[np.linalg.norm(path - goal, axis=-1).argmin()]
+    assert np.linalg.norm(data.site("tip").xpos - nearest) < 5e-3
+    if departed:
         # Elsewhere the contacts amplify the last digits (1e-14 at the second iteration,
         # 1e-6 at the third, a few % by the end): the same session, the same outcome.
         ours, theirs = results["methods"]["teacher"], stored["methods"]["teacher"]
@@ -650,8 +680,14 @@ def test_the_torchrl_loop_equals_policy_search_to_the_last_digit(tmp_path):
     assert torch.equal(policy.mean_matrix.detach(), search.policy.mean_matrix)
     with torch.no_grad():
         assert torch.equal(policy.scale_tril, search.policy.scale_tril)
-    logged = list(tmp_path.rglob("reward.csv"))
-    assert logged and len(logged[0].read_text().splitlines()) == 3  # one row per iteration
+    # The logger's rows are the search's own curve: the mean's reward, and the update's
+    # η, KL, ESS and policy KL (computed by the loss module, not by the search).
+    for key in ("reward", "eta", "kl", "ess", "policy_kl"):
+        (logged,) = tmp_path.rglob(f"{key}.csv")
+        rows = [line.split(",") for line in logged.read_text().splitlines()]
+        assert [int(float(row[0])) for row in rows] == [1, 2, 3]  # one row per iteration
+        expected = [entry[key] for entry in search.history[1:]]
+        np.testing.assert_allclose([float(row[-1]) for row in rows], expected, rtol=1e-9)
 
 
 def test_multimodal_script_runs_and_reports_its_goals(tmp_path):
