@@ -400,7 +400,7 @@ class TeachingSession:
         Learning runs synchronously, iteration by iteration, with the via-points applied
         where they were; the result equals the live session's to the last digit. Where a
         replayed reward differs from the logged one, a ``RuntimeWarning`` says at which
-        iteration (a log of another version, or of other BLAS).
+        iteration (a log of another version, or of another CPU's or BLAS's arithmetic).
         ``on_action(session, entry, policy_before)`` is called after each entry (e.g. to
         draw the policy before and after each correction).
         """
@@ -470,8 +470,8 @@ class TeachingSession:
                 departed = entry.get("iteration")
                 written = start.get("vptorch", "0.1.0 or earlier")
                 why = (f"the log was written by vptorch {written}, this is {__version__}"
-                       if written != __version__ else "another BLAS, or a changed "
-                       "dependency")
+                       if written != __version__ else "another CPU or BLAS: MKL picks "
+                       "its kernels by CPU; or a changed dependency")
                 warnings.warn(
                     f"the replay departs from the log at iteration {departed}: the log "
                     f"has the mean's reward {logged!r}, the replay {self.rewards[-1]!r} "
