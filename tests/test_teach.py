@@ -295,7 +295,7 @@ def test_replay_ends_at_the_live_session_to_the_last_digit(studio, task, tmp_pat
     fourth = next(e for e in other if e["action"] == "iterate" and e["iteration"] == 4)
     fourth["reward"] = fourth["reward"] * (1 + 1e-12)
     with pytest.warns(RuntimeWarning, match="departs from the log at iteration 4: .*another "
-                                            "BLAS"):
+                                            "CPU or BLAS"):
         again = TeachingSession.replay(LetterTeaching(), other)
     assert again.rewards == studio.session.rewards
     # The log names the version that wrote it, and the warning compares it with this one.
