@@ -209,6 +209,24 @@ def test_a_negative_or_oversized_content_length_is_a_400_and_the_connection_clos
     assert raw_state(studio) == before
 
 
+def test_a_body_that_stalls_is_a_400_after_the_timeout_and_the_thread_is_freed(task):
+    """A client that sends 3 of 10 announced bytes and waits held a handler thread (and
+    its socket) for ever; now it gets a 400 when the server's timeout runs out."""
+    server = serve(TeachingSession(task, seed=3, samples=40), timeout=0.5)
+    try:
+        before = raw_state(server)
+        head = b"POST /api/via-points HTTP/1.1\r\nHost: x\r\nContent-Length: 10\r\n\r\n"
+        start = time.monotonic()
+        answer = raw_request(server, head, b'{"a')
+        assert 0.4 < time.monotonic() - start < 5
+        assert answer.startswith(b"HTTP/1.1 400") and b"did not arrive within 0.5 s" in answer
+        assert raw_state(server) == before
+    finally:
+        server.stop()
+    with pytest.raises(ValueError, match="timeout must be finite and > 0"):
+        serve(TeachingSession(task, seed=3, samples=40), timeout=0)
+
+
 def test_unknown_pages_and_methods(studio):
     assert call(studio, "/api/nothing", {})[0] == 404
     request = urllib.request.Request(studio.url + "/api/state", method="DELETE")

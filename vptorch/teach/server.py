@@ -22,6 +22,7 @@ import threading
 from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 from importlib.resources import files
 
+from .._checks import check_positive
 from .session import TeachingSession
 from .task import TeachingError
 
@@ -40,6 +41,10 @@ TYPES = {".html": "text/html; charset=utf-8", ".js": "text/javascript; charset=u
 class _Handler(BaseHTTPRequestHandler):
     server: StudioServer
     protocol_version = "HTTP/1.1"
+
+    def setup(self) -> None:
+        self.timeout = self.server.request_timeout  # the socket's, every read and write
+        super().setup()
 
     def log_message(self, format, *args) -> None:  # noqa: A002 (the base class's name)
         if self.server.verbose:
@@ -106,7 +111,13 @@ class _Handler(BaseHTTPRequestHandler):
         if length > MAX_BODY:
             self._discard(length)
             raise TeachingError(f"the body is larger than {MAX_BODY} bytes", "body")
-        raw = self.rfile.read(length) if length else b""
+        try:
+            raw = self.rfile.read(length) if length else b""
+        except TimeoutError:  # a client that stalls mid-body keeps no thread
+            self.close_connection = True
+            waited = self.server.request_timeout
+            raise TeachingError(f"the body did not arrive within {waited:g} s (Content-Length "
+                                f"{length})", "body") from None
         if not raw.strip():
             return None
         try:
@@ -126,7 +137,10 @@ class _Handler(BaseHTTPRequestHandler):
         self.close_connection = True
         remaining = min(length, DRAIN_LIMIT)
         while remaining > 0:
-            chunk = self.rfile.read(min(remaining, 1 << 16))
+            try:
+                chunk = self.rfile.read(min(remaining, 1 << 16))
+            except TimeoutError:
+                break
             if not chunk:
                 break
             remaining -= len(chunk)
@@ -189,13 +203,19 @@ ACTIONS = {
 
 
 class StudioServer(ThreadingHTTPServer):
-    """Serves one session. ``port=0`` picks a free port (see :attr:`url`)."""
+    """Serves one session. ``port=0`` picks a free port (see :attr:`url`).
+
+    ``timeout`` (seconds) is how long a connection may stay silent, mid-request or idle
+    between requests, before it is closed: a stalled client keeps no thread.
+    """
 
     daemon_threads = True
 
     def __init__(self, session: TeachingSession, *, host: str = "127.0.0.1", port: int = 0,
-                 verbose: bool = False) -> None:
+                 verbose: bool = False, timeout: float = 60.0) -> None:
         self.session, self.verbose = session, verbose
+        # Not BaseServer.timeout, which is handle_request()'s own wait.
+        self.request_timeout = check_positive(timeout, "timeout")
         super().__init__((host, int(port)), _Handler)
 
     @property
@@ -221,8 +241,8 @@ class StudioServer(ThreadingHTTPServer):
 
 
 def serve(session: TeachingSession, *, host: str = "127.0.0.1", port: int = 0,
-          verbose: bool = False) -> StudioServer:
+          verbose: bool = False, timeout: float = 60.0) -> StudioServer:
     """A started :class:`StudioServer`."""
-    server = StudioServer(session, host=host, port=port, verbose=verbose)
+    server = StudioServer(session, host=host, port=port, verbose=verbose, timeout=timeout)
     server.start()
     return server
