@@ -43,8 +43,8 @@ class _Handler(BaseHTTPRequestHandler):
     protocol_version = "HTTP/1.1"
 
     def setup(self) -> None:
-        self.timeout = self.server.request_timeout  # the socket's, every read and write
         super().setup()
+        self.connection.settimeout(self.server.request_timeout)  # every read and write
 
     def log_message(self, format, *args) -> None:  # noqa: A002 (the base class's name)
         if self.server.verbose:
