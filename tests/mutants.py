@@ -271,6 +271,8 @@ MUTANTS = [
     ('vptorch/viapoints.py', '    return bool((touched > distinct).any())', '    return bool((touched >= distinct).any())', 'tests/test_viapoints.py tests/test_distributions.py tests/test_corrections.py'),
     ('vptorch/dmp.py', '            _same(recent[2], yd0) if yd0 is not None else recent[2] is None', '            True', 'tests/test_dmp.py'),
     # Round 13: the studio server's new limits, the Cartesian fallback, three scripts.
+    ('vptorch/timing.py', 'return (signs[:, None] * R).mT', 'return R.mT', 'tests/test_timing.py'),
+    ('vptorch/timing.py', '            rows += [root * node.unbroadcasted_scale_tril.mT,\n                     root * ((A_g - mean_matrix) @ policy.context)[None]]', '            rows += [root * node.unbroadcasted_scale_tril.mT]', 'tests/test_timing.py'),
     ('vptorch/teach/server.py', '        self.connection.settimeout(self.server.request_timeout)  # every read and write\n', '', 'tests/test_teach.py'),
     ('vptorch/teach/server.py', 'if length < 0:', 'if length < -1:', 'tests/test_teach.py'),
     ('vptorch/teach/server.py', '            self._discard(length)\n', '', 'tests/test_teach.py'),

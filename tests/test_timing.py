@@ -9,6 +9,7 @@ import torch
 from scipy import stats
 
 from vptorch import DMP, DMPPolicy, MixturePolicy, ViaPoint
+from vptorch.timing import uncertain_time_mixture
 
 
 def brute_force(policy, via, fine=4_001):
@@ -173,3 +174,30 @@ def test_merging_cuts_the_nodes_into_consecutive_groups_of_equal_mass():
         cov = covariances[2 * k:2 * k + 2].numpy().mean(0) + spread.T @ spread / 2
         np.testing.assert_allclose(merged_means[k, :, 0].numpy(), mean, rtol=1e-13)
         np.testing.assert_allclose(merged_covariances[k].numpy(), cov, rtol=1e-13)
+
+
+@pytest.mark.parametrize("variance", [1e-30, 1e-300])
+def test_an_uncertain_time_after_a_near_exact_via_point_keeps_it_pinned(variance):
+    """The moments' covariance form Σ − Σ Hᵀ S⁻¹ H Σ rounds a pinned direction (variance
+    1e-31 of ‖Σ‖ = 100) to ±eps ‖Σ‖: Σ̄ had an eigenvalue of −3e-15 and the conditioning
+    raised "covariance_matrix must be positive definite". Its factor now comes from the
+    fixed-time posteriors' square roots (a QR of the stacked factors), which must equal the
+    covariance form's Σ̄ to rounding: two derivations of the same moments."""
+    dmp = DMP(2, 10)
+    prior = DMPPolicy.from_prior(dmp, goal_variance=1.0, weight_variance=100.0,
+                                 y0=torch.zeros(2))
+    pinned = prior.condition([ViaPoint(0.5, [0.5, 0.3], variance)])
+    via = ViaPoint(0.5, [0.5, 0.3], 1e-4, time_std=0.1)
+    posterior = pinned.condition([via])
+    mean, cov = posterior.trajectory_moments(torch.tensor([0.5], dtype=torch.float64))
+    torch.testing.assert_close(mean[0], torch.tensor([0.5, 0.3], dtype=torch.float64),
+                               rtol=0, atol=1e-12)
+    assert float(cov[0].diagonal().max()) < 1e-29  # still pinned (the prior's: 100)
+    mixture = uncertain_time_mixture(pinned, via)
+    mean_matrix, covariance = mixture.moments(pinned.context)
+    assert float(torch.linalg.eigvalsh(covariance)[0]) < 0  # why Cholesky failed
+    L = posterior.scale_tril
+    assert bool((L.diagonal() > 0).all())
+    torch.testing.assert_close(L @ L.mT, covariance, rtol=0,
+                               atol=1e-13 * float(covariance.abs().max()))
+    torch.testing.assert_close(posterior.mean_matrix, mean_matrix, rtol=0, atol=0)

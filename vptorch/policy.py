@@ -208,10 +208,13 @@ class DMPPolicy(LinearGaussian):
             # vptorch.timing). Several uncertain ones in one call are thus each moment-matched.
             posterior = self.condition(fixed) if fixed else self
             for via in uncertain:
-                mean_matrix, covariance = uncertain_time_mixture(posterior, via).moments(
-                    posterior.context)
-                posterior = posterior._new(mean_matrix, cholesky_factor(covariance),
-                                           posterior.context)
+                mixture = uncertain_time_mixture(posterior, via)
+                mean_matrix, covariance = mixture.moments(posterior.context)
+                try:
+                    scale_tril = cholesky_factor(covariance)
+                except ValueError:  # after a near-exact via-point: see moment_scale_tril
+                    scale_tril = mixture.moment_scale_tril(posterior, via, mean_matrix)
+                posterior = posterior._new(mean_matrix, scale_tril, posterior.context)
             return posterior
         mean_matrix, scale_tril, block_diagonal = condition_dmp(
             self.dmp, self.mean_matrix, self.unbroadcasted_scale_tril, via_points, self.y0,

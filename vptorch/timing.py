@@ -75,6 +75,33 @@ class TimeMixture(NamedTuple):
             "g,gp,gq->pq", w, spread, spread)
         return mean_matrix, 0.5 * (covariance + covariance.mT)
 
+    def moment_scale_tril(self, policy, via, mean_matrix: torch.Tensor) -> torch.Tensor:
+        """A lower factor L̄ (P, P) of the moments' Σ̄, built from square roots.
+
+        Σ̄ = Σ_g w_g (L_g L_gᵀ + s_g s_gᵀ) = Mᵀ M, with M the rows √w_g L_gᵀ and √w_g s_gᵀ
+        (s_g = (A_g − Ā) Φ, ``mean_matrix`` = Ā): M's QR factor R is L̄ᵀ up to signs. Each L_g
+        is ``policy`` conditioned on ``via`` at the fixed time t_g by the square-root update.
+        That keeps directions a near-exact earlier via-point pinned (variances 1e-30 of
+        ‖Σ‖) positive, where the covariance form Σ − Σ Hᵀ S⁻¹ H Σ of :meth:`moments` rounds
+        them to ±eps ‖Σ‖ and Σ̄ fails its Cholesky. G fixed-time updates: for that case only.
+        """
+        from .viapoints import ViaPoint  # viapoints is the conditioning; timing sits beside it
+
+        rows = []
+        for t, w, A_g in zip(self.times.tolist(), self.weights, self.mean_matrices,
+                             strict=True):
+            if not w > 0:
+                continue
+            at_t = ViaPoint(t, via.position, via.variance, dofs=via.dofs,
+                            derivative=via.derivative)
+            node = policy.condition([at_t])
+            root = w.sqrt()
+            rows += [root * node.unbroadcasted_scale_tril.mT,
+                     root * ((A_g - mean_matrix) @ policy.context)[None]]
+        R = torch.linalg.qr(torch.cat(rows), mode="r").R
+        signs = torch.where(R.diagonal() < 0, -1.0, 1.0).to(R.dtype)
+        return (signs[:, None] * R).mT  # Σ̄ = Rᵀ R, with a positive diagonal
+
     def merged(self, count: int, context: torch.Tensor):
         """At most ``count`` components: consecutive times merged by moment matching.
 
