@@ -49,6 +49,27 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
+def arm_mujoco():
+    """(model, data) of the insertion arm's MuJoCo model, for its kinematics."""
+    import mujoco
+
+    from vptorch.envs.insertion import build_model
+
+    model = build_model()
+    return model, mujoco.MjData(model)
+
+
+def mujoco_tip(mj, q):
+    """The tool tip's position (3,) and rotation (3, 3) at joint angles ``q`` (7,), by
+    MuJoCo's kinematics on ``mj`` = :func:`arm_mujoco`'s (model, data)."""
+    import mujoco
+
+    model, data = mj
+    data.qpos[:] = np.asarray(q)
+    mujoco.mj_kinematics(model, data)
+    return data.site("tip").xpos.copy(), data.site("tip").xmat.reshape(3, 3).copy()
+
+
 def assert_json_close(actual, expected, rtol: float, path: str = "") -> None:
     """``actual`` equals the JSON-like ``expected`` in every key, length and non-float, and
     in every float to ``rtol`` relative (of the larger magnitude); the message names the path.

@@ -14,11 +14,12 @@ import mujoco
 import numpy as np
 import pytest
 import torch
+from conftest import arm_mujoco, mujoco_tip
 from scipy.spatial.transform import Rotation
 
 from vptorch import DMP, DMPPolicy, ViaPoint
 from vptorch.corrections import deform_for, widen_for
-from vptorch.envs.insertion import PEG_DOWN, build_model
+from vptorch.envs.insertion import PEG_DOWN
 from vptorch.kinematics import (
     ArmKinematics,
     CartesianViaPoint,
@@ -43,15 +44,7 @@ def prior():
 
 @pytest.fixture(scope="module")
 def mj():
-    model = build_model()
-    return model, mujoco.MjData(model)
-
-
-def mujoco_tip(mj, q):
-    model, data = mj
-    data.qpos[:] = np.asarray(q)
-    mujoco.mj_kinematics(model, data)
-    return data.site("tip").xpos.copy(), data.site("tip").xmat.reshape(3, 3).copy()
+    return arm_mujoco()
 
 
 def joints_at(policy, t):

@@ -8,7 +8,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
-from conftest import assert_json_close, departures, offscreen_rendering
+from conftest import (
+    arm_mujoco,
+    assert_json_close,
+    departures,
+    mujoco_tip,
+    offscreen_rendering,
+)
 
 TRAIN = Path(__file__).resolve().parents[1] / "train"
 
@@ -167,10 +173,9 @@ def test_insertion_late_script(tmp_path):
 def test_the_insertion_corrections_miss_is_measured_at_its_time_by_mujoco():
     """shaft_miss: the mean's tip at t = 0.8 s (MuJoCo's kinematics of its joints there)
     from the point 3 cm below the goal."""
-    import mujoco
 
     from vptorch import DMPPolicy, ViaPoint
-    from vptorch.envs.insertion import InsertionTask, build_model
+    from vptorch.envs.insertion import InsertionTask
 
     module = load("insertion_late")
     task = InsertionTask(threads=1)
@@ -178,12 +183,9 @@ def test_the_insertion_corrections_miss_is_measured_at_its_time_by_mujoco():
                                  weight_variance=module.WEIGHT_VARIANCE, y0=task.y0)
     hole = task.hole_via_point_configuration(0.03)
     policy = prior.condition([ViaPoint(0.8, hole, 1e-6)])
-    model = build_model()
-    data = mujoco.MjData(model)
-    data.qpos[:] = policy.mean_trajectory(torch.tensor([0.8]))[0].numpy()
-    mujoco.mj_kinematics(model, data)
+    tip, _ = mujoco_tip(arm_mujoco(), policy.mean_trajectory(torch.tensor([0.8]))[0].numpy())
     point = task.goal.numpy() + [0.0, 0.0, 0.03]
-    expected = np.linalg.norm(data.site("tip").xpos - point)
+    expected = np.linalg.norm(tip - point)
     assert module.shaft_miss(task, policy) == pytest.approx(expected, abs=1e-6)
     assert 0.05 < expected < 0.07  # at the via-point 3 cm over the lid: 6 cm above it
 
@@ -272,20 +274,12 @@ def test_insertion_script_runs_a_method_subset_then_the_rest(tmp_path):
     assert len(first["final_distance"]) == 2 and all(d > 0 for d in first["final_distance"])
     # The picture's arm pose is trial 0's closest approach: MuJoCo's tip there is at the
     # final distance; the tip path is every fifth step of the roll-out, from its start.
-    import mujoco
-
-    from vptorch.envs.insertion import build_model
-
-    model = build_model()
-    data = mujoco.MjData(model)
-    data.qpos[:] = first["arm_pose"]
-    mujoco.mj_kinematics(model, data)
+    mj = arm_mujoco()
     goal = np.asarray(results["scene"]["goal"])
-    assert np.linalg.norm(data.site("tip").xpos - goal) == pytest.approx(
+    assert np.linalg.norm(mujoco_tip(mj, first["arm_pose"])[0] - goal) == pytest.approx(
         first["final_distance"][0], abs=1e-4)  # the arm's pose vs the simulated tip
-    data.qpos[:] = module.InsertionTask().y0.numpy()
-    mujoco.mj_kinematics(model, data)
-    np.testing.assert_allclose(first["tip_path"][0], data.site("tip").xpos, atol=1e-4)
+    np.testing.assert_allclose(first["tip_path"][0],
+                               mujoco_tip(mj, module.InsertionTask().y0.numpy())[0], atol=1e-4)
     assert len(first["tip_path"]) == -(-module.InsertionTask().num_steps // 5)
     both = module.main(["--out", str(out), *TINY])  # resumes: only no_via_points runs
     assert both["methods"]["via_points"]["rewards"] == first["rewards"]
@@ -584,18 +578,11 @@ def test_replaying_the_arm_reference_log_reproduces_it_and_draws_it(tmp_path):
     # The arm is drawn where its tip comes nearest the goal: its commanded pose puts the tip
     # (MuJoCo's kinematics) beside the drawn path's point nearest the goal, up to the
     # controller's tracking and the path's subsampling (the path spans 1.2 m).
-    import mujoco
-
-    from vptorch.envs.insertion import build_model
-
-    model = build_model()
-    data = mujoco.MjData(model)
-    data.qpos[:] = results["methods"]["teacher"]["arm_pose"]
-    mujoco.mj_kinematics(model, data)
+    tip, _ = mujoco_tip(arm_mujoco(), results["methods"]["teacher"]["arm_pose"])
     goal = np.asarray(results["scene"]["goal"])
     path = np.asarray(results["methods"]["teacher"]["tip_path"])
     nearest = path[np.linalg.norm(path - goal, axis=-1).argmin()]
-    assert np.linalg.norm(data.site("tip").xpos - nearest) < 5e-3
+    assert np.linalg.norm(tip - nearest) < 5e-3
     if departed:
         # Elsewhere the contacts amplify the last digits (1e-14 at the second iteration,
         # 1e-6 at the third, a few % by the end): the same session, the same outcome.
