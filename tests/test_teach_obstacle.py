@@ -223,3 +223,23 @@ def test_dragging_one_solution_on_the_page_gives_it_the_weight(learnt):
     finally:
         server.stop()
         session.undo()
+
+
+def test_an_uncertain_time_after_a_near_exact_via_point_is_taken_not_a_400():
+    """Each component's merged covariance failed its Cholesky here (the teacher had just
+    pinned the same point at 1e-30 px²), and the studio answered 400; now the factor comes
+    from the square roots (vptorch.timing), and the point stays pinned in every component."""
+    task = ObstacleTeaching()
+    session = TeachingSession(task, seed=0, samples=100)
+    state = session.state()
+    i = len(state["times"]) // 2
+    point = {"time": state["times"][i], "position": state["components"][0]["mean"][i]}
+    session.add_via_point({**point, "variance": 1e-30})
+    session.add_via_point({**point, "variance": 1.0, "time_std": 0.1})
+    assert session.policy.num_components == 8  # the studio's cap
+    at = torch.tensor([point["time"]], dtype=torch.float64)
+    means, covariances = session.policy.component_trajectory_moments(at)
+    target = torch.tensor(ORIGIN) + torch.tensor(point["position"]) * torch.tensor(
+        [1.0, -1.0]) / PIXELS
+    torch.testing.assert_close(means[:, 0], target.expand(8, 2).double(), rtol=0, atol=1e-9)
+    assert float(covariances.diagonal(dim1=-2, dim2=-1).max()) < 1e-16

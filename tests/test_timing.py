@@ -9,7 +9,7 @@ import torch
 from scipy import stats
 
 from vptorch import DMP, DMPPolicy, MixturePolicy, ViaPoint
-from vptorch.timing import uncertain_time_mixture
+from vptorch.timing import TimeMixture, uncertain_time_mixture
 
 
 def brute_force(policy, via, fine=4_001):
@@ -201,3 +201,73 @@ def test_an_uncertain_time_after_a_near_exact_via_point_keeps_it_pinned(variance
     torch.testing.assert_close(L @ L.mT, covariance, rtol=0,
                                atol=1e-13 * float(covariance.abs().max()))
     torch.testing.assert_close(posterior.mean_matrix, mean_matrix, rtol=0, atol=0)
+
+
+@pytest.mark.parametrize("max_components", [None, 4, 2])
+def test_a_mixture_conditions_an_uncertain_time_after_a_near_exact_via_point(max_components):
+    """The same failure in a MixturePolicy: each component's merged covariance (or, with no
+    cap, each node's) is in the covariance form and failed its Cholesky. Each component's
+    factor must equal its covariance form to rounding, keep the point pinned, and the
+    weights stay those of the merged mixture."""
+    dmp = DMP(2, 10)
+    prior = DMPPolicy.from_prior(dmp, goal_variance=1.0, weight_variance=100.0,
+                                 y0=torch.zeros(2))
+    other = prior.condition([ViaPoint(0.5, [-0.5, 0.3], 1e-2)])
+    pinned = MixturePolicy(torch.zeros(2), [prior, other]).condition(
+        [ViaPoint(0.5, [0.5, 0.3], 1e-30)])
+    via = ViaPoint(0.5, [0.5, 0.3], 1e-4, time_std=0.1)
+    posterior = pinned.condition([via], max_components=max_components)
+    per = 33 if max_components is None else max_components // 2
+    expected_logits, expected_means, expected_covariances, failing = [], [], [], 0
+    for log_w, component in zip(pinned.logits, pinned.components, strict=True):
+        times = uncertain_time_mixture(component, via)
+        log_nodes, means, covariances = times.merged(per, component.context)
+        expected_logits.append(log_w + times.log_evidence + log_nodes)
+        expected_means.append(means)
+        expected_covariances.append(covariances)
+        failing += int((torch.linalg.cholesky_ex(covariances)[1] != 0).sum())
+    assert failing > 0  # the case this test is for
+    logits = torch.cat(expected_logits)
+    torch.testing.assert_close(posterior.logits, logits - torch.logsumexp(logits, 0),
+                               rtol=0, atol=1e-14)  # MixturePolicy normalises once more
+    t = torch.tensor([0.5], dtype=torch.float64)
+    for component, mean_matrix, covariance in zip(
+            posterior.components, torch.cat(expected_means), torch.cat(expected_covariances),
+            strict=True):
+        L = component.scale_tril
+        assert bool((L.diagonal() > 0).all())
+        torch.testing.assert_close(L @ L.mT, covariance, rtol=0,
+                                   atol=1e-13 * float(covariance.abs().max()))
+        torch.testing.assert_close(component.mean_matrix, mean_matrix, rtol=0, atol=0)
+        mean, cov = component.trajectory_moments(t)
+        # Still pinned (the prior's variance: 100): 1e-30 where the factor came from the
+        # square roots, ~1e-20 where the covariance form's Cholesky passed.
+        assert float(cov[0].diagonal().max()) < 1e-16
+        torch.testing.assert_close(mean[0], torch.tensor([0.5, 0.3], dtype=torch.float64),
+                                   rtol=0, atol=1e-12)
+
+
+def test_groups_name_each_nodes_merged_component_and_share():
+    """By hand, from the rule (cut at the nodes' mass midpoints into equal-mass groups):
+    weights (0, 0.9, 0.1, 0) in 3 groups put the first zero node alone in group 0, which
+    merged leaves out; G or more groups keep every node."""
+    P = 2
+    mixture = TimeMixture(
+        torch.tensor([0.2, 0.4, 0.6, 0.8], dtype=torch.float64),
+        torch.tensor([0.0, 0.9, 0.1, 0.0], dtype=torch.float64).log(),
+        torch.arange(4 * P, dtype=torch.float64).reshape(4, P, 1),
+        torch.eye(P, dtype=torch.float64).expand(4, P, P).clone(),
+        torch.ones(4, dtype=torch.float64), torch.tensor(0.0, dtype=torch.float64))
+    group, shares = mixture.groups(3)  # midpoints 0, 0.45, 0.95, 1
+    assert group.tolist() == [-1, 0, 1, 1]
+    assert shares.tolist() == [0.0, 1.0, 1.0, 0.0]
+    assert mixture.merged(3, torch.ones(1, dtype=torch.float64))[0].shape == (2,)
+    mixture = mixture._replace(log_weights=torch.tensor([0.3, 0.3, 0.4, 0.0]).double().log())
+    group, shares = mixture.groups(2)  # midpoints 0.15, 0.45, 0.8, 1: {0, 1} and {2, 3}
+    assert group.tolist() == [0, 0, 1, 1]
+    torch.testing.assert_close(shares, torch.tensor([0.5, 0.5, 1.0, 0.0], dtype=torch.float64))
+    means = mixture.merged(2, torch.ones(1, dtype=torch.float64))[1]
+    torch.testing.assert_close(means[:, :, 0], torch.tensor([[1.0, 2.0], [4.0, 5.0]],
+                                                            dtype=torch.float64))
+    group, shares = mixture.groups(4)
+    assert group.tolist() == [0, 1, 2, 3] and shares.tolist() == [1.0] * 4

@@ -447,9 +447,16 @@ class MixturePolicy(EmptyBatchValidation, Distribution):
             times = component.via_point_time_posterior(via, nodes)
             log_nodes, means, covariances = times.merged(per, component.context)
             parts.append(log_w + times.log_evidence + log_nodes)
-            components += [component.with_parameters(m, cholesky_factor(s, "the posterior "
-                                                                          "covariance"))
-                           for m, s in zip(means, covariances, strict=True)]
+            group = None
+            for j, (m, s) in enumerate(zip(means, covariances, strict=True)):
+                try:
+                    factor = cholesky_factor(s, "the posterior covariance")
+                except ValueError:  # after a near-exact via-point: moment_scale_tril's case
+                    if group is None:
+                        group, shares = times.groups(per)
+                    factor = times.moment_scale_tril(
+                        component, via, m, shares=torch.where(group == j, shares, 0.0))
+                components.append(component.with_parameters(m, factor))
         logits = torch.cat(parts)
         return MixturePolicy(logits - torch.logsumexp(logits, 0), components)
 

@@ -75,7 +75,8 @@ class TimeMixture(NamedTuple):
             "g,gp,gq->pq", w, spread, spread)
         return mean_matrix, 0.5 * (covariance + covariance.mT)
 
-    def moment_scale_tril(self, policy, via, mean_matrix: torch.Tensor) -> torch.Tensor:
+    def moment_scale_tril(self, policy, via, mean_matrix: torch.Tensor,
+                          shares: torch.Tensor | None = None) -> torch.Tensor:
         """A lower factor L̄ (P, P) of the moments' Σ̄, built from square roots.
 
         Σ̄ = Σ_g w_g (L_g L_gᵀ + s_g s_gᵀ) = Mᵀ M, with M the rows √w_g L_gᵀ and √w_g s_gᵀ
@@ -84,12 +85,16 @@ class TimeMixture(NamedTuple):
         That keeps directions a near-exact earlier via-point pinned (variances 1e-30 of
         ‖Σ‖) positive, where the covariance form Σ − Σ Hᵀ S⁻¹ H Σ of :meth:`moments` rounds
         them to ±eps ‖Σ‖ and Σ̄ fails its Cholesky. G fixed-time updates: for that case only.
+
+        ``shares`` (G,), summing to 1, replaces the weights w_g: the factor of one merged
+        component of :meth:`merged` (its nodes' ``shares`` from :meth:`groups`, 0 elsewhere,
+        and its mean matrix). By default the whole mixture's.
         """
         from .viapoints import ViaPoint  # viapoints is the conditioning; timing sits beside it
 
+        shares = self.weights if shares is None else shares
         rows = []
-        for t, w, A_g in zip(self.times.tolist(), self.weights, self.mean_matrices,
-                             strict=True):
+        for t, w, A_g in zip(self.times.tolist(), shares, self.mean_matrices, strict=True):
             if not w > 0:
                 continue
             at_t = ViaPoint(t, via.position, via.variance, dofs=via.dofs,
@@ -102,6 +107,34 @@ class TimeMixture(NamedTuple):
         signs = torch.where(R.diagonal() < 0, -1.0, 1.0).to(R.dtype)
         return (signs[:, None] * R).mT  # Σ̄ = Rᵀ R, with a positive diagonal
 
+    def groups(self, count: int):
+        """How :meth:`merged` groups the nodes: ``(group (G,), shares (G,))``.
+
+        ``group[g]`` is the index of node g's component among those :meth:`merged` returns,
+        −1 for a node in a group it leaves out (all its weights underflowed); ``shares[g]``
+        is the node's weight within its group (0 for those). ``count`` ≥ G: every node is
+        its own group, of share 1.
+        """
+        count = check_count(count, "count")
+        w = self.weights
+        if count >= self.times.shape[0]:
+            return torch.arange(w.shape[0], device=w.device), torch.ones_like(w)
+        group, mass = self._grouped(count)
+        keep = mass > 0  # as merged: a group whose weights all underflowed is left out
+        kept_index = torch.cumsum(keep, 0) - 1
+        shares = torch.where(keep[group], w / mass[group], 0.0)
+        return torch.where(keep[group], kept_index[group], -1), shares
+
+    def _grouped(self, count: int):
+        """(group (G,) in 0 … M − 1, mass (M,)): ``count`` < G groups of equal mass."""
+        w = self.weights
+        centre = torch.cumsum(w, 0) - 0.5 * w  # each node's mass midpoint in [0, 1]
+        group = (centre * count).floor().long().clamp(0, count - 1)
+        used = torch.unique(group)  # sorted
+        group = torch.searchsorted(used, group)  # 0 … M − 1, consecutive
+        mass = torch.zeros(used.shape[0], dtype=w.dtype, device=w.device).index_add_(0, group, w)
+        return group, mass
+
     def merged(self, count: int, context: torch.Tensor):
         """At most ``count`` components: consecutive times merged by moment matching.
 
@@ -109,19 +142,16 @@ class TimeMixture(NamedTuple):
         and each group is replaced by the Gaussian with its exact moments at ``context`` Φ,
         so the merged mixture has the same mean and covariance as the full one. ``count`` ≥
         G keeps every node. Returns ``(log_weights (M,), mean_matrices (M, P, F),
-        covariances (M, P, P))``, M ≤ ``count``, empty groups left out.
+        covariances (M, P, P))``, M ≤ ``count``, empty groups left out (:meth:`groups` says
+        which nodes each holds).
         """
         count = check_count(count, "count")
         G = self.times.shape[0]
         if count >= G:
             return self.log_weights, self.mean_matrices, self.covariances
         w = self.weights
-        centre = torch.cumsum(w, 0) - 0.5 * w  # each node's mass midpoint in [0, 1]
-        group = (centre * count).floor().long().clamp(0, count - 1)
-        used = torch.unique(group)  # sorted
-        group = torch.searchsorted(used, group)  # 0 … M − 1, consecutive
-        M = used.shape[0]
-        mass = torch.zeros(M, dtype=w.dtype, device=w.device).index_add_(0, group, w)
+        group, mass = self._grouped(count)
+        M = mass.shape[0]
         share = w / mass[group]  # the node's weight within its group
         mean_matrices = torch.zeros((M, *self.mean_matrices.shape[1:]), dtype=w.dtype,
                                     device=w.device).index_add_(
