@@ -3,6 +3,7 @@ with the state unchanged, a log that replays exactly, and the replay script's fi
 No mock: the real session, the real server, MuJoCo's roll-outs."""
 
 import json
+import math
 import urllib.error
 import urllib.request
 import warnings
@@ -290,6 +291,39 @@ def test_the_scenes_request_is_the_gizmos_target_in_metres_at_the_sliders_time(s
     assert request["variance"] == pytest.approx(4e-4, rel=1e-12)
     assert request["orientation"] == [1.0, 0.0, 0.0, 0.0]
     assert "orientation" not in scene.via_point_request(pose=False)
+
+
+@pytest.mark.parametrize("sigma", [-1.0, 0.0, 1e-300, 1e300, math.inf, math.nan])
+def test_a_sigma_outside_the_fields_range_is_said_and_adds_nothing(scene, sigma):
+    """viser keeps the σ field's [0.01, 50] cm on the page only, so a hand-made client's
+    value reaches the server as it is: σ = −1 squared to a valid variance and was taken,
+    1e300 raised OverflowError into viser's thread, 1e-300 was refused as "variance 0.0"."""
+    scene.variance.value = sigma
+    try:
+        scene._act(lambda: scene._add(pose=False))
+        assert scene.session.via_points == []
+        assert scene.message == f"⚠ σ (cm) must be in [0.01, 50.0], got {sigma}"
+        assert scene.message in scene.status.content
+    finally:
+        scene.variance.value = 1.0
+
+
+def test_a_zero_orientation_is_said_and_a_nan_time_puts_the_slider_back(scene):
+    """A quaternion of norm 0 gave "orientation must be finite, got nan" (a NaN from the
+    division); a NaN time from a client made the slider's callback raise inside viser."""
+    scene.target_position = np.array([0.5, -0.1, 0.4])
+    scene.target_wxyz = np.zeros(4)
+    scene._act(lambda: scene._add(pose=True))
+    assert scene.session.via_points == []
+    assert scene.message.startswith("⚠ the gizmo's orientation (w, x, y, z) must be a "
+                                    "nonzero finite quaternion, got [0.0, 0.0, 0.0, 0.0]")
+    scene.target_position = scene.target_wxyz = None
+    before = scene.arm_configuration.copy()
+    scene.time_slider.value = math.nan
+    assert scene.time_slider.value == 0.5  # the last time drawn
+    assert scene.message == "⚠ time must be a number, got nan"
+    assert scene.message in scene.status.content
+    np.testing.assert_array_equal(scene.arm_configuration, before)
 
 
 def test_a_correction_prior_set_through_the_api_reaches_the_menu(scene):

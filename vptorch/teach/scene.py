@@ -34,6 +34,7 @@ __all__ = ["InsertionScene"]
 
 TUBE_SIDES = 12
 PLAY_FPS = 50
+SIGMA_CM = (0.01, 50.0)  # the σ field's range
 
 
 class InsertionScene:
@@ -122,7 +123,7 @@ class InsertionScene:
         gui.add_markdown("**Teach the arm by via-points** — drag the gizmo to where the peg's "
                          "tip should pass at the chosen time, then add it.")
         self.time_slider = gui.add_slider("time (s)", 0.0, self.teaching.duration, 0.01, 0.5)
-        self.variance = gui.add_number("σ (cm)", 1.0, min=0.01, max=50.0, step=0.1)
+        self.variance = gui.add_number("σ (cm)", 1.0, min=SIGMA_CM[0], max=SIGMA_CM[1], step=0.1)
         self.target_text = gui.add_markdown(self._target_markdown())
         add_position = gui.add_button("Add via-point (position)")
         add_pose = gui.add_button("Add via-point (pose)")
@@ -146,8 +147,18 @@ class InsertionScene:
                     "y": viser.uplot.Scale(distr=3, auto=True)},  # log: cm² from 1e4 to 1e-2
             title="−reward of the mean (cm², log)", aspect=1.4)
 
+        self._slider_time = float(self.time_slider.value)  # the last one drawn
+
         @self.time_slider.on_update
         def _(_event) -> None:
+            t = float(self.time_slider.value)
+            if not np.isfinite(t):  # only a hand-made client sends one: viser does not check
+                self.message = f"⚠ time must be a number, got {t}"
+                # Its callback draws the arm there. (viser types value read-only.)
+                self.time_slider.value = self._slider_time  # type: ignore[misc]
+                self._redraw(self.session.state())
+                return
+            self._slider_time = t
             self._place_marker(self.session.state(), move_gizmo=True)
 
         add_position.on_click(lambda _e: self._act(lambda: self._add(pose=False)))
@@ -183,11 +194,21 @@ class InsertionScene:
                 np.asarray(self.marker.position, dtype=float)
             wxyz = self.target_wxyz if self.target_wxyz is not None else \
                 np.asarray(self.gizmo.wxyz, dtype=float)
+        # viser keeps a field's min and max on the page only: a value from a hand-made
+        # client arrives unchecked, and σ = −1 would square to a valid variance.
+        sigma, (low, high) = float(self.variance.value), SIGMA_CM
+        if not low <= sigma <= high:  # also NaN
+            raise TeachingError(f"σ (cm) must be in [{low}, {high}], got {sigma}", "variance")
         request = {"time": round(float(self.time_slider.value), 4),
                    "position": [round(float(x), 6) for x in position],
                    "variance": float(self.variance.value / 100.0) ** 2}
         if pose:
-            request["orientation"] = [float(x) for x in wxyz / np.linalg.norm(wxyz)]
+            norm = float(np.linalg.norm(wxyz))
+            if not 0 < norm < np.inf:
+                raise TeachingError(f"the gizmo's orientation (w, x, y, z) must be a nonzero "
+                                    f"finite quaternion, got {[float(x) for x in wxyz]}",
+                                    "orientation")
+            request["orientation"] = [float(x) for x in wxyz / norm]
         return request
 
     def _add(self, *, pose: bool) -> None:
