@@ -284,6 +284,14 @@ MUTANTS = [
     ('train/torchrl_loop.py', 'logger.log_scalar(key, float(metrics[key]), step=iteration)', 'logger.log_scalar(key, float(metrics["eta"]), step=iteration)', 'tests/test_train_scripts.py::test_the_torchrl_loop_equals_policy_search_to_the_last_digit'),
     ('train/demo.py', 'dist = (mean - targets).norm(dim=-1)', 'dist = (mean - targets).abs().max(dim=-1).values', 'tests/test_train_scripts.py::test_demo_writes_a_figure'),
     ('train/teach.py', 'closest = int((rollout.tip[0] - insertion.goal).norm(dim=-1).argmin())', 'closest = int((rollout.tip[0] - insertion.goal).norm(dim=-1).argmax())', 'tests/test_train_scripts.py::test_replaying_the_arm_reference_log_reproduces_it_and_draws_it'),
+    # Round 14: the mixture's square-root fallback by group, the 3-D scene's own checks.
+    ('vptorch/timing.py', 'return torch.where(keep[group], kept_index[group], -1), shares', 'return kept_index[group], shares', 'tests/test_timing.py'),
+    ('vptorch/timing.py', 'shares = torch.where(keep[group], w / mass[group], 0.0)', 'shares = torch.where(keep[group], w, 0.0)', 'tests/test_timing.py'),
+    ('vptorch/timing.py', 'shares = self.weights if shares is None else shares', 'shares = self.weights', 'tests/test_timing.py'),
+    ('vptorch/mixture.py', 'component, via, m, shares=torch.where(group == j, shares, 0.0))', 'component, via, m, shares=shares)', 'tests/test_timing.py'),
+    ('vptorch/teach/scene.py', 'if not low <= sigma <= high:  # also NaN', 'if sigma < low or sigma > high:', 'tests/test_teach_insertion.py'),
+    ('vptorch/teach/scene.py', '                self.time_slider.value = self._slider_time  # type: ignore[misc]\n', '', 'tests/test_teach_insertion.py'),
+    ('vptorch/teach/scene.py', 'if not 0 < norm < np.inf:', 'if norm < 0:', 'tests/test_teach_insertion.py'),
 ]
 
 
