@@ -250,7 +250,8 @@ def test_a_mixture_conditions_an_uncertain_time_after_a_near_exact_via_point(max
 def test_groups_name_each_nodes_merged_component_and_share():
     """By hand, from the rule (cut at the nodes' mass midpoints into equal-mass groups):
     weights (0, 0.9, 0.1, 0) in 3 groups put the first zero node alone in group 0, which
-    merged leaves out; G or more groups keep every node."""
+    merged leaves out, and so for the middle group of (0.5, 0, 0.5, 0); G or more groups
+    keep every node."""
     P = 2
     mixture = TimeMixture(
         torch.tensor([0.2, 0.4, 0.6, 0.8], dtype=torch.float64),
@@ -262,6 +263,10 @@ def test_groups_name_each_nodes_merged_component_and_share():
     assert group.tolist() == [-1, 0, 1, 1]
     assert shares.tolist() == [0.0, 1.0, 1.0, 0.0]
     assert mixture.merged(3, torch.ones(1, dtype=torch.float64))[0].shape == (2,)
+    middle = mixture._replace(log_weights=torch.tensor([0.5, 0.0, 0.5, 0.0]).double().log())
+    group, shares = middle.groups(3)  # midpoints 0.25, 0.5, 0.75, 1: the middle group empty
+    assert group.tolist() == [0, -1, 1, 1]
+    assert shares.tolist() == [1.0, 0.0, 1.0, 0.0]
     mixture = mixture._replace(log_weights=torch.tensor([0.3, 0.3, 0.4, 0.0]).double().log())
     group, shares = mixture.groups(2)  # midpoints 0.15, 0.45, 0.8, 1: {0, 1} and {2, 3}
     assert group.tolist() == [0, 0, 1, 1]
