@@ -276,3 +276,54 @@ def test_groups_name_each_nodes_merged_component_and_share():
                                                             dtype=torch.float64))
     group, shares = mixture.groups(4)
     assert group.tolist() == [0, 1, 2, 3] and shares.tolist() == [1.0] * 4
+
+
+def test_a_via_point_whose_likelihood_underflows_everywhere_is_named():
+    """At 1e300 (about 1e154 predictive standard deviations and more) every node's
+    log-likelihood is −inf in float64: the weights were 0 / 0, the conditioning raised
+    "torch.cat(): expected a non-empty list of Tensors" and the time posterior was NaN."""
+    dmp = DMP(2, 10)
+    prior = DMPPolicy.from_prior(dmp, goal_variance=1.0, weight_variance=100.0,
+                                 y0=torch.zeros(2))
+    far = ViaPoint(0.5, [1e300, 0.0], 1e-6, time_std=0.1)
+    message = r"the via-point at about t = 0.5 \(position \[1e\+300, 0.0\]\) lies so far"
+    with pytest.raises(ValueError, match=message):
+        prior.condition([far])
+    with pytest.raises(ValueError, match=message):
+        prior.via_point_time_posterior(far)
+    mixture = MixturePolicy(torch.zeros(2), [prior, prior.condition(
+        [ViaPoint(0.5, [1.0, 0.0], 1e-2)])])
+    message = r"the via-points \(t = 0.5, position \[1e\+300, 0.0\]\) lie so far from every"
+    for via in (far, ViaPoint(0.5, [1e300, 0.0], 1e-6)):  # uncertain and fixed time
+        with pytest.raises(ValueError, match=message):
+            mixture.condition([via], max_components=4)
+    with pytest.raises(ValueError, match=message):
+        mixture.via_point_time_posterior(far)
+
+
+@pytest.mark.parametrize("max_components", [None, 8])
+def test_a_component_the_via_point_cannot_reach_gets_weight_0(max_components):
+    """A via-point 1e158 away: −inf log-likelihood under a narrow component, finite under a
+    wide one (variances 1e200). The exact posterior is then the wide one's alone: the
+    narrow one had NaN node weights, which failed the uncapped conditioning ("logits must
+    be finite") and made the time posterior's density NaN."""
+    dmp = DMP(2, 10)
+    wide = DMPPolicy.from_prior(dmp, goal_variance=1e200, weight_variance=1e200,
+                                y0=torch.zeros(2))
+    narrow = DMPPolicy.from_prior(dmp, goal_variance=1e-2, weight_variance=1e-2,
+                                  y0=torch.zeros(2))
+    via = ViaPoint(0.5, [1e158, 0.0], 1e-6, time_std=0.1)
+    both = MixturePolicy(torch.tensor([0.3, -0.3]), [narrow, wide])
+    alone = MixturePolicy(torch.zeros(1), [wide])
+    posterior = both.condition([via], max_components=max_components)
+    expected = alone.condition([via], max_components=max_components and max_components // 2)
+    torch.testing.assert_close(posterior.logits, expected.logits, rtol=0, atol=0)
+    for a, b in zip(posterior.components, expected.components, strict=True):
+        torch.testing.assert_close(a.mean_matrix, b.mean_matrix, rtol=0, atol=0)
+        torch.testing.assert_close(a.scale_tril, b.scale_tril, rtol=0, atol=0)
+    when, when_alone = both.via_point_time_posterior(via), wide.via_point_time_posterior(via)
+    torch.testing.assert_close(when.density, when_alone.density, rtol=1e-12, atol=0)
+    torch.testing.assert_close(when.log_weights, when_alone.log_weights, rtol=1e-12, atol=0)
+    # The whole mixture's evidence: the wide component's, at its prior weight.
+    torch.testing.assert_close(when.log_evidence, when_alone.log_evidence
+                               + torch.log_softmax(both.logits, 0)[1], rtol=1e-14, atol=0)

@@ -71,7 +71,7 @@ from ._checks import (
 )
 from .distributions import EmptyBatchValidation, cholesky_factor
 from .policy import DMPPolicy
-from .timing import DEFAULT_NODES, TimePosterior
+from .timing import DEFAULT_NODES, TimePosterior, uncertain_time_mixture
 from .viapoints import (
     ViaPoint,
     idle_at_start,
@@ -415,7 +415,7 @@ class MixturePolicy(EmptyBatchValidation, Distribution):
         posterior = self
         if fixed:
             log_w = self.logits + self.marginal_log_likelihoods(fixed)
-            posterior = MixturePolicy(log_w - torch.logsumexp(log_w, 0),
+            posterior = MixturePolicy(_normalised(log_w, fixed)[0],
                                       [c.condition(fixed) for c in self.components])
         for via in uncertain:
             posterior = posterior._condition_at_uncertain_time(via, max_components, nodes)
@@ -429,9 +429,9 @@ class MixturePolicy(EmptyBatchValidation, Distribution):
         """
         if not isinstance(via, ViaPoint) or not via.has_uncertain_time:
             raise ValueError("via must be a ViaPoint with time_std or time_window")
-        parts = [c.via_point_time_posterior(via, nodes) for c in self._unexpanded().components]
+        parts = [uncertain_time_mixture(c, via, nodes) for c in self._unexpanded().components]
         joint = self._unexpanded().logits + torch.stack([p.log_evidence for p in parts])
-        log_evidence = torch.logsumexp(joint, 0)
+        log_evidence = _normalised(joint, via)[1]  # a component it cannot reach: weight 0
         log_r = (joint - log_evidence)[:, None]  # (K, 1)
         log_weights = torch.logsumexp(log_r + torch.stack([p.log_weights for p in parts]), 0)
         density = (log_r.exp() * torch.stack([p.density for p in parts])).sum(0)
@@ -444,7 +444,9 @@ class MixturePolicy(EmptyBatchValidation, Distribution):
         parts: list[torch.Tensor] = []
         components = []
         for log_w, component in zip(self.logits, self.components, strict=True):
-            times = component.via_point_time_posterior(via, nodes)
+            times = uncertain_time_mixture(component, via, nodes)
+            if not bool(torch.isfinite(times.log_evidence)):
+                continue  # the via-point's likelihood is 0 under it: its posterior weight is 0
             log_nodes, means, covariances = times.merged(per, component.context)
             parts.append(log_w + times.log_evidence + log_nodes)
             group = None
@@ -457,8 +459,9 @@ class MixturePolicy(EmptyBatchValidation, Distribution):
                     factor = times.moment_scale_tril(
                         component, via, m, shares=torch.where(group == j, shares, 0.0))
                 components.append(component.with_parameters(m, factor))
-        logits = torch.cat(parts)
-        return MixturePolicy(logits - torch.logsumexp(logits, 0), components)
+        if not parts:
+            _normalised(self.logits.new_full((1,), -math.inf), via)  # raises, naming it
+        return MixturePolicy(_normalised(torch.cat(parts), via)[0], components)
 
     def __repr__(self) -> str:
         w = [round(float(x), 4) for x in self.weights]
@@ -467,3 +470,21 @@ class MixturePolicy(EmptyBatchValidation, Distribution):
         batch = f", batch_shape={tuple(self.batch_shape)}" if self.batch_shape else ""
         return f"MixturePolicy(weights={shown}, components={self.num_components}, " \
             f"P={self.event_shape[0]}{batch})"
+
+
+def _normalised(log_weights: torch.Tensor, via_points):
+    """(``log_weights`` − logsumexp, logsumexp): the posterior's logits and log-evidence.
+
+    Below about −1.8e308 a log-likelihood is −inf in float64 (a via-point some 1e154
+    predictive standard deviations from a component): when that holds for every component,
+    the weights are 0 / 0 and no component can be told apart, a ``ValueError`` naming
+    ``via_points`` (a ViaPoint or a list of them).
+    """
+    total = torch.logsumexp(log_weights, 0)
+    if not bool(torch.isfinite(total)):
+        vias = [via_points] if isinstance(via_points, ViaPoint) else list(via_points)
+        where = "; ".join(f"t = {v.time}, position {v.position.tolist()}" for v in vias)
+        raise ValueError(f"the via-points ({where}) lie so far from every component that "
+                         f"their likelihood is 0 in float64 under each: check their "
+                         f"positions and variances")
+    return log_weights - total, total

@@ -25,7 +25,7 @@ from ._checks import (
 from .corrections import check_exploration, deform_for, widen_for
 from .distributions import LinearGaussian, cholesky_factor
 from .dmp import DMP
-from .timing import DEFAULT_NODES, uncertain_time_mixture
+from .timing import DEFAULT_NODES, require_evidence, uncertain_time_mixture
 from .viapoints import (
     ViaPoint,
     condition_dmp,
@@ -208,7 +208,7 @@ class DMPPolicy(LinearGaussian):
             # vptorch.timing). Several uncertain ones in one call are thus each moment-matched.
             posterior = self.condition(fixed) if fixed else self
             for via in uncertain:
-                mixture = uncertain_time_mixture(posterior, via)
+                mixture = require_evidence(uncertain_time_mixture(posterior, via), via)
                 mean_matrix, covariance = mixture.moments(posterior.context)
                 try:
                     scale_tril = cholesky_factor(covariance)
@@ -248,7 +248,7 @@ class DMPPolicy(LinearGaussian):
         """
         if not isinstance(via, ViaPoint) or not via.has_uncertain_time:
             raise ValueError("via must be a ViaPoint with time_std or time_window")
-        return uncertain_time_mixture(self, via, nodes)
+        return require_evidence(uncertain_time_mixture(self, via, nodes), via)
 
     @lazy_property
     def _dofs_independent(self) -> bool:

@@ -36,7 +36,8 @@ import torch
 
 from ._checks import check_constant_feature, check_count
 
-__all__ = ["TimeMixture", "TimePosterior", "time_grid", "uncertain_time_mixture"]
+__all__ = ["TimeMixture", "TimePosterior", "require_evidence", "time_grid",
+           "uncertain_time_mixture"]
 
 DEFAULT_NODES = 33
 _TRUNCATION = 5.0  # the truncated normal's grid spans ±5 σ_t (mass outside: 6e-7)
@@ -45,7 +46,9 @@ _TRUNCATION = 5.0  # the truncated normal's grid spans ±5 σ_t (mass outside: 6
 class TimeMixture(NamedTuple):
     """The exact posterior of a via-point at an uncertain time, as a mixture over G times.
 
-    ``times`` (G,), ``log_weights`` (G,) normalised (log Σ exp = 0), ``mean_matrices``
+    ``times`` (G,), ``log_weights`` (G,) normalised (log Σ exp = 0; all −inf, with
+    ``density`` 0 and ``log_evidence`` −inf, where the via-point's likelihood is 0 in
+    float64 at every node: see :func:`require_evidence`), ``mean_matrices``
     (G, P, F) and ``covariances`` (G, P, P) of the components; ``density`` (G,) is the
     posterior density of the via-point's time at the nodes (weights over quadrature weights,
     normalised to integrate to 1), for a teacher's page to draw. ``log_evidence`` (a scalar)
@@ -213,6 +216,16 @@ def time_grid(via, duration: float, nodes: int = DEFAULT_NODES, *, dtype=torch.f
     return times, log_quadrature, -0.5 * ((times - via.time) / via.time_std) ** 2
 
 
+def require_evidence(mixture: TimeMixture, via) -> TimeMixture:
+    """``mixture``, or a ``ValueError`` naming ``via`` if its likelihood is 0 at every node."""
+    if not bool(torch.isfinite(mixture.log_evidence)):
+        raise ValueError(f"the via-point at about t = {via.time} (position "
+                         f"{via.position.tolist()}) lies so far from the policy that its "
+                         f"likelihood is 0 in float64 at every time: check its position "
+                         f"and variance")
+    return mixture
+
+
 def uncertain_time_mixture(policy, via, nodes: int = DEFAULT_NODES) -> TimeMixture:
     """The posterior of ``policy`` (a :class:`~vptorch.DMPPolicy`) given ``via`` at an
     uncertain time, as its G components and weights (see the module docstring)."""
@@ -270,8 +283,14 @@ def uncertain_time_mixture(policy, via, nodes: int = DEFAULT_NODES) -> TimeMixtu
     log_prior = log_quadrature + log_prior.to(dtype)  # log ω_g p̃(t_g)
     log_w = log_prior + log_likelihood
     # p(y*) = ∫ p(t) N(y*; m_t, S_t) dt with p = p̃ / ∫ p̃: both integrals by the same rule.
-    log_evidence = torch.logsumexp(log_w, 0) - torch.logsumexp(log_prior, 0)
-    log_w = log_w - torch.logsumexp(log_w, 0)
+    total = torch.logsumexp(log_w, 0)
+    log_evidence = total - torch.logsumexp(log_prior, 0)
+    if not bool(torch.isfinite(total)):
+        # Every node's likelihood is 0 in float64 (y* some 1e154 standard deviations away):
+        # no time can be told apart. Weight 0 everywhere, not 0 / 0; see require_evidence.
+        return TimeMixture(times.to(dtype), torch.full_like(log_w, -math.inf), mean_matrices,
+                           covariances, torch.zeros_like(log_w), log_evidence)
+    log_w = log_w - total
     density = torch.softmax(log_w - log_quadrature, 0)  # the weights over ω_g: ∝ p(t | y*)
     density = density / torch.sum(density * log_quadrature.exp())  # ∫ p(t | y*) dt = 1
     return TimeMixture(times.to(dtype), log_w, mean_matrices, covariances, density,
