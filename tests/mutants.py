@@ -292,6 +292,9 @@ MUTANTS = [
     ('vptorch/teach/scene.py', 'if not low <= sigma <= high:  # also NaN', 'if sigma < low or sigma > high:', 'tests/test_teach_insertion.py'),
     ('vptorch/teach/scene.py', '                self.time_slider.value = self._slider_time  # type: ignore[misc]\n', '', 'tests/test_teach_insertion.py'),
     ('vptorch/teach/scene.py', 'if not 0 < norm < np.inf:', 'if norm < 0:', 'tests/test_teach_insertion.py'),
+    ('vptorch/mixture.py', '                continue  # the via-point\'s likelihood is 0 under it: its posterior weight is 0\n', '', 'tests/test_timing.py'),
+    ('vptorch/timing.py', '    if not bool(torch.isfinite(total)):\n', '    if False:\n', 'tests/test_timing.py'),
+    ('vptorch/timing.py', '    if not bool(torch.isfinite(mixture.log_evidence)):', '    if False:', 'tests/test_timing.py'),
 ]
 
 
