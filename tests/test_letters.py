@@ -253,6 +253,13 @@ def test_bad_parameters(task):
         task(torch.full((2, task.dmp.num_params), float("nan")))
     with pytest.raises(ValueError, match="theta"):
         task(torch.zeros(2, 5))
+    # These were torch's own errors ("negative dimension -1", rand's argument types).
+    for n in (-1, 2.5, "3"):
+        with pytest.raises(ValueError, match=f"n must be an integer >= 0, got {n!r}"):
+            task.sample_contexts(n, torch.Generator().manual_seed(0))
+    with pytest.raises(TypeError, match="generator must be a torch.Generator or None, got int"):
+        task.sample_contexts(2, 0)
+    assert task.sample_contexts(0).shape == (0, 5)
 
 
 def test_every_via_point_builder_rejects_a_bad_count(task):

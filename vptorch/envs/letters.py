@@ -46,7 +46,7 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from .._checks import as_finite_tensor, as_tensor, check_count, check_positive
+from .._checks import as_finite_tensor, as_tensor, check_count, check_generator, check_positive
 from ..dmp import DMP
 from ..viapoints import ViaPoint
 from .raster import Rasterizer
@@ -452,6 +452,8 @@ class LetterTask:
 
     def sample_contexts(self, n: int, generator: torch.Generator | None = None) -> torch.Tensor:
         """Φ (n, 5) for rotations U[−45°, 45°] and scales U[0.6, 1.4]² (Sec. 4.2.3)."""
+        n = check_count(n, "n", minimum=0)
+        generator = check_generator(generator)
         device = None if generator is None else generator.device
         u = torch.rand(n, 3, generator=generator, dtype=torch.float64, device=device)
         rotation = (u[:, 0] * 2 - 1) * math.pi / 4
