@@ -459,9 +459,9 @@ class MixturePolicy(EmptyBatchValidation, Distribution):
                     factor = times.moment_scale_tril(
                         component, via, m, shares=torch.where(group == j, shares, 0.0))
                 components.append(component.with_parameters(m, factor))
-        if not parts:
-            _normalised(self.logits.new_full((1,), -math.inf), via)  # raises, naming it
-        return MixturePolicy(_normalised(torch.cat(parts), via)[0], components)
+        # No component left (the via-point reaches none): −inf, which _normalised names.
+        logits = torch.cat(parts) if parts else self.logits.new_full((1,), -math.inf)
+        return MixturePolicy(_normalised(logits, via)[0], components)
 
     def __repr__(self) -> str:
         w = [round(float(x), 4) for x in self.weights]
