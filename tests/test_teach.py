@@ -410,6 +410,42 @@ def test_the_log_file_is_written_as_it_grows(task, tmp_path):
         TeachingSession.replay(LetterTeaching("ab"), TeachingSession.read_log(path))
 
 
+def test_a_closed_session_refuses_actions_its_log_would_miss(task, tmp_path):
+    """After close() the log file is shut: actions went on (a via-point changed the
+    policy, learning ran) and the file that replays the session never saw them."""
+    path = tmp_path / "session.jsonl"
+    session = TeachingSession(task, seed=1, samples=20, log_path=path)
+    session.add_via_point(word_point(task))
+    session.close()
+    policy, lines = session.policy, path.read_text()
+    for action, call in [
+            ("add_via_point", lambda: session.add_via_point(word_point(task))),
+            ("learn", lambda: session.learn(1)), ("undo", session.undo),
+            ("redo", session.redo), ("reset", session.reset),
+            ("set_context", lambda: session.set_context(None)),
+            ("set_correction_prior", lambda: session.set_correction_prior(
+                {"prior": "widened"}))]:
+        with pytest.raises(TeachingError, match=f"the session is closed; {action} needs an "
+                                                "open one") as caught:
+            call()
+        assert caught.value.field == action
+    assert session.policy is policy and not session.running
+    assert path.read_text() == lines and session.state()["iteration"] == 0
+    session.close()  # twice: harmless
+
+
+def test_a_server_stopped_without_closing_leaves_the_session_to_teach_on(task):
+    session = TeachingSession(task, seed=1, samples=20)
+    server = serve(session)
+    server.stop(close_session=False)
+    session.add_via_point(word_point(task))  # open: taught from Python
+    server = serve(session)
+    assert call(server, "/api/state")[1]["via_points"] == session.state()["via_points"]
+    server.stop()  # closes it, as the command line's Ctrl-C does
+    with pytest.raises(TeachingError, match="the session is closed"):
+        session.undo()
+
+
 def test_a_damaged_log_is_named_and_one_cut_short_replays_up_to_its_last_whole_entry(
         task, tmp_path):
     path = tmp_path / "session.jsonl"

@@ -221,7 +221,7 @@ def test_dragging_one_solution_on_the_page_gives_it_the_weight(learnt):
             page.screenshot(path=str(RESULTS / "teach_obstacle.png"))  # for docs/studio.md
             browser.close()
     finally:
-        server.stop()
+        server.stop(close_session=False)  # the module's session: other tests go on with it
         session.undo()
 
 

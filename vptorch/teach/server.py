@@ -233,11 +233,16 @@ class StudioServer(ThreadingHTTPServer):
         thread.start()
         return thread
 
-    def stop(self) -> None:
-        """Stop serving and close the session (its running learning and its log)."""
+    def stop(self, *, close_session: bool = True) -> None:
+        """Stop serving and close the session (its running learning and its log).
+
+        A closed session refuses further actions; ``close_session=False`` keeps it open,
+        to go on teaching it from Python (or serve it again).
+        """
         self.shutdown()
         self.server_close()
-        self.session.close()
+        if close_session:
+            self.session.close()
 
 
 def serve(session: TeachingSession, *, host: str = "127.0.0.1", port: int = 0,

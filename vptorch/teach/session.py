@@ -132,6 +132,7 @@ class TeachingSession:
             evaluation_contexts=self.evaluation_contexts, fit_options=self.fit_options,
             seed=self.seed, **self._mixture_settings(task))
         self._log_file = None
+        self._closed = False  # by close(): no more actions (they would miss the log)
         self.log: list[dict] = []
         self._undo: list[_Snapshot] = []
         self._redo: list[_Snapshot] = []
@@ -223,6 +224,7 @@ class TeachingSession:
         Applied at once, or between iterations while learning runs. Raises
         :class:`TeachingError` (the state unchanged) for a malformed request.
         """
+        self._refuse_when_closed("add_via_point")
         record = self._check_via_point(request)
         with self._lock:
             if self.running:
@@ -241,6 +243,7 @@ class TeachingSession:
 
     def _travel(self, what: str, source: list, target: list) -> None:
         """Restore the last snapshot of ``source``, keeping the present one on ``target``."""
+        self._refuse_when_closed(what)
         with self._lock:
             self._refuse_while_running(what)
             if not source:
@@ -251,6 +254,7 @@ class TeachingSession:
 
     def reset(self) -> None:
         """Back to the prior, without via-points (undoable)."""
+        self._refuse_when_closed("reset")
         with self._lock:
             self._refuse_while_running("reset")
             self._push_undo()
@@ -287,6 +291,7 @@ class TeachingSession:
         learning are conditioned again under the new prior at once (undoable, logged); on a
         policy that has not learnt yet every prior is the paper's conditioning.
         """
+        self._refuse_when_closed("set_correction_prior")
         record = self._check_correction_prior(request)
         options = prior_options(record["prior"], record.get("radius"))
         settings = (options["correction_radius"], options["correction_deformation"],
@@ -344,6 +349,7 @@ class TeachingSession:
 
     def set_context(self, context: dict | None) -> None:
         """Choose the context the page shows and new via-points are given in."""
+        self._refuse_when_closed("set_context")
         if context is not None:
             if not self.task.contextual:
                 raise TeachingError("this session is not contextual (start it with "
@@ -355,6 +361,7 @@ class TeachingSession:
 
     def learn(self, iterations) -> None:
         """Run ``iterations`` policy-search iterations in a background thread."""
+        self._refuse_when_closed("learn")
         n = check_int(iterations, "iterations", 1, MAX_ITERATIONS_PER_REQUEST)
         with self._lock:
             if self.running:
@@ -383,7 +390,13 @@ class TeachingSession:
             running.thread.join(timeout)
 
     def close(self) -> None:
-        """Stop background learning (at the end of its iteration) and close the log."""
+        """Stop background learning (at the end of its iteration) and close the log.
+
+        The session then refuses every action (a :class:`TeachingError`): its log would
+        miss them, and the log is what replays it. Its state stays readable. Closing
+        twice is harmless.
+        """
+        self._closed = True
         if self._running is not None:
             self._running.stop.set()
             self._running.thread.join(60)
@@ -691,6 +704,10 @@ class TeachingSession:
                 self._apply_via_point(record, during_learning=True)
             except TeachingError as err:
                 self._error = str(err)
+
+    def _refuse_when_closed(self, what: str) -> None:
+        if self._closed:
+            raise TeachingError(f"the session is closed; {what} needs an open one", what)
 
     def _refuse_while_running(self, what: str) -> None:
         if self.running:
