@@ -295,6 +295,9 @@ MUTANTS = [
     ('vptorch/mixture.py', '                continue  # the via-point\'s likelihood is 0 under it: its posterior weight is 0\n', '', 'tests/test_timing.py'),
     ('vptorch/timing.py', '    if not bool(torch.isfinite(total)):\n', '    if False:\n', 'tests/test_timing.py'),
     ('vptorch/timing.py', '    if not bool(torch.isfinite(mixture.log_evidence)):', '    if False:', 'tests/test_timing.py'),
+    ('vptorch/teach/session.py', '        self._closed = True\n', '', 'tests/test_teach.py'),
+    ('vptorch/teach/server.py', '        if close_session:\n            self.session.close()', '        self.session.close()', 'tests/test_teach.py'),
+    ('vptorch/envs/letters.py', '        n = check_count(n, "n", minimum=0)\n', '', 'tests/test_letters.py'),
 ]
 
 
