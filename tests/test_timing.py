@@ -327,3 +327,20 @@ def test_a_component_the_via_point_cannot_reach_gets_weight_0(max_components):
     # The whole mixture's evidence: the wide component's, at its prior weight.
     torch.testing.assert_close(when.log_evidence, when_alone.log_evidence
                                + torch.log_softmax(both.logits, 0)[1], rtol=1e-14, atol=0)
+
+
+def test_a_batch_of_policies_or_start_states_is_refused_by_name():
+    """The time mixture conditions one policy from one start: a batched start state gave
+    torch's "output with shape [33, 2] doesn't match the broadcast shape [2, 33, 2]"."""
+    dmp = DMP(2, 5)
+    via = ViaPoint(0.5, [1.0, 1.0], 1e-2, time_std=0.1)
+    starts = DMPPolicy.from_prior(dmp, goal_variance=1.0, weight_variance=1.0,
+                                  y0=torch.zeros(3, 2))
+    for policy in (starts, MixturePolicy(torch.zeros(1), [starts])):
+        with pytest.raises(NotImplementedError, match=r"one start state at a time; this "
+                           r"policy's y0 and yd0 have batch shape \(3,\)"):
+            policy.condition([via])
+    batch = DMPPolicy.from_prior(dmp, goal_variance=1.0, weight_variance=1.0,
+                                 y0=torch.zeros(2)).expand((4,))
+    with pytest.raises(NotImplementedError, match=r"batch shape \(4,\)"):
+        batch.condition([via])

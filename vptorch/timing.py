@@ -232,6 +232,11 @@ def uncertain_time_mixture(policy, via, nodes: int = DEFAULT_NODES) -> TimeMixtu
     if policy.batch_shape != torch.Size():
         raise NotImplementedError("via-points at uncertain times condition one policy at a "
                                   f"time; this one has batch shape {tuple(policy.batch_shape)}")
+    starts = torch.broadcast_shapes(policy.y0.shape[:-1], policy.yd0.shape[:-1])
+    if starts != torch.Size():
+        raise NotImplementedError("via-points at uncertain times condition one start state at "
+                                  f"a time; this policy's y0 and yd0 have batch shape "
+                                  f"{tuple(starts)}")
     dmp = policy.dmp
     like = policy.mean_matrix
     dtype, device = like.dtype, like.device
