@@ -148,6 +148,12 @@ def test_bad_inputs():
     with pytest.raises(ValueError, match="finite"):
         loss(TensorDict({"action": torch.zeros(2, 3),
                          "reward": torch.tensor([0.0, float("nan")])}, [2]))
+    # A NaN action gave a NaN loss_policy without a word (fit_ already refused it).
+    for loss_module in (loss, ContextualREPSLoss(LinearGaussianModule(3, 2), epsilon=0.5)):
+        with pytest.raises(ValueError, match="'action' must be finite, got NaN or Inf"):
+            loss_module(TensorDict({"action": torch.tensor([[0.0, float("nan"), 0.0]] * 2),
+                                    "reward": torch.tensor([0.0, 1.0]),
+                                    "context": torch.tensor([[0.3, 1.0], [0.6, 1.0]])}, [2]))
     closs = ContextualREPSLoss(LinearGaussianModule(3, 2), epsilon=0.5)
     with pytest.raises(ValueError, match="context"):
         closs(TensorDict({"action": torch.zeros(4, 3), "reward": torch.zeros(4),

@@ -23,7 +23,7 @@ from tensordict.utils import NestedKey
 from torch.distributions import kl_divergence
 from torchrl.objectives import LossModule
 
-from .._checks import check_positive
+from .._checks import check_finite, check_positive
 from ..distributions import LinearGaussian
 from ..modules import LinearGaussianModule
 from . import functional as fn
@@ -150,6 +150,8 @@ class REPSLoss(LossModule):
                                                                     strict=True)
         ):
             return cached[1], cached[2]
+        # Once per batch (a NaN never equals the cached one): forward's loss would be NaN.
+        check_finite(theta, repr(self.tensor_keys.action))
         weights, metrics = self._solve(rewards, context)
         self._batch = (tuple(t.clone() for t in inputs), weights, metrics)
         self._reference = (self.policy.mean_matrix.detach().clone(),
