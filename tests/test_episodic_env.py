@@ -90,3 +90,32 @@ def test_bad_settings_tasks_and_context_samplers_are_named():
         env = EpisodicEnv(bad, P, batch_size=(3,))
         with pytest.raises(ValueError, match=match):
             env.step(env.reset().set("action", theta))
+    # An action of the wrong shape was torch's "shape '[-1, 3]' is invalid"; a NaN one came
+    # back as "the task's rewards must be finite", blaming the task.
+    env = EpisodicEnv(lambda th: -(th**2).sum(-1), 3, batch_size=(2,))
+    for action, match in ((torch.zeros(2, 4), r"action must have shape \(2, 3\) \(batch_size "
+                                              r"\+ \(num_params,\)\), got \(2, 4\)"),
+                          (torch.full((2, 3), float("nan")), "action must be finite")):
+        with pytest.raises(ValueError, match=match):
+            env.step(env.reset().set("action", action))
+
+
+def test_a_scale_tril_set_on_the_module_is_checked_as_the_distributions_is():
+    """LinearGaussianModule.set kept only the lower part of an upper-triangular factor
+    (Σ = I for U = triu(ones)), and took covariance_matrix and scale_tril together."""
+    import pytest
+
+    module = LinearGaussianModule(3)
+    with pytest.raises(ValueError, match="scale_tril must be lower triangular"):
+        module.set(scale_tril=torch.triu(torch.ones(3, 3, dtype=torch.float64)))
+    with pytest.raises(ValueError, match="give covariance_matrix or scale_tril, not both"):
+        module.set(covariance_matrix=torch.eye(3), scale_tril=torch.eye(3))
+    with pytest.raises(ValueError, match="scale_tril must have a strictly positive diagonal"):
+        module.set(scale_tril=-torch.eye(3))
+    with pytest.raises(ValueError, match="scale_tril must be finite"):
+        module.set(scale_tril=torch.full((3, 3), float("nan")).tril())
+    torch.testing.assert_close(module.scale_tril, torch.eye(3, dtype=torch.float64),
+                               rtol=0, atol=0)  # every refusal left it as it was
+    L = torch.tensor([[2.0, 0, 0], [0.5, 1.0, 0], [-0.3, 0.2, 0.7]], dtype=torch.float64)
+    module.set(scale_tril=L)
+    torch.testing.assert_close(module().covariance_matrix, L @ L.T, rtol=1e-15, atol=0)

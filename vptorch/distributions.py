@@ -64,6 +64,20 @@ def cholesky_factor(covariance_matrix: torch.Tensor, name: str = "covariance_mat
     return factor.contiguous()
 
 
+def checked_scale_tril(scale_tril, P: int, dtype) -> torch.Tensor:
+    """``scale_tril`` as a contiguous (…, P, P) tensor of ``dtype``, or a ``ValueError``
+    unless it is finite, lower triangular and has a strictly positive diagonal."""
+    scale_tril = as_tensor(scale_tril, "scale_tril", dtype=dtype)
+    check_shape(scale_tril, "scale_tril", [P, P])
+    check_finite(scale_tril, "scale_tril")
+    if bool((scale_tril.diagonal(dim1=-2, dim2=-1) <= 0).any()):
+        raise ValueError("scale_tril must have a strictly positive diagonal")
+    if bool(scale_tril.triu(1).any()):  # tril() would silently drop them
+        raise ValueError("scale_tril must be lower triangular (entries above the diagonal are "
+                         "non-zero); pass covariance_matrix=L @ L.mT for another factor")
+    return scale_tril.contiguous()
+
+
 class LinearGaussian(EmptyBatchValidation, MultivariateNormal):
     r"""A Gaussian over θ whose mean is linear in context features: N(θ; A Φ, Σ).
 
@@ -124,18 +138,7 @@ class LinearGaussian(EmptyBatchValidation, MultivariateNormal):
         if (covariance_matrix is None) == (scale_tril is None):
             raise ValueError("exactly one of covariance_matrix and scale_tril must be given")
         if scale_tril is not None:
-            scale_tril = as_tensor(scale_tril, "scale_tril", dtype=mean_matrix.dtype)
-            check_shape(scale_tril, "scale_tril", [P, P])
-            check_finite(scale_tril, "scale_tril")
-            diagonal = scale_tril.diagonal(dim1=-2, dim2=-1)
-            if bool((diagonal <= 0).any()):
-                raise ValueError("scale_tril must have a strictly positive diagonal")
-            if bool(scale_tril.triu(1).any()):
-                raise ValueError(
-                    "scale_tril must be lower triangular (entries above the diagonal are "
-                    "non-zero); pass covariance_matrix=L @ L.mT for another factor"
-                )
-            scale_tril = scale_tril.contiguous()
+            scale_tril = checked_scale_tril(scale_tril, P, mean_matrix.dtype)
         else:
             covariance_matrix = as_tensor(
                 covariance_matrix, "covariance_matrix", dtype=mean_matrix.dtype

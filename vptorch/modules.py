@@ -12,7 +12,7 @@ import torch
 from torch import nn
 
 from ._checks import as_tensor, check_finite, check_shape
-from .distributions import LinearGaussian, cholesky_factor
+from .distributions import LinearGaussian, checked_scale_tril, cholesky_factor
 
 __all__ = ["LinearGaussianModule"]
 
@@ -61,22 +61,20 @@ class LinearGaussianModule(nn.Module):
             mean_matrix = as_tensor(mean_matrix, "mean_matrix", dtype=self.mean_matrix.dtype)
             check_shape(mean_matrix, "mean_matrix", [P, F])
             check_finite(mean_matrix, "mean_matrix")
+        if covariance_matrix is not None and scale_tril is not None:
+            raise ValueError("give covariance_matrix or scale_tril, not both")
         if covariance_matrix is not None:
             covariance_matrix = as_tensor(covariance_matrix, "covariance_matrix",
                                           dtype=self.mean_matrix.dtype)
             check_shape(covariance_matrix, "covariance_matrix", [P, P])
             scale_tril = cholesky_factor(covariance_matrix)
-        if scale_tril is not None:
-            scale_tril = as_tensor(scale_tril, "scale_tril", dtype=self.mean_matrix.dtype)
-            check_shape(scale_tril, "scale_tril", [P, P])
-            diagonal = scale_tril.diagonal()
-            if bool((diagonal <= 0).any()) or not bool(torch.isfinite(scale_tril).all()):
-                raise ValueError("scale_tril must be finite with a strictly positive diagonal")
+        elif scale_tril is not None:
+            scale_tril = checked_scale_tril(scale_tril, P, self.mean_matrix.dtype)
         if mean_matrix is not None:
             self.mean_matrix.copy_(mean_matrix)
         if scale_tril is not None:
             self.tril_offdiag.copy_(scale_tril.tril(-1))
-            self.log_diag.copy_(diagonal.log())
+            self.log_diag.copy_(scale_tril.diagonal().log())
             # exp(log d) is not d to the last bit: keep the factor that was set, valid until
             # an optimiser changes the parameters (their version counters tell).
             self._exact_tril = (scale_tril.clone(), self.tril_offdiag._version,

@@ -92,7 +92,13 @@ class EpisodicEnv(EnvBase):
                           batch_size=self.batch_size)
 
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
-        theta = tensordict.get("action").to(self._dtype).reshape(-1, self.num_params)
+        theta = tensordict.get("action")
+        expected = (*self.batch_size, self.num_params)
+        if tuple(theta.shape) != expected:
+            raise ValueError(f"action must have shape {expected} (batch_size + (num_params,)), "
+                             f"got {tuple(theta.shape)}")
+        # A NaN θ would come back as the task's NaN reward, blamed on the task.
+        theta = check_finite(theta.to(self._dtype).reshape(-1, self.num_params), "action")
         inputs = (theta,) if self.contexts is None else (
             theta, self._context.reshape(-1, self.num_features))
         rewards = call_unmodifying(self.task, *inputs, call="the task")
