@@ -298,6 +298,11 @@ MUTANTS = [
     ('vptorch/teach/session.py', '        self._closed = True\n', '', 'tests/test_teach.py'),
     ('vptorch/teach/server.py', '        if close_session:\n            self.session.close()', '        self.session.close()', 'tests/test_teach.py'),
     ('vptorch/envs/letters.py', '        n = check_count(n, "n", minimum=0)\n', '', 'tests/test_letters.py'),
+    ('vptorch/objectives/reps.py', "        check_finite(theta, repr(self.tensor_keys.action))\n", '', 'tests/test_objectives_reps.py'),
+    ('vptorch/modules.py', '            raise ValueError("give covariance_matrix or scale_tril, not both")', '            pass', 'tests/test_episodic_env.py'),
+    ('vptorch/envs/episodic.py', '        if tuple(theta.shape) != expected:', '        if False:', 'tests/test_episodic_env.py'),
+    ('vptorch/envs/episodic.py', '        theta = check_finite(theta.to(self._dtype).reshape(-1, self.num_params), "action")', '        theta = theta.to(self._dtype).reshape(-1, self.num_params)', 'tests/test_episodic_env.py'),
+    ('vptorch/timing.py', '    if starts != torch.Size():', '    if False:', 'tests/test_timing.py'),
 ]
 
 
