@@ -537,6 +537,25 @@ def test_teach_serves_and_prints_its_address(tmp_path):
     assert json.loads(log.read_text().splitlines()[0])["action"] == "start"
 
 
+def test_teach_on_a_busy_port_says_so_and_leaves_no_log(tmp_path):
+    """It said so, but left a log of a session that never served (its start entry only)."""
+    import socket
+    import subprocess
+
+    log = tmp_path / "session.jsonl"
+    with socket.socket() as busy:
+        busy.bind(("127.0.0.1", 0))
+        busy.listen(1)
+        port = busy.getsockname()[1]
+        result = subprocess.run([sys.executable, str(TRAIN / "teach.py"), "letters", "--port",
+                                 str(port), "--no-browser", "--log", str(log)],
+                                capture_output=True, text=True, timeout=120)
+    assert result.returncode == 1
+    assert f"cannot serve on 127.0.0.1:{port}" in result.stderr
+    assert "(try --port 0)" in result.stderr and "Traceback" not in result.stderr
+    assert not log.exists()
+
+
 def replay_reference(tmp_path, task, *extra):
     """Replay ``results/reference/teach_TASK.jsonl`` (in ``tmp_path``): the results, the
     stored ones, and whether the replay departed from the log (another machine's arithmetic:

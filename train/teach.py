@@ -269,6 +269,8 @@ def serve(args) -> None:
     try:
         server = serve(session, host=args.host, port=args.port)
     except OSError as err:
+        session.close()
+        log.unlink()  # nothing was taught: no log of a session that never served
         sys.exit(f"cannot serve on {args.host}:{args.port}: {err} (try --port 0)")
     print(f"serving on {server.url}", flush=True)
     url = server.url
@@ -280,6 +282,7 @@ def serve(args) -> None:
             scene = InsertionScene(session, host=args.host, port=args.viser_port)
         except OSError as err:
             server.stop()
+            log.unlink()
             sys.exit(f"cannot serve the 3-D scene on {args.host}:{args.viser_port}: {err}")
         url = scene.url
         print(f"3-D studio on {url} (the JSON API stays on {server.url})", flush=True)
