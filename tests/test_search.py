@@ -588,3 +588,40 @@ def test_counts_must_be_integers_wherever_they_enter(value):
                          threshold=0.1, max_corrections=value)
     # Integral numbers of any type are counts.
     PolicySearch(prior7(), quadratic, samples=10.0, epsilon=0.5)
+
+
+def test_a_scheduled_via_point_that_cannot_condition_the_policy_is_refused_at_once():
+    """Each failed only when its iteration came (here the 3rd), after the iterations
+    before it: minutes into a long run. Nothing may have run when the error comes."""
+    from vptorch.kinematics import ArmKinematics, CartesianViaPoint
+
+    prior = DMPPolicy.from_prior(DMP(2, 5), goal_variance=1.0, weight_variance=10.0,
+                                 y0=torch.zeros(2, dtype=torch.float64))
+    calls = []
+
+    def task(theta):
+        calls.append(theta.shape)
+        return -(theta**2).sum(-1)
+
+    good = ViaPoint(0.2, [0.0, 0.0], 1.0)
+    for bad, match in [
+            (ViaPoint(0.5, [1.0], 1e-2), r"schedule\[3\]\[1\] observes 1 DoFs but dofs is not "
+                                         r"given and the DMP has D = 2"),
+            (ViaPoint(5.0, [1.0, 1.0], 1e-2), r"schedule\[3\]\[1\]\.time = 5\.0 is outside"),
+            (ViaPoint(0.5, [1.0], 1e-2, dofs=[3]), r"schedule\[3\]\[1\]\.dofs = \[3\] must be"),
+            (ViaPoint(0.5, [1.0, 1.0], 1e-2, time_window=(2.0, 3.0)),
+             r"schedule\[3\]\[1\]: time_window \(2\.0, 3\.0\) lies outside the movement"),
+            (ViaPoint(0.5, [[1.0, 0.0], [1.0, 0.0]], 1e-2),
+             r"schedule\[3\]\[1\]: position \(a via-point model\) has 2 feature columns"),
+            (CartesianViaPoint(0.5, [0.5, 0.0, 0.3], 1e-4, ArmKinematics()),
+             r"schedule\[3\]\[1\] is a Cartesian via-point of an arm with 7 joints, but the "
+             r"DMP has D = 2")]:
+        for policy in (prior, MixturePolicy(torch.zeros(2), [prior, prior])):
+            with pytest.raises(ValueError, match=match):
+                PolicySearch(policy, task, samples=10, epsilon=0.5,
+                             teacher=ScheduledTeacher({1: [good], 3: [good, bad]}))
+    assert calls == []
+    search = PolicySearch(prior, task, samples=40, epsilon=0.5,
+                          teacher=ScheduledTeacher({1: [good]}))
+    search.run(1, progress=False)  # a good schedule still runs
+    assert search.history[-1]["corrections"] == 1

@@ -206,6 +206,8 @@ class PolicySearch:
             check_count(evaluation_contexts, "evaluation_contexts")
         if teacher is not None and not callable(getattr(teacher, "correct", None)):
             raise TypeError("teacher must have a correct(policy, iteration) method")
+        if callable(getattr(teacher, "check", None)):
+            teacher.check(policy)  # a schedule's bad via-point: now, not at its iteration
         self.task = task
         self.samples = int(samples)
         if method is None:

@@ -20,7 +20,8 @@ from ._checks import (
 )
 from ._fingerprint import describe
 from .mixture import MixturePolicy
-from .viapoints import ViaPoint, is_via_point
+from .timing import time_grid
+from .viapoints import ViaPoint, is_via_point, observation_model
 
 __all__ = ["ScheduledTeacher", "SimulatedTeacher", "Teacher"]
 
@@ -55,6 +56,40 @@ class ScheduledTeacher:
                 raise TypeError(f"schedule[{k}] must be a sequence of ViaPoint or "
                                 "CartesianViaPoint")
             self.schedule[k] = vias
+
+    def check(self, policy) -> None:
+        """A ``ValueError`` now for a scheduled via-point that could not condition ``policy``.
+
+        :class:`~vptorch.PolicySearch` calls it when it is built: such a via-point would
+        otherwise fail only when its iteration comes, after every iteration before it.
+        Via-points are checked against ``policy``'s DMP, start state and context features as
+        conditioning checks them (an uncertain time's support too); Cartesian ones for their
+        time and the arm's joint count.
+        """
+        first = policy.components[0] if isinstance(policy, MixturePolicy) else policy
+        dmp = first.dmp
+        for k, vias in sorted(self.schedule.items()):
+            for i, via in enumerate(vias):
+                name = f"schedule[{k}][{i}]"
+                if not isinstance(via, ViaPoint):  # Cartesian: its arm and time
+                    joints = via.kinematics.num_joints
+                    if joints != dmp.num_dofs:
+                        raise ValueError(f"{name} is a Cartesian via-point of an arm with "
+                                         f"{joints} joints, but the DMP has D = {dmp.num_dofs}")
+                    if via.time > dmp.duration:
+                        raise ValueError(f"{name}.time = {via.time} is outside the movement "
+                                         f"[0, {dmp.duration}]")
+                    continue
+                try:
+                    observation_model(dmp, [via], first.y0, first.yd0,
+                                      num_features=first.num_features)
+                    if via.has_uncertain_time:
+                        time_grid(via, dmp.duration)
+                except ValueError as err:  # its messages name the via-point via_points[0]
+                    message = str(err)
+                    raise ValueError(message.replace("via_points[0]", name, 1)
+                                     if "via_points[0]" in message else f"{name}: {message}"
+                                     ) from None
 
     def correct(self, policy, iteration: int) -> list[ViaPoint]:
         """The via-points scheduled for ``iteration`` (none if it is not in the schedule)."""
