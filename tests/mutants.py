@@ -303,6 +303,9 @@ MUTANTS = [
     ('vptorch/envs/episodic.py', '        if tuple(theta.shape) != expected:', '        if False:', 'tests/test_episodic_env.py'),
     ('vptorch/envs/episodic.py', '        theta = check_finite(theta.to(self._dtype).reshape(-1, self.num_params), "action")', '        theta = theta.to(self._dtype).reshape(-1, self.num_params)', 'tests/test_episodic_env.py'),
     ('vptorch/timing.py', '    if starts != torch.Size():', '    if False:', 'tests/test_timing.py'),
+    ('vptorch/search.py', '            teacher.check(policy)  # a schedule\'s bad via-point: now, not at its iteration\n', '            pass\n', 'tests/test_search.py'),
+    ('vptorch/teachers.py', '                    if joints != dmp.num_dofs:', '                    if False:', 'tests/test_search.py'),
+    ('train/teach.py', '        log.unlink()  # nothing was taught: no log of a session that never served\n', '', 'tests/test_train_scripts.py::test_teach_on_a_busy_port_says_so_and_leaves_no_log'),
 ]
 
 
