@@ -51,7 +51,7 @@ MUTANTS = [
     ('vptorch/corrections.py', 'C = H @ policy.covariance_matrix @ H.mT + H_d @ H.mT + torch.diag(noise)', 'C = H @ policy.covariance_matrix @ H.mT + torch.diag(noise)', 'tests/test_corrections.py'),
     ('vptorch/corrections.py', '        widened = policy.covariance_matrix + sigma_d\n', '        widened = policy.covariance_matrix + 0.5 * sigma_d\n', 'tests/test_corrections.py'),
     ('vptorch/timing.py', '- chol.diagonal(dim1=-2, dim2=-1).log().sum(-1)', '- 0.5 * chol.diagonal(dim1=-2, dim2=-1).log().sum(-1)', 'tests/test_timing.py tests/test_mixture.py'),
-    ('vptorch/timing.py', 'log_evidence = torch.logsumexp(log_w, 0) - torch.logsumexp(log_prior, 0)', 'log_evidence = torch.logsumexp(log_w, 0)', 'tests/test_timing.py tests/test_mixture.py'),
+    ('vptorch/timing.py', 'log_evidence = total - torch.logsumexp(log_prior, 0)', 'log_evidence = total', 'tests/test_timing.py tests/test_mixture.py'),
     ('vptorch/timing.py', 'density = density / torch.sum(density * log_quadrature.exp())', 'density = density', 'tests/test_timing.py tests/test_mixture.py'),
     ('vptorch/timing.py', '    innovation[..., -1] -= offset\n', '', 'tests/test_timing.py'),
     ('vptorch/timing.py', 'centre = torch.cumsum(w, 0) - 0.5 * w', 'centre = torch.cumsum(w, 0)', 'tests/test_timing.py tests/test_mixture.py'),
