@@ -69,7 +69,7 @@ from ._checks import (
     check_generator,
     check_state,
 )
-from .distributions import EmptyBatchValidation, cholesky_factor
+from .distributions import EmptyBatchValidation
 from .policy import DMPPolicy
 from .timing import DEFAULT_NODES, TimePosterior, uncertain_time_mixture
 from .viapoints import (
@@ -431,8 +431,8 @@ class MixturePolicy(EmptyBatchValidation, Distribution):
             raise ValueError("via must be a ViaPoint with time_std or time_window")
         parts = [uncertain_time_mixture(c, via, nodes) for c in self._unexpanded().components]
         joint = self._unexpanded().logits + torch.stack([p.log_evidence for p in parts])
-        log_evidence = _normalised(joint, via)[1]  # a component it cannot reach: weight 0
-        log_r = (joint - log_evidence)[:, None]  # (K, 1)
+        log_r, log_evidence = _normalised(joint, via)  # a component it cannot reach: weight 0
+        log_r = log_r[:, None]  # (K, 1)
         log_weights = torch.logsumexp(log_r + torch.stack([p.log_weights for p in parts]), 0)
         density = (log_r.exp() * torch.stack([p.density for p in parts])).sum(0)
         return TimePosterior(parts[0].times, log_weights, density, log_evidence)
@@ -449,15 +449,8 @@ class MixturePolicy(EmptyBatchValidation, Distribution):
                 continue  # the via-point's likelihood is 0 under it: its posterior weight is 0
             log_nodes, means, covariances = times.merged(per, component.context)
             parts.append(log_w + times.log_evidence + log_nodes)
-            group = None
             for j, (m, s) in enumerate(zip(means, covariances, strict=True)):
-                try:
-                    factor = cholesky_factor(s, "the posterior covariance")
-                except ValueError:  # after a near-exact via-point: moment_scale_tril's case
-                    if group is None:
-                        group, shares = times.groups(per)
-                    factor = times.moment_scale_tril(
-                        component, via, m, shares=torch.where(group == j, shares, 0.0))
+                factor = times.scale_tril_of(s, component, via, m, count=per, index=j)
                 components.append(component.with_parameters(m, factor))
         # No component left (the via-point reaches none): −inf, which _normalised names.
         logits = torch.cat(parts) if parts else self.logits.new_full((1,), -math.inf)

@@ -23,7 +23,7 @@ from ._checks import (
     check_times,
 )
 from .corrections import check_exploration, deform_for, widen_for
-from .distributions import LinearGaussian, cholesky_factor
+from .distributions import LinearGaussian
 from .dmp import DMP
 from .timing import DEFAULT_NODES, require_evidence, uncertain_time_mixture
 from .viapoints import (
@@ -210,10 +210,7 @@ class DMPPolicy(LinearGaussian):
             for via in uncertain:
                 mixture = require_evidence(uncertain_time_mixture(posterior, via), via)
                 mean_matrix, covariance = mixture.moments(posterior.context)
-                try:
-                    scale_tril = cholesky_factor(covariance)
-                except ValueError:  # after a near-exact via-point: see moment_scale_tril
-                    scale_tril = mixture.moment_scale_tril(posterior, via, mean_matrix)
+                scale_tril = mixture.scale_tril_of(covariance, posterior, via, mean_matrix)
                 posterior = posterior._new(mean_matrix, scale_tril, posterior.context)
             return posterior
         mean_matrix, scale_tril, block_diagonal = condition_dmp(

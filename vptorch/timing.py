@@ -110,6 +110,26 @@ class TimeMixture(NamedTuple):
         signs = torch.where(R.diagonal() < 0, -1.0, 1.0).to(R.dtype)
         return (signs[:, None] * R).mT  # Σ̄ = Rᵀ R, with a positive diagonal
 
+    def scale_tril_of(self, covariance: torch.Tensor, policy, via, mean_matrix: torch.Tensor,
+                      *, count: int | None = None, index: int | None = None) -> torch.Tensor:
+        """A lower factor of ``covariance``: the moments' Σ̄, or with ``count`` and ``index``
+        the covariance of :meth:`merged`'s component ``index`` (of ``count`` groups).
+
+        Its Cholesky factor; where that fails (after a near-exact via-point), the factor from
+        square roots of :meth:`moment_scale_tril` over the same nodes, so every caller falls
+        back by one rule. The grouping is worked out only then.
+        """
+        from .distributions import cholesky_factor  # beside moment_scale_tril's import
+
+        try:
+            return cholesky_factor(covariance, "the posterior covariance")
+        except ValueError:
+            shares = None
+            if count is not None:
+                group, node_shares = self.groups(count)
+                shares = torch.where(group == index, node_shares, 0.0)
+            return self.moment_scale_tril(policy, via, mean_matrix, shares=shares)
+
     def groups(self, count: int):
         """How :meth:`merged` groups the nodes: ``(group (G,), shares (G,))``.
 

@@ -201,7 +201,7 @@ class InsertionScene:
             raise TeachingError(f"σ (cm) must be in [{low}, {high}], got {sigma}", "variance")
         request = {"time": round(float(self.time_slider.value), 4),
                    "position": [round(float(x), 6) for x in position],
-                   "variance": float(self.variance.value / 100.0) ** 2}
+                   "variance": float(sigma / 100.0) ** 2}  # the σ just checked
         if pose:
             norm = float(np.linalg.norm(wxyz))
             if not 0 < norm < np.inf:
