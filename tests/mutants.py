@@ -105,7 +105,7 @@ MUTANTS = [
     ('vptorch/methods.py', 'counts = (policy.weights * samples).round().long().clamp_min(2)', 'counts = (policy.weights * samples).round().long().clamp_min(1)', 'tests/test_methods.py tests/test_mixture.py tests/test_objectives_functional.py'),
     ('vptorch/methods.py', '            weights = shares.sum(-1) / K\n', '            weights = shares.sum(-1)\n', 'tests/test_methods.py tests/test_mixture.py tests/test_objectives_functional.py'),
     ('vptorch/methods.py', '            mass = shares.sum(0)\n', '            mass = policy.weights\n', 'tests/test_methods.py tests/test_mixture.py tests/test_objectives_functional.py'),
-    ('vptorch/methods.py', 'if float(w.sum()) <= 1e-12 or float(fn.effective_sample_size(w / w.sum())) < 2:', 'if float(w.sum()) <= 1e-12:', 'tests/test_methods.py tests/test_mixture.py tests/test_objectives_functional.py'),
+    ('vptorch/methods.py', 'if float(w.sum()) <= 1e-12 or _ess(w) < 2:', 'if float(w.sum()) <= 1e-12:', 'tests/test_methods.py tests/test_mixture.py tests/test_objectives_functional.py'),
     ('vptorch/methods.py', '            eta = etas.mean()\n', '            eta = etas[0]\n', 'tests/test_methods.py tests/test_mixture.py tests/test_objectives_functional.py'),
     # Session 17: what misuse found.
     ('vptorch/kinematics.py', 'q = torch.where(worse.unsqueeze(-1), best_q, q)', 'q = q', 'tests/test_kinematics.py'),
@@ -194,7 +194,7 @@ MUTANTS = [
     ('train/multimodal.py', 'if w >= 0.1 and r >= max(rewards) - 0.1 * abs(prior_reward)]', 'if w >= 0.1 and r >= max(rewards) - 0.1 * prior_reward]', 'tests/test_train_scripts.py::test_the_multimodal_goals_count_what_they_say tests/test_train_scripts.py::test_multimodal_script_runs_and_reports_its_goals'),
     ('train/multimodal.py', 'entry.setdefault("collides", []).append(bool(task(policy.mean[None])[0] < -0.5))', 'entry.setdefault("collides", []).append(bool(task(policy.mean[None])[0] < -5))', 'tests/test_train_scripts.py::test_the_multimodal_goals_count_what_they_say tests/test_train_scripts.py::test_multimodal_script_runs_and_reports_its_goals'),
     ('vptorch/envs/letters.py', 'rotation = (u[:, 0] * 2 - 1) * math.pi / 4', 'rotation = u[:, 0] * math.pi / 4', 'tests/test_letters.py tests/test_search.py'),
-    ('vptorch/dmp.py', 'return torch.linspace(0.0, self.duration, int(num_steps), dtype=dtype, device=device)', 'return torch.linspace(0.0, self.duration, int(num_steps) + 1, dtype=dtype, device=device)[:-1]', 'tests/test_dmp.py tests/test_letters.py'),
+    ('vptorch/dmp.py', 'return torch.linspace(0.0, self.duration, num_steps, dtype=dtype, device=device)', 'return torch.linspace(0.0, self.duration, num_steps + 1, dtype=dtype, device=device)[:-1]', 'tests/test_dmp.py tests/test_letters.py'),
     # Session 19, seventh round: the torchrl loss's batch cache and its trust-region report.
     ('vptorch/objectives/reps.py', 'a.shape == b.shape and torch.equal(a, b) for a, b in zip(cached[0], inputs,', 'a.shape == b.shape for a, b in zip(cached[0], inputs,', 'tests/test_objectives_reps.py tests/test_actor.py tests/test_episodic_env.py'),
     ('vptorch/objectives/reps.py', '"alpha_covariance": torch.tensor(beta, dtype=torch.float64)', '"alpha_covariance": torch.tensor(alpha, dtype=torch.float64)', 'tests/test_objectives_reps.py tests/test_actor.py tests/test_episodic_env.py'),
@@ -306,6 +306,21 @@ MUTANTS = [
     ('vptorch/search.py', '            teacher.check(policy)  # a schedule\'s bad via-point: now, not at its iteration\n', '            pass\n', 'tests/test_search.py'),
     ('vptorch/teachers.py', '                    if joints != dmp.num_dofs:', '                    if False:', 'tests/test_search.py'),
     ('train/teach.py', '        log.unlink()  # nothing was taught: no log of a session that never served\n', '', 'tests/test_train_scripts.py::test_teach_on_a_busy_port_says_so_and_leaves_no_log'),
+    # Round 15: measures of normalised weights, the solvers' options, the duals' inputs,
+    # the DMP's phase, basis and grid, a bool derivative, the simulated teacher's check.
+    ('vptorch/objectives/duals.py', 'if low < 0 or worst > math.sqrt(torch.finfo(weights.dtype).eps):', 'if low < 0:', 'tests/test_objectives_functional.py'),
+    ('vptorch/objectives/duals.py', 'if low < 0 or worst > math.sqrt(torch.finfo(weights.dtype).eps):', 'if worst > math.sqrt(torch.finfo(weights.dtype).eps):', 'tests/test_objectives_functional.py'),
+    ('vptorch/objectives/duals.py', 'return check_positive(tol, "tol", allow_zero=True), check_count(max_iter, "max_iter")', 'return check_positive(tol, "tol", allow_zero=True), int(max_iter)', 'tests/test_objectives_functional.py'),
+    ('vptorch/objectives/duals.py', 'if not bool(((eta > 0) & (eta < math.inf)).all()):  # NaN too', 'if not bool((eta > 0).all()):', 'tests/test_objectives_functional.py'),
+    ('vptorch/objectives/duals.py', 'if v.shape != features.shape[1:]:', 'if v.dim() != 1:', 'tests/test_objectives_functional.py'),
+    ('vptorch/dmp.py', '    if bool((times < 0).any()):\n        raise ValueError("times must be >= 0 (time since the movement\'s start)")\n    return times', '    return times', 'tests/test_dmp.py'),
+    ('vptorch/dmp.py', 'if not isinstance(dtype, torch.dtype) or not dtype.is_floating_point:', 'if not isinstance(dtype, torch.dtype):', 'tests/test_dmp.py'),
+    ('vptorch/_checks.py', 'if isinstance(value, bool) or value not in (0, 1, 2):', 'if value not in (0, 1, 2):', 'tests/test_dmp.py tests/test_viapoints.py'),
+    ('vptorch/teachers.py', 'if self.reference.shape[1] != dmp.num_dofs:', 'if False:', 'tests/test_search.py'),
+    ('vptorch/teachers.py', 'if last > dmp.duration * (1 + 1e-12):', 'if last > 3 * dmp.duration:', 'tests/test_search.py'),
+    ('vptorch/teachers.py', '        self.check(policy)\n        corrections = []', '        corrections = []', 'tests/test_search.py'),
+    ('vptorch/methods.py', 'return float(fn.effective_sample_size(weights / weights.sum(), validate=False))', 'return float(fn.effective_sample_size(weights, validate=False))', 'tests/test_methods.py'),
+    ('vptorch/viapoints.py', 'num_features = check_count(num_features, "num_features")', 'num_features = int(num_features)', 'tests/test_viapoints.py'),
 ]
 
 

@@ -88,6 +88,31 @@ def test_gradcheck_theta_and_start_state():
         )
 
 
+def test_the_phase_basis_grid_and_derivative_refuse_what_the_model_does_not_define():
+    """phase(-1) was 100 (the phase past its start), basis(NaN) NaN, time_grid(3, int64)
+    the times [0, 0, 1] and time_grid(2.5) two steps; derivative=True was velocity."""
+    dmp = DMP(2, 5)
+    for method in (dmp.phase, dmp.basis):
+        with pytest.raises(ValueError, match="times must be >= 0"):
+            method(torch.tensor([0.5, -1.0]))
+        with pytest.raises(ValueError, match="times must be finite"):
+            method(torch.tensor([[float("nan")]]))
+    # Where they are defined, of any shape: Eq. (9), and the basis's goal column αβ.
+    times = torch.tensor([[0.0, 0.3], [1.0, 2.0]], dtype=torch.float64)
+    assert torch.equal(dmp.phase(times), torch.exp(-dmp.tau * dmp.alpha_z * times))
+    assert dmp.basis(times).shape == (2, 2, 6)
+    assert torch.all(dmp.basis(times)[..., 0] == dmp.alpha * dmp.beta)
+    for steps in (0, 2.5, True, "3"):
+        with pytest.raises(ValueError, match="num_steps must be an integer >= 1"):
+            dmp.time_grid(steps)
+    for dtype in (torch.int64, torch.bool, "float64"):
+        with pytest.raises(TypeError, match="dtype must be a floating torch dtype"):
+            dmp.time_grid(3, dtype=dtype)
+    assert dmp.time_grid(3.0, dtype=torch.float32).tolist() == [0.0, 0.5, 1.0]
+    with pytest.raises(ValueError, match="derivative must be 0, 1 or 2, got True"):
+        dmp.trajectory(torch.zeros(dmp.num_params), times[0], torch.zeros(2), derivative=True)
+
+
 def test_defaults():
     dmp = DMP(1, 10, duration=2.0)
     assert dmp.beta == dmp.alpha / 4

@@ -84,6 +84,17 @@ def test_reps_reproduces_a_stored_reference_run():
         assert search.rewards[-1] > -4.0
 
 
+def test_a_failed_fit_reports_the_effective_sample_size_of_its_weights_normalised():
+    """A mixture's component is fitted on its share of the episodes, which does not sum to
+    1: the message reported 1 / Σ w², the ESS divided by the share's square (1.33 for
+    three episodes of weight 0.5 each, against their ESS of 3)."""
+    prior = DMPPolicy.from_prior(DMP(2, 5), goal_variance=1.0, weight_variance=10.0,
+                                 y0=torch.zeros(2, dtype=torch.float64))
+    theta = prior.sample((3,), generator=torch.Generator().manual_seed(0))
+    with pytest.raises(ValueError, match=r"12 parameters, effective sample size 3\.0\)"):
+        REPS(1.0).fit(prior, theta, torch.full((3,), 0.5, dtype=torch.float64))
+
+
 def test_pibb_update_matches_its_formulas_in_numpy():
     prior, task, _ = small_problem()
     g = torch.Generator().manual_seed(1)

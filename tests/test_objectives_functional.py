@@ -116,7 +116,7 @@ def test_inputs_outside_their_domain_are_named():
     towards (its negative eigenvalues clamped)."""
     rewards = torch.randn(5, dtype=torch.float64)
     for eta in (0.0, -1.0, float("nan")):
-        with pytest.raises(ValueError, match="eta must be > 0"):
+        with pytest.raises(ValueError, match="eta must be finite and > 0"):
             reps_dual(eta, rewards, 0.5)
     with pytest.raises(ValueError, match=r"owners must be component indices in \[0, 3\), "
                                          r"got 0 … 5"):
@@ -293,6 +293,67 @@ def test_ess_and_kl_to_uniform():
     w = torch.tensor([0.5, 0.5, 0.0, 0.0])
     assert effective_sample_size(w).item() == pytest.approx(2.0)
     assert kl_to_uniform(w).item() == pytest.approx(math.log(2))
+
+
+def test_ess_and_kl_to_uniform_refuse_weights_that_are_no_distribution():
+    """Unnormalised weights c·d gave KL + log c and ESS / c² (3.50 and 0.29 for c = 3),
+    negative ones a NaN KL, and no weights an ESS of inf: numbers that look like answers."""
+    d = np.random.default_rng(0).dirichlet(np.ones(7), size=3)  # (3, 7): a batch of three
+    weights = torch.tensor(d)
+    kl = (d * np.log(7 * d)).sum(-1)  # by hand, in NumPy
+    assert torch.allclose(kl_to_uniform(weights), torch.tensor(kl), rtol=1e-13, atol=0)
+    assert torch.allclose(effective_sample_size(weights), torch.tensor(1 / (d**2).sum(-1)),
+                          rtol=1e-13, atol=0)
+    float32 = weights[0].float() / weights[0].float().sum()  # normalised in float32
+    assert kl_to_uniform(float32).item() == pytest.approx(kl[0], rel=1e-5)
+    for bad in (3 * weights, torch.tensor([-0.5, 1.5]), torch.tensor([0.5, 0.2])):
+        for measure in (kl_to_uniform, effective_sample_size):
+            with pytest.raises(ValueError, match="weights must be normalised .* divide them "
+                                                 "by their sum first"):
+                measure(bad)
+        # The library's own callers, with weights from their solvers, skip the check.
+        assert torch.isfinite(effective_sample_size(3 * weights, validate=False)).all()
+    for measure in (kl_to_uniform, effective_sample_size):
+        with pytest.raises(ValueError, match=r"weights must have shape \(..., N\) with N >= 1"):
+            measure(torch.tensor([]))
+        with pytest.raises(ValueError, match="weights must be finite"):
+            measure(torch.tensor([float("nan"), 1.0]))
+
+
+def test_the_solvers_options_and_the_duals_inputs_are_named():
+    """creps_weights(max_iter=0) raised UnboundLocalError; a negative or NaN tol was taken
+    (a solve that cannot converge, or one that stops at once); reps_dual took ε < 0 and
+    creps_dual η = 0 (a NaN dual) and a v of the wrong length (torch's "size mismatch")."""
+    rewards = torch.randn(6, dtype=torch.float64, generator=torch.Generator().manual_seed(0))
+    features = torch.cat([torch.randn(6, 1, dtype=torch.float64), torch.ones(6, 1,
+                                                                              dtype=torch.float64)], 1)
+    solvers = (lambda **o: reps_weights(rewards, 0.5, **o),
+               lambda **o: creps_weights(rewards, features, 0.5, **o))
+    for solve in solvers:
+        for max_iter in (0, -1, 2.5, True):
+            with pytest.raises(ValueError, match="max_iter must be an integer >= 1"):
+                solve(max_iter=max_iter)
+        for tol in (-1e-3, float("nan"), float("inf")):
+            with pytest.raises(ValueError, match="tol must be finite and >= 0"):
+                solve(tol=tol)
+    with pytest.raises(ValueError, match="epsilon must be finite and > 0"):
+        reps_dual(1.0, rewards, -0.5)
+    for eta in (0.0, -1.0, float("nan"), float("inf")):
+        with pytest.raises(ValueError, match="eta must be finite and > 0"):
+            creps_dual(eta, torch.zeros(2), rewards, features, 0.5)
+    with pytest.raises(ValueError, match=r"v must have shape \(2,\), one coefficient per "
+                                         r"feature, got \(3,\)"):
+        creps_dual(1.0, torch.zeros(3), rewards, features, 0.5)
+    with pytest.raises(ValueError, match=r"features must have shape \(6, F\)"):
+        creps_dual(1.0, torch.zeros(2), rewards, features[:5], 0.5)
+    with pytest.raises(ValueError, match="epsilon must be finite and > 0"):
+        creps_dual(1.0, torch.zeros(2), rewards, features, 0.0)
+    # The dual itself, where its inputs are good: against its formula in NumPy.
+    R, X, v = rewards.numpy(), features.numpy(), np.array([0.3, -0.2])
+    a = (R - X @ v) / 1.7
+    expected = 1.7 * 0.5 + v @ X.mean(0) + 1.7 * (np.log(np.mean(np.exp(a - a.max()))) + a.max())
+    assert creps_dual(1.7, torch.tensor(v), rewards, features, 0.5).item() == pytest.approx(
+        expected, rel=1e-13)
 
 
 def test_kl_bounded_update_meets_the_bound():

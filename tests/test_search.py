@@ -590,11 +590,8 @@ def test_counts_must_be_integers_wherever_they_enter(value):
     PolicySearch(prior7(), quadratic, samples=10.0, epsilon=0.5)
 
 
-def test_a_scheduled_via_point_that_cannot_condition_the_policy_is_refused_at_once():
-    """Each failed only when its iteration came (here the 3rd), after the iterations
-    before it: minutes into a long run. Nothing may have run when the error comes."""
-    from vptorch.kinematics import ArmKinematics, CartesianViaPoint
-
+def prior_and_counting_task():
+    """A 2-DoF prior, a quadratic task, and the list of the batches the task was called on."""
     prior = DMPPolicy.from_prior(DMP(2, 5), goal_variance=1.0, weight_variance=10.0,
                                  y0=torch.zeros(2, dtype=torch.float64))
     calls = []
@@ -602,6 +599,40 @@ def test_a_scheduled_via_point_that_cannot_condition_the_policy_is_refused_at_on
     def task(theta):
         calls.append(theta.shape)
         return -(theta**2).sum(-1)
+
+    return prior, task, calls
+
+
+def test_a_simulated_teacher_that_cannot_watch_the_policy_is_refused_at_once():
+    """A reference of another DoF count failed in torch's broadcasting ("The size of tensor
+    a (2) must match ...") at the first correction, after the first iteration had run; a
+    watched time past the movement failed there too, in the correction's conditioning."""
+    prior, task, calls = prior_and_counting_task()
+
+    times = torch.linspace(0.1, 1.0, 5, dtype=torch.float64)
+    for teacher, match in [
+            (SimulatedTeacher(times, torch.ones(5, 3), variance=0.1, threshold=0.1),
+             r"reference has 3 DoFs \(shape \(5, 3\)\), but the policy's DMP has D = 2"),
+            (SimulatedTeacher(2 * times, torch.ones(5, 2), variance=0.1, threshold=0.1),
+             r"times reach 2\.0 s, beyond the movement \[0, 1\.0\]")]:
+        for policy in (prior, MixturePolicy(torch.zeros(2), [prior, prior])):
+            with pytest.raises(ValueError, match=match):
+                PolicySearch(policy, task, samples=10, epsilon=0.5, teacher=teacher)
+        with pytest.raises(ValueError, match=match):  # called alone, as a user may
+            teacher.correct(prior, 1)
+    assert calls == []
+    reference = torch.zeros(5, 2, dtype=torch.float64)
+    reference[2] = 1.0  # the prior's mean stays at 0: it strays only at times[2]
+    teacher = SimulatedTeacher(times, reference, variance=0.1, threshold=0.1)
+    assert [v.time for v in teacher.correct(prior, 1)] == [float(times[2])]
+
+
+def test_a_scheduled_via_point_that_cannot_condition_the_policy_is_refused_at_once():
+    """Each failed only when its iteration came (here the 3rd), after the iterations
+    before it: minutes into a long run. Nothing may have run when the error comes."""
+    from vptorch.kinematics import ArmKinematics, CartesianViaPoint
+
+    prior, task, calls = prior_and_counting_task()
 
     good = ViaPoint(0.2, [0.0, 0.0], 1.0)
     for bad, match in [

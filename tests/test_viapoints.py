@@ -407,6 +407,9 @@ def test_conditioning_in_each_dtype_and_device_matches_dense_float64(dtype, rtol
         (dict(time=0.5, position=[1.0, 2.0], variance=1.0, dofs=[0]), "dofs"),
         (dict(time=0.5, position=[1.0, 2.0], variance=1.0, dofs=[1, 1]), "dofs"),
         (dict(time=0.5, position=[1.0], variance=1.0, derivative=3), "derivative"),
+        # True was taken as 1, a velocity via-point.
+        (dict(time=0.5, position=[1.0], variance=1.0, derivative=True),
+         "derivative must be 0, 1 or 2, got True"),
     ],
 )
 def test_bad_via_points(kwargs, match):
@@ -446,6 +449,11 @@ def test_via_points_inconsistent_with_policy():
             prior.condition(bad)
     with pytest.raises(TypeError, match="via_points"):
         observation_model(dmp, [(0.5, 1.0)], torch.zeros(2))
+    for features in (0, -1, 1.5):  # 0 gave targets of shape (R, 0): no model at all
+        with pytest.raises(ValueError, match="num_features must be an integer >= 1"):
+            observation_model(dmp, good_one := [ViaPoint(0.5, [0.1, 0.2], 0.1)],
+                              torch.zeros(2), num_features=features)
+    assert observation_model(dmp, good_one, torch.zeros(2), num_features=3)[2].shape == (2, 3)
     # Among good ones, the bad item is found and named by its index.
     good = [ViaPoint(t, [0.1, 0.2], 0.1) for t in (0.2, 0.4)]
     with pytest.raises(ValueError, match=r"via_points\[2\] observes 3 DoFs"):

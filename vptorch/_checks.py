@@ -17,6 +17,7 @@ __all__ = [
     "as_options",
     "as_tensor",
     "check_count",
+    "check_derivative",
     "check_finite",
     "check_fraction",
     "check_positive",
@@ -149,6 +150,14 @@ def check_count(value, name: str, minimum: int = 1) -> int:
     if isinstance(value, bool) or count is None or bool(count != value) or count < minimum:
         raise ValueError(f"{name} must be an integer >= {minimum}, got {value!r}")
     return count
+
+
+def check_derivative(value, name: str = "derivative") -> int:
+    """``value`` as an ``int`` in {0, 1, 2} (position, velocity, acceleration), else a
+    ``ValueError``; ``True`` is not 1 here (it was taken as velocity)."""
+    if isinstance(value, bool) or value not in (0, 1, 2):
+        raise ValueError(f"{name} must be 0, 1 or 2, got {value!r}")
+    return int(value)
 
 
 def check_positive(value: float, name: str, *, allow_zero: bool = False) -> float:

@@ -41,6 +41,8 @@ import torch
 from ._checks import (
     as_finite_tensor,
     as_tensor,
+    check_count,
+    check_derivative,
     check_finite,
     check_positive,
     check_shape,
@@ -232,13 +234,21 @@ class DMP:
         return torch.tensor([[0.0, 1.0], [-t * t * a * b, -t * a]], dtype=torch.float64)
 
     # ------------------------------------------------------------------ basis
-    def phase(self, times: torch.Tensor) -> torch.Tensor:
-        """z(t) = exp(-τ α_z t), Eq. (9). Shape of ``times``."""
-        return torch.exp(-self.tau * self.alpha_z * times)
+    def phase(self, times) -> torch.Tensor:
+        """z(t) = exp(-τ α_z t), Eq. (9), at finite ``times`` >= 0 of any shape (…)."""
+        return self._phase(_check_any_times(times))
 
-    def basis(self, times: torch.Tensor) -> torch.Tensor:
-        """Input u(t) = (αβ, Ψ_1(z(t)), …, Ψ_K(z(t))) of Eq. (10), shape (…, K + 1)."""
-        z = self.phase(times)
+    def basis(self, times) -> torch.Tensor:
+        """Input u(t) = (αβ, Ψ_1(z(t)), …, Ψ_K(z(t))) of Eq. (10), shape (…, K + 1), at
+        finite ``times`` >= 0 of shape (…)."""
+        return self._basis(_check_any_times(times))
+
+    def _phase(self, times: torch.Tensor) -> torch.Tensor:
+        return torch.exp(-self.tau * self.alpha_z * times)  # Eq. (9)
+
+    def _basis(self, times: torch.Tensor) -> torch.Tensor:
+        """:meth:`basis` of validated times (the quadrature's nodes)."""
+        z = self._phase(times)
         centers = self._centers.to(times)
         widths = self._widths.to(times)
         logits = -0.5 * (z.unsqueeze(-1) - centers) ** 2 / widths
@@ -291,7 +301,7 @@ class DMP:
         return 0.5 * min(spacing, 1.0 / (self.tau * self.alpha), self.duration)
 
     def _build_grid(self, times: torch.Tensor, derivative: int) -> _Grid:
-        affine = affine_rows(self.system_matrix().to(times.device), self.tau**2, self.basis,
+        affine = affine_rows(self.system_matrix().to(times.device), self.tau**2, self._basis,
                              times, self._panel_width(), derivative)
         return _Grid(affine=affine)
 
@@ -310,7 +320,7 @@ class DMP:
         tensor of shape (T, K + 1), float64 unless ``times`` has another floating dtype.
         """
         times = check_times(times)
-        block = self._grid(times, _check_derivative(derivative)).block
+        block = self._grid(times, check_derivative(derivative)).block
         return block.to(times.dtype).contiguous()
 
     def offset(self, times, y0, yd0=None, derivative: int = 0) -> torch.Tensor:
@@ -319,7 +329,7 @@ class DMP:
         ``y0`` and ``yd0`` have shape (…, D); ``yd0`` defaults to rest. Differentiable in both.
         """
         times = check_times(times)
-        derivative = _check_derivative(derivative)
+        derivative = check_derivative(derivative)
         y0, yd0 = self._start_state(y0, yd0, times)
         row = self._grid(times, derivative).start.to(y0.dtype)  # (T, 2)
         return y0.unsqueeze(-2) * row[:, 0:1] + yd0.unsqueeze(-2) * row[:, 1:2]
@@ -357,7 +367,7 @@ class DMP:
         """
         theta = self.check_theta(theta)
         if type(derivative) is not int or not 0 <= derivative <= 2:  # else already valid
-            derivative = _check_derivative(derivative)
+            derivative = check_derivative(derivative)
         grid = self._recent_grid(times, derivative, theta.device)
         if grid is None:
             times_checked = check_times(times, device=theta.device)
@@ -402,7 +412,7 @@ class DMP:
         The first K + 1 columns are the block m_t of Eq. (15) (or its derivative), the last
         two the row of e^{A t} that maps (y0, ẏ0) (Eq. 24): y_j(t) = [θ_j, y0_j, ẏ0_j] · row.
         """
-        return self._grid(times, _check_derivative(derivative)).affine
+        return self._grid(times, check_derivative(derivative)).affine
 
     def start_columns(self, y0, yd0, like: torch.Tensor) -> torch.Tensor:
         """(y0, ẏ0) stacked as (…, D, 2), validated, in ``like``'s dtype and device."""
@@ -456,8 +466,13 @@ class DMP:
         return torch.broadcast_tensors(y0.to(like.dtype), yd0.to(like.dtype))
 
     def time_grid(self, num_steps: int, *, dtype=torch.float64, device=None) -> torch.Tensor:
-        """``num_steps`` evenly spaced times over [0, duration], shape (num_steps,)."""
-        return torch.linspace(0.0, self.duration, int(num_steps), dtype=dtype, device=device)
+        """``num_steps`` (>= 1) evenly spaced times over [0, duration], shape (num_steps,),
+        of a floating ``dtype``."""
+        num_steps = check_count(num_steps, "num_steps")
+        if not isinstance(dtype, torch.dtype) or not dtype.is_floating_point:
+            # An integer grid of 3 steps over 1 s was [0, 0, 1]: times rounded, no error.
+            raise TypeError(f"dtype must be a floating torch dtype, got {dtype}")
+        return torch.linspace(0.0, self.duration, num_steps, dtype=dtype, device=device)
 
 
 def _mark(tensor: torch.Tensor):
@@ -490,7 +505,10 @@ def _nbytes(grid: _Grid) -> int:
     return sum(t.numel() * t.element_size() for t in (grid.affine, *copies))
 
 
-def _check_derivative(derivative) -> int:
-    if derivative not in (0, 1, 2):
-        raise ValueError(f"derivative must be 0, 1 or 2, got {derivative!r}")
-    return int(derivative)
+def _check_any_times(times) -> torch.Tensor:
+    """``times`` of any shape as a floating tensor, finite and >= 0 (the phase of a negative
+    time grew past 1: z(-1) was 100, outside the model)."""
+    times = check_finite(as_tensor(times, "times"), "times")
+    if bool((times < 0).any()):
+        raise ValueError("times must be >= 0 (time since the movement's start)")
+    return times

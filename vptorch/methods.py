@@ -127,8 +127,7 @@ class REPS(SearchMethod):
         if options.get("prior_episodes") and options.get("prior_mean_matrix") is None:
             options = options | {"prior_mean_matrix": policy.mean_matrix}
         new, alpha, beta = self.fit(policy, theta, weights, context, options)
-        self.info = {"eta": float(eta), "kl": float(fn.kl_to_uniform(weights)),
-                     "ess": float(fn.effective_sample_size(weights)), "alpha": alpha,
+        self.info = {"eta": float(eta), **_weight_measures(weights), "alpha": alpha,
                      "alpha_covariance": beta}
         return new
 
@@ -229,8 +228,7 @@ class PIBB(SearchMethod):
         covariance = 0.5 * (covariance + covariance.mT)
         diagonal = covariance.diagonal()
         covariance = covariance + torch.diag((self.min_variance - diagonal).clamp_min(0))
-        self.info = {"ess": float(fn.effective_sample_size(weights)),
-                     "kl": float(fn.kl_to_uniform(weights))}
+        self.info = _weight_measures(weights)
         return _refit(policy, mean.unsqueeze(-1), covariance, weights)
 
 
@@ -408,13 +406,12 @@ class MixtureREPS(SearchMethod):
         components, lost = [], []
         for k, component in enumerate(policy.components):
             w = shares[:, k]
-            if float(w.sum()) <= 1e-12 or float(fn.effective_sample_size(w / w.sum())) < 2:
+            if float(w.sum()) <= 1e-12 or _ess(w) < 2:
                 components.append(component)
                 lost.append(k)
                 continue
             components.append(self.component_method.fit(component, theta, w)[0])
-        self.info = {"eta": float(eta), "kl": float(fn.kl_to_uniform(weights)),
-                     "ess": float(fn.effective_sample_size(weights)), "lost_support": lost}
+        self.info = {"eta": float(eta), **_weight_measures(weights), "lost_support": lost}
         return MixturePolicy(mass.clamp_min(torch.finfo(mass.dtype).tiny).log(), components)
 
 
@@ -445,6 +442,19 @@ def _check_mixture(policy) -> None:
                         "a DMPPolicy takes REPS, CREPS, PIBB or CMAES")
 
 
+def _ess(weights: torch.Tensor) -> float:
+    """The effective sample size of non-negative ``weights`` (N,) of any total: a mixture
+    component's share of the episodes is not normalised (its ESS was misreported by the
+    square of its share)."""
+    return float(fn.effective_sample_size(weights / weights.sum(), validate=False))
+
+
+def _weight_measures(weights: torch.Tensor) -> dict:
+    """The update's ``kl`` and ``ess`` of its normalised weights (N,), from its own solver."""
+    return {"kl": float(fn.kl_to_uniform(weights, validate=False)),
+            "ess": float(fn.effective_sample_size(weights, validate=False))}
+
+
 def _refit(old, mean_matrix, covariance, weights):
     from .search import refit_policy
 
@@ -452,7 +462,7 @@ def _refit(old, mean_matrix, covariance, weights):
         return refit_policy(old, mean_matrix, covariance_matrix=covariance)
     except ValueError as err:
         ess = "" if weights is None else (
-            f", effective sample size {float(fn.effective_sample_size(weights)):.1f}")
+            f", effective sample size {_ess(weights):.1f}")
         raise ValueError(
             f"the updated covariance is not positive definite ({mean_matrix.shape[-2]} "
             f"parameters{ess}); pass fit_options={{'min_variance': ...}} or "

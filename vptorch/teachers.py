@@ -142,6 +142,25 @@ class SimulatedTeacher:
         """The teacher's settings, JSON-comparable (a checkpoint's fingerprint holds them)."""
         return describe(self)
 
+    def check(self, policy) -> None:
+        """A ``ValueError`` now if this teacher cannot watch ``policy``: a ``reference`` of
+        another DoF count (it failed in torch's broadcasting at the first correction), or
+        watched ``times`` beyond the movement (a correction there cannot condition it).
+
+        :class:`~vptorch.PolicySearch` calls it when it is built, and :meth:`correct` on
+        every call.
+        """
+        first = policy.components[0] if isinstance(policy, MixturePolicy) else policy
+        dmp = first.dmp
+        if self.reference.shape[1] != dmp.num_dofs:
+            raise ValueError(f"reference has {self.reference.shape[1]} DoFs (shape "
+                             f"{tuple(self.reference.shape)}), but the policy's DMP has "
+                             f"D = {dmp.num_dofs}")
+        last = float(self.times.max())
+        if last > dmp.duration * (1 + 1e-12):
+            raise ValueError(f"times reach {last} s, beyond the movement [0, {dmp.duration}]: "
+                             "a correction there could not condition the policy")
+
     def deviation(self, policy) -> torch.Tensor:
         """Distance of the mean trajectory from the reference at each watched time, (T,).
 
@@ -161,6 +180,7 @@ class SimulatedTeacher:
         mean strays most, each while the deviation exceeds ``threshold``."""
         if iteration % self.every:
             return []
+        self.check(policy)
         corrections = []
         for _ in range(self.max_corrections):
             deviation = self.deviation(policy)

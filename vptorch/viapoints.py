@@ -47,7 +47,7 @@ from typing import NamedTuple
 import numpy as np
 import torch
 
-from ._checks import as_list, as_tensor, check_finite, check_positive
+from ._checks import as_list, as_tensor, check_count, check_derivative, check_finite, check_positive
 from ._covariance_form import condition_covariance_form
 
 __all__ = ["ViaPoint", "condition_gaussian", "observation_model"]
@@ -119,9 +119,7 @@ class ViaPoint:
             if len(set(dofs)) != d or min(dofs) < 0:
                 raise ValueError(f"dofs must be distinct non-negative indices, got {dofs}")
         self.dofs = dofs
-        if derivative not in (0, 1, 2):
-            raise ValueError(f"derivative must be 0, 1 or 2, got {derivative!r}")
-        self.derivative = int(derivative)
+        self.derivative = check_derivative(derivative)
 
     @property
     def is_contextual(self) -> bool:
@@ -186,6 +184,7 @@ def observation_model(dmp, via_points: Sequence[ViaPoint], y0, yd0=None, *, num_
     noise : tensor (R,)
         σ_y of each row.
     """
+    num_features = check_count(num_features, "num_features")
     like = torch.empty(0, dtype=dtype, device=device)
     stack = _stack(dmp, via_points, dmp.start_columns(y0, yd0, like), num_features, like)
     return _dense(dmp, stack), stack.offset, stack.targets, stack.noise

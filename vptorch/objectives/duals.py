@@ -33,7 +33,7 @@ import warnings
 import numpy as np
 import torch
 
-from .._checks import as_finite_tensor, as_tensor, check_finite, check_positive
+from .._checks import as_finite_tensor, as_tensor, check_count, check_finite, check_positive
 from ._linalg import lstsq
 
 __all__ = [
@@ -62,26 +62,69 @@ def _reward_vector(rewards) -> torch.Tensor:
 def _check_rewards(rewards) -> torch.Tensor:
     return check_finite(_reward_vector(rewards), "rewards")
 
-def kl_to_uniform(weights: torch.Tensor) -> torch.Tensor:
-    """KL(d ‖ uniform) = Σ d_i log(N d_i) of normalised weights (N,): the REPS bound."""
+def kl_to_uniform(weights: torch.Tensor, *, validate: bool = True) -> torch.Tensor:
+    """KL(d ‖ uniform) = Σ d_i log(N d_i) of normalised weights (…, N): the REPS bound.
+
+    ``validate`` checks that the weights are normalised (one host sync); the library's loss
+    modules, whose weights come normalised from the dual, pass ``False``.
+    """
+    if validate:
+        weights = _check_normalised(weights)
     n = weights.shape[-1]
     return torch.special.xlogy(weights, weights * n).sum(-1)  # 0 log 0 = 0
 
 
-def effective_sample_size(weights: torch.Tensor) -> torch.Tensor:
-    """Kish's effective sample size 1 / Σ d_i² of normalised weights (N,)."""
+def effective_sample_size(weights: torch.Tensor, *, validate: bool = True) -> torch.Tensor:
+    """Kish's effective sample size 1 / Σ d_i² of normalised weights (…, N).
+
+    ``validate`` as for :func:`kl_to_uniform`.
+    """
+    if validate:
+        weights = _check_normalised(weights)
     return 1.0 / (weights**2).sum(-1)
+
+
+def _check_normalised(weights) -> torch.Tensor:
+    """``weights`` (…, N), N ≥ 1, finite, non-negative and summing to 1 along the last axis.
+
+    Both measures are defined for a distribution d: of unnormalised weights c·d they gave
+    KL + log c and ESS / c², numbers that look like answers. The sum may miss 1 by rounding
+    (N ε from a division by the total); √ε of slack in the weights' dtype allows that.
+    """
+    weights = as_finite_tensor(weights, "weights")
+    if weights.dim() == 0 or weights.shape[-1] == 0:
+        raise ValueError(f"weights must have shape (..., N) with N >= 1, got "
+                         f"{tuple(weights.shape)}")
+    low, worst = torch.stack([weights.min(), (weights.sum(-1) - 1).abs().max()]).tolist()
+    if low < 0 or worst > math.sqrt(torch.finfo(weights.dtype).eps):
+        raise ValueError("weights must be normalised (non-negative, summing to 1 along the "
+                         f"last axis), got smallest {low:.3g} and a sum off 1 by {worst:.3g}; "
+                         "divide them by their sum first")
+    return weights
 
 
 def reps_dual(eta, rewards, epsilon):
     """The episodic REPS dual g(η) (for checks and plots); ``eta`` scalar or batch."""
     rewards = _check_rewards(rewards)
-    eta = as_tensor(eta, "eta", dtype=rewards.dtype)
-    if not bool((eta > 0).all()):  # NaN too
-        raise ValueError(f"eta must be > 0 (the dual's temperature), got {eta.tolist()}")
+    epsilon = check_positive(epsilon, "epsilon")
+    eta = _check_temperature(eta, rewards.dtype)
     eta = eta.unsqueeze(-1)
     lse = torch.logsumexp(rewards / eta, -1) - math.log(rewards.numel())
     return eta.squeeze(-1) * (epsilon + lse)
+
+
+def _check_temperature(eta, dtype) -> torch.Tensor:
+    """η (scalar or batch) as a tensor of ``dtype``, every entry finite and > 0."""
+    eta = as_tensor(eta, "eta", dtype=dtype)
+    if not bool(((eta > 0) & (eta < math.inf)).all()):  # NaN too
+        raise ValueError(f"eta must be finite and > 0 (the dual's temperature), got "
+                         f"{eta.tolist()}")
+    return eta
+
+
+def _check_solver(tol, max_iter) -> tuple[float, int]:
+    """The solvers' options: ``tol`` finite and ≥ 0, ``max_iter`` an integer ≥ 1."""
+    return check_positive(tol, "tol", allow_zero=True), check_count(max_iter, "max_iter")
 
 
 def reps_weights(rewards, epsilon: float, *, tol: float = 1e-10, max_iter: int = 100):
@@ -127,6 +170,7 @@ def reps_weights(rewards, epsilon: float, *, tol: float = 1e-10, max_iter: int =
         top, low = r.max(), r.min()
         spread = float(top) - float(low)
     epsilon = check_positive(epsilon, "epsilon")
+    tol, max_iter = _check_solver(tol, max_iter)
     shifted = r - top
     best = shifted == 0
     count = int(xp.count_nonzero(best))
@@ -187,11 +231,28 @@ def reps_weights(rewards, epsilon: float, *, tol: float = 1e-10, max_iter: int =
     return weights, torch.scalar_tensor(eta, dtype=rewards.dtype, device=rewards.device)
 
 
+def _check_features(features, rewards: torch.Tensor) -> torch.Tensor:
+    """``features`` (N, F), F ≥ 1, finite, in the rewards' dtype (N of ``rewards``)."""
+    features = as_finite_tensor(features, "features", dtype=rewards.dtype)
+    n = rewards.numel()
+    if features.dim() != 2 or features.shape[0] != n or not features.shape[1]:
+        raise ValueError(f"features must have shape ({n}, F) with F >= 1, got "
+                         f"{tuple(features.shape)}")
+    return features
+
+
 def creps_dual(eta, v, rewards, features, epsilon):
     """The contextual REPS dual g(η, v) (for checks): scalar ``eta``, ``v`` of shape (F,)."""
     rewards = _check_rewards(rewards)
-    features = as_tensor(features, "features", dtype=rewards.dtype)
-    v = as_tensor(v, "v", dtype=rewards.dtype)
+    epsilon = check_positive(epsilon, "epsilon")
+    features = _check_features(features, rewards)
+    v = as_finite_tensor(v, "v", dtype=rewards.dtype)
+    if v.shape != features.shape[1:]:
+        raise ValueError(f"v must have shape ({features.shape[1]},), one coefficient per "
+                         f"feature, got {tuple(v.shape)}")
+    eta = _check_temperature(eta, rewards.dtype)
+    if eta.dim():
+        raise ValueError(f"eta must be a scalar here, got shape {tuple(eta.shape)}")
     eta = float(eta)
     a = (rewards - features @ v) / eta
     lse = torch.logsumexp(a, 0) - math.log(rewards.numel())
@@ -221,11 +282,9 @@ def creps_weights(rewards, features, epsilon: float, *, tol: float = 1e-9,
     """
     rewards = _check_rewards(rewards)
     epsilon = check_positive(epsilon, "epsilon")
-    features = as_finite_tensor(features, "features", dtype=rewards.dtype)
+    tol, max_iter = _check_solver(tol, max_iter)
+    features = _check_features(features, rewards)
     n = rewards.numel()
-    if features.dim() != 2 or features.shape[0] != n or not features.shape[1]:
-        raise ValueError(f"features must have shape ({n}, F) with F >= 1, got "
-                         f"{tuple(features.shape)}")
     F = features.shape[1]
     # Work in float64 on the inputs' device, on centred, scaled features and rewards in
     # [-1, 0]: the Φ̂ term cancels against the shift inside the log-sum-exp, and the

@@ -194,13 +194,14 @@ class REPSLoss(LossModule):
             raise ValueError(
                 f"the fitted covariance is not positive definite ({theta.shape[-1]} "
                 f"parameters, {theta.shape[0]} episodes, effective sample size "
-                f"{float(fn.effective_sample_size(weights)):.1f}); pass min_variance=... or "
-                "shrinkage=... to fit_, or more episodes") from err
+                f"{float(fn.effective_sample_size(weights, validate=False)):.1f}); "
+                "pass min_variance=... or shrinkage=... to fit_, or more episodes") from err
         with torch.no_grad():
             fitted = self.policy(context)
             reference = self._sampling_policy(context)
             policy_kl = kl_divergence(fitted, reference).mean()
-        out = {"kl": fn.kl_to_uniform(weights), "ess": fn.effective_sample_size(weights),
+        out = {"kl": fn.kl_to_uniform(weights, validate=False),
+               "ess": fn.effective_sample_size(weights, validate=False),
                "policy_kl": policy_kl, "alpha": torch.tensor(alpha, dtype=torch.float64),
                "alpha_covariance": torch.tensor(beta, dtype=torch.float64), **metrics}
         return TensorDict({k: torch.as_tensor(v).detach() for k, v in out.items()},
@@ -219,8 +220,8 @@ class REPSLoss(LossModule):
             policy_kl = kl_divergence(pi, reference).mean()
         out = {
             "loss_policy": loss,
-            "kl": fn.kl_to_uniform(weights),
-            "ess": fn.effective_sample_size(weights),
+            "kl": fn.kl_to_uniform(weights, validate=False),
+            "ess": fn.effective_sample_size(weights, validate=False),
             "policy_kl": policy_kl,
             **metrics,
         }
