@@ -627,6 +627,27 @@ def test_a_simulated_teacher_that_cannot_watch_the_policy_is_refused_at_once():
     assert [v.time for v in teacher.correct(prior, 1)] == [float(times[2])]
 
 
+def test_a_simulated_teacher_does_not_correct_the_start_which_no_theta_moves():
+    """A reference that starts away from y0 strays most at t = 0: the teacher corrected
+    there, a no-op (with a warning), max_corrections times, and never where the path could
+    be moved."""
+    prior, _, _ = prior_and_counting_task()
+    times = torch.linspace(0.0, 1.0, 5, dtype=torch.float64)
+    reference = torch.zeros(5, 2, dtype=torch.float64)
+    reference[0] = 5.0  # the start: the mean is at y0 = 0 there whatever θ
+    reference[3] = 1.0
+    teacher = SimulatedTeacher(times, reference, variance=1e-4, threshold=0.1,
+                               max_corrections=3)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # no "cannot move the policy" warning
+        corrections = teacher.correct(prior, 1)
+    # First where the path strays most but for the start; then where that correction
+    # pulled it off the reference (its neighbours), never at t = 0.
+    assert corrections[0].time == float(times[3]) and len(corrections) == 3
+    assert all(v.time > 0 for v in corrections)
+    assert float(teacher.deviation(prior)[0]) == pytest.approx(5 * 2**0.5)  # still watched
+
+
 def test_a_scheduled_via_point_that_cannot_condition_the_policy_is_refused_at_once():
     """Each failed only when its iteration came (here the 3rd), after the iterations
     before it: minutes into a long run. Nothing may have run when the error comes."""

@@ -107,7 +107,8 @@ class SimulatedTeacher:
     Algorithm 1, lines 8–13, without a human: execute the mean trajectory, stop at the time
     t* of the largest deviation from ``reference``, give the reference point there as y*,
     condition, execute again — while the deviation exceeds ``threshold``, at most
-    ``max_corrections`` times per iteration.
+    ``max_corrections`` times per iteration. A watched t = 0 is never t*: no θ moves the
+    start.
 
     Parameters
     ----------
@@ -181,9 +182,13 @@ class SimulatedTeacher:
         if iteration % self.every:
             return []
         self.check(policy)
+        # At t = 0 the movement is at its start state whatever θ: a correction there moves
+        # nothing, and the teacher stayed on it (each of max_corrections the same no-op, and
+        # a warning each time) while the path strayed elsewhere. It is watched, not taught.
+        movable = self.times > 0
         corrections = []
         for _ in range(self.max_corrections):
-            deviation = self.deviation(policy)
+            deviation = torch.where(movable.to(self.times.device), self.deviation(policy), 0.0)
             worst = int(deviation.argmax())
             if float(deviation[worst]) <= self.threshold:
                 break
