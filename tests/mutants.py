@@ -322,6 +322,15 @@ MUTANTS = [
     ('vptorch/teachers.py', 'movable = self.times > 0', 'movable = self.times >= 0', 'tests/test_search.py'),
     ('vptorch/methods.py', 'return float(fn.effective_sample_size(weights / weights.sum(), validate=False))', 'return float(fn.effective_sample_size(weights, validate=False))', 'tests/test_methods.py'),
     ('vptorch/viapoints.py', 'num_features = check_count(num_features, "num_features")', 'num_features = int(num_features)', 'tests/test_viapoints.py'),
+    # Round 15, the letter task's helpers: shapes and domains they took without a word.
+    ('vptorch/envs/letters.py', '        check_shape(points, "points", [2])  # a (3,) point gave two numbers, no error\n', '', 'tests/test_letters.py'),
+    ('vptorch/envs/letters.py', 'if float(times.max()) > self.dmp.duration * (1 + 1e-12):', 'if float(times.max()) > 2 * self.dmp.duration:', 'tests/test_letters.py'),
+    ('vptorch/envs/letters.py', 'every, offset = check_count(every, "every"), check_count(offset, "offset", minimum=0)', 'every, offset = int(every), int(offset)', 'tests/test_letters.py'),
+    ('vptorch/envs/letters.py', 'if point.shape != (2,):', 'if point.dim() != 1:', 'tests/test_letters.py'),
+    ('vptorch/envs/letters.py', 'if path.shape != (block.shape[0], 2):', 'if path.dim() != 2:', 'tests/test_letters.py'),
+    ('vptorch/envs/letters.py', 'smoothness = check_positive(smoothness, "smoothness")  # 0 gave a NaN path', 'smoothness = check_positive(smoothness, "smoothness", allow_zero=True)', 'tests/test_letters.py'),
+    ('vptorch/envs/letters.py', 'if pens.dim() != 3 or pens.shape[-1] != 2:', 'if pens.dim() != 3:', 'tests/test_letters.py'),
+    ('vptorch/envs/letters.py', '        check_shape(context, "context", [5])\n', '', 'tests/test_letters.py'),
 ]
 
 

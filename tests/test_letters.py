@@ -262,6 +262,47 @@ def test_bad_parameters(task):
     assert task.sample_contexts(0).shape == (0, 5)
 
 
+def test_the_teachers_and_geometry_helpers_name_input_of_the_wrong_form(task):
+    """Each gave a silent answer or a raw error: to_pixels took a (3,) point (two numbers
+    back) and NaN; clean_path clamped times outside the movement to its ends; every=0 was
+    "slice step cannot be zero"; point_model, fit_demonstration, transform and
+    path_distances raised torch's size and index errors; ridge < 0 "math domain error";
+    smoothness = 0 a NaN path."""
+    cases = [
+        (lambda: task.to_pixels([1.0, 2.0, 3.0]), r"points must have shape \(..., 2\)"),
+        (lambda: task.to_pixels([float("nan"), 0.0]), "points must be finite"),
+        (lambda: task.clean_path(torch.tensor([0.5, 1.5])),
+         r"times must lie within the movement \[0, 1.0\], got up to 1.5"),
+        (lambda: task.clean_path(torch.tensor([-0.1])), "times must be >= 0"),
+        (lambda: task.via_points(5, every=0), "every must be an integer >= 1, got 0"),
+        (lambda: task.via_points(5, offset=-1), "offset must be an integer >= 0, got -1"),
+        (lambda: task.point_model(torch.zeros(3)), r"point must have shape \(2,\), got \(3,\)"),
+        (lambda: task.point_model(torch.zeros(2), torch.ones(2, 5)),
+         r"context must be one Φ of shape \(5,\)"),
+        (lambda: task.fit_demonstration(task.times, torch.zeros(4, 2)),
+         rf"path must have shape \({len(task.times)}, 2\), a point per time, got \(4, 2\)"),
+        (lambda: task.fit_demonstration(*task.demonstration(), ridge=-1.0),
+         "ridge must be finite and >= 0"),
+        (lambda: task.demonstration(smoothness=0.0), "smoothness must be finite and > 0"),
+        (lambda: task.demonstration(noise=-1.0), "noise must be finite and >= 0"),
+        (lambda: task.transform(task.word_points, torch.ones(3)),
+         r"context must have shape \(..., 5\), got \(3,\)"),
+        (lambda: task.path_distances(torch.zeros(2, 5, 3)),
+         r"pens must have shape \(N, T, 2\), got \(2, 5, 3\)"),
+    ]
+    for call, match in cases:
+        with pytest.raises(ValueError, match=match):
+            call()
+    # Within their domain they answer as before: the path's ends, the word's own point.
+    ends = task.clean_path(torch.tensor([0.0, 1.0], dtype=torch.float64))
+    assert torch.equal(ends, task.path[[0, -1]])
+    point = task.clean_path(torch.tensor([0.37]))[0]
+    model = task.point_model(point)
+    assert torch.allclose(model @ torch.tensor([1.0, 1, 0, 0, 1], dtype=torch.float64), point,
+                          rtol=0, atol=1e-12)
+    assert task.demonstration(noise=0.0)[1].isfinite().all()
+
+
 def test_every_via_point_builder_rejects_a_bad_count(task):
     for build in (task.via_points, task.via_point_models, task.fit_via_point_models):
         with pytest.raises(ValueError, match="count"):

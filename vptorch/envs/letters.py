@@ -46,7 +46,15 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from .._checks import as_finite_tensor, as_tensor, check_count, check_generator, check_positive
+from .._checks import (
+    as_finite_tensor,
+    as_tensor,
+    check_count,
+    check_generator,
+    check_positive,
+    check_shape,
+    check_times,
+)
 from ..dmp import DMP
 from ..viapoints import ViaPoint
 from .raster import Rasterizer
@@ -207,16 +215,23 @@ class LetterTask:
     # ------------------------------------------------------------------ geometry
     def to_pixels(self, points) -> torch.Tensor:
         """Font units (y up) to pixels (y down), shape (…, 2)."""
-        points = torch.as_tensor(np.asarray(points), dtype=torch.float64)
+        points = as_finite_tensor(np.asarray(points), "points", dtype=torch.float64)
+        check_shape(points, "points", [2])  # a (3,) point gave two numbers, no error
         L = self._layout
         x = L.origin[0] + points[..., 0] * L.scale
         y = L.origin[1] + (L.y_max - points[..., 1]) * L.scale
         return torch.stack([x, y], -1)
 
     def transform(self, points: torch.Tensor, context: torch.Tensor | None) -> torch.Tensor:
-        """Move word points (T, 2) to contexts Φ (…, 5) about the start: (…, T, 2)."""
+        """Move word points (T, 2) to contexts Φ (…, 5) about the start: (…, T, 2).
+
+        The shapes are checked (an IndexError named neither), not the values: the callers
+        pass contexts :meth:`check_context` has checked.
+        """
         if context is None:
             return points
+        check_shape(points, "points", ["T", 2])
+        check_shape(context, "context", [5])
         points = points.to(context)
         rel = points - self.y0.to(context)
         phi = context.unsqueeze(-2)  # (…, 1, 5) against the T points
@@ -256,8 +271,14 @@ class LetterTask:
 
     # ------------------------------------------------------------------ the teacher
     def clean_path(self, times) -> torch.Tensor:
-        """The joined word path at constant speed along its length over [0, duration], (T, 2)."""
-        times = torch.as_tensor(times, dtype=torch.float64)
+        """The joined word path at constant speed along its length over [0, duration], (T, 2).
+
+        ``times`` (T,) within [0, duration] (outside, the path was clamped to its ends).
+        """
+        times = check_times(times, dtype=torch.float64)
+        if float(times.max()) > self.dmp.duration * (1 + 1e-12):
+            raise ValueError(f"times must lie within the movement [0, {self.dmp.duration}], "
+                             f"got up to {float(times.max())}")
         seg = (self.path[1:] - self.path[:-1]).norm(dim=-1)
         arc = torch.cat([torch.zeros(1, dtype=torch.float64), seg.cumsum(0)])
         s = (times / self.dmp.duration).clamp(0, 1) * arc[-1]
@@ -277,6 +298,7 @@ class LetterTask:
 
         ``every``/``offset`` select a subset (e.g. ``every=2`` for half of them).
         """
+        every, offset = check_count(every, "every"), check_count(offset, "offset", minimum=0)
         times = self.via_point_times(count)
         points = self.clean_path(times)
         return [ViaPoint(float(t), p, variance) for t, p in
@@ -289,9 +311,15 @@ class LetterTask:
         With p = L(Φ)⁻¹ (point − c) its place in the word's frame (c the start,
         L(Φ) = [[Φ₁, −Φ₄], [Φ₃, Φ₂]]), B Φ' = c + L(Φ') p at every context Φ'.
         """
-        rel = torch.as_tensor(point, dtype=torch.float64) - self.y0
+        point = as_finite_tensor(point, "point", dtype=torch.float64)
+        if point.shape != (2,):
+            raise ValueError(f"point must have shape (2,), got {tuple(point.shape)}")
+        rel = point - self.y0
         if context is not None:
-            phi = torch.as_tensor(context, dtype=torch.float64)
+            phi = self.check_context(context)
+            if phi.shape != (5,):
+                raise ValueError(f"context must be one Φ of shape (5,), got {tuple(phi.shape)}")
+            phi = phi.to(torch.float64)
             L = torch.stack([torch.stack([phi[0], -phi[3]]), torch.stack([phi[2], phi[1]])])
             rel = torch.linalg.solve(L, rel)
         px, py = rel.tolist()
@@ -335,6 +363,9 @@ class LetterTask:
         relative speed changes of ``speed_variation``). Seeded.
         """
         rng = np.random.default_rng(check_count(seed, "seed", minimum=0))
+        noise = check_positive(noise, "noise", allow_zero=True)
+        smoothness = check_positive(smoothness, "smoothness")  # 0 gave a NaN path
+        speed_variation = check_positive(speed_variation, "speed_variation", allow_zero=True)
         T = len(self.times)
         u = np.linspace(0, 1, T)
 
@@ -359,7 +390,12 @@ class LetterTask:
         moves an exact DMP path by ~0.06 px.
         """
         block = self.dmp.basis_map(times)  # (T, K + 1), the same for both DoFs
-        target = torch.as_tensor(path, dtype=torch.float64) - self.dmp.offset(times, self.y0)
+        path = as_finite_tensor(path, "path", dtype=torch.float64)
+        if path.shape != (block.shape[0], 2):
+            raise ValueError(f"path must have shape ({block.shape[0]}, 2), a point per time, "
+                             f"got {tuple(path.shape)}")
+        ridge = check_positive(ridge, "ridge", allow_zero=True)
+        target = path - self.dmp.offset(times, self.y0)
         # Ridge as extra rows, solved by QR: the normal equations would square the map's
         # condition number.
         K1 = block.shape[1]
@@ -416,6 +452,9 @@ class LetterTask:
 
     def path_distances(self, pens: torch.Tensor, context=None):
         """:meth:`distances` of pen paths (N, T, 2) in pixels (e.g. a demonstration)."""
+        pens = as_tensor(pens, "pens")
+        if pens.dim() != 3 or pens.shape[-1] != 2:
+            raise ValueError(f"pens must have shape (N, T, 2), got {tuple(pens.shape)}")
         context = self.check_context(context, pens.shape[0])
         word = self.word_points.to(pens)
         if not pens.shape[0]:  # no samples: no distances (torch.cat of no chunks fails)
