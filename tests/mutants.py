@@ -318,7 +318,7 @@ MUTANTS = [
     ('vptorch/_checks.py', 'if isinstance(value, bool) or value not in (0, 1, 2):', 'if value not in (0, 1, 2):', 'tests/test_dmp.py tests/test_viapoints.py'),
     ('vptorch/teachers.py', 'if self.reference.shape[1] != dmp.num_dofs:', 'if False:', 'tests/test_search.py'),
     ('vptorch/teachers.py', 'if last > dmp.duration * (1 + 1e-12):', 'if last > 3 * dmp.duration:', 'tests/test_search.py'),
-    ('vptorch/teachers.py', '        self.check(policy)\n        corrections = []', '        corrections = []', 'tests/test_search.py'),
+    ('vptorch/teachers.py', '        self.check(policy)\n        # At t = 0', '        # At t = 0', 'tests/test_search.py'),
     ('vptorch/teachers.py', 'movable = self.times > 0', 'movable = self.times >= 0', 'tests/test_search.py'),
     ('vptorch/methods.py', 'return float(fn.effective_sample_size(weights / weights.sum(), validate=False))', 'return float(fn.effective_sample_size(weights, validate=False))', 'tests/test_methods.py'),
     ('vptorch/viapoints.py', 'num_features = check_count(num_features, "num_features")', 'num_features = int(num_features)', 'tests/test_viapoints.py'),
