@@ -331,6 +331,8 @@ MUTANTS = [
     ('vptorch/envs/letters.py', 'smoothness = check_positive(smoothness, "smoothness")  # 0 gave a NaN path', 'smoothness = check_positive(smoothness, "smoothness", allow_zero=True)', 'tests/test_letters.py'),
     ('vptorch/envs/letters.py', 'if pens.dim() != 3 or pens.shape[-1] != 2:', 'if pens.dim() != 3:', 'tests/test_letters.py'),
     ('vptorch/envs/letters.py', '        check_shape(context, "context", [5])\n', '', 'tests/test_letters.py'),
+    ('vptorch/envs/episodic.py', "if not isinstance(theta, torch.Tensor):  # 'NoneType' object has no attribute 'shape'", 'if False:', 'tests/test_episodic_env.py'),
+    ('vptorch/envs/episodic.py', 'except (TypeError, ValueError, RuntimeError) as err:  # None, a string, ...', 'except ValueError as err:', 'tests/test_episodic_env.py'),
 ]
 
 

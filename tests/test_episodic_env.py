@@ -98,6 +98,16 @@ def test_bad_settings_tasks_and_context_samplers_are_named():
                           (torch.full((2, 3), float("nan")), "action must be finite")):
         with pytest.raises(ValueError, match=match):
             env.step(env.reset().set("action", action))
+    # No action at all was "'NoneType' object has no attribute 'shape'"; a task returning
+    # no tensor torch's "new(): invalid data type 'str'".
+    with pytest.raises(KeyError, match=r"step needs the episodes' parameters θ under "
+                                       r"'action', of shape \(2, 3\); the tensordict has"):
+        env.step(env.reset().set("act", torch.zeros(2, 3)))
+    for raw in (None, "high"):
+        env = EpisodicEnv(lambda th, raw=raw: raw, 3, batch_size=(2,))
+        with pytest.raises(TypeError, match=rf"the task must return rewards of shape \(2,\), "
+                                            rf"got {type(raw).__name__}"):
+            env.step(env.reset().set("action", torch.zeros(2, 3)))
 
 
 def test_a_scale_tril_set_on_the_module_is_checked_as_the_distributions_is():

@@ -94,6 +94,9 @@ class EpisodicEnv(EnvBase):
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
         theta = tensordict.get("action")
         expected = (*self.batch_size, self.num_params)
+        if not isinstance(theta, torch.Tensor):  # 'NoneType' object has no attribute 'shape'
+            raise KeyError(f"step needs the episodes' parameters θ under 'action', of shape "
+                           f"{expected}; the tensordict has {list(tensordict.keys())}")
         if tuple(theta.shape) != expected:
             raise ValueError(f"action must have shape {expected} (batch_size + (num_params,)), "
                              f"got {tuple(theta.shape)}")
@@ -103,7 +106,11 @@ class EpisodicEnv(EnvBase):
             theta, self._context.reshape(-1, self.num_features))
         rewards = call_unmodifying(self.task, *inputs, call="the task")
         n = theta.shape[0]
-        rewards = torch.as_tensor(rewards, dtype=self._dtype, device=self.device)
+        try:
+            rewards = torch.as_tensor(rewards, dtype=self._dtype, device=self.device)
+        except (TypeError, ValueError, RuntimeError) as err:  # None, a string, ...
+            raise TypeError(f"the task must return rewards of shape ({n},), got "
+                            f"{type(rewards).__name__}") from err
         if rewards.shape not in ((n,), (n, 1)):
             raise ValueError(f"the task must return rewards of shape ({n},) for theta of shape "
                              f"{tuple(theta.shape)}, got {tuple(rewards.shape)}")
