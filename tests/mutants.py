@@ -333,6 +333,9 @@ MUTANTS = [
     ('vptorch/envs/letters.py', '        check_shape(context, "context", [5])\n', '', 'tests/test_letters.py'),
     ('vptorch/envs/episodic.py', "if not isinstance(theta, torch.Tensor):  # 'NoneType' object has no attribute 'shape'", 'if False:', 'tests/test_episodic_env.py'),
     ('vptorch/envs/episodic.py', 'except (TypeError, ValueError, RuntimeError) as err:  # None, a string, ...', 'except ValueError as err:', 'tests/test_episodic_env.py'),
+    ('vptorch/timing.py', 'if not isinstance(via, ViaPoint) or not via.has_uncertain_time:', 'if not isinstance(via, ViaPoint):', 'tests/test_timing.py'),
+    ('vptorch/timing.py', 'duration = check_positive(duration, "duration")  # NaN gave a grid of NaN times', 'duration = float(duration)', 'tests/test_timing.py'),
+    ('vptorch/timing.py', 'if not all(hasattr(policy, name) for name in ("dmp", "y0", "yd0", "mean_matrix")):', 'if not hasattr(policy, "dmp"):', 'tests/test_timing.py'),
 ]
 
 

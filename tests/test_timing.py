@@ -152,6 +152,34 @@ def test_bad_timings_are_named():
                          .mean.abs().max().item())  # a far via-point: no underflow to NaN
 
 
+def test_the_timing_functions_name_what_they_cannot_take():
+    """time_grid and uncertain_time_mixture (public in vptorch.timing) raised "unsupported
+    operand type(s) for *: 'float' and 'NoneType'" for a fixed time, an AttributeError for
+    a mixture or a non-via-point, and time_grid gave NaN times for a NaN duration."""
+    from vptorch.timing import time_grid
+
+    policy = letters_like_prior()
+    fixed = ViaPoint(0.5, [1.0, 1.0], 0.1)
+    blurred = ViaPoint(0.5, [1.0, 1.0], 0.1, time_std=0.1)
+    for via in (fixed, 3, None):
+        with pytest.raises(TypeError, match="via must be a ViaPoint with time_std or "
+                                            "time_window"):
+            time_grid(via, 1.0)
+        with pytest.raises(TypeError, match="via must be a ViaPoint with time_std or "
+                                            "time_window"):
+            uncertain_time_mixture(policy, via)
+    for duration in (float("nan"), 0.0, -1.0):
+        with pytest.raises(ValueError, match="duration must be finite and > 0"):
+            time_grid(blurred, duration)
+    mixture = MixturePolicy(torch.zeros(2), [policy, policy])
+    with pytest.raises(TypeError, match="policy must be a DMPPolicy, got MixturePolicy"):
+        uncertain_time_mixture(mixture, blurred)
+    # Where they are defined: 33 Gauss–Legendre nodes on 0.5 ± 5 σ_t, inside [0, 1].
+    times, log_quadrature, _ = time_grid(blurred, 1.0)
+    assert times.shape == (33,) and 0.0 <= float(times.min()) < float(times.max()) <= 1.0
+    assert float(log_quadrature.exp().sum()) == pytest.approx(1.0, rel=1e-12)  # ∫ dt on [0, 1]
+
+
 def test_merging_cuts_the_nodes_into_consecutive_groups_of_equal_mass():
     """Eight nodes of equal weight into four groups: nodes (0, 1), (2, 3), (4, 5), (6, 7),
     each the moment-matched Gaussian of its pair (NumPy), each of weight 1/4."""

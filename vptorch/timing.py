@@ -34,7 +34,8 @@ from typing import NamedTuple
 import numpy as np
 import torch
 
-from ._checks import check_constant_feature, check_count
+from ._checks import check_constant_feature, check_count, check_positive
+from .viapoints import ViaPoint
 
 __all__ = ["TimeMixture", "TimePosterior", "require_evidence", "time_grid",
            "uncertain_time_mixture"]
@@ -212,6 +213,8 @@ def time_grid(via, duration: float, nodes: int = DEFAULT_NODES, *, dtype=torch.f
     Returns ``(times (G,), log_quadrature (G,), log_prior (G,))``: log ω_g and log p(t_g)
     (unnormalised; the truncated normal's constant cancels).
     """
+    _check_uncertain(via)
+    duration = check_positive(duration, "duration")  # NaN gave a grid of NaN times
     if via.time_window is not None:
         lo, hi = via.time_window[0], min(via.time_window[1], duration)
         if lo >= hi:
@@ -236,6 +239,14 @@ def time_grid(via, duration: float, nodes: int = DEFAULT_NODES, *, dtype=torch.f
     return times, log_quadrature, -0.5 * ((times - via.time) / via.time_std) ** 2
 
 
+def _check_uncertain(via) -> None:
+    """A ``TypeError`` unless ``via`` is a :class:`ViaPoint` at an uncertain time (a fixed
+    one raised "unsupported operand type(s) for *: 'float' and 'NoneType'")."""
+    if not isinstance(via, ViaPoint) or not via.has_uncertain_time:
+        raise TypeError(f"via must be a ViaPoint with time_std or time_window, got "
+                        f"{via!r}"[:200])
+
+
 def require_evidence(mixture: TimeMixture, via) -> TimeMixture:
     """``mixture``, or a ``ValueError`` naming ``via`` if its likelihood is 0 at every node."""
     if not bool(torch.isfinite(mixture.log_evidence)):
@@ -249,6 +260,10 @@ def require_evidence(mixture: TimeMixture, via) -> TimeMixture:
 def uncertain_time_mixture(policy, via, nodes: int = DEFAULT_NODES) -> TimeMixture:
     """The posterior of ``policy`` (a :class:`~vptorch.DMPPolicy`) given ``via`` at an
     uncertain time, as its G components and weights (see the module docstring)."""
+    if not all(hasattr(policy, name) for name in ("dmp", "y0", "yd0", "mean_matrix")):
+        raise TypeError(f"policy must be a DMPPolicy, got {type(policy).__name__} (a "
+                        "MixturePolicy conditions each component through its condition())")
+    _check_uncertain(via)
     if policy.batch_shape != torch.Size():
         raise NotImplementedError("via-points at uncertain times condition one policy at a "
                                   f"time; this one has batch shape {tuple(policy.batch_shape)}")
