@@ -317,8 +317,9 @@ class LetterTask:
         rel = point - self.y0
         if context is not None:
             phi = self.check_context(context)
-            if phi.shape != (5,):
-                raise ValueError(f"context must be one Φ of shape (5,), got {tuple(phi.shape)}")
+            if phi is None or phi.shape != (5,):  # not None: context is given
+                raise ValueError(f"context must be one Φ of shape (5,), got "
+                                 f"{tuple(torch.as_tensor(context).shape)}")
             phi = phi.to(torch.float64)
             L = torch.stack([torch.stack([phi[0], -phi[3]]), torch.stack([phi[2], phi[1]])])
             rel = torch.linalg.solve(L, rel)
