@@ -481,6 +481,22 @@ def damaged_copies(data: bytes, generator_state: bytes) -> dict:
             "flipped": bytes(flipped)}
 
 
+def test_a_state_that_is_no_search_state_is_named():
+    """None, or a dict without a version (another object's state_dict), was "unsupported
+    checkpoint version None"; a version that is not this one's is said as before."""
+    search = small_search()
+    for state, got in ((None, "got NoneType"), ({"a": 1}, r"got a dict without 'version' "
+                                                            r"\(keys \['a'\]\)")):
+        with pytest.raises(CheckpointError, match=r"state must be a PolicySearch.state_dict\(\) "
+                                                  rf"\(a dict with 'version' 2\), {got}"):
+            search.load_state_dict(state)
+    state = search.state_dict()
+    with pytest.raises(CheckpointError, match=r"unsupported checkpoint version 1 \(this "
+                                              r"vptorch writes version 2\)"):
+        search.load_state_dict({**state, "version": 1})
+    search.load_state_dict(state)  # its own state: resumed
+
+
 @pytest.mark.parametrize("case", ["truncated", "empty", "garbage", "flipped"])
 def test_a_damaged_checkpoint_is_named_as_damaged(tmp_path, case):
     """Truncated: OSError without the path; empty: a bare EOFError; garbage: torch's advice

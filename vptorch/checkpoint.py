@@ -50,10 +50,15 @@ def checksum(state: dict) -> str:
 
 def check_intact(state, version: int) -> None:
     """Refuse (:class:`CheckpointError`) a state of another version or a wrong checksum."""
-    if not isinstance(state, dict) or state.get("version") != version:
-        found = state.get("version") if isinstance(state, dict) else None
-        raise CheckpointError(f"unsupported checkpoint version {found!r} (this vptorch "
-                              f"writes version {version})")
+    if not isinstance(state, dict) or "version" not in state:
+        # A dict without a version, or None, was "unsupported checkpoint version None".
+        got = f"a dict without 'version' (keys {sorted(map(str, state))[:5]})" if isinstance(
+            state, dict) else type(state).__name__
+        raise CheckpointError(f"state must be a PolicySearch.state_dict() (a dict with "
+                              f"'version' {version}), got {got}")
+    if state["version"] != version:
+        raise CheckpointError(f"unsupported checkpoint version {state['version']!r} (this "
+                              f"vptorch writes version {version})")
     try:
         intact = state["checksum"] == checksum(state)
     except (KeyError, TypeError, AttributeError, RuntimeError) as err:
