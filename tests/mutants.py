@@ -337,6 +337,7 @@ MUTANTS = [
     ('vptorch/timing.py', 'duration = check_positive(duration, "duration")  # NaN gave a grid of NaN times', 'duration = float(duration)', 'tests/test_timing.py'),
     ('vptorch/timing.py', 'if not all(hasattr(policy, name) for name in ("dmp", "y0", "yd0", "mean_matrix")):', 'if not hasattr(policy, "dmp"):', 'tests/test_timing.py'),
     ('vptorch/checkpoint.py', 'if not isinstance(state, dict) or "version" not in state:', 'if not isinstance(state, dict):', 'tests/test_search.py'),
+    ('vptorch/methods.py', 'if baseline_features is not None and not callable(baseline_features):', 'if False:', 'tests/test_methods.py'),
 ]
 
 

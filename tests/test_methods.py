@@ -285,6 +285,14 @@ def test_the_context_sampler_and_creps_baseline_features_join_the_fingerprint():
     assert plain.fingerprint["contexts"].endswith("<locals>.contexts")
     method = CREPS(1.0, baseline_features=quadratic)
     assert method.options()["baseline_features"].endswith("quadratic")
+    # Not a callable: it failed at the first update ("'int' object is not callable").
+    for bad in (3, "quadratic"):
+        with pytest.raises(TypeError, match=f"baseline_features must be a callable .* got "
+                                            f"{type(bad).__name__}"):
+            CREPS(1.0, baseline_features=bad)
+        with pytest.raises(TypeError, match="baseline_features must be a callable"):
+            PolicySearch(prior, task, samples=10, epsilon=1.0, contexts=contexts,
+                         baseline_features=bad)
     # And the weights are the contextual dual's on those features, not on Φ itself.
     phi = contexts(40, torch.Generator().manual_seed(0))
     theta = prior.with_context(phi).sample(generator=torch.Generator().manual_seed(1))

@@ -162,6 +162,10 @@ class CREPS(REPS):
 
     def __init__(self, epsilon: float = 1.0, *, baseline_features=None, **kwargs) -> None:
         super().__init__(epsilon, **kwargs)
+        if baseline_features is not None and not callable(baseline_features):
+            # It failed at the first update ("'int' object is not callable").
+            raise TypeError(f"baseline_features must be a callable Φ (N, F) -> ψ (N, F'), "
+                            f"or None for ψ = Φ; got {type(baseline_features).__name__}")
         self.baseline_features = baseline_features
 
     def options(self) -> dict:
