@@ -338,6 +338,8 @@ MUTANTS = [
     ('vptorch/timing.py', 'if not all(hasattr(policy, name) for name in ("dmp", "y0", "yd0", "mean_matrix")):', 'if not hasattr(policy, "dmp"):', 'tests/test_timing.py'),
     ('vptorch/checkpoint.py', 'if not isinstance(state, dict) or "version" not in state:', 'if not isinstance(state, dict):', 'tests/test_search.py'),
     ('vptorch/methods.py', 'if baseline_features is not None and not callable(baseline_features):', 'if False:', 'tests/test_methods.py'),
+    ('vptorch/teach/session.py', 'self.samples = check_count(samples, "samples", minimum=2)', 'self.samples = int(samples)', 'tests/test_teach.py'),
+    ('vptorch/teach/session.py', '        self.correction_radius = None if correction_radius is None else check_positive(\n            correction_radius, "correction_radius")', '        self.correction_radius = None if correction_radius is None else float(\n            correction_radius)', 'tests/test_teach.py'),
 ]
 
 

@@ -410,6 +410,24 @@ def test_the_log_file_is_written_as_it_grows(task, tmp_path):
         TeachingSession.replay(LetterTeaching("ab"), TeachingSession.read_log(path))
 
 
+@pytest.mark.parametrize("options, error, match", [
+    (dict(samples=2.7), ValueError, "samples must be an integer >= 2, got 2.7"),
+    (dict(samples="30"), ValueError, "samples must be an integer >= 2, got '30'"),
+    (dict(seed=2.5), ValueError, "seed must be an integer >= 0, got 2.5"),
+    (dict(epsilon=True), TypeError, "epsilon must be a real number, got bool"),
+    (dict(epsilon="1"), TypeError, "epsilon must be a real number, got str"),
+    (dict(evaluation_contexts=2.5), ValueError, "evaluation_contexts must be an integer >= 1"),
+    (dict(correction_radius=float("nan")), ValueError, "correction_radius must be finite"),
+    (dict(correction_radius=-1.0), ValueError, "correction_radius must be finite and > 0"),
+    (dict(fit_options=[1]), TypeError, "fit_options must be a dict of keyword options"),
+])
+def test_a_sessions_settings_are_checked_not_converted(task, options, error, match):
+    """int() and float() took 2.7 samples as 2, a seed of 2.5 as 2, ε = True as 1, and a
+    radius of NaN or −1, which failed only at the first via-point, or never."""
+    with pytest.raises(error, match=match):
+        TeachingSession(task, **options)
+
+
 def test_a_closed_session_refuses_actions_its_log_would_miss(task, tmp_path):
     """After close() the log file is shut: actions went on (a via-point changed the
     policy, learning ran) and the file that replays the session never saw them."""

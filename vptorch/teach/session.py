@@ -33,6 +33,7 @@ from typing import Any
 import torch
 
 from .. import __version__
+from .._checks import as_options, check_count, check_positive
 from ..corrections import PRIOR_LABELS, check_exploration, prior_options
 from ..search import PolicySearch
 from .requests import check_int, check_number, has_uncertain_time, rounded
@@ -117,10 +118,15 @@ class TeachingSession:
         self.task = task
         self.correction_deformation = bool(correction_deformation)
         self.correction_exploration = correction_exploration
-        self.seed, self.samples, self.epsilon = int(seed), int(samples), float(epsilon)
-        self.fit_options = dict(fit_options or {"min_variance": 1e-6})
-        self.evaluation_contexts = int(evaluation_contexts)
-        self.correction_radius = None if correction_radius is None else float(correction_radius)
+        # Checked, not converted: int() and float() took 2.7 samples as 2, a seed of 2.5 as
+        # 2, ε = True as 1 and a radius of NaN or -1, each failing later or never.
+        self.seed = check_count(seed, "seed", minimum=0)
+        self.samples = check_count(samples, "samples", minimum=2)
+        self.epsilon = check_positive(epsilon, "epsilon")
+        self.fit_options = as_options(fit_options, "fit_options") or {"min_variance": 1e-6}
+        self.evaluation_contexts = check_count(evaluation_contexts, "evaluation_contexts")
+        self.correction_radius = None if correction_radius is None else check_positive(
+            correction_radius, "correction_radius")
         choices = self.correction_priors
         if self.correction_prior not in choices:  # e.g. a mixture's: only the paper's
             raise ValueError(f"the {task.name} task's corrections take the correction priors "
