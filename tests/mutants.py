@@ -340,6 +340,9 @@ MUTANTS = [
     ('vptorch/methods.py', 'if baseline_features is not None and not callable(baseline_features):', 'if False:', 'tests/test_methods.py'),
     ('vptorch/teach/session.py', 'self.samples = check_count(samples, "samples", minimum=2)', 'self.samples = int(samples)', 'tests/test_teach.py'),
     ('vptorch/teach/session.py', '        self.correction_radius = None if correction_radius is None else check_positive(\n            correction_radius, "correction_radius")', '        self.correction_radius = None if correction_radius is None else float(\n            correction_radius)', 'tests/test_teach.py'),
+    ('vptorch/teach/obstacle.py', 'self.display_samples = check_count(display_samples, "display_samples", minimum=0)', 'self.display_samples = int(display_samples)', 'tests/test_teach.py'),
+    ('vptorch/teach/letters.py', 'self.times = dmp.time_grid(check_count(display_steps, "display_steps", minimum=2))', 'self.times = dmp.time_grid(int(display_steps))', 'tests/test_teach.py'),
+    ('vptorch/teach/obstacle.py', 'self.num_components, self.seed = components, check_count(seed, "seed", minimum=0)', 'self.num_components, self.seed = components, int(seed)', 'tests/test_teach.py'),
 ]
 
 

@@ -428,6 +428,26 @@ def test_a_sessions_settings_are_checked_not_converted(task, options, error, mat
         TeachingSession(task, **options)
 
 
+def test_the_teaching_tasks_check_their_display_settings_and_seed():
+    """int() took 2.5 display steps as 2, and -1 display samples and a seed of -1 or 2.5
+    went through (the page then drew nothing, or the state raised)."""
+    from vptorch.teach import ObstacleTeaching
+
+    for make in (LetterTeaching, ObstacleTeaching):
+        for options, match in ((dict(display_steps=2.5), "display_steps must be an integer >= 2"),
+                               (dict(display_steps=1), "display_steps must be an integer >= 2"),
+                               (dict(display_samples=-1), "display_samples must be an integer "
+                                                          ">= 0")):
+            with pytest.raises(ValueError, match=match):
+                make(**options)
+    for seed in (-1, 2.5):
+        with pytest.raises(ValueError, match="seed must be an integer >= 0"):
+            ObstacleTeaching(seed=seed)
+    state = TeachingSession(LetterTeaching(display_samples=0, display_steps=2),
+                            samples=20).state()  # the least the page can draw
+    assert state["samples"] == [] and len(state["times"]) == len(state["mean"]) == 2
+
+
 def test_a_closed_session_refuses_actions_its_log_would_miss(task, tmp_path):
     """After close() the log file is shut: actions went on (a via-point changed the
     policy, learning ran) and the file that replays the session never saw them."""

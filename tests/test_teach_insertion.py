@@ -46,6 +46,12 @@ def call(server, path, body=None):
         return err.code, json.loads(err.read())
 
 
+def test_the_arm_studio_checks_its_display_settings():
+    """As the letters' and the obstacle's (tests/test_teach.py): -1 samples went through."""
+    with pytest.raises(ValueError, match="display_samples must be an integer >= 0, got -1"):
+        InsertionTeaching(threads=1, display_samples=-1)
+
+
 def test_cartesian_via_point_moves_the_tip_there_as_mujoco_measures(studio):
     session, server = studio
     status, state = call(server, "/api/via-points",

@@ -20,6 +20,7 @@ import math
 
 import torch
 
+from .._checks import check_count
 from ..corrections import PRIORS
 from ..envs.insertion import GOAL_VARIANCE, WEIGHT_VARIANCE, InsertionTask
 from ..kinematics import CartesianViaPoint
@@ -59,8 +60,8 @@ class InsertionTeaching(SingleContext):
         self.duration = dmp.duration
         self.prior = DMPPolicy.from_prior(dmp, goal_variance=GOAL_VARIANCE,
                                           weight_variance=WEIGHT_VARIANCE, y0=self.task.y0)
-        self.times = dmp.time_grid(int(display_steps))
-        self.display_samples = int(display_samples)
+        self.times = dmp.time_grid(check_count(display_steps, "display_steps", minimum=2))
+        self.display_samples = check_count(display_samples, "display_samples", minimum=0)
 
     # ------------------------------------------------------------------ the session's hooks
     def config(self) -> dict:

@@ -24,6 +24,7 @@ from collections import defaultdict
 
 import torch
 
+from .._checks import check_count
 from ..corrections import PRIORS
 from ..envs.letters import PAPER_GOAL_VARIANCE, PAPER_WEIGHT_VARIANCE, LetterTask
 from ..envs.letters import context_features as letter_features
@@ -70,8 +71,8 @@ class LetterTeaching:
             dmp, goal_variance=PAPER_GOAL_VARIANCE, weight_variance=PAPER_WEIGHT_VARIANCE,
             y0=self.letters.y0, num_features=features,
             context=self.context_features(CANONICAL) if self.contextual else None)
-        self.times = dmp.time_grid(int(display_steps))
-        self.display_samples = int(display_samples)
+        self.times = dmp.time_grid(check_count(display_steps, "display_steps", minimum=2))
+        self.display_samples = check_count(display_samples, "display_samples", minimum=0)
 
     # ------------------------------------------------------------------ the session's hooks
     def config(self) -> dict:

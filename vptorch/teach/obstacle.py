@@ -67,7 +67,7 @@ class ObstacleTeaching(SingleContext):
         self.fallback_weight = None if fallback_weight is None else check_fraction(
             fallback_weight, "fallback_weight")
         self.task = ObstacleTask()
-        self.num_components, self.seed = components, int(seed)
+        self.num_components, self.seed = components, check_count(seed, "seed", minimum=0)
         dmp = self.task.dmp
         self.duration = dmp.duration
         # train/multimodal.py's prior and starts.
@@ -78,8 +78,8 @@ class ObstacleTeaching(SingleContext):
         self.correction_fallback = None if self.fallback_weight is None else (
             self.start, self.fallback_weight)
         self.max_components = 2 * components
-        self.times = dmp.time_grid(int(display_steps))
-        self.display_samples = int(display_samples)
+        self.times = dmp.time_grid(check_count(display_steps, "display_steps", minimum=2))
+        self.display_samples = check_count(display_samples, "display_samples", minimum=0)
 
     # ------------------------------------------------------------------ the session's hooks
     def config(self) -> dict:
