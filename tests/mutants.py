@@ -343,6 +343,7 @@ MUTANTS = [
     ('vptorch/teach/obstacle.py', 'self.display_samples = check_count(display_samples, "display_samples", minimum=0)', 'self.display_samples = int(display_samples)', 'tests/test_teach.py'),
     ('vptorch/teach/letters.py', 'self.times = dmp.time_grid(check_count(display_steps, "display_steps", minimum=2))', 'self.times = dmp.time_grid(int(display_steps))', 'tests/test_teach.py'),
     ('vptorch/teach/obstacle.py', 'self.num_components, self.seed = components, check_count(seed, "seed", minimum=0)', 'self.num_components, self.seed = components, int(seed)', 'tests/test_teach.py'),
+    ('vptorch/policy.py', '    if not isinstance(dmp, DMP):\n        raise TypeError(f"dmp must be a vptorch.DMP, got {type(dmp).__name__}")', '    if dmp is None:\n        raise TypeError(f"dmp must be a vptorch.DMP, got {type(dmp).__name__}")', 'tests/test_distributions.py'),
 ]
 
 

@@ -297,6 +297,12 @@ def test_policies_and_modules_name_bad_arguments():
     dmp = DMP(2, 3)  # P = 8
     with pytest.raises(ValueError, match=r"mean_matrix must have P = 8 rows"):
         DMPPolicy(dmp, torch.zeros(5, 1), torch.eye(5), y0=torch.zeros(2))
+    for not_a_dmp in (3, "DMP(2, 3)", None):  # "'int' object has no attribute 'num_params'"
+        with pytest.raises(TypeError, match="dmp must be a vptorch.DMP, got"):
+            DMPPolicy(not_a_dmp, torch.zeros(8, 1), torch.eye(8), y0=torch.zeros(2))
+        with pytest.raises(TypeError, match="dmp must be a vptorch.DMP, got"):
+            DMPPolicy.from_prior(not_a_dmp, goal_variance=1.0, weight_variance=1.0,
+                                 y0=torch.zeros(2))
     with pytest.raises(ValueError, match="goal_variance"):
         DMPPolicy.from_prior(dmp, goal_variance=-1.0, weight_variance=1.0, y0=torch.zeros(2))
     with pytest.raises(ValueError, match=r"goal_mean must have shape \(2,\)"):

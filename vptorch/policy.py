@@ -63,6 +63,7 @@ class DMPPolicy(LinearGaussian):
 
     def __init__(self, dmp, mean_matrix, covariance_matrix=None, *, y0, yd0=None,
                  scale_tril=None, context=None, validate_args=None) -> None:
+        _check_dmp(dmp)
         super().__init__(mean_matrix, covariance_matrix, scale_tril=scale_tril, context=context,
                          validate_args=validate_args)
         if self.event_shape[0] != dmp.num_params:
@@ -89,6 +90,7 @@ class DMPPolicy(LinearGaussian):
         for the goals, which are ``goal_mean`` (D,) if given. The mean matrix has F columns,
         all zero but the last (the constant feature); ``context`` (…, F) is needed if F > 1.
         """
+        _check_dmp(dmp)
         check_positive(goal_variance, "goal_variance")
         check_positive(weight_variance, "weight_variance")
         K1 = dmp.num_basis + 1
@@ -276,3 +278,10 @@ class DMPPolicy(LinearGaussian):
         """Trajectories of sampled θ: shape ``sample_shape + batch + (T, D)``."""
         theta = self.sample(sample_shape, generator=generator)
         return self.dmp.trajectory(theta, times, self.y0, self.yd0, derivative)
+
+
+def _check_dmp(dmp) -> None:
+    """A ``TypeError`` unless ``dmp`` is a :class:`~vptorch.DMP` (an int gave "'int' object
+    has no attribute 'num_params'")."""
+    if not isinstance(dmp, DMP):
+        raise TypeError(f"dmp must be a vptorch.DMP, got {type(dmp).__name__}")
