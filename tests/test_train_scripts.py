@@ -292,6 +292,17 @@ INTERRUPTIBLE = ["--trials", "1", "--iterations", "25", "--samples", "30", "--me
                  "via_points", "--no-plot"]
 
 
+def interruptible(args, **kwargs):
+    """``subprocess.Popen(args)`` of a script that SIGINT stops as Ctrl-C does, even where
+    these tests run in a shell's background job: it starts its commands with SIGINT
+    ignored, and Python then installs no KeyboardInterrupt (both tests below failed so)."""
+    import signal
+    import subprocess
+
+    return subprocess.Popen(args, **kwargs, preexec_fn=lambda: signal.signal(
+        signal.SIGINT, signal.SIG_DFL))
+
+
 def test_an_interrupted_run_resumes_to_the_uninterrupted_numbers(tmp_path):
     """A real interruption: SIGINT to the script mid-trial, rerun, compare the final JSON
     with an uninterrupted run of the same seed (to the last digit)."""
@@ -308,8 +319,8 @@ def test_an_interrupted_run_resumes_to_the_uninterrupted_numbers(tmp_path):
 
     out = tmp_path / "interrupted.json"
     checkpoint = tmp_path / "interrupted.via_points.0.ckpt.pt"
-    proc = subprocess.Popen([sys.executable, script, "--out", str(out), *INTERRUPTIBLE],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    proc = interruptible([sys.executable, script, "--out", str(out), *INTERRUPTIBLE],
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     deadline = time.monotonic() + 120
     while not checkpoint.exists() and time.monotonic() < deadline and proc.poll() is None:
         time.sleep(0.01)
@@ -522,9 +533,9 @@ def test_teach_serves_and_prints_its_address(tmp_path):
     import urllib.request
 
     log = tmp_path / "session.jsonl"
-    proc = subprocess.Popen([sys.executable, str(TRAIN / "teach.py"), "letters", "--port", "0",
-                             "--no-browser", "--log", str(log)], stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True)
+    proc = interruptible([sys.executable, str(TRAIN / "teach.py"), "letters", "--port", "0",
+                          "--no-browser", "--log", str(log)], stdout=subprocess.PIPE,
+                         stderr=subprocess.PIPE, text=True)
     try:
         line = proc.stdout.readline()
         assert line.startswith("serving on http://127.0.0.1:"), line
