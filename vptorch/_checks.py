@@ -15,6 +15,7 @@ __all__ = [
     "as_list",
     "as_size",
     "as_options",
+    "as_task_rewards",
     "as_tensor",
     "check_count",
     "check_derivative",
@@ -129,6 +130,31 @@ def call_unmodifying(fn, *inputs: torch.Tensor, call: str):
     return out
 
 
+def as_task_rewards(raw, theta: torch.Tensor, call: str) -> torch.Tensor:
+    """A task's output for θ (N, P) as finite rewards (N,) of θ's dtype and device, or an
+    error that names ``call`` (what was called, on what) and the expected shape.
+
+    Shared by :class:`~vptorch.PolicySearch` and :class:`~vptorch.envs.EpisodicEnv`: an
+    (N, 1) column is taken, a str or None is a ``TypeError``, another shape or a NaN a
+    ``ValueError``.
+    """
+    n = theta.shape[0]
+    try:
+        rewards = torch.as_tensor(raw, dtype=theta.dtype, device=theta.device)
+    except (TypeError, ValueError, RuntimeError) as err:  # None, a string, ...
+        raise TypeError(f"{call} must return rewards of shape ({n},), got "
+                        f"{type(raw).__name__}") from err
+    if rewards.shape not in ((n,), (n, 1)):
+        raise ValueError(f"{call} must return rewards of shape ({n},) for theta of shape "
+                         f"{tuple(theta.shape)}, one per episode: shape ({n},), got "
+                         f"{tuple(rewards.shape)}")
+    rewards = rewards.reshape(n)
+    if not bool(torch.isfinite(rewards).all()):
+        raise ValueError(f"{call} returned non-finite rewards (the task's rewards must be "
+                         "finite); penalise failed episodes with a finite reward instead")
+    return rewards
+
+
 def check_generator(generator, name: str = "generator"):
     """``generator`` if it is ``None`` or a ``torch.Generator``, else a ``TypeError``."""
     if generator is not None and not isinstance(generator, torch.Generator):
@@ -207,15 +233,21 @@ def check_shape(tensor: torch.Tensor, name: str, expected: Sequence[int | str | 
             )
 
 
-def check_times(times, name: str = "times", *, dtype=None, device=None) -> torch.Tensor:
-    """Validate a 1-D grid of non-negative, finite times; return it as a tensor."""
+def check_times(times, name: str = "times", *, dtype=None, device=None,
+                any_shape: bool = False) -> torch.Tensor:
+    """Validate a 1-D grid of non-negative, finite times; return it as a tensor.
+
+    ``any_shape``: times of any shape (…), as the DMP's phase and basis take them.
+    """
     times = as_tensor(times, name, dtype=dtype, device=device)
-    if times.dim() == 0:
-        times = times.reshape(1)
-    if times.dim() != 1:
-        raise ValueError(f"{name} must be a 1-D tensor of shape (T,), got {tuple(times.shape)}")
-    if times.numel() == 0:
-        raise ValueError(f"{name} must hold at least one time, got an empty tensor")
+    if not any_shape:
+        if times.dim() == 0:
+            times = times.reshape(1)
+        if times.dim() != 1:
+            raise ValueError(f"{name} must be a 1-D tensor of shape (T,), got "
+                             f"{tuple(times.shape)}")
+        if times.numel() == 0:
+            raise ValueError(f"{name} must hold at least one time, got an empty tensor")
     check_finite(times, name)
     if bool((times < 0).any()):
         raise ValueError(f"{name} must be >= 0 (time since the movement's start)")

@@ -235,13 +235,14 @@ class DMP:
 
     # ------------------------------------------------------------------ basis
     def phase(self, times) -> torch.Tensor:
-        """z(t) = exp(-τ α_z t), Eq. (9), at finite ``times`` >= 0 of any shape (…)."""
-        return self._phase(_check_any_times(times))
+        """z(t) = exp(-τ α_z t), Eq. (9), at finite ``times`` >= 0 of any shape (…) (a
+        negative time's phase grew past 1: z(-1) was 100, outside the model)."""
+        return self._phase(check_times(times, any_shape=True))
 
     def basis(self, times) -> torch.Tensor:
         """Input u(t) = (αβ, Ψ_1(z(t)), …, Ψ_K(z(t))) of Eq. (10), shape (…, K + 1), at
         finite ``times`` >= 0 of shape (…)."""
-        return self._basis(_check_any_times(times))
+        return self._basis(check_times(times, any_shape=True))
 
     def _phase(self, times: torch.Tensor) -> torch.Tensor:
         return torch.exp(-self.tau * self.alpha_z * times)  # Eq. (9)
@@ -503,12 +504,3 @@ def _nbytes(grid: _Grid) -> int:
     # The kept GEMM operands in other dtypes count too (the float64 one is a view of affine).
     copies = [t for t in grid.transposed.values() if t.data_ptr() != grid.affine.data_ptr()]
     return sum(t.numel() * t.element_size() for t in (grid.affine, *copies))
-
-
-def _check_any_times(times) -> torch.Tensor:
-    """``times`` of any shape as a floating tensor, finite and >= 0 (the phase of a negative
-    time grew past 1: z(-1) was 100, outside the model)."""
-    times = check_finite(as_tensor(times, "times"), "times")
-    if bool((times < 0).any()):
-        raise ValueError("times must be >= 0 (time since the movement's start)")
-    return times

@@ -31,6 +31,7 @@ import torch
 
 from ._checks import (
     as_options,
+    as_task_rewards,
     call_unmodifying,
     check_count,
     check_fraction,
@@ -367,22 +368,9 @@ class PolicySearch:
 
     def _evaluate(self, theta, context, what: str):
         call = "task(theta)" if context is None else "task(theta, context)"
-        n = theta.shape[0]
         inputs = (theta,) if context is None else (theta, context)
         raw = call_unmodifying(self.task, *inputs, call=f"{call} for {what}")
-        try:
-            rewards = torch.as_tensor(raw, dtype=theta.dtype, device=theta.device)
-        except (TypeError, ValueError, RuntimeError) as err:
-            raise TypeError(f"{call} for {what} must return rewards of shape ({n},), got "
-                            f"{type(raw).__name__}") from err
-        if rewards.shape not in ((n,), (n, 1)):
-            raise ValueError(f"{call} for {what} (theta of shape {tuple(theta.shape)}) must "
-                             f"return rewards of shape ({n},), got {tuple(rewards.shape)}")
-        rewards = rewards.reshape(n)
-        if not bool(torch.isfinite(rewards).all()):
-            raise ValueError(f"{call} for {what} returned non-finite rewards; penalise "
-                             "failed episodes with a finite reward instead")
-        return rewards
+        return as_task_rewards(raw, theta, f"{call} for {what}")
 
     def corrected(self, policy, corrections):
         """``policy`` conditioned on a teacher's ``corrections`` as :meth:`step` does: through

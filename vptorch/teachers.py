@@ -151,8 +151,7 @@ class SimulatedTeacher:
         :class:`~vptorch.PolicySearch` calls it when it is built, and :meth:`correct` on
         every call.
         """
-        first = policy.components[0] if isinstance(policy, MixturePolicy) else policy
-        dmp = first.dmp
+        dmp = policy.dmp  # a mixture's components share it
         if self.reference.shape[1] != dmp.num_dofs:
             raise ValueError(f"reference has {self.reference.shape[1]} DoFs (shape "
                              f"{tuple(self.reference.shape)}), but the policy's DMP has "
@@ -188,7 +187,8 @@ class SimulatedTeacher:
         movable = self.times > 0
         corrections = []
         for _ in range(self.max_corrections):
-            deviation = torch.where(movable.to(self.times.device), self.deviation(policy), 0.0)
+            deviation = self.deviation(policy)  # on the policy's device
+            deviation = torch.where(movable.to(deviation.device), deviation, 0.0)
             worst = int(deviation.argmax())
             if float(deviation[worst]) <= self.threshold:
                 break

@@ -18,6 +18,7 @@ from torchrl.envs import EnvBase
 
 from .._checks import (
     as_size,
+    as_task_rewards,
     call_unmodifying,
     check_count,
     check_finite,
@@ -104,17 +105,8 @@ class EpisodicEnv(EnvBase):
         theta = check_finite(theta.to(self._dtype).reshape(-1, self.num_params), "action")
         inputs = (theta,) if self.contexts is None else (
             theta, self._context.reshape(-1, self.num_features))
-        rewards = call_unmodifying(self.task, *inputs, call="the task")
-        n = theta.shape[0]
-        try:
-            rewards = torch.as_tensor(rewards, dtype=self._dtype, device=self.device)
-        except (TypeError, ValueError, RuntimeError) as err:  # None, a string, ...
-            raise TypeError(f"the task must return rewards of shape ({n},), got "
-                            f"{type(rewards).__name__}") from err
-        if rewards.shape not in ((n,), (n, 1)):
-            raise ValueError(f"the task must return rewards of shape ({n},) for theta of shape "
-                             f"{tuple(theta.shape)}, got {tuple(rewards.shape)}")
-        check_finite(rewards, "the task's rewards")
+        raw = call_unmodifying(self.task, *inputs, call="the task")
+        rewards = as_task_rewards(raw, theta, "the task").to(self.device)
         rewards = rewards.reshape(*self.batch_size, 1)
         done = torch.ones(*self.batch_size, 1, dtype=torch.bool, device=self.device)
         return TensorDict({"context": self._context, "is_init": ~done, "reward": rewards,

@@ -65,8 +65,9 @@ def _check_rewards(rewards) -> torch.Tensor:
 def kl_to_uniform(weights: torch.Tensor, *, validate: bool = True) -> torch.Tensor:
     """KL(d ‖ uniform) = Σ d_i log(N d_i) of normalised weights (…, N): the REPS bound.
 
-    ``validate`` checks that the weights are normalised (one host sync); the library's loss
-    modules, whose weights come normalised from the dual, pass ``False``.
+    ``validate`` checks that the weights are finite and normalised (two host syncs); the
+    library's methods and loss modules, whose weights come normalised from their solvers,
+    pass ``False``.
     """
     if validate:
         weights = _check_normalised(weights)
