@@ -333,7 +333,8 @@ MUTANTS = [
     ('vptorch/envs/letters.py', '        check_shape(context, "context", [5])\n', '', 'tests/test_letters.py'),
     ('vptorch/envs/episodic.py', "if not isinstance(theta, torch.Tensor):  # 'NoneType' object has no attribute 'shape'", 'if False:', 'tests/test_episodic_env.py'),
     ('vptorch/_checks.py', 'except (TypeError, ValueError, RuntimeError) as err:  # None, a string, ...', 'except ValueError as err:', 'tests/test_episodic_env.py tests/test_search.py'),
-    ('vptorch/timing.py', 'if not isinstance(via, ViaPoint) or not via.has_uncertain_time:', 'if not isinstance(via, ViaPoint):', 'tests/test_timing.py'),
+    ('vptorch/timing.py', '    if not via.has_uncertain_time:\n        raise ValueError(f"via must be', '    if False:\n        raise ValueError(f"via must be', 'tests/test_timing.py'),
+    ('vptorch/timing.py', 'raise TypeError(f"via must be a ViaPoint with time_std or time_window, got "', 'raise ValueError(f"via must be a ViaPoint with time_std or time_window, got "', 'tests/test_timing.py'),
     ('vptorch/timing.py', 'duration = check_positive(duration, "duration")  # NaN gave a grid of NaN times', 'duration = float(duration)', 'tests/test_timing.py'),
     ('vptorch/timing.py', 'if not all(hasattr(policy, name) for name in ("dmp", "y0", "yd0", "mean_matrix")):', 'if not hasattr(policy, "dmp"):', 'tests/test_timing.py'),
     ('vptorch/checkpoint.py', 'if not isinstance(state, dict) or "version" not in state:', 'if not isinstance(state, dict):', 'tests/test_search.py'),
@@ -344,6 +345,14 @@ MUTANTS = [
     ('vptorch/teach/letters.py', 'self.times = dmp.time_grid(check_count(display_steps, "display_steps", minimum=2))', 'self.times = dmp.time_grid(int(display_steps))', 'tests/test_teach.py'),
     ('vptorch/teach/obstacle.py', 'self.num_components, self.seed = components, check_count(seed, "seed", minimum=0)', 'self.num_components, self.seed = components, int(seed)', 'tests/test_teach.py'),
     ('vptorch/policy.py', '    if not isinstance(dmp, DMP):\n        raise TypeError(f"dmp must be a vptorch.DMP, got {type(dmp).__name__}")', '    if dmp is None:\n        raise TypeError(f"dmp must be a vptorch.DMP, got {type(dmp).__name__}")', 'tests/test_distributions.py'),
+    # Round 16: what --help loads; one check of an uncertain-time via-point; pycma's options.
+    ('vptorch/methods.py', '        if name in _LOOP_OWNED_CMA_OPTIONS:\n', '        if name in ():\n', 'tests/test_methods.py'),
+    ('vptorch/methods.py', 'names = list(cma.CMAOptions(options))', 'names = list(options)', 'tests/test_methods.py'),
+    ('vptorch/policy.py', '        check_uncertain_via(via)\n', '', 'tests/test_timing.py tests/test_mixture.py'),
+    ('vptorch/mixture.py', '        check_uncertain_via(via)\n', '', 'tests/test_timing.py tests/test_mixture.py'),
+    ('vptorch/rotations.py', 'import torch\n\nfrom ._checks import as_finite_tensor', 'import pytorch_kinematics  # noqa: F401\nimport torch\n\nfrom ._checks import as_finite_tensor', 'tests/test_train_scripts.py::test_every_script_answers_help_without_loading_torchrl_or_pytorch_kinematics'),
+    ('vptorch/kinematics.py', 'import torch\n\nfrom ._checks import', 'import pytorch_kinematics  # noqa: F401\nimport torch\n\nfrom ._checks import', 'tests/test_train_scripts.py::test_every_script_answers_help_without_loading_torchrl_or_pytorch_kinematics'),
+    ('train/torchrl_loop.py', 'from vptorch.envs import LetterTask  # noqa: E402\n', 'from vptorch.envs import EpisodicEnv, LetterTask  # noqa: E402, F401\n', 'tests/test_train_scripts.py::test_every_script_answers_help_without_loading_torchrl_or_pytorch_kinematics'),
 ]
 
 

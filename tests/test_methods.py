@@ -232,6 +232,17 @@ def test_bad_combinations_are_refused():
     for options in (0.5, [("popsize", 3)], torch.zeros(3)):
         with pytest.raises(TypeError, match="options must be a dict"):
             CMAES(options=options)
+    # pycma's names, checked when the method is built (they failed at the first update).
+    with pytest.raises(ValueError, match="options: popsizee is not a valid option"):
+        CMAES(options={"popsizee": 3})
+    # Options the loop owns: popsize 20 with 10 samples restarted pycma at every update (its
+    # popsize never equalled the episodes'), and the run went on without a word.
+    for name, owner in (("popsize", "PolicySearch"), ("POPSIZE", "PolicySearch"),
+                        ("popsize_factor", "PolicySearch"), ("seed", r"CMAES\(seed")):
+        with pytest.raises(ValueError, match=f"options may not set '{name.lower()}': it is "
+                                             f"set by .*{owner}"):
+            CMAES(options={name: 2})
+    assert CMAES(options={"CMA_mirrors": 0.5}).cma_options == {"CMA_mirrors": 0.5}
     with pytest.raises(TypeError, match="fit_options must be a dict"):
         REPS(fit_options=torch.zeros(3))
     with pytest.raises(ValueError, match=r"fit_options has unknown options \['min_var'\]; "

@@ -161,13 +161,16 @@ def test_the_timing_functions_name_what_they_cannot_take():
     policy = letters_like_prior()
     fixed = ViaPoint(0.5, [1.0, 1.0], 0.1)
     blurred = ViaPoint(0.5, [1.0, 1.0], 0.1, time_std=0.1)
-    for via in (fixed, 3, None):
-        with pytest.raises(TypeError, match="via must be a ViaPoint with time_std or "
-                                            "time_window"):
-            time_grid(via, 1.0)
-        with pytest.raises(TypeError, match="via must be a ViaPoint with time_std or "
-                                            "time_window"):
-            uncertain_time_mixture(policy, via)
+    for via, error, got in ((fixed, ValueError, "got one at the fixed time 0.5"),
+                            (3, TypeError, "got int"), (None, TypeError, "got NoneType")):
+        # One check for these and the policies' via_point_time_posterior, which raised a
+        # ValueError where these raised a TypeError for the same fixed-time via-point.
+        for call in (lambda v: time_grid(v, 1.0), lambda v: uncertain_time_mixture(policy, v),
+                     policy.via_point_time_posterior,
+                     MixturePolicy(torch.zeros(2), [policy, policy]).via_point_time_posterior):
+            with pytest.raises(error, match="via must be a ViaPoint with time_std or "
+                                            f"time_window, {got}"):
+                call(via)
     for duration in (float("nan"), 0.0, -1.0):
         with pytest.raises(ValueError, match="duration must be finite and > 0"):
             time_grid(blurred, duration)

@@ -450,6 +450,34 @@ def test_the_command_lines_give_usage_errors_not_tracebacks():
         assert "Traceback" not in done.stderr
 
 
+HELP_PROBE = """
+import runpy, sys
+sys.argv = [{script!r}, "--help"]
+try:
+    runpy.run_path({script!r}, run_name="__main__")
+except SystemExit:
+    pass
+print("LOADED", *[m for m in ("torchrl", "tensordict", "pytorch_kinematics") if m in sys.modules])
+"""
+
+
+def test_every_script_answers_help_without_loading_torchrl_or_pytorch_kinematics():
+    """--help took 7.2 s for torchrl_loop.py (torchrl, 4 s) and 4.6 s for insertion.py
+    (pytorch_kinematics and the matplotlib it loads, 1 s), against ~3 s for the others: they
+    load on first use now."""
+    import subprocess
+
+    scripts = sorted(p for p in TRAIN.glob("*.py") if p.name != "common.py")
+    # One fresh interpreter per script (its own sys.modules), all started at once.
+    procs = [subprocess.Popen([sys.executable, "-c", HELP_PROBE.format(script=str(path))],
+                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                              cwd=TRAIN.parent) for path in scripts]
+    for path, proc in zip(scripts, procs, strict=True):
+        out, err = proc.communicate(timeout=120)
+        assert "usage:" in out, (path.name, err)
+        assert out.strip().splitlines()[-1] == "LOADED", (path.name, out.splitlines()[-1])
+
+
 @pytest.mark.parametrize("script, args, message", [
     ("letters", ["--seed", "-3"], "argument --seed: must be >= 0, got -3"),
     ("letters", ["--demo-noise", "nan"], "argument --demo-noise: must be finite, got nan"),

@@ -13,16 +13,13 @@ import sys
 from pathlib import Path
 
 import torch
-from torchrl.collectors import Collector
-from torchrl.record.loggers import CSVLogger
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import common  # noqa: E402  (the option types the train/ scripts share)
 
 from vptorch import DMPPolicy, LinearGaussianModule  # noqa: E402
-from vptorch.envs import EpisodicEnv, LetterTask  # noqa: E402
+from vptorch.envs import LetterTask  # noqa: E402
 from vptorch.envs.letters import PAPER_GOAL_VARIANCE, PAPER_WEIGHT_VARIANCE  # noqa: E402
-from vptorch.objectives import REPSLoss  # noqa: E402
 
 
 def main(argv=None) -> LinearGaussianModule:
@@ -35,6 +32,14 @@ def main(argv=None) -> LinearGaussianModule:
     p.add_argument("--seed", type=common.seed, default=0)
     p.add_argument("--log-dir", default="results/torchrl_loop", help="the CSV logger's folder")
     args = p.parse_args(argv)
+    # torchrl (and the env and loss built on it) once the options are read: it takes ~4 s,
+    # which --help and a usage error need not wait for.
+    from torchrl.collectors import Collector
+    from torchrl.record.loggers import CSVLogger
+
+    from vptorch.envs import EpisodicEnv
+    from vptorch.objectives import REPSLoss
+
     torch.set_num_threads(1)
 
     task = LetterTask()  # the paper's prior, conditioned on 30 points of the word

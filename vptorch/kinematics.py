@@ -21,7 +21,6 @@ import os
 import re
 from pathlib import Path
 
-import pytorch_kinematics as pk
 import torch
 
 from ._checks import as_finite_tensor, as_tensor, check_finite, check_shape
@@ -72,6 +71,10 @@ class ArmKinematics:
         text = self.urdf.read_text()
         # pytorch-kinematics warns about MuJoCo's extension block; it is not kinematics.
         text = re.sub(r"<mujoco>.*?</mujoco>", "", text, flags=re.S)
+        # Imported here, not at the top: it loads matplotlib and takes ~1 s, which every
+        # import of the insertion task (and every train script's --help) would pay.
+        import pytorch_kinematics as pk
+
         try:
             chain = pk.build_serial_chain_from_urdf(text.encode(), end_link)
         except (KeyError, ValueError, AttributeError) as err:

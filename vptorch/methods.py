@@ -246,7 +246,9 @@ class CMAES(SearchMethod):
     seed : int
         pycma's seed (it draws nothing here, the loop samples; kept for its options).
     options : dict, optional
-        More pycma options (``CMAOptions``); ``popsize`` is set from the loop's samples.
+        More pycma options (``CMAOptions``), checked by pycma's names when given. The loop
+        owns ``popsize`` (its samples; ``popsize_factor`` would rescale it) and this method
+        ``seed``: neither may be given here.
     """
 
     name = "cmaes"
@@ -256,7 +258,7 @@ class CMAES(SearchMethod):
         super().__init__()
         self.sigma0 = check_positive(sigma0, "sigma0")
         self.seed = check_count(seed, "seed", minimum=0)
-        self.cma_options = as_options(options, "options")
+        self.cma_options = _check_cma_options(as_options(options, "options"))
         self._es: Any = None  # pycma's CMAEvolutionStrategy, from the first update on
         self._frame: Any = None  # (μ₀, L₀) of the frame pycma runs in
         self._returned = None  # the policy this method returned last
@@ -319,6 +321,31 @@ class CMAES(SearchMethod):
     def resumed(self, policy) -> None:
         """After a checkpoint is loaded: ``policy`` is the one this method returned."""
         self._returned = policy
+
+
+#: pycma options the loop or :class:`CMAES` set: given in ``options``, a popsize other than
+#: the loop's samples restarted pycma at every update (as after a correction), without a word.
+_LOOP_OWNED_CMA_OPTIONS = {"popsize": "the loop's samples (PolicySearch(samples=...))",
+                           "popsize_factor": "the loop's samples (PolicySearch(samples=...))",
+                           "seed": "CMAES(seed=...)"}
+
+
+def _check_cma_options(options: dict) -> dict:
+    """``options`` if pycma knows every name (its own spelling: case-insensitive) and none
+    is one the loop owns; else a ``ValueError`` naming them."""
+    if not options:
+        return options
+    import cma  # pycma: an optional dependency, needed by this method only
+
+    try:
+        names = list(cma.CMAOptions(options))
+    except ValueError as err:  # "popsizee is not a valid option. Similar valid options ..."
+        raise ValueError(f"options: {str(err).splitlines()[0]}") from err
+    for name in names:
+        if name in _LOOP_OWNED_CMA_OPTIONS:
+            raise ValueError(f"options may not set {name!r}: it is set by "
+                             f"{_LOOP_OWNED_CMA_OPTIONS[name]}")
+    return options
 
 
 class MixtureREPS(SearchMethod):

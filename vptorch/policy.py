@@ -25,7 +25,12 @@ from ._checks import (
 from .corrections import check_exploration, deform_for, widen_for
 from .distributions import LinearGaussian
 from .dmp import DMP
-from .timing import DEFAULT_NODES, require_evidence, uncertain_time_mixture
+from .timing import (
+    DEFAULT_NODES,
+    check_uncertain_via,
+    require_evidence,
+    uncertain_time_mixture,
+)
 from .viapoints import (
     ViaPoint,
     condition_dmp,
@@ -245,8 +250,7 @@ class DMPPolicy(LinearGaussian):
         components (``log_weights``, ``mean_matrices``, ``covariances``) that
         :meth:`condition` moment-matches.
         """
-        if not isinstance(via, ViaPoint) or not via.has_uncertain_time:
-            raise ValueError("via must be a ViaPoint with time_std or time_window")
+        check_uncertain_via(via)
         return require_evidence(uncertain_time_mixture(self, via, nodes), via)
 
     @lazy_property

@@ -6,7 +6,6 @@ e = log(R) ∈ R³ of angle φ = ‖e‖ ∈ [0, π], and [e]× the skew matrix 
 
 from __future__ import annotations
 
-import pytorch_kinematics as pk
 import torch
 
 from ._checks import as_finite_tensor
@@ -22,6 +21,8 @@ def rotation_log(R: torch.Tensor) -> torch.Tensor:
     quaternion may come out with w < 0. The same rotation, but not the geodesic error the
     posterior's density and J_r⁻¹ are written for; the quaternion with w ≥ 0 gives it.
     """
+    import pytorch_kinematics as pk  # on first use: ~1 s (it loads matplotlib)
+
     return pk.quaternion_to_axis_angle(pk.standardize_quaternion(pk.matrix_to_quaternion(R)))
 
 
@@ -51,6 +52,8 @@ def as_rotation(orientation, dtype) -> torch.Tensor:
         if abs(float(norm) - 1.0) > 1e-6:
             raise ValueError(f"orientation as a quaternion (w, x, y, z) must have norm 1, got "
                              f"{float(norm):.6g}")
+        import pytorch_kinematics as pk
+
         return pk.quaternion_to_matrix(R / norm)
     if R.shape != (3, 3):
         raise ValueError(f"orientation must be a rotation matrix (3, 3) or a quaternion "

@@ -213,7 +213,7 @@ def time_grid(via, duration: float, nodes: int = DEFAULT_NODES, *, dtype=torch.f
     Returns ``(times (G,), log_quadrature (G,), log_prior (G,))``: log ω_g and log p(t_g)
     (unnormalised; the truncated normal's constant cancels).
     """
-    _check_uncertain(via)
+    check_uncertain_via(via)
     duration = check_positive(duration, "duration")  # NaN gave a grid of NaN times
     if via.time_window is not None:
         lo, hi = via.time_window[0], min(via.time_window[1], duration)
@@ -239,12 +239,16 @@ def time_grid(via, duration: float, nodes: int = DEFAULT_NODES, *, dtype=torch.f
     return times, log_quadrature, -0.5 * ((times - via.time) / via.time_std) ** 2
 
 
-def _check_uncertain(via) -> None:
-    """A ``TypeError`` unless ``via`` is a :class:`ViaPoint` at an uncertain time (a fixed
-    one raised "unsupported operand type(s) for *: 'float' and 'NoneType'")."""
-    if not isinstance(via, ViaPoint) or not via.has_uncertain_time:
+def check_uncertain_via(via) -> None:
+    """A ``TypeError`` unless ``via`` is a :class:`ViaPoint`, a ``ValueError`` if it is one
+    at a fixed time (the timing functions raised "unsupported operand type(s) for *: 'float'
+    and 'NoneType'" for it; the policies' ``via_point_time_posterior`` share this check)."""
+    if not isinstance(via, ViaPoint):
         raise TypeError(f"via must be a ViaPoint with time_std or time_window, got "
-                        f"{via!r}"[:200])
+                        f"{type(via).__name__}")
+    if not via.has_uncertain_time:
+        raise ValueError(f"via must be a ViaPoint with time_std or time_window, got one at "
+                         f"the fixed time {via.time}")
 
 
 def require_evidence(mixture: TimeMixture, via) -> TimeMixture:
@@ -263,7 +267,7 @@ def uncertain_time_mixture(policy, via, nodes: int = DEFAULT_NODES) -> TimeMixtu
     if not all(hasattr(policy, name) for name in ("dmp", "y0", "yd0", "mean_matrix")):
         raise TypeError(f"policy must be a DMPPolicy, got {type(policy).__name__} (a "
                         "MixturePolicy conditions each component through its condition())")
-    _check_uncertain(via)
+    check_uncertain_via(via)
     if policy.batch_shape != torch.Size():
         raise NotImplementedError("via-points at uncertain times condition one policy at a "
                                   f"time; this one has batch shape {tuple(policy.batch_shape)}")
