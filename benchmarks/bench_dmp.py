@@ -33,6 +33,52 @@ def euler_rollout(dmp: DMP, theta, y0, duration, dt):
     return torch.stack(out, -2)
 
 
+def per_dof_blocks(dmp, prior, vias) -> torch.Tensor:
+    """The matrices conditioning factorises, rebuilt from the public observation model:
+    per DoF d, [I, 0; G_d J, w_d] (P_d + R_d, P_d + 1) with G_d = S^{-1/2} H_d L_d and
+    w_d the whitened innovation (every via-point here observes both DoFs)."""
+    H, c, B, noise = observation_model(dmp, vias, prior.y0)
+    D, P = dmp.num_dofs, dmp.num_params // dmp.num_dofs
+    blocks = []
+    for d in range(D):
+        rows, cols = torch.arange(d, H.shape[0], D), slice(d * P, (d + 1) * P)
+        Hd, inv_std = H[rows][:, cols], noise[rows].rsqrt().unsqueeze(-1)
+        gj = (Hd @ prior.scale_tril[cols, cols]).flip(-1) * inv_std
+        w = (B[rows, -1] - c[rows] - Hd @ prior.mean[cols]).unsqueeze(-1) * inv_std
+        top = torch.eye(P, P + 1, dtype=H.dtype)
+        blocks.append(torch.cat([top, torch.cat([gj, w], -1)]))
+    return torch.stack(blocks)
+
+
+def qr_route(dmp, prior, vias, t_joint: float, t_one_shot: float) -> None:
+    """What is left of the 1x goal: the QR of the per-DoF blocks, by torch (MKL's geqrf)
+    and by LAPACK's triangular-pentagonal QR (dtpqrt, through scipy), which skips the
+    identity on top. Not used: other arithmetic, so every stored run would move in its
+    last digits and need rerunning (docs/results.md); measured here as the route."""
+    from scipy.linalg import lapack
+
+    stacked = per_dof_blocks(dmp, prior, vias)
+    P = stacked.shape[-1] - 1
+    top = np.zeros((P + 1, P + 1))
+    top[:P, :P] = np.eye(P)
+    lowers = [np.asfortranarray(b[P:].numpy()) for b in stacked]
+
+    def tpqrt():
+        return [lapack.dtpqrt(0, 16, top, lower)[0] for lower in lowers]
+
+    t_tpqrt, t_geqrf = timeit_pair(tpqrt, lambda: torch.geqrf(stacked), number=50, repeat=15)
+    report("  of which: torch.geqrf of the 2 per-DoF blocks (111, 62)", t_geqrf)
+    report("  LAPACK dtpqrt (scipy, nb 16) of the same blocks", t_tpqrt, baseline=t_geqrf,
+           baseline_name="geqrf")
+    ours = torch.geqrf(stacked)[0][:, :P].triu()
+    theirs = torch.from_numpy(np.stack(tpqrt()))[:, :P]
+    signs = (ours.diagonal(dim1=-2, dim2=-1) * theirs.diagonal(dim1=-2, dim2=-1)).sign()
+    agree = float((ours - signs.unsqueeze(-1) * theirs).abs().max() / ours.abs().max())
+    projected = (t_joint - t_geqrf + t_tpqrt) / t_one_shot
+    print(f"   their R factors agree to {agree:.1e} (relative, up to row signs); conditioning "
+          f"with dtpqrt would take about {projected:.2f}x the one-shot dense solve (not used)")
+
+
 def main() -> None:
     set_threads(__doc__)
     header("DMP closed form: 150 samples x 7 DoF x 6 basis x 100 times")
@@ -123,6 +169,7 @@ def main() -> None:
     report("joint, square-root (vptorch)", t_joint, baseline=t_one_shot,
            baseline_name="one-shot dense", target="<= 1x the one-shot dense solve")
     print(f"   vptorch is {t_dense / t_joint:.1f}x faster than one by one with dense inverses")
+    qr_route(dmp, prior, vias, t_joint, t_one_shot)
     # After policy search the DoFs are correlated: no per-DoF split, one 122-dim update.
     rng = np.random.default_rng(0)
     X = torch.tensor(rng.normal(size=(dmp.num_params, dmp.num_params)), dtype=torch.float64)
