@@ -348,8 +348,6 @@ MUTANTS = [
     # Round 16: what --help loads; one check of an uncertain-time via-point; pycma's options.
     ('vptorch/methods.py', '        if name in _LOOP_OWNED_CMA_OPTIONS:\n', '        if name in ():\n', 'tests/test_methods.py'),
     ('vptorch/methods.py', 'names = list(cma.CMAOptions(options))', 'names = list(options)', 'tests/test_methods.py'),
-    ('vptorch/policy.py', '        check_uncertain_via(via)\n', '', 'tests/test_timing.py tests/test_mixture.py'),
-    ('vptorch/mixture.py', '        check_uncertain_via(via)\n', '', 'tests/test_timing.py tests/test_mixture.py'),
     ('vptorch/rotations.py', 'import torch\n\nfrom ._checks import as_finite_tensor', 'import pytorch_kinematics  # noqa: F401\nimport torch\n\nfrom ._checks import as_finite_tensor', 'tests/test_train_scripts.py::test_every_script_answers_help_without_loading_torchrl_or_pytorch_kinematics'),
     ('vptorch/kinematics.py', 'import torch\n\nfrom ._checks import', 'import pytorch_kinematics  # noqa: F401\nimport torch\n\nfrom ._checks import', 'tests/test_train_scripts.py::test_every_script_answers_help_without_loading_torchrl_or_pytorch_kinematics'),
     ('train/torchrl_loop.py', 'from vptorch.envs import LetterTask  # noqa: E402\n', 'from vptorch.envs import EpisodicEnv, LetterTask  # noqa: E402, F401\n', 'tests/test_train_scripts.py::test_every_script_answers_help_without_loading_torchrl_or_pytorch_kinematics'),

@@ -71,7 +71,7 @@ from ._checks import (
 )
 from .distributions import EmptyBatchValidation
 from .policy import DMPPolicy
-from .timing import DEFAULT_NODES, TimePosterior, check_uncertain_via, uncertain_time_mixture
+from .timing import DEFAULT_NODES, TimePosterior, uncertain_time_mixture
 from .viapoints import (
     ViaPoint,
     idle_at_start,
@@ -427,7 +427,6 @@ class MixturePolicy(EmptyBatchValidation, Distribution):
         Each component's posterior over the time (:meth:`DMPPolicy.via_point_time_posterior`)
         weighted by the component's posterior weight r_k ∝ w_k p(y* | k), in log space.
         """
-        check_uncertain_via(via)
         parts = [uncertain_time_mixture(c, via, nodes) for c in self._unexpanded().components]
         joint = self._unexpanded().logits + torch.stack([p.log_evidence for p in parts])
         log_r, log_evidence = _normalised(joint, via)  # a component it cannot reach: weight 0

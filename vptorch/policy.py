@@ -25,12 +25,7 @@ from ._checks import (
 from .corrections import check_exploration, deform_for, widen_for
 from .distributions import LinearGaussian
 from .dmp import DMP
-from .timing import (
-    DEFAULT_NODES,
-    check_uncertain_via,
-    require_evidence,
-    uncertain_time_mixture,
-)
+from .timing import DEFAULT_NODES, require_evidence, uncertain_time_mixture
 from .viapoints import (
     ViaPoint,
     condition_dmp,
@@ -250,7 +245,6 @@ class DMPPolicy(LinearGaussian):
         components (``log_weights``, ``mean_matrices``, ``covariances``) that
         :meth:`condition` moment-matches.
         """
-        check_uncertain_via(via)
         return require_evidence(uncertain_time_mixture(self, via, nodes), via)
 
     @lazy_property

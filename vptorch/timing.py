@@ -213,7 +213,7 @@ def time_grid(via, duration: float, nodes: int = DEFAULT_NODES, *, dtype=torch.f
     Returns ``(times (G,), log_quadrature (G,), log_prior (G,))``: log ω_g and log p(t_g)
     (unnormalised; the truncated normal's constant cancels).
     """
-    check_uncertain_via(via)
+    _check_uncertain_via(via)
     duration = check_positive(duration, "duration")  # NaN gave a grid of NaN times
     if via.time_window is not None:
         lo, hi = via.time_window[0], min(via.time_window[1], duration)
@@ -239,10 +239,11 @@ def time_grid(via, duration: float, nodes: int = DEFAULT_NODES, *, dtype=torch.f
     return times, log_quadrature, -0.5 * ((times - via.time) / via.time_std) ** 2
 
 
-def check_uncertain_via(via) -> None:
+def _check_uncertain_via(via) -> None:
     """A ``TypeError`` unless ``via`` is a :class:`ViaPoint`, a ``ValueError`` if it is one
     at a fixed time (the timing functions raised "unsupported operand type(s) for *: 'float'
-    and 'NoneType'" for it; the policies' ``via_point_time_posterior`` share this check)."""
+    and 'NoneType'" for it). The policies' ``via_point_time_posterior`` come here through
+    :func:`uncertain_time_mixture` (they raised a ``ValueError`` for what is no via-point)."""
     if not isinstance(via, ViaPoint):
         raise TypeError(f"via must be a ViaPoint with time_std or time_window, got "
                         f"{type(via).__name__}")
@@ -267,7 +268,7 @@ def uncertain_time_mixture(policy, via, nodes: int = DEFAULT_NODES) -> TimeMixtu
     if not all(hasattr(policy, name) for name in ("dmp", "y0", "yd0", "mean_matrix")):
         raise TypeError(f"policy must be a DMPPolicy, got {type(policy).__name__} (a "
                         "MixturePolicy conditions each component through its condition())")
-    check_uncertain_via(via)
+    _check_uncertain_via(via)
     if policy.batch_shape != torch.Size():
         raise NotImplementedError("via-points at uncertain times condition one policy at a "
                                   f"time; this one has batch shape {tuple(policy.batch_shape)}")
