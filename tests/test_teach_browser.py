@@ -112,7 +112,7 @@ def test_learning_from_the_page_grows_the_reward_plot(browser, studio):
     drag(page, grabbed, (grabbed[0] + 6, grabbed[1] - 6))
     page.wait_for_function("window.studio.state().via_points.length === 1")
     RESULTS.mkdir(exist_ok=True)
-    page.screenshot(path=str(RESULTS / "teach_letters.png"))
+    page.screenshot(path=str(RESULTS / "teach_letters.png"), full_page=True)  # the chart too
     assert (RESULTS / "teach_letters.png").stat().st_size > 20_000
     page.close()
 
@@ -233,6 +233,17 @@ def test_a_via_point_at_an_uncertain_time_shows_when_the_pen_passes_it(browser, 
     uncertain_orange = page.evaluate(ORANGE_PIXELS)
     print(f"orange pixels: exact {exact_orange}, uncertain {uncertain_orange}")
     assert exact_orange < 5 < 20 < uncertain_orange, (exact_orange, uncertain_orange)
+    # Every time label is readable: none covers a dot or another label (the 0.44 ± 0.05
+    # label hid the 0.50 beside it, and 0.77 and the 0.97 above it were drawn on each other).
+    boxes = page.evaluate("window.studio.labelBoxes")
+    assert len(boxes) == 60  # 30 dots, 30 labels
+
+    def overlap(a, b):
+        return (max(0, min(a[0] + a[2], b[0] + b[2]) - max(a[0], b[0]))
+                * max(0, min(a[1] + a[3], b[1] + b[3]) - max(a[1], b[1])))
+
+    hidden = [(i, j) for i in range(30, 60) for j in range(i) if overlap(boxes[i], boxes[j])]
+    assert not hidden, hidden
     RESULTS.mkdir(exist_ok=True)
-    page.screenshot(path=str(RESULTS / "teach_letters_uncertain_time.png"))
+    page.screenshot(path=str(RESULTS / "teach_letters_uncertain_time.png"), full_page=True)
     page.close()

@@ -53,7 +53,7 @@ def test_drag_the_gizmo_and_give_the_via_point(studio):
     with playwright.sync_playwright() as p:
         browser = p.chromium.launch(executable_path=CHROMIUM, headless=True, args=[
             "--no-sandbox", "--use-angle=swiftshader", "--enable-unsafe-swiftshader"])
-        page = browser.new_page(viewport={"width": 1280, "height": 800})
+        page = browser.new_page(viewport={"width": 1280, "height": 960})  # the panel whole
         page.goto(scene.url)
         page.wait_for_function("() => !document.body.innerText.includes('Connecting...')",
                                timeout=60_000)

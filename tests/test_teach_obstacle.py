@@ -218,7 +218,7 @@ def test_dragging_one_solution_on_the_page_gives_it_the_weight(learnt):
             assert weights[k] > 0.99 and session.policy.weights[k] > 0.99
             (via,) = page.evaluate("window.studio.state().via_points")
             assert via["time"] == request["time"]  # the grabbed component's point's time
-            page.screenshot(path=str(RESULTS / "teach_obstacle.png"))  # for docs/studio.md
+            page.screenshot(path=str(RESULTS / "teach_obstacle.png"), full_page=True)  # docs/studio.md
             browser.close()
     finally:
         server.stop(close_session=False)  # the module's session: other tests go on with it

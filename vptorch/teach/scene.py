@@ -37,6 +37,10 @@ PLAY_FPS = 50
 SIGMA_CM = (0.01, 50.0)  # the σ field's range
 
 
+#: The reward chart's ticks: the grid's colour of viser's light theme (Mantine's gray[2]).
+_GRID = "#e9ecef"
+
+
 class InsertionScene:
     """A viser server that draws a session of :class:`~vptorch.teach.InsertionTeaching`.
 
@@ -142,9 +146,17 @@ class InsertionScene:
             data=(np.zeros(1), np.ones(1)),
             series=(viser.uplot.Series(label="roll-outs"),
                     viser.uplot.Series(label="−reward of the mean (cm²)", stroke="blue",
-                                       width=2)),
+                                       width=2,  # dots too: iteration 0 is a single point
+                                       points=viser.uplot.Series_Points(show=True, size=5))),
             scales={"x": viser.uplot.Scale(time=False, auto=True),
                     "y": viser.uplot.Scale(distr=3, auto=True)},  # log: cm² from 1e4 to 1e-2
+            # uPlot's default 50 px cut "10,000" to "0,000": room for six digits and a comma.
+            # Given axes, viser draws their ticks dark: as light as its default grid here.
+            axes=(viser.uplot.Axis(ticks=viser.uplot.Axis_Ticks(stroke=_GRID),
+                                   grid=viser.uplot.Axis_Grid(show=True)),
+                  viser.uplot.Axis(ticks=viser.uplot.Axis_Ticks(stroke=_GRID),
+                                   grid=viser.uplot.Axis_Grid(show=True), size=72)),
+            padding=(12, 24, 0, 0),  # the top and last ticks' labels whole, not cut by the edges
             title="−reward of the mean (cm², log)", aspect=1.4)
 
         self._slider_time = float(self.time_slider.value)  # the last one drawn

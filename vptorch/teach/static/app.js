@@ -15,6 +15,7 @@ let drag = null;          // {index, x, y}: the grabbed mean point and where the
 let polling = null;
 window.studio = {
   redraws: 0, lastRoundTripMs: null, state: () => state,
+  labelBoxes: [],  // [x, y, w, h] of the via-points' dots, then of their time labels
   // Page coordinates of a point in task coordinates (for tests that drive the mouse).
   pagePoint: (p) => {
     const rect = canvas.getBoundingClientRect();
@@ -71,24 +72,36 @@ function draw() {
   // via-points with their times; one at an uncertain time also shows its time posterior:
   // dots on the mean path at the posterior's nodes, the more opaque the likelier that moment
   ctx.font = "11px system-ui"; ctx.textAlign = "left";
-  const boxed = [];
+  // Labels go where they hide the least of the dots and the labels placed before them:
+  // beside the dot, one row or two above or below, right or left (up-right first). The
+  // times of 30 via-points along a word met there; a long label covered its neighbours'.
+  const labels = [], taken = [];  // taken: [x, y, w, h] of the dots and labels drawn so far
   for (const v of state.via_points) {
     if (v.time_posterior) drawWhen(v.time_posterior);
     const [x, y] = toCanvas(v.position);
     ctx.beginPath(); ctx.arc(x, y, 5, 0, 2 * Math.PI);
     ctx.fillStyle = "#d9480f"; ctx.fill();
+    taken.push([x - 5, y - 5, 10, 10]);
     // an uncertain time: as given, then → the posterior's mean time
     const given = v.time_std ? `${v.time.toFixed(2)}±${v.time_std.toFixed(2)}`
       : v.time_window ? `${v.time_window[0].toFixed(2)}–${v.time_window[1].toFixed(2)}` : v.time.toFixed(2);
     const label = v.time_posterior ? `${given} → ${v.time_posterior.mean_time.toFixed(2)}` : given;
-    if (v.time_posterior) { boxed.push([label, x + 7, y - 7]); continue; }
-    ctx.fillStyle = "#7a2a08"; ctx.fillText(label, x + 7, y - 7);
+    labels.push([label, x, y, Boolean(v.time_posterior)]);
   }
-  for (const [label, x, y] of boxed) {  // on top, on white: long labels among many short ones
-    ctx.fillStyle = "rgba(255, 255, 255, 0.9)";
-    ctx.fillRect(x - 2, y - 11, ctx.measureText(label).width + 4, 14);
-    ctx.fillStyle = "#7a2a08"; ctx.fillText(label, x, y);
+  const hidden = (bx, by, w) => taken.reduce((sum, [tx, ty, tw, th]) =>
+    sum + Math.max(0, Math.min(bx + w, tx + tw) - Math.max(bx, tx))
+      * Math.max(0, Math.min(by + 14, ty + th) - Math.max(by, ty)), 0);
+  // the long (posterior) labels last, on white, on top of the short ones
+  labels.sort((a, b) => a[3] - b[3]);
+  for (const [label, x, y, long] of labels) {
+    const w = ctx.measureText(label).width + 4;
+    const spots = [-18, 6, -32, 20].flatMap((dy) => [[x + 5, y + dy], [x - 5 - w, y + dy]]);
+    const [bx, by] = spots.reduce((best, c) => (hidden(c[0], c[1], w) < hidden(best[0], best[1], w) ? c : best));
+    if (long) { ctx.fillStyle = "rgba(255, 255, 255, 0.9)"; ctx.fillRect(bx, by, w, 14); }
+    ctx.fillStyle = "#7a2a08"; ctx.fillText(label, bx + 2, by + 11);
+    taken.push([bx, by, w, 14]);
   }
+  window.studio.labelBoxes = taken;
   if (drag) {  // where the grabbed point will go
     const [gx, gy] = toCanvas(drag.path[drag.index]);
     ctx.setLineDash([4, 4]); ctx.strokeStyle = "#d9480f"; ctx.lineWidth = 1.5;
