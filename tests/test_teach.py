@@ -319,8 +319,10 @@ def test_replay_ends_at_the_live_session_to_the_last_digit(studio, task, tmp_pat
     # The log names the version that wrote it, and the warning compares it with this one.
     assert log[0]["vptorch"] == vptorch.__version__
     other[0]["vptorch"] = "0.1.0"
+    # Another version is one possible cause: the CPU (the arm's reference log) is another.
     with pytest.warns(RuntimeWarning, match=r"written by vptorch 0\.1\.0, this is "
-                                            + re.escape(vptorch.__version__)):
+                                            + re.escape(vptorch.__version__)
+                                            + "; or another CPU or BLAS"):
         TeachingSession.replay(LetterTeaching(), other)
 
 

@@ -488,9 +488,11 @@ class TeachingSession:
             if departed is None and logged is not None and self.rewards[-1] != logged:
                 departed = entry.get("iteration")
                 written = start.get("vptorch", "0.1.0 or earlier")
-                why = (f"the log was written by vptorch {written}, this is {__version__}"
-                       if written != __version__ else "another CPU or BLAS: MKL picks "
-                       "its kernels by CPU; or a changed dependency")
+                why = ("another CPU or BLAS: MKL picks its kernels by CPU; or a changed "
+                       "dependency")
+                if written != __version__:  # the version may differ in its numbers too
+                    why = f"the log was written by vptorch {written}, this is {__version__}; " \
+                          f"or {why}"
                 warnings.warn(
                     f"the replay departs from the log at iteration {departed}: the log "
                     f"has the mean's reward {logged!r}, the replay {self.rewards[-1]!r} "
