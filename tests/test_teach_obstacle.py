@@ -207,6 +207,9 @@ def test_dragging_one_solution_on_the_page_gives_it_the_weight(learnt):
             page.goto(server.url)
             page.wait_for_function("window.studio && window.studio.redraws > 0")
             assert "Two solutions" in page.inner_text("#hint")
+            # The legend says what the colours are (it said "mean path" beside one blue).
+            assert page.inner_text("#mean-label") == "component means"
+            assert page.inner_text("#target-label") == "the disc and the goal"
             k, request = upper_point(task, session)
             mean = page.evaluate("window.studio.state().components")[k]["mean"]
             index = page.evaluate("window.studio.state().times").index(request["time"])

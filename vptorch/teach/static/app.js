@@ -327,6 +327,7 @@ function mixturePage() {
     "moment (or click): the via-point re-weighs the components by how well each explains it. " +
     "Unsure when? Set a timing uncertainty first. Then learn, pause, correct, learn.";
   $("target-label").textContent = "the disc and the goal";
+  $("mean-label").textContent = "component means";  // in the colours listed on the canvas
 }
 
 (async () => {
