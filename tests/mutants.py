@@ -354,6 +354,33 @@ MUTANTS = [
     ('vptorch/rotations.py', 'import torch\n\nfrom ._checks import as_finite_tensor', 'import pytorch_kinematics  # noqa: F401\nimport torch\n\nfrom ._checks import as_finite_tensor', 'tests/test_train_scripts.py::test_every_script_answers_help_without_loading_torchrl_or_pytorch_kinematics'),
     ('vptorch/kinematics.py', 'import torch\n\nfrom ._checks import', 'import pytorch_kinematics  # noqa: F401\nimport torch\n\nfrom ._checks import', 'tests/test_train_scripts.py::test_every_script_answers_help_without_loading_torchrl_or_pytorch_kinematics'),
     ('train/torchrl_loop.py', 'from vptorch.envs import LetterTask  # noqa: E402\n', 'from vptorch.envs import EpisodicEnv, LetterTask  # noqa: E402, F401\n', 'tests/test_train_scripts.py::test_every_script_answers_help_without_loading_torchrl_or_pytorch_kinematics'),
+    # Round 17: the core math (the DMP's basis and quadrature, sampling, the trust regions,
+    # the M-step's options, the covariance form, the duals); two survived and were killed
+    # by a tighter ODE tolerance and a repeated loose row beside a near-exact one.
+    ('vptorch/dmp.py', 'return torch.tensor([[0.0, 1.0], [-t * t * a * b, -t * a]], dtype=torch.float64)', 'return torch.tensor([[0.0, 1.0], [-t * t * a * b, -t * a * 1.001]], dtype=torch.float64)', 'tests/test_dmp.py'),
+    ('vptorch/dmp.py', 'logits = -0.5 * (z.unsqueeze(-1) - centers) ** 2 / widths', 'logits = -0.5 * (z.unsqueeze(-1) - centers) ** 2 / (1.01 * widths)', 'tests/test_dmp.py'),
+    ('vptorch/dmp.py', 'psi = torch.softmax(logits, dim=-1) * z.unsqueeze(-1)', 'psi = torch.softmax(logits, dim=-1)', 'tests/test_dmp.py'),
+    ('vptorch/dmp.py', 'goal = torch.full_like(z, self.alpha * self.beta).unsqueeze(-1)', 'goal = torch.full_like(z, self.alpha * self.beta * 1.001).unsqueeze(-1)', 'tests/test_dmp.py'),
+    ('vptorch/dmp.py', 'return 0.5 * min(spacing, 1.0 / (self.tau * self.alpha), self.duration)', 'return 8.0 * min(spacing, 1.0 / (self.tau * self.alpha), self.duration)', 'tests/test_dmp.py'),
+    ('vptorch/dmp.py', 'default_alpha_z = math.log(100.0) / (self._tau * self._duration)', 'default_alpha_z = math.log(90.0) / (self._tau * self._duration)', 'tests/test_dmp.py'),
+    ('vptorch/_quadrature.py', '_QUADRATURE_NODES = 12', '_QUADRATURE_NODES = 3', 'tests/test_dmp.py'),
+    ('vptorch/_quadrature.py', 'response = response[..., :, 1] * tau_squared  # (N, Q, 2)', 'response = response[..., :, 1] * tau_squared * (1 + 1e-7)  # (N, Q, 2)', 'tests/test_dmp.py'),
+    ('vptorch/_quadrature.py', 'block = torch.einsum("i,tik->tk", a2, states) + tau_squared * basis(times)', 'block = torch.einsum("i,tik->tk", a2, states) + basis(times)', 'tests/test_dmp.py'),
+    ('vptorch/_quadrature.py', 'half = (0.5 * (end - start)).unsqueeze(-1)  # (N, 1)', 'half = (0.5 * (end - start) * (1 + 1e-8)).unsqueeze(-1)  # (N, 1)', 'tests/test_dmp.py'),
+    ('vptorch/_quadrature.py', 'panel = torch.cat([panel[:offset], later_step @ earlier_panel + later_panel])', 'panel = torch.cat([panel[:offset], earlier_panel + later_panel])', 'tests/test_dmp.py'),
+    ('vptorch/distributions.py', 'return self.loc + (self._unbroadcasted_scale_tril @ eps.unsqueeze(-1)).squeeze(-1)', 'return self.loc + (self._unbroadcasted_scale_tril.mT @ eps.unsqueeze(-1)).squeeze(-1)', 'tests/test_distributions.py'),
+    ('vptorch/objectives/trust_region.py', 'return alpha**2 * self.mean_at_one', 'return alpha * self.mean_at_one', 'tests/test_objectives_functional.py'),
+    ('vptorch/objectives/trust_region.py', 'return 0.5 * float((x - torch.log1p(x)).sum())', 'return 0.45 * float((x - torch.log1p(x)).sum())', 'tests/test_objectives_functional.py'),
+    ('vptorch/objectives/trust_region.py', 'return (1 - beta) * self.old_S + beta * self.covariance_matrix', 'return (1 - beta) * self.old_S + beta * self.covariance_matrix * (1 + 1e-6)', 'tests/test_objectives_functional.py'),
+    ('vptorch/objectives/mstep.py', 'covariance = covariance / (1.0 - leverage).clamp_min(1e-12)', 'covariance = covariance / (1.0 - 0.9 * leverage).clamp_min(1e-12)', 'tests/test_objectives_functional.py'),
+    ('vptorch/objectives/mstep.py', 'covariance = (1 - shrinkage) * covariance + shrinkage * torch.diag(covariance.diagonal())', 'covariance = (1 - shrinkage) * covariance + 0.9 * shrinkage * torch.diag(covariance.diagonal())', 'tests/test_objectives_functional.py'),
+    ('vptorch/objectives/mstep.py', 'precision = (float(prior_episodes) / n) * (slopes.T @ slopes) / n', 'precision = (float(prior_episodes) / n) * (slopes.T @ slopes) / (n - 1)', 'tests/test_objectives_functional.py'),
+    ('vptorch/_covariance_form.py', 'return unique, merged / merged_precision.unsqueeze(-1), merged_precision.reciprocal()', 'return unique, merged / merged_precision.unsqueeze(-1), 0.5 * merged_precision.reciprocal()', 'tests/test_viapoints.py'),
+    ('vptorch/_covariance_form.py', 'top = torch.cat([torch.diag_embed(noise.sqrt()).expand(batch + (R, R)),', 'top = torch.cat([torch.diag_embed((1.001 * noise).sqrt()).expand(batch + (R, R)),', 'tests/test_viapoints.py'),
+    ('vptorch/viapoints.py', '    lower_rows *= inv_std\n', '    lower_rows *= inv_std * (1 + 1e-9)\n', 'tests/test_viapoints.py'),
+    ('vptorch/viapoints.py', '    return mean_matrix + X @ z, posterior_tril', '    return mean_matrix + 0.999 * X @ z, posterior_tril', 'tests/test_viapoints.py'),
+    ('vptorch/objectives/duals.py', 'return torch.special.xlogy(weights, weights * n).sum(-1)  # 0 log 0 = 0', 'return torch.special.xlogy(weights, weights * (n + 1)).sum(-1)  # 0 log 0 = 0', 'tests/test_objectives_functional.py'),
+    ('vptorch/objectives/duals.py', 'value = eta * (epsilon + lse - log_n)', 'value = eta * (epsilon + lse - 0.99 * log_n)', 'tests/test_objectives_functional.py'),
 ]
 
 

@@ -33,7 +33,9 @@ def test_closed_form_matches_ode(hyper, scale, rng):
     for derivative, ref in enumerate((y_ref, v_ref, a_ref)):
         got = dmp.trajectory(th, t, torch.tensor(y0), torch.tensor(yd0), derivative).numpy()
         err = np.abs(got - ref).max() / np.abs(ref).max()
-        assert err <= 1e-9, (derivative, err)
+        # Measured at most 1.8e-14 (the letters' 60 basis functions, θ of scale 1e3); panels
+        # 16 times longer than the DMP's rule leave 2.5e-10 there, which 1e-9 let through.
+        assert err <= 1e-12, (derivative, err)
 
 
 def test_linear_map_is_block_diagonal_and_affine(rng):

@@ -651,6 +651,20 @@ def test_a_near_exact_row_repeated_more_often_than_parameters_is_one_row():
     assert_exact(condition_gaussian(A, L, H13, offset13, targets13, noise), exact, rtol=1e-13)
 
 
+def test_a_loose_row_repeated_beside_a_near_exact_one_counts_both_copies():
+    """The covariance form merges repeated rows (summed precision) before its array
+    algorithm; a loose row given twice (σ = 0.1, targets 1 apart) next to a near-exact one
+    (σ = 1e-30, which selects that form) must count as two observations. Only near-exact
+    repeats were tested, where the merged variance does not matter (a mutant that halved
+    it survived)."""
+    A, L, H, offset, targets = random_problem(rows=2, P=12, F=1, seed=5)
+    H3, offset3 = torch.cat([H, H[1:]]), torch.cat([offset, offset[1:]])
+    targets3 = torch.cat([targets, targets[1:] + 1.0])
+    noise = torch.tensor([1e-30, 1e-1, 1e-1], dtype=torch.float64)
+    exact = exact_posterior(A, L, H3, offset3, targets3, noise, digits=120)
+    assert_exact(condition_gaussian(A, L, H3, offset3, targets3, noise), exact, rtol=1e-13)
+
+
 def test_fixed_and_uncertain_via_points_in_one_call_condition_on_both():
     """In any order, one call equals the fixed ones first and then the uncertain one (the
     likelihoods multiply), and the fixed one is reached (σ = 1e-3)."""

@@ -3,8 +3,8 @@ r"""Gauss–Legendre quadrature of the DMP's variation-of-constants integral (pr
 For ẋ = A x + b u(t), x(0) = 0, the state at t is ∫_0^t e^{A(t-s)} b u(s)ᵀ ds θ (Eqs. 7, 15).
 The integral is evaluated on panels much shorter than the basis functions and the system's
 time constant with 12 Gauss–Legendre nodes each, and panel results are chained by the exact
-transition e^{A Δ}, by an associative scan. The error against a tight ODE solve is ~1e-12
-relative (tests/test_dmp.py).
+transition e^{A Δ}, by an associative scan. The error against a tight ODE solve is at most
+2e-14 relative in tests/test_dmp.py's cases, which ask for 1e-12.
 """
 
 from __future__ import annotations
