@@ -54,7 +54,7 @@ def qr_route(dmp, prior, vias, t_joint: float, t_one_shot: float) -> None:
     """What is left of the 1x goal: the QR of the per-DoF blocks, by torch (MKL's geqrf)
     and by LAPACK's triangular-pentagonal QR (dtpqrt, through scipy), which skips the
     identity on top. Not used: other arithmetic, so every stored run would move in its
-    last digits and need rerunning (docs/results.md); measured here as the route."""
+    last digits and need rerunning (benchmarks/README.md); measured here as the route."""
     from scipy.linalg import lapack
 
     stacked = per_dof_blocks(dmp, prior, vias)

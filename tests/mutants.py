@@ -348,7 +348,7 @@ MUTANTS = [
     # Round 16: what --help loads; one check of an uncertain-time via-point; pycma's options;
     # the studio's labels.
     ('vptorch/teach/static/app.js', 'const spots = [-18, 6, -32, 20].flatMap', 'const spots = [-18].flatMap', 'tests/test_teach_browser.py'),
-    ('vptorch/teach/static/app.js', '(hidden(c[0], c[1], w) < hidden(best[0], best[1], w) ? c : best)', '(best)', 'tests/test_teach_browser.py'),
+    ('vptorch/teach/static/app.js', 'scored.reduce((best, c) => (c[0] < best[0] ? c : best))', 'scored.reduce((best) => best)', 'tests/test_teach_browser.py'),
     ('vptorch/methods.py', '        if name in _LOOP_OWNED_CMA_OPTIONS:\n', '        if name in ():\n', 'tests/test_methods.py'),
     ('vptorch/methods.py', 'names = list(cma.CMAOptions(options))', 'names = list(options)', 'tests/test_methods.py'),
     ('vptorch/rotations.py', 'import torch\n\nfrom ._checks import as_finite_tensor', 'import pytorch_kinematics  # noqa: F401\nimport torch\n\nfrom ._checks import as_finite_tensor', 'tests/test_train_scripts.py::test_every_script_answers_help_without_loading_torchrl_or_pytorch_kinematics'),

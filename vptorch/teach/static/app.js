@@ -96,7 +96,8 @@ function draw() {
   for (const [label, x, y, long] of labels) {
     const w = ctx.measureText(label).width + 4;
     const spots = [-18, 6, -32, 20].flatMap((dy) => [[x + 5, y + dy], [x - 5 - w, y + dy]]);
-    const [bx, by] = spots.reduce((best, c) => (hidden(c[0], c[1], w) < hidden(best[0], best[1], w) ? c : best));
+    const scored = spots.map(([sx, sy]) => [hidden(sx, sy, w), sx, sy]);  // each spot once
+    const [, bx, by] = scored.reduce((best, c) => (c[0] < best[0] ? c : best));
     if (long) { ctx.fillStyle = "rgba(255, 255, 255, 0.9)"; ctx.fillRect(bx, by, w, 14); }
     ctx.fillStyle = "#7a2a08"; ctx.fillText(label, bx + 2, by + 11);
     taken.push([bx, by, w, 14]);
