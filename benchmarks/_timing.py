@@ -64,7 +64,8 @@ def report(name: str, seconds: float, *, baseline: float | None = None,
            baseline_name: str = "", target: str = "") -> None:
     line = f"   {name:<48s} {seconds * 1e3:9.3f} ms"
     if baseline is not None:
-        if seconds <= baseline:
+        # Near 1x, as a ratio to two decimals: "1.0x faster" hid whether 0.996 met "<= 1x".
+        if seconds * 1.5 <= baseline:
             line += f"   {baseline / seconds:8.1f}x faster than {baseline_name}"
         else:
             line += f"   {seconds / baseline:8.2f}x the time of {baseline_name}"

@@ -27,6 +27,10 @@ ROOT = Path(__file__).resolve().parent.parent
 
 #: (file, text, mutant text, tests that must fail with the mutant)
 MUTANTS = [
+    ('vptorch/_checks.py', 'if context.dim() == 1 and context.tolist()[-1] == 1:', 'if context.dim() == 1 and context.tolist()[0] == 1:', 'tests/test_viapoints.py'),
+    ('vptorch/viapoints.py', '.max()) <= math.sqrt(bound):', '.max()) <= bound:', 'tests/test_viapoints.py'),
+    ('vptorch/viapoints.py', '(*batch_strides, W * (s0 + s1), s0, s1)', '(*batch_strides, W * s0, s0, s1)', 'tests/test_viapoints.py'),
+    ('vptorch/viapoints.py', 'times = list(map(_TIME, via_points))  # C-level', 'times = list(map(_TIME, via_points))[1:]  # C-level', 'tests/test_viapoints.py'),
     ('vptorch/objectives/duals.py', 'torch.special.xlogy(weights, weights * n)', 'torch.special.xlogy(weights, weights)', 'tests/test_objectives_functional.py'),
     ('vptorch/objectives/duals.py', 'lse = torch.logsumexp(rewards / eta, -1) - math.log(rewards.numel())', 'lse = torch.logsumexp(rewards / eta, -1)', 'tests/test_objectives_functional.py'),
     ('vptorch/objectives/duals.py', 'return 1.0 / (weights**2).sum(-1)', 'return 1.0 / (weights**2).sum(-1) - 1', 'tests/test_objectives_functional.py tests/test_objectives_reps.py'),

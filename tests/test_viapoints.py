@@ -282,6 +282,12 @@ def test_a_policy_without_contexts_moved_off_its_context_is_not_conditioned():
     moved = prior.with_context(torch.tensor([2.0], dtype=torch.float64))
     with pytest.raises(ValueError, match=r"last feature to be the constant 1; .* \[2.0\]"):
         MixturePolicy(torch.zeros(2), [moved, moved]).condition([via])
+    # F = 2 at Φ = (1, 2): the first feature is 1, the last is not.
+    contextual = DMPPolicy(dmp, torch.zeros(dmp.num_params, 2, dtype=torch.float64),
+                           prior.covariance_matrix, y0=prior.y0,
+                           context=torch.tensor([1.0, 2.0], dtype=torch.float64))
+    with pytest.raises(ValueError, match=r"last feature to be the constant 1; .* \[2.0\]"):
+        contextual.condition([via])
 
 
 def test_condition_gaussian_names_inputs_that_do_not_fit():

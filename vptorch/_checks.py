@@ -283,9 +283,11 @@ def check_constant_feature(context: torch.Tensor) -> None:
     (0 … 0 y*), and the start state's offset c_t into A's constant column: right only
     where Φ_F = 1 (elsewhere y* ended at Φ_F y*, a model at B Φ − (Φ_F − 1) c_t). A policy
     without contexts (F = 1) too: it stands at Φ = (1,) unless moved (``with_context``), and
-    conditioning it at Φ = (2,) put its mean through twice the via-point. One read, about
-    2 µs, where conditioning takes a millisecond and reads more than once already.
+    conditioning it at Φ = (2,) put its mean through twice the via-point. One read: for
+    one policy's Φ (F,) as a list (0.3 µs), else one reduction (8 µs, a sync on a GPU).
     """
+    if context.dim() == 1 and context.tolist()[-1] == 1:
+        return
     last = context[..., -1]
     if bool((last != 1).any()):
         raise ValueError(

@@ -39,6 +39,7 @@ from __future__ import annotations
 
 import contextlib
 import functools
+import math
 import operator
 import warnings
 from collections.abc import Sequence
@@ -234,14 +235,16 @@ def dofs_independent(scale_tril: torch.Tensor, D: int, W: int) -> bool:
 
 def _diagonal_blocks(matrix: torch.Tensor, D: int, W: int) -> torch.Tensor:
     """The D diagonal (W, W) blocks of ``matrix`` (…, D W, D W), as a view (…, D, W, W)."""
-    return matrix.unflatten(-2, (D, W)).unflatten(-1, (D, W)).diagonal(0, -4, -2).movedim(-1, -3)
+    # Block j starts W (s0 + s1) past block j - 1: one strided view (1.8 µs; four view ops
+    # through unflatten and diagonal took 7).
+    *batch_strides, s0, s1 = matrix.stride()
+    return matrix.as_strided(matrix.shape[:-2] + (D, W, W), (*batch_strides, W * (s0 + s1), s0, s1),
+                             matrix.storage_offset())
 
 
 def _block_diagonal(blocks: torch.Tensor) -> torch.Tensor:
     """(…, D, W, W) blocks → the (…, D W, D W) block-diagonal matrix."""
     D, W = blocks.shape[-3], blocks.shape[-1]
-    if blocks.dim() == 3:
-        return torch.block_diag(*blocks)
     out = blocks.new_zeros(blocks.shape[:-3] + (D * W, D * W))
     _diagonal_blocks(out, D, W).copy_(blocks)
     return out
@@ -382,7 +385,10 @@ def idle_at_start(via_points: Sequence) -> list[int]:
     with a time (a Cartesian via-point is on positions); not those at an uncertain time,
     whose prior spreads them over the movement.
     """
-    times = [getattr(via, "time", None) for via in via_points]
+    try:
+        times = list(map(_TIME, via_points))  # C-level, where every item has a time
+    except AttributeError:
+        times = [getattr(via, "time", None) for via in via_points]
     if 0.0 not in times:  # the common case: one pass, no per-item test
         return []
     return [i for i, (via, t) in enumerate(zip(via_points, times, strict=True))
@@ -559,10 +565,12 @@ def _near_exact(whitened: torch.Tensor, H: torch.Tensor) -> bool:
     stay in information form.
     """
     bound = _NEAR_EXACT if whitened.dtype == torch.float64 else _NEAR_EXACT_LOW_PRECISION
-    whitened = whitened.detach()
-    snr = whitened.square().sum(-1)  # (…, R)
-    if float(snr.max()) <= bound:  # the common case: one reduction, one read (7 µs here)
+    if whitened.requires_grad:
+        whitened = whitened.detach()
+    # The common case: one norm kernel and one read (4 µs here; a square and a sum, 9 µs).
+    if float(torch.linalg.vector_norm(whitened, dim=-1).max()) <= math.sqrt(bound):
         return False
+    snr = whitened.square().sum(-1)  # (…, R)
     tight = snr > bound
     touched = ((whitened != 0) & tight.unsqueeze(-1)).any(-2).sum(-1)  # (…,) columns
     anywhere = tight.reshape(-1, tight.shape[-1]).any(0)  # (R,)
