@@ -27,6 +27,9 @@ ROOT = Path(__file__).resolve().parent.parent
 
 #: (file, text, mutant text, tests that must fail with the mutant)
 MUTANTS = [
+    ('vptorch/search.py', 'if not isinstance(progress, bool):', 'if not isinstance(progress, bool | str):', 'tests/test_search.py'),
+    ('vptorch/search.py', 'if desc is not None and not isinstance(desc, str):', 'if False:', 'tests/test_search.py'),
+    ('vptorch/_checks.py', 'if not math.isfinite(values.sum().item()) and not bool((values * 0).sum() == 0):', 'if not math.isfinite(values.sum().item()) and not bool((values * 0).sum() != 0):', 'tests/test_objectives_functional.py tests/test_dmp.py'),
     ('vptorch/_checks.py', 'if context.dim() == 1 and context.tolist()[-1] == 1:', 'if context.dim() == 1 and context.tolist()[0] == 1:', 'tests/test_viapoints.py'),
     ('vptorch/viapoints.py', '.max()) <= math.sqrt(bound):', '.max()) <= bound:', 'tests/test_viapoints.py'),
     ('vptorch/viapoints.py', '(*batch_strides, W * (s0 + s1), s0, s1)', '(*batch_strides, W * s0, s0, s1)', 'tests/test_viapoints.py'),

@@ -245,6 +245,11 @@ def test_bad_tasks_and_options():
     for count in (-1, 2.5, "3"):
         with pytest.raises(ValueError, match="iterations must be an integer >= 0"):
             search.run(count, progress=False)
+    for flag in ("no", 1, None):  # tqdm showed a bar for "no"
+        with pytest.raises(TypeError, match=r"progress must be True or False, got"):
+            search.run(1, progress=flag)
+    with pytest.raises(TypeError, match=r"desc must be a str \(the bar's label\) or None"):
+        search.run(1, progress=False, desc=3)
     assert search.iteration == 0 and not search.history  # nothing ran
     with pytest.raises(TypeError, match="teacher"):
         PolicySearch(prior7(), quadratic, samples=10, epsilon=0.5, teacher=object())

@@ -102,9 +102,8 @@ def check_finite(tensor: torch.Tensor, name: str) -> torch.Tensor:
     # A sum with a NaN or ±Inf term is not finite: one reduction, no temporary, about 2x
     # cheaper than isfinite().all() on the hot paths. Only an overflowing sum of finite
     # entries needs the exact test: x · 0 is 0 for finite x and NaN otherwise.
-    if not math.isfinite(tensor.detach().sum().item()) and not bool(
-        (tensor.detach() * 0).sum() == 0
-    ):
+    values = tensor.detach() if tensor.requires_grad else tensor  # a view less, where it can
+    if not math.isfinite(values.sum().item()) and not bool((values * 0).sum() == 0):
         raise ValueError(f"{name} must be finite, got NaN or Inf entries")
     return tensor
 

@@ -508,6 +508,13 @@ class PolicySearch:
         bar labelled ``desc`` (default: the method's class name, e.g. ``CMAES``).
         """
         iterations = check_count(iterations, "iterations", minimum=0)
+        # tqdm reads any truthy value as "show": progress="no" showed a bar.
+        if not isinstance(progress, bool):
+            raise TypeError(f"progress must be True or False, got {type(progress).__name__} "
+                            f"{progress!r}")
+        if desc is not None and not isinstance(desc, str):
+            raise TypeError(f"desc must be a str (the bar's label) or None, got "
+                            f"{type(desc).__name__}")
         if iterations > 2**53:  # beyond a float's integers: a unit mistake, not a budget
             raise ValueError(f"iterations must be at most 2**53, got {iterations}")
         if checkpoint is not None and Path(checkpoint).exists():
