@@ -27,6 +27,9 @@ ROOT = Path(__file__).resolve().parent.parent
 
 #: (file, text, mutant text, tests that must fail with the mutant)
 MUTANTS = [
+    ('vptorch/rotations.py', 'if not (worst <= tolerance and det > 0):', 'if not (worst <= tolerance):', 'tests/test_rotations.py'),
+    ('vptorch/rotations.py', 'if not (worst <= tolerance and det > 0):', 'if not (det > 0):', 'tests/test_rotations.py'),
+    ('vptorch/rotations.py', 'tolerance = max(1e-6, 100 * torch.finfo(R.dtype).eps)', 'tolerance = 1e-6', 'tests/test_rotations.py'),
     ('vptorch/search.py', 'if not isinstance(progress, bool):', 'if not isinstance(progress, bool | str):', 'tests/test_search.py'),
     ('vptorch/search.py', 'if desc is not None and not isinstance(desc, str):', 'if False:', 'tests/test_search.py'),
     ('vptorch/_checks.py', 'if not math.isfinite(values.sum().item()) and not bool((values * 0).sum() == 0):', 'if not math.isfinite(values.sum().item()) and not bool((values * 0).sum() != 0):', 'tests/test_objectives_functional.py tests/test_dmp.py'),
@@ -153,7 +156,7 @@ MUTANTS = [
     ('vptorch/policy.py', 'block = self.dmp.basis_map(times, derivative).to(self.loc.dtype)', 'block = self.dmp.basis_map(times, 0).to(self.loc.dtype)', 'tests/test_distributions.py tests/test_viapoints.py tests/test_dmp.py'),
     ('vptorch/policy.py', '            mean[:, 0] = goal_mean', '            mean[:, -1] = goal_mean', 'tests/test_distributions.py tests/test_viapoints.py tests/test_mixture.py'),
     ('vptorch/policy.py', 'return kind.condition_policy(prior.condition(linear), others)', 'return kind.condition_policy(prior, others)', 'tests/test_cartesian.py'),
-    ('vptorch/kinematics.py', '            success &= rotation_log(rotation @ R.mT).norm(dim=-1) <= 10 * tolerance\n', '', 'tests/test_kinematics.py'),
+    ('vptorch/kinematics.py', '            success &= miss <= 10 * tolerance\n', '', 'tests/test_kinematics.py'),
     ('vptorch/kinematics.py', 'lam = damping * (size / 0.05).clamp(1e-3, 1.0)', 'lam = damping', 'tests/test_kinematics.py'),
     ('vptorch/kinematics.py', 'return p, J @ cov_q @ J.mT', 'return p, J @ cov_q', 'tests/test_kinematics.py tests/test_cartesian.py tests/test_teach_insertion.py'),
     ('vptorch/search.py', '"kl_bound": self.kl_bound, "covariance_kl_bound": self.covariance_kl_bound,', '', 'tests/test_search.py'),
@@ -223,7 +226,7 @@ MUTANTS = [
     ('vptorch/objectives/trust_region.py', '        self._gap = lam.clamp_min(torch.finfo(lam.dtype).tiny) - 1', '        self._gap = lam.clamp_min(1e-3) - 1', 'tests/test_objectives_functional.py tests/test_objectives_reps.py'),
     ('vptorch/kinematics.py', '        worse = self._pose_error(q, position, rotation).norm(dim=-1) > best\n        q = torch.where(worse.unsqueeze(-1), best_q, q)', '        pass', 'tests/test_kinematics.py tests/test_insertion.py'),
     ('vptorch/kinematics.py', '        return p, J @ cov_q @ J.mT', '        return p, J @ cov_q.diagonal(dim1=-2, dim2=-1).diag_embed() @ J.mT', 'tests/test_kinematics.py tests/test_teach_insertion.py'),
-    ('vptorch/kinematics.py', '            success &= rotation_log(rotation @ R.mT).norm(dim=-1) <= 10 * tolerance', '            pass', 'tests/test_kinematics.py'),
+    ('vptorch/kinematics.py', '            success &= miss <= 10 * tolerance', '            pass', 'tests/test_kinematics.py'),
     ('train/letters.py', '    jitter = S * torch.randn(len(vias), generator=g, dtype=torch.float64)', '    jitter = 0 * torch.randn(len(vias), generator=g, dtype=torch.float64)', 'tests/test_train_scripts.py'),
     ('train/letters.py', '    g = torch.Generator().manual_seed(10_000 + seed)', '    g = torch.Generator().manual_seed(10_000)', 'tests/test_train_scripts.py'),
     ('train/letters.py', '        entry.setdefault("final_iou", []).append(float(task.iou(search.policy.mean)))', '        entry.setdefault("final_iou", []).append(float(task.iou(search.policy.mean * 0)))', 'tests/test_train_scripts.py'),

@@ -67,3 +67,36 @@ def test_orientations_are_validated_by_name():
         as_rotation(torch.ones(2, 2), torch.float64)
     with pytest.raises(ValueError, match="orthonormal, det"):
         as_rotation(-torch.eye(3), torch.float64)
+
+
+def test_rotation_log_refuses_what_is_no_rotation():
+    """Of 2 I, a reflection or a NaN it returned a rotation vector, a number that looked
+    like an answer; products of rotations pass in float32 as in float64."""
+    rotations = torch.tensor(Rotation.random(50, random_state=1).as_matrix())
+    for dtype in (torch.float32, torch.float64):
+        R = rotations.to(dtype)
+        product = R @ R.flip(0).mT @ R  # three factors' rounding
+        np.testing.assert_allclose(rotation_log(product).double().numpy(),
+                                   Rotation.from_matrix(product.double().numpy()).as_rotvec(),
+                                   atol=1e-5 if dtype == torch.float32 else 1e-12)
+    assert rotation_log(torch.empty(0, 3, 3, dtype=torch.float64)).shape == (0, 3)
+    chain = torch.eye(3, dtype=torch.float32)  # 200 float32 rotations in a row: |R Rᵀ − I| 1.2e-6, ten ε
+    for step in torch.tensor(Rotation.random(200, random_state=2).as_matrix()).float():
+        chain = chain @ step
+    assert float((chain @ chain.T - torch.eye(3, dtype=torch.float32)).abs().max()) > 1e-6
+    rotation_log(chain)  # a float32 rotation to its dtype's rounding
+    reflection = torch.diag(torch.tensor([1.0, 1.0, -1.0], dtype=torch.float64))
+    nan = torch.eye(3, dtype=torch.float64)
+    nan[0, 1] = float("nan")
+    for bad, what in ((2 * torch.eye(3, dtype=torch.float64), r"reaches 3 \(tolerance 1e-06\)"),
+                      (torch.stack([rotations[0], reflection]), "smallest det is -1"),
+                      (rotations[0] + 1e-5, r"reaches [0-9.]+e-05 \(tolerance"), (nan, "reaches nan")):
+        with pytest.raises(ValueError, match=rf"R must hold rotation matrices \(orthonormal, "
+                                             rf"det \+1\).*{what}"):
+            rotation_log(bad)
+    with pytest.raises(ValueError, match=r"R must have shape \(…, 3, 3\), got \(3, 4\)"):
+        rotation_log(torch.zeros(3, 4))
+    with pytest.raises(TypeError, match="R must be a floating tensor .* got ndarray"):
+        rotation_log(np.eye(3))
+    with pytest.raises(TypeError, match="got Tensor of dtype torch.int64"):
+        rotation_log(torch.eye(3, dtype=torch.int64))

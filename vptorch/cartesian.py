@@ -435,7 +435,7 @@ class _Model:
             if target is None:
                 errors.append(torch.zeros_like(p[..., i, :]))
             else:  # log(R* Rᵀ): the rotation that takes the tool's frame to the target's
-                errors.append(rotation_log(target @ R[..., i, :, :].mT))
+                errors.append(rotation_log(target @ R[..., i, :, :].mT, validate=False))
                 parts.append(errors[-1])
         return torch.cat(parts, -1), torch.stack(errors, -2)
 

@@ -181,7 +181,8 @@ class ArmKinematics:
         pos_error = (position - p).norm(dim=-1)
         success = pos_error <= tolerance
         if rotation is not None:
-            success &= rotation_log(rotation @ R.mT).norm(dim=-1) <= 10 * tolerance
+            miss = rotation_log(rotation @ R.mT, validate=False).norm(dim=-1)
+            success &= miss <= 10 * tolerance
         return q, success, pos_error
 
     def _pose_error(self, q, position, rotation):
@@ -191,7 +192,7 @@ class ArmKinematics:
         error = position - p
         if rotation is None:
             return error
-        return torch.cat([error, rotation_log(rotation @ R.mT)], -1)
+        return torch.cat([error, rotation_log(rotation @ R.mT, validate=False)], -1)
 
     def tip_moments(self, policy, times):
         r"""Mean (…, T, 3) and covariance (…, T, 3, 3) of the tool path under a joint policy.

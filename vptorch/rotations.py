@@ -13,17 +13,45 @@ from ._checks import as_finite_tensor
 __all__ = ["as_rotation", "right_jacobian_inverse", "rotation_log"]
 
 
-def rotation_log(R: torch.Tensor) -> torch.Tensor:
+def rotation_log(R: torch.Tensor, *, validate: bool = True) -> torch.Tensor:
     """log(R) as rotation vectors (…, 3) of angle in [0, π], for rotations R (…, 3, 3).
 
     pytorch_kinematics' ``matrix_to_axis_angle`` alone returns, for 38 % of random
     rotations (angles above about π/2), the angle 2π − φ about the opposite axis: its
     quaternion may come out with w < 0. The same rotation, but not the geodesic error the
     posterior's density and J_r⁻¹ are written for; the quaternion with w ≥ 0 gives it.
+
+    ``validate`` checks that R is a batch of rotations (orthonormal to 1e-6, or 100 ε of
+    its dtype, and det +1; one host sync): of another matrix the quaternion is meaningless
+    and the "log" a number that looks like an answer. The library's own callers, whose R
+    are products of rotations, pass ``False``.
     """
+    if validate:
+        _check_rotations(R)
     import pytorch_kinematics as pk  # on first use: ~1 s (it loads matplotlib)
 
     return pk.quaternion_to_axis_angle(pk.standardize_quaternion(pk.matrix_to_quaternion(R)))
+
+
+def _check_rotations(R) -> None:
+    """A ``TypeError`` or ``ValueError`` unless ``R`` is a real tensor (…, 3, 3) of rotations."""
+    if not isinstance(R, torch.Tensor) or not R.is_floating_point():
+        raise TypeError(f"R must be a floating tensor of rotation matrices (…, 3, 3), got "
+                        f"{type(R).__name__}" + (f" of dtype {R.dtype}"
+                                                 if isinstance(R, torch.Tensor) else ""))
+    if R.dim() < 2 or R.shape[-2:] != (3, 3):
+        raise ValueError(f"R must have shape (…, 3, 3), got {tuple(R.shape)}")
+    if not R.numel():
+        return
+    R = R.detach()
+    eye = torch.eye(3, dtype=R.dtype, device=R.device)
+    worst, det = torch.stack([(R @ R.mT - eye).abs().amax(),
+                              torch.linalg.det(R).amin()]).tolist()
+    tolerance = max(1e-6, 100 * torch.finfo(R.dtype).eps)
+    if not (worst <= tolerance and det > 0):  # NaN fails both
+        raise ValueError(f"R must hold rotation matrices (orthonormal, det +1): |R Rᵀ − I| "
+                         f"reaches {worst:.3g} (tolerance {tolerance:.3g}), the smallest det is "
+                         f"{det:.3g}")
 
 
 def right_jacobian_inverse(e: torch.Tensor) -> torch.Tensor:
