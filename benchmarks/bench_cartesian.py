@@ -19,14 +19,16 @@ from vptorch.kinematics import CartesianViaPoint, condition_cartesian
 from vptorch.viapoints import condition_gaussian
 
 
-def plain_gauss_newton(prior, via, iterations: int = 20) -> float:
-    """Undamped Gauss–Newton from the prior's mean: the tip's miss (m) after ``iterations``."""
+def plain_gauss_newton(prior, via, iterations: int = 20) -> list[float]:
+    """Undamped Gauss–Newton from the prior's mean: the tip's miss (m) after each of
+    ``iterations`` linearisations."""
     dmp, kin = prior.dmp, via.kinematics
     W = dmp.num_basis + 1
     rows = dmp.affine_rows(torch.tensor([via.time], dtype=torch.float64))[0]
     m, e = rows[:W], rows[W:]
     c = dmp.start_columns(prior.y0, prior.yd0, prior.loc) @ e
     theta = prior.loc
+    misses = []
     for _ in range(iterations):
         q = theta.view(dmp.num_dofs, W) @ m + c
         p, _ = kin.forward(q)
@@ -37,8 +39,9 @@ def plain_gauss_newton(prior, via, iterations: int = 20) -> float:
                                      torch.zeros(3, dtype=torch.float64),
                                      (H @ theta + r)[:, None], via.variance)
         theta = mean[:, 0]
-    q = theta.view(dmp.num_dofs, W) @ m + c
-    return float((via.position - kin.forward(q)[0]).norm())
+        q = theta.view(dmp.num_dofs, W) @ m + c
+        misses.append(float((via.position - kin.forward(q)[0]).norm()))
+    return misses
 
 
 def main() -> None:
@@ -64,8 +67,11 @@ def main() -> None:
         report(f"Cartesian, {name}: {fit.iterations} linearisations, miss "
                f"{1e3 * float(fit.position_error[0]):.1e} mm", t, baseline=t_joint,
                baseline_name="the joint via-point", target="< 5 s")
-    print(f"   undamped Gauss-Newton, 20 linearisations: the tip still misses by "
-          f"{plain_gauss_newton(prior, position):.3f} m")
+    # It wanders, so where it stands after 20 is luck of the arithmetic (9 cm on one CPU,
+    # 0.03 mm on another): the misses along the way say more than the last one.
+    misses = plain_gauss_newton(prior, position)
+    print("   undamped Gauss-Newton, the tip's miss after 1, 2, …, 20 linearisations (mm): "
+          + ", ".join(f"{1e3 * x:.3g}" for x in misses))
 
     # The studio's correction of a learnt, narrow policy (tests/test_teach_insertion.py):
     # Gauss-Newton's homotopy cycles, so Levenberg-Marquardt finds the mode, then it is

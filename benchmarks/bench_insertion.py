@@ -14,7 +14,7 @@ import mujoco
 import mujoco.rollout
 import numpy as np
 import torch
-from _timing import header, report, timeit
+from _timing import header, report, timeit, timeit_pair
 
 from vptorch.envs.insertion import InsertionTask
 
@@ -53,8 +53,11 @@ def main() -> None:
     state0 = np.tile(task._initial_state, (150, 1))
     pool = mujoco.rollout.Rollout(nthread=2)
     data = [mujoco.MjData(task.model) for _ in range(2)]
-    t_bare = timeit(lambda: pool.rollout(task.model, data, state0, control), number=3, repeat=5)
-    t_task = timeit(lambda: task(theta), number=3, repeat=5)
+    # The overhead is a ratio of two similar times: timed in alternating rounds, so that the
+    # VM's drift (2x over seconds here) does not enter it.
+    t_task, t_bare = timeit_pair(lambda: task(theta),
+                                 lambda: pool.rollout(task.model, data, state0, control),
+                                 number=2, repeat=8)
     t_loop = timeit(lambda: python_loop(task, control), number=1, repeat=2)
     t_loop2 = timeit(lambda: threaded_loop(task, control), number=1, repeat=2)
     report("Python mj_step loop (1 thread)", t_loop)
