@@ -27,6 +27,8 @@ ROOT = Path(__file__).resolve().parent.parent
 
 #: (file, text, mutant text, tests that must fail with the mutant)
 MUTANTS = [
+    ('vptorch/objectives/duals.py', 'kl = a_mean - lse + log_n  # the log-sum-exp', 'kl = a_mean + log_n  # the log-sum-exp', 'tests/test_objectives_functional.py'),
+    ('vptorch/objectives/duals.py', 'params, value, a, w, lse = trial, trial_value, trial_a, trial_w, trial_lse', 'params, value, a, w, lse = trial, trial_value, trial_a, trial_w, lse', 'tests/test_objectives_functional.py'),
     ('vptorch/rotations.py', 'if not (worst <= tolerance and det > 0):', 'if not (worst <= tolerance):', 'tests/test_rotations.py'),
     ('vptorch/rotations.py', 'if not (worst <= tolerance and det > 0):', 'if not (det > 0):', 'tests/test_rotations.py'),
     ('vptorch/rotations.py', 'tolerance = max(1e-6, 100 * torch.finfo(R.dtype).eps)', 'tolerance = 1e-6', 'tests/test_rotations.py'),

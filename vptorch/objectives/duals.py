@@ -313,27 +313,28 @@ def creps_weights(rewards, features, epsilon: float, *, tol: float = 1e-9,
         lse = torch.logsumexp(a, 0)
         value = eta * (epsilon + lse - log_n)
         w = torch.exp(a - lse)
-        return value, a, w
+        return value, a, w, lse
 
     params = torch.zeros(k + 1, dtype=torch.float64, device=X.device)
     params[0] = 1.0
-    value, a, w = evaluate(params)
+    value, a, w, lse = evaluate(params)
     damping = 1e-6
 
-    def gradient():
-        kl = w @ a - torch.logsumexp(a, 0) + log_n
-        return torch.cat([(epsilon - kl).reshape(1), -(w @ X)])
+    def moments():
+        """E_d[a], E_d[Φ] and the dual's gradient (ε − KL(d ‖ u), Φ̂ − E_d[Φ]) at (a, w)."""
+        a_mean, feature_mean = w @ a, w @ X
+        kl = a_mean - lse + log_n  # the log-sum-exp of a is the evaluation's
+        return a_mean, feature_mean, torch.cat([(epsilon - kl).reshape(1), -feature_mean])
 
     converged = False
     for _ in range(max_iter):
         eta = params[0]
-        a_mean = w @ a
-        grad = gradient()
+        a_mean, feature_mean, grad = moments()
         residual = float(grad.abs().max())
         if residual <= tol:
             converged = True
             break
-        Z = torch.cat([(a - a_mean).unsqueeze(1), X - w @ X], 1)  # centred [a, Φ]
+        Z = torch.cat([(a - a_mean).unsqueeze(1), X - feature_mean], 1)  # centred [a, Φ]
         hessian = (Z.T * w) @ Z / eta
         scale = hessian.diagonal().clamp_min(1e-12)
         accepted = False
@@ -343,9 +344,9 @@ def creps_weights(rewards, features, epsilon: float, *, tol: float = 1e-9,
             if params[0] + step[0] <= 0:  # keep η > 0: shrink at most tenfold per step
                 step = step * (0.9 * float(params[0]) / float(-step[0]))
             trial = params + step
-            trial_value, trial_a, trial_w = evaluate(trial)
+            trial_value, trial_a, trial_w, trial_lse = evaluate(trial)
             if trial_value <= value + 1e-15 * abs(float(value)):
-                params, value, a, w = trial, trial_value, trial_a, trial_w
+                params, value, a, w, lse = trial, trial_value, trial_a, trial_w, trial_lse
                 damping = max(damping / 3.0, 1e-12)
                 accepted = True
                 break
@@ -353,7 +354,7 @@ def creps_weights(rewards, features, epsilon: float, *, tol: float = 1e-9,
         if not accepted:
             break
     if not converged:
-        residual = float(gradient().abs().max())
+        residual = float(moments()[2].abs().max())
         # Rounding leaves ~1e-9 in the gradient where no step can lower the dual further;
         # only a larger residual means the weights are off their bound.
         if residual > max(tol, _CREPS_STALL):
