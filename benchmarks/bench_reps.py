@@ -129,8 +129,9 @@ def main() -> None:
     X = np.c_[rng.uniform(-1, 1, size=(150, 4)), np.ones(150)]
     Rc = -10 * (X[:, 0] - 0.3) ** 2 + X[:, 1] + rng.normal(size=150)
     Xt, Rct = torch.tensor(X), torch.tensor(Rc)
-    t_ours = timeit(lambda: creps_weights(Rct, Xt, 0.5), number=50)
-    t_scipy = timeit(lambda: scipy_creps(Rc, X, 0.5), number=10)
+    # Alternating rounds, so that the VM's drift does not enter the ratio.
+    t_ours, t_scipy = timeit_pair(lambda: creps_weights(Rct, Xt, 0.5),
+                                  lambda: scipy_creps(Rc, X, 0.5), number=10, repeat=10)
     report("scipy L-BFGS-B (analytic gradient)", t_scipy)
     report("creps_weights (Newton, analytic Hessian)", t_ours, baseline=t_scipy,
            baseline_name="scipy", target="<= 2 ms")
