@@ -27,6 +27,8 @@ ROOT = Path(__file__).resolve().parent.parent
 
 #: (file, text, mutant text, tests that must fail with the mutant)
 MUTANTS = [
+    ('vptorch/objectives/duals.py', 'if eta_now + eta_step <= 0:', 'if False:', 'tests/test_objectives_functional.py tests/test_objectives_reps.py'),
+    ('vptorch/objectives/duals.py', 'if trial_value.item() <= old_value + 1e-15 * abs(old_value):', 'if True:', 'tests/test_objectives_functional.py tests/test_objectives_reps.py'),
     ('vptorch/objectives/duals.py', 'kl = a_mean - lse + log_n  # the log-sum-exp', 'kl = a_mean + log_n  # the log-sum-exp', 'tests/test_objectives_functional.py'),
     ('vptorch/objectives/duals.py', 'params, value, a, w, lse = trial, trial_value, trial_a, trial_w, trial_lse', 'params, value, a, w, lse = trial, trial_value, trial_a, trial_w, lse', 'tests/test_objectives_functional.py'),
     ('vptorch/rotations.py', 'if not (worst <= tolerance and det > 0):', 'if not (worst <= tolerance):', 'tests/test_rotations.py'),

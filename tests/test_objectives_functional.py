@@ -1,6 +1,7 @@
 """REPS duals against brute-force scipy minimisation; the M-step against numpy least squares."""
 
 import math
+import warnings
 
 import numpy as np
 import pytest
@@ -171,6 +172,28 @@ def test_creps_matches_brute_force_and_meets_constraints(extra):
     np.testing.assert_allclose((weights @ features).numpy(), features.mean(0).numpy(), atol=1e-7)
     ours = creps_dual(eta, v, R, features, 0.5).item()
     assert ours <= brute_creps(R, features, 0.5) + 1e-7 * abs(ours)
+
+
+def test_creps_needs_its_step_control_on_a_tight_bound():
+    """17 episodes, 2 context features, ε = 0.0106: Newton's full steps overshoot here (taking
+    every step, η ran off to 1e9 and 200 iterations did not converge), so the damped steps
+    that lower the dual are what converge; the optimum is checked against BFGS on the dual."""
+    R = torch.tensor([0.0811, 0.3586, 1.981, 0.071, 2.1846, 0.8986, 0.7424, 1.8384, -0.2741,
+                      -0.7578, -0.012, -0.3662, -0.7291, 2.0739, 1.3158, 0.9315, 2.3973],
+                     dtype=torch.float64)
+    s = torch.tensor([[-0.0836, 0.2963], [0.0785, 0.0961], [0.303, -0.117], [0.094, 0.1089],
+                      [0.2952, 0.1563], [0.0398, 0.0812], [0.022, -0.0627], [0.1563, -0.233],
+                      [-0.0178, -0.1414], [-0.1115, -0.0164], [0.2156, 0.0224],
+                      [-0.0979, 0.2768], [-0.1795, 0.0882], [0.3874, 0.3214], [0.1687, 0.0435],
+                      [0.0432, -0.2108], [0.2151, -0.2281]], dtype=torch.float64)
+    features = torch.cat([s, torch.ones(17, 1, dtype=torch.float64)], 1)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # converged: no warning
+        weights, eta, v = creps_weights(R, features, 0.0106)
+    assert abs(kl_to_uniform(weights).item() - 0.0106) < 1e-6
+    np.testing.assert_allclose((weights @ features).numpy(), features.mean(0).numpy(), atol=1e-7)
+    ours = creps_dual(eta, v, R, features, 0.0106).item()
+    assert ours <= brute_creps(R, features, 0.0106) + 1e-7 * abs(ours)
 
 
 def test_creps_collinear_and_constant_features_converge():

@@ -341,11 +341,15 @@ def creps_weights(rewards, features, epsilon: float, *, tol: float = 1e-9,
         for _ in range(30):
             system = hessian + damping * torch.diag(scale)
             step = -lstsq(system, grad.unsqueeze(1)).squeeze(1)
-            if params[0] + step[0] <= 0:  # keep η > 0: shrink at most tenfold per step
-                step = step * (0.9 * float(params[0]) / float(-step[0]))
+            # The scalar tests on Python floats: the same float64 sums, without a tensor
+            # operation and a read each (at F = 5 most of a step is such per-call costs).
+            eta_now, eta_step = params[0].item(), step[0].item()
+            if eta_now + eta_step <= 0:  # keep η > 0: shrink at most tenfold per step
+                step = step * (0.9 * eta_now / -eta_step)
             trial = params + step
             trial_value, trial_a, trial_w, trial_lse = evaluate(trial)
-            if trial_value <= value + 1e-15 * abs(float(value)):
+            old_value = value.item()
+            if trial_value.item() <= old_value + 1e-15 * abs(old_value):
                 params, value, a, w, lse = trial, trial_value, trial_a, trial_w, trial_lse
                 damping = max(damping / 3.0, 1e-12)
                 accepted = True
