@@ -4,7 +4,10 @@ A test that cannot fail is a defect. Each entry below plants one bug (a sign, a 
 wrong axis, a forgotten reset) in the library, runs the tests that should catch it and puts
 the source back. Every mutant must be killed; a survivor names a test to write. Left out, as
 equivalent: changes below float64's rounding (J_r⁻¹'s φ⁴ series term), changes of which
-draw gets which component (same distribution), a slower IK step (same answer),
+draw gets which component (same distribution), a slower IK step (same answer), C-REPS's
+damping that never decreases or scales by 1 instead of the Hessian's diagonal (more steps,
+same optimum), ``reps_weights``' fallback step for an unbounded bracket (unreachable: a
+Newton step always goes the way its gap says, so it stays inside),
 ``deform_for``'s division by Φ's last feature (conditioning now requires it to be 1), and a
 studio's reset that keeps the search's history (the session never reads it), and
 ``train/demo.py``'s standard deviation taken over the smaller DoF (its two DoFs' are equal).
@@ -27,6 +30,7 @@ ROOT = Path(__file__).resolve().parent.parent
 
 #: (file, text, mutant text, tests that must fail with the mutant)
 MUTANTS = [
+    ('vptorch/objectives/duals.py', 'step = max(min(step, 2.0), -2.0)', 'step = step', 'tests/test_objectives_functional.py'),
     ('vptorch/objectives/duals.py', 'if eta_now + eta_step <= 0:', 'if False:', 'tests/test_objectives_functional.py tests/test_objectives_reps.py'),
     ('vptorch/objectives/duals.py', 'if trial_value.item() <= old_value + 1e-15 * abs(old_value):', 'if True:', 'tests/test_objectives_functional.py tests/test_objectives_reps.py'),
     ('vptorch/objectives/duals.py', 'kl = a_mean - lse + log_n  # the log-sum-exp', 'kl = a_mean + log_n  # the log-sum-exp', 'tests/test_objectives_functional.py'),

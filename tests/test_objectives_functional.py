@@ -48,11 +48,15 @@ def reward_sets():
         "cauchy": rng.standard_cauchy(size=150),
         "letters": -1e4 / (rng.integers(0, 400, size=150) + 1.0),
         "few": np.array([0.0, 1.0, 3.0]),
+        # One episode 1e6 below the rest: at the start (η = the spread) the weights are
+        # flat, the slope ~0 and the Newton step huge; without the clamp of ±2 in log η
+        # it overflowed at ε = 3.
+        "low_outlier": np.r_[rng.normal(size=149), -1e6],
     }
 
 
 @pytest.mark.parametrize("name", list(reward_sets()))
-@pytest.mark.parametrize("epsilon", [0.1, 0.5, 1.0])
+@pytest.mark.parametrize("epsilon", [0.1, 0.5, 1.0, 3.0])
 def test_reps_matches_brute_force_and_kl_equals_epsilon(name, epsilon):
     R = reward_sets()[name]
     if epsilon >= math.log(len(R)):
