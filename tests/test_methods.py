@@ -119,6 +119,20 @@ def test_pibb_update_matches_its_formulas_in_numpy():
     assert (np.diag(cov) < floor).any() and (np.diag(cov) > floor).any()
 
 
+def test_pibb_on_equal_rewards_weighs_every_episode_alike():
+    """No spread to normalise by: 0 / 0 gave NaN weights. Every episode is as good, so the
+    weights are uniform (its formulas in NumPy, as above)."""
+    prior, _, _ = small_problem()
+    theta = prior.sample((25,), generator=torch.Generator().manual_seed(1))
+    method = PIBB(learning_rate=0.5, min_variance=0.0)
+    new = method.update(prior, theta, torch.full((25,), -3.0))
+    th = theta.numpy()
+    d = th - prior.loc.numpy()
+    cov = 0.5 * prior.covariance_matrix.numpy() + 0.5 * d.T @ d / 25
+    np.testing.assert_allclose(new.loc.numpy(), th.mean(0), rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(new.covariance_matrix.numpy(), cov, rtol=1e-10, atol=1e-10)
+
+
 def test_pibb_takes_rewards_whose_span_overflows():
     """Finite rewards between −1.7e308 and 1.7e308 met "covariance not positive definite
     (effective sample size nan)": PI^BB's normalised costs are scale-free, so the update is

@@ -242,6 +242,18 @@ def test_weighted_fit_against_numpy_weighted_least_squares():
     np.testing.assert_allclose(unbiased.numpy(), np.cov(theta.T, aweights=w, ddof=1), rtol=1e-10)
 
 
+def test_weighted_fit_unbiased_on_one_episode_is_the_floor_not_nan():
+    """All weight on one episode: the reliability factor 1 − Σ d_i² is 0 and the scatter 0;
+    0 / 0 gave a NaN covariance. The scatter is 0, so Σ is the floor ``min_variance`` I."""
+    theta = torch.tensor(np.random.default_rng(12).normal(size=(6, 3)))
+    one_hot = torch.tensor([0.0, 0.0, 1.0, 0.0, 0.0, 0.0], dtype=torch.float64)
+    for context in (None, torch.ones(6, 1, dtype=torch.float64)):
+        A, S = weighted_fit(theta, one_hot, context, unbiased=True, min_variance=1e-6)
+        torch.testing.assert_close(A[:, -1], theta[2], rtol=0, atol=1e-12)
+        torch.testing.assert_close(S, 1e-6 * torch.eye(3, dtype=torch.float64), rtol=0,
+                                   atol=1e-18)
+
+
 def test_weighted_fit_unbiased_with_context():
     rng = np.random.default_rng(11)
     n, F = 12, 3
@@ -495,6 +507,26 @@ def test_weighted_fit_slope_prior_is_least_squares_with_pseudo_episodes():
         weighted_fit(theta, w, context, prior_mean_matrix=prior[:, :2], prior_episodes=m)
     with pytest.raises(ValueError, match="prior_episodes"):
         weighted_fit(theta, w, context, prior_mean_matrix=prior, prior_episodes=-1.0)
+
+
+def test_the_trust_regions_refuse_a_fit_that_is_not_positive_semi_definite():
+    """A fitted Σ = L M Lᵀ (L L ᵀ the old covariance) has the eigenvalues of M relative to
+    the old one: −1e-4 is no covariance and is named; −1e-10 is a semi-definite one's
+    rounding, and the step towards it stays positive definite."""
+    rng = np.random.default_rng(13)
+    A0, S0 = random_gaussian(rng, 4)
+    old, L = LinearGaussian(A0, S0), torch.linalg.cholesky(S0)
+    for update in (lambda S: decoupled_kl_update(old, A0, S, 1.0, 0.5)[1],
+                   lambda S: kl_bounded_update(old, A0, S, 0.5)[1]):
+        for smallest in (-1e-4, -1e-2):
+            S = L @ torch.diag(torch.tensor([1.0, 2.0, 0.5, smallest],
+                                            dtype=torch.float64)) @ L.T
+            with pytest.raises(ValueError, match=r"covariance_matrix must be positive "
+                                                 r"semi-definite \(its smallest eigenvalue "
+                                                 rf"relative to the old covariance is {smallest:g}"):
+                update(S)
+        S = L @ torch.diag(torch.tensor([1.0, 2.0, 0.5, -1e-10], dtype=torch.float64)) @ L.T
+        assert torch.linalg.eigvalsh(update(S)).min() > 0
 
 
 @pytest.mark.parametrize("ratio", [1e-12, 1e8])
