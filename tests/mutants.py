@@ -9,6 +9,7 @@ damping that never decreases or scales by 1 instead of the Hessian's diagonal (m
 same optimum), ``reps_weights``' fallback step for an unbounded bracket (unreachable: a
 Newton step always goes the way its gap says, so it stays inside), the trust regions'
 floor on the relative eigenvalues (a semi-definite fit's 0 and 1e-300 give the same steps),
+the widening's early stop of its bisection (more halvings, the same λ),
 ``deform_for``'s division by Φ's last feature (conditioning now requires it to be 1), and a
 studio's reset that keeps the search's history (the session never reads it), and
 ``train/demo.py``'s standard deviation taken over the smaller DoF (its two DoFs' are equal).
@@ -31,6 +32,8 @@ ROOT = Path(__file__).resolve().parent.parent
 
 #: (file, text, mutant text, tests that must fail with the mutant)
 MUTANTS = [
+    ('vptorch/mixture.py', 'choice = torch.multinomial(self.weights, max(n, 1), replacement=True,', 'choice = torch.multinomial(self.weights, n, replacement=True,', 'tests/test_mixture.py'),
+    ('vptorch/corrections.py', '        if hi > 1e300:\n', '        if hi > 1e300 and False:\n', 'tests/test_corrections.py'),
     ('vptorch/methods.py', 'scaled = (costs - costs.min()) / spread if spread > 0 else torch.zeros_like(costs)', 'scaled = (costs - costs.min()) / spread', 'tests/test_methods.py tests/test_policy_search_suite.py tests/test_mixture.py'),
     ('vptorch/objectives/trust_region.py', 'if smallest < -1e-8 * max(1.0, largest):', 'if smallest < -1e-2 * max(1.0, largest):', 'tests/test_objectives_functional.py tests/test_objectives_reps.py tests/test_search.py'),
     ('vptorch/objectives/mstep.py', 'covariance = covariance / (1.0 - leverage).clamp_min(1e-12)', 'covariance = covariance / (1.0 - leverage)', 'tests/test_objectives_functional.py tests/test_objectives_reps.py tests/test_search.py'),

@@ -113,6 +113,22 @@ def test_the_factor_matches_a_brute_force_scan():
         pytest.approx(target, rel=1e-9)
 
 
+def test_widening_cannot_reach_an_output_the_parameters_do_not_move():
+    """At t = 0 the path is the start state, whatever θ: no widening brings the via-point
+    within the radius, and the bracket grew to inf (a NaN λ, then a NaN covariance) without
+    the error that says so."""
+    match = "cannot be brought within the radius: they ask for an output the policy's"
+    with pytest.raises(ValueError, match=match):
+        widening_factor(torch.tensor([1.0], dtype=torch.float64),
+                        torch.zeros(1, 1, dtype=torch.float64),
+                        torch.tensor([1e-4], dtype=torch.float64), 1.0)
+    prior = DMPPolicy.from_prior(DMP(2, 5), goal_variance=1.0, weight_variance=10.0,
+                                 y0=torch.zeros(2, dtype=torch.float64))
+    with pytest.warns(RuntimeWarning, match="at t = 0 cannot move the policy"), \
+            pytest.raises(ValueError, match=match):
+        prior.condition([ViaPoint(0.0, [1.0, 1.0], 1e-4)], widen=1.0)
+
+
 def one_dof_search_problem():
     """A 1-DoF prior, a task (track y = 1) and a late correction far from it (y = 3)."""
     dmp = DMP(1, 6)

@@ -620,6 +620,9 @@ def test_a_mixture_around_prior_samples_is_centred_at_them_with_the_prior_s_cova
     torch.testing.assert_close(mixture.weights, torch.full((3,), 1 / 3, dtype=torch.float64))
     with pytest.raises(ValueError, match="num_components must be an integer >= 1"):
         MixturePolicy.around_samples(prior, 0)
+    # No draws, as torch's distributions give them (torch.multinomial refuses 0 samples).
+    assert mixture.sample((0,)).shape == (0, prior.event_shape[0])
+    assert mixture.expand((2,)).sample((0, 3)).shape == (0, 3, 2, prior.event_shape[0])
     contextual = DMPPolicy.from_prior(task.dmp, goal_variance=1.0, weight_variance=1.0,
                                       y0=task.y0, num_features=2,
                                       context=torch.tensor([0.5, 1.0]))
