@@ -167,15 +167,21 @@ def brute_creps(R, features, epsilon):
     return res.fun
 
 
+def assert_creps_optimum(R, features, epsilon):
+    """creps_weights meets KL = ε and the feature match, at a dual no higher than BFGS's."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # converged: no warning
+        weights, eta, v = creps_weights(R, features, epsilon)
+    assert abs(kl_to_uniform(weights).item() - epsilon) < 1e-6
+    np.testing.assert_allclose((weights @ features).numpy(), features.mean(0).numpy(), atol=1e-7)
+    ours = creps_dual(eta, v, R, features, epsilon).item()
+    assert ours <= brute_creps(R, features, epsilon) + 1e-7 * abs(ours)
+
+
 @pytest.mark.parametrize("extra", [0, 1, 12])
 def test_creps_matches_brute_force_and_meets_constraints(extra):
     rng = np.random.default_rng(extra)
-    R, features = contextual_problem(rng, extra=extra)
-    weights, eta, v = creps_weights(R, features, 0.5)
-    assert abs(kl_to_uniform(weights).item() - 0.5) < 1e-6
-    np.testing.assert_allclose((weights @ features).numpy(), features.mean(0).numpy(), atol=1e-7)
-    ours = creps_dual(eta, v, R, features, 0.5).item()
-    assert ours <= brute_creps(R, features, 0.5) + 1e-7 * abs(ours)
+    assert_creps_optimum(*contextual_problem(rng, extra=extra), 0.5)
 
 
 def test_creps_needs_its_step_control_on_a_tight_bound():
@@ -190,14 +196,7 @@ def test_creps_needs_its_step_control_on_a_tight_bound():
                       [-0.0178, -0.1414], [-0.1115, -0.0164], [0.2156, 0.0224],
                       [-0.0979, 0.2768], [-0.1795, 0.0882], [0.3874, 0.3214], [0.1687, 0.0435],
                       [0.0432, -0.2108], [0.2151, -0.2281]], dtype=torch.float64)
-    features = torch.cat([s, torch.ones(17, 1, dtype=torch.float64)], 1)
-    with warnings.catch_warnings():
-        warnings.simplefilter("error")  # converged: no warning
-        weights, eta, v = creps_weights(R, features, 0.0106)
-    assert abs(kl_to_uniform(weights).item() - 0.0106) < 1e-6
-    np.testing.assert_allclose((weights @ features).numpy(), features.mean(0).numpy(), atol=1e-7)
-    ours = creps_dual(eta, v, R, features, 0.0106).item()
-    assert ours <= brute_creps(R, features, 0.0106) + 1e-7 * abs(ours)
+    assert_creps_optimum(R, torch.cat([s, torch.ones(17, 1, dtype=torch.float64)], 1), 0.0106)
 
 
 def test_creps_collinear_and_constant_features_converge():
