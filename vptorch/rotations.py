@@ -33,25 +33,29 @@ def rotation_log(R: torch.Tensor, *, validate: bool = True) -> torch.Tensor:
     return pk.quaternion_to_axis_angle(pk.standardize_quaternion(pk.matrix_to_quaternion(R)))
 
 
-def _check_rotations(R) -> None:
-    """A ``TypeError`` or ``ValueError`` unless ``R`` is a real tensor (…, 3, 3) of rotations."""
+def _check_rotations(R, name: str = "R", tolerance: float | None = None,
+                     what: str = "hold rotation matrices") -> None:
+    """A ``TypeError`` or ``ValueError`` naming ``name`` unless ``R`` is a real tensor
+    (…, 3, 3) of rotations: orthonormal to ``tolerance`` (default 1e-6, or 100 ε of the
+    dtype), det +1; the message says ``name`` must ``what``."""
     if not isinstance(R, torch.Tensor) or not R.is_floating_point():
-        raise TypeError(f"R must be a floating tensor of rotation matrices (…, 3, 3), got "
-                        f"{type(R).__name__}" + (f" of dtype {R.dtype}"
-                                                 if isinstance(R, torch.Tensor) else ""))
+        raise TypeError(f"{name} must be a floating tensor of rotation matrices (…, 3, 3), "
+                        f"got {type(R).__name__}" + (f" of dtype {R.dtype}"
+                                                     if isinstance(R, torch.Tensor) else ""))
     if R.dim() < 2 or R.shape[-2:] != (3, 3):
-        raise ValueError(f"R must have shape (…, 3, 3), got {tuple(R.shape)}")
+        raise ValueError(f"{name} must have shape (…, 3, 3), got {tuple(R.shape)}")
     if not R.numel():
         return
     R = R.detach()
     eye = torch.eye(3, dtype=R.dtype, device=R.device)
     worst, det = torch.stack([(R @ R.mT - eye).abs().amax(),
                               torch.linalg.det(R).amin()]).tolist()
-    tolerance = max(1e-6, 100 * torch.finfo(R.dtype).eps)
+    if tolerance is None:
+        tolerance = max(1e-6, 100 * torch.finfo(R.dtype).eps)
     if not (worst <= tolerance and det > 0):  # NaN fails both
-        raise ValueError(f"R must hold rotation matrices (orthonormal, det +1): |R Rᵀ − I| "
-                         f"reaches {worst:.3g} (tolerance {tolerance:.3g}), the smallest det is "
-                         f"{det:.3g}")
+        raise ValueError(f"{name} must {what} (orthonormal, det +1): "
+                         f"|R Rᵀ − I| reaches {worst:.3g} (tolerance {tolerance:.3g}), the "
+                         f"smallest det is {det:.3g}")
 
 
 def right_jacobian_inverse(e: torch.Tensor) -> torch.Tensor:
@@ -86,7 +90,6 @@ def as_rotation(orientation, dtype) -> torch.Tensor:
     if R.shape != (3, 3):
         raise ValueError(f"orientation must be a rotation matrix (3, 3) or a quaternion "
                          f"(w, x, y, z), got shape {tuple(R.shape)}")
-    eye = torch.eye(3, dtype=R.dtype)
-    if float((R @ R.mT - eye).abs().max()) > 1e-6 or float(torch.linalg.det(R)) < 0:
-        raise ValueError("orientation must be a rotation matrix (orthonormal, det +1)")
+    _check_rotations(R, "orientation", tolerance=1e-6,  # as given: 1e-6 in any dtype
+                     what="be a rotation matrix")
     return R

@@ -337,18 +337,19 @@ def creps_weights(rewards, features, epsilon: float, *, tol: float = 1e-9,
         Z = torch.cat([(a - a_mean).unsqueeze(1), X - feature_mean], 1)  # centred [a, Φ]
         hessian = (Z.T * w) @ Z / eta
         scale = hessian.diagonal().clamp_min(1e-12)
+        # The scalar tests on Python floats: the same float64 sums, without a tensor
+        # operation and a read each (at F = 5 most of a step is such per-call costs). η and
+        # the dual's value change only when a trial is taken, which ends the trials.
+        eta_now, old_value = eta.item(), value.item()
         accepted = False
         for _ in range(30):
             system = hessian + damping * torch.diag(scale)
             step = -lstsq(system, grad.unsqueeze(1)).squeeze(1)
-            # The scalar tests on Python floats: the same float64 sums, without a tensor
-            # operation and a read each (at F = 5 most of a step is such per-call costs).
-            eta_now, eta_step = params[0].item(), step[0].item()
+            eta_step = step[0].item()
             if eta_now + eta_step <= 0:  # keep η > 0: shrink at most tenfold per step
                 step = step * (0.9 * eta_now / -eta_step)
             trial = params + step
             trial_value, trial_a, trial_w, trial_lse = evaluate(trial)
-            old_value = value.item()
             if trial_value.item() <= old_value + 1e-15 * abs(old_value):
                 params, value, a, w, lse = trial, trial_value, trial_a, trial_w, trial_lse
                 damping = max(damping / 3.0, 1e-12)
