@@ -234,7 +234,7 @@ MUTANTS = [
     ('vptorch/teach/scene.py', 'q = np.array([np.interp(t, times, joints[:, k]) for k in range(joints.shape[1])])', 'q = joints[0]', 'tests/test_teach_insertion.py tests/test_teach_insertion_browser.py'),
     ('vptorch/teach/scene.py', '        self._place_marker(self.session.state(), move_gizmo=False)', '        pass', 'tests/test_teach_insertion.py tests/test_teach_insertion_browser.py'),
     ('vptorch/modules.py', 'exact[1] == self.tril_offdiag._version and exact[2] == self.log_diag._version', 'True', 'tests/test_actor.py tests/test_objectives_reps.py tests/test_distributions.py'),
-    ('vptorch/rotations.py', 'or float(torch.linalg.det(R)) < 0:', 'or float(torch.linalg.det(R)) < -2:', 'tests/test_rotations.py tests/test_cartesian.py'),
+    ('vptorch/rotations.py', 'if not (worst <= tolerance and det > 0):', 'if not (worst <= tolerance and det > -2):', 'tests/test_rotations.py tests/test_cartesian.py'),
     ('vptorch/distributions.py', 'bool(asym > _SYMMETRY_TOLERANCE.get(matrix.dtype, 1e-6) * scale)', 'bool(asym > _SYMMETRY_TOLERANCE.get(matrix.dtype, 1e-6))', 'tests/test_distributions.py'),
     ('vptorch/distributions.py', '        new._batch_shape, new._event_shape = batch, loc.shape[-1:]\n        new._validate_args = self._validate_args', '        new._batch_shape, new._event_shape = batch, loc.shape[-1:]\n        new._validate_args = False', 'tests/test_distributions.py tests/test_viapoints.py'),
     ('vptorch/objectives/trust_region.py', '    if kl(1.0) <= bound:\n        return 1.0', '    if kl(1.0) <= bound * 1.5:\n        return 1.0', 'tests/test_objectives_functional.py tests/test_objectives_reps.py'),
