@@ -32,6 +32,9 @@ ROOT = Path(__file__).resolve().parent.parent
 
 #: (file, text, mutant text, tests that must fail with the mutant)
 MUTANTS = [
+    ('vptorch/_torchrl.py', '        distribution.set_default_validate_args(before)', '        pass', 'tests/test_actor.py'),
+    ('vptorch/_torchrl.py', '        distribution.set_default_validate_args(before)', '        distribution.set_default_validate_args(True)', 'tests/test_actor.py'),
+    ('vptorch/actor.py', '        with keeping_validate_args():\n            from torchrl.data', '        if True:\n            from torchrl.data', 'tests/test_actor.py'),
     ('vptorch/mixture.py', 'choice = torch.multinomial(self.weights, max(n, 1), replacement=True,', 'choice = torch.multinomial(self.weights, n, replacement=True,', 'tests/test_mixture.py'),
     ('vptorch/corrections.py', '        if hi > 1e300:\n', '        if hi > 1e300 and False:\n', 'tests/test_corrections.py'),
     ('vptorch/methods.py', 'scaled = (costs - costs.min()) / spread if spread > 0 else torch.zeros_like(costs)', 'scaled = (costs - costs.min()) / spread', 'tests/test_methods.py tests/test_policy_search_suite.py tests/test_mixture.py'),

@@ -147,3 +147,41 @@ def test_batched_episodic_envs_pass_torchrls_checks():
     rewards = env.step(td)["next", "reward"]
     torch.testing.assert_close(rewards, quadratic(torch.zeros(6, 6)).reshape(2, 3, 1))
     env.close()
+
+
+
+VALIDATION_PROBE = """
+import torch
+{before}
+{entry}
+try:
+    torch.distributions.Normal(0.0, -1.0)  # invalid: a negative scale
+except ValueError:
+    print("checked", end="")
+else:
+    print("unchecked", end="")
+"""
+
+
+def test_vptorchs_imports_of_torchrl_keep_the_users_distribution_checks():
+    """Importing torchrl.data turns torch.distributions' checks off process-wide; through
+    vptorch's lazy imports a program keeps its setting, on or off. Fresh interpreters (this
+    one has torchrl loaded), all started at once."""
+    import subprocess
+    import sys
+
+    off = "torch.distributions.Distribution.set_default_validate_args(False)"
+    cases = {
+        ("", "from vptorch.objectives import REPSLoss"): "checked",
+        ("", "from vptorch.envs import EpisodicEnv"): "checked",
+        ("", "from vptorch import LinearGaussianModule; "
+             "LinearGaussianModule(3).as_actor().spec"): "checked",
+        (off, "from vptorch.objectives import REPSLoss"): "unchecked",
+        # What the guard undoes: torchrl imported directly turns the checks off.
+        ("", "import torchrl.data"): "unchecked",
+    }
+    runs = {case: subprocess.Popen([sys.executable, "-c", VALIDATION_PROBE.format(
+        before=case[0], entry=case[1])], stdout=subprocess.PIPE, text=True)
+        for case in cases}
+    found = {case: run.communicate()[0] for case, run in runs.items()}
+    assert found == cases

@@ -14,6 +14,7 @@ from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 
 from ._checks import check_generator
+from ._torchrl import keeping_validate_args
 
 __all__ = ["LinearGaussianActor"]
 
@@ -46,7 +47,8 @@ class LinearGaussianActor(TensorDictModuleBase):
     def spec(self):
         """What the actor writes: a Collector reads it instead of calling the actor once to
         find out, which would draw a sample and shift the random stream."""
-        from torchrl.data import Composite, Unbounded
+        with keeping_validate_args():
+            from torchrl.data import Composite, Unbounded
 
         like = {"dtype": self.policy.mean_matrix.dtype,
                 "device": self.policy.mean_matrix.device}

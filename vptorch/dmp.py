@@ -404,7 +404,8 @@ class DMP:
             theta = as_tensor(theta, "theta")
             check_shape(theta, "theta", [self.num_params])
         # Always on (one reduction, ~3 µs here): not tied to torch.distributions'
-        # validate_args default, which importing torchrl.modules turns off process-wide.
+        # validate_args default, which a program's own import of torchrl.data turns off
+        # process-wide.
         return check_finite(theta, "theta")
 
     def affine_rows(self, times: torch.Tensor, derivative: int = 0) -> torch.Tensor:

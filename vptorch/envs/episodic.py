@@ -13,8 +13,6 @@ from collections.abc import Callable
 
 import torch
 from tensordict import TensorDict, TensorDictBase
-from torchrl.data import Categorical, Composite, Unbounded
-from torchrl.envs import EnvBase
 
 from .._checks import (
     as_size,
@@ -24,6 +22,11 @@ from .._checks import (
     check_finite,
     check_sampled_contexts,
 )
+from .._torchrl import keeping_validate_args
+
+with keeping_validate_args():
+    from torchrl.data import Categorical, Composite, Unbounded
+    from torchrl.envs import EnvBase
 
 __all__ = ["EpisodicEnv"]
 

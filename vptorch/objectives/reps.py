@@ -21,12 +21,15 @@ import torch
 from tensordict import TensorDict, TensorDictBase
 from tensordict.utils import NestedKey
 from torch.distributions import kl_divergence
-from torchrl.objectives import LossModule
 
 from .._checks import check_finite, check_positive
+from .._torchrl import keeping_validate_args
 from ..distributions import LinearGaussian
 from ..modules import LinearGaussianModule
 from . import functional as fn
+
+with keeping_validate_args():
+    from torchrl.objectives import LossModule
 
 __all__ = ["ContextualREPSLoss", "REPSLoss"]
 
