@@ -1,6 +1,6 @@
 """Letter writing, via-points vs a continuous demonstration: the paper's Figs 3–4.
 
-    python train/letters.py --quick                 # ~10 s: 5 trials, prints, writes figures
+    python train/letters.py --quick                 # ~15 s: 5 trials, prints, writes figures
     python train/letters.py                         # 30 trials x 13 iterations x 150 samples
 
 Methods (Sec. 4.2.1):
