@@ -32,6 +32,13 @@ ROOT = Path(__file__).resolve().parent.parent
 
 #: (file, text, mutant text, tests that must fail with the mutant)
 MUTANTS = [
+    ('vptorch/objectives/mstep.py', '    if not is_finite(covariance):\n        check_finite(theta, "theta")\n        raise', '    if False:\n        raise', 'tests/test_objectives_functional.py'),
+    ('vptorch/objectives/mstep.py', '    if not is_finite(covariance):\n        check_finite(theta, "theta")\n', '    if not is_finite(covariance):\n', 'tests/test_objectives_functional.py'),
+    ('vptorch/objectives/mstep.py', 'theta = as_tensor(theta, "theta") if context is None else as_finite_tensor(theta, "theta")', 'theta = as_tensor(theta, "theta")', 'tests/test_objectives_functional.py'),
+    ('vptorch/objectives/mstep.py', 'ridge == shrinkage == min_variance\n            == prior_episodes == 0.0', 'ridge == 0.0', 'tests/test_objectives_functional.py'),
+    ('vptorch/objectives/mstep.py', 'return weights if total_value == 1.0 else weights / total', 'return weights if total_value > 0.5 else weights / total', 'tests/test_objectives_functional.py tests/test_objectives_reps.py'),
+    ('vptorch/objectives/duals.py', '        if iteration == max_iter:\n', '        if False:\n', 'tests/test_objectives_functional.py'),
+    ('vptorch/objectives/duals.py', 'gap = mean - log(total) + log_n - epsilon', 'gap = mean + log_n - epsilon', 'tests/test_objectives_functional.py'),
     ('vptorch/_torchrl.py', '        distribution.set_default_validate_args(before)', '        pass', 'tests/test_actor.py'),
     ('vptorch/_torchrl.py', '        distribution.set_default_validate_args(before)', '        distribution.set_default_validate_args(True)', 'tests/test_actor.py'),
     ('vptorch/actor.py', '        with keeping_validate_args():\n            from torchrl.data', '        if True:\n            from torchrl.data', 'tests/test_actor.py'),
@@ -50,7 +57,7 @@ MUTANTS = [
     ('vptorch/rotations.py', 'tolerance = max(1e-6, 100 * torch.finfo(R.dtype).eps)', 'tolerance = 1e-6', 'tests/test_rotations.py'),
     ('vptorch/search.py', 'if not isinstance(progress, bool):', 'if not isinstance(progress, bool | str):', 'tests/test_search.py'),
     ('vptorch/search.py', 'if desc is not None and not isinstance(desc, str):', 'if False:', 'tests/test_search.py'),
-    ('vptorch/_checks.py', 'if not math.isfinite(values.sum().item()) and not bool((values * 0).sum() == 0):', 'if not math.isfinite(values.sum().item()) and not bool((values * 0).sum() != 0):', 'tests/test_objectives_functional.py tests/test_dmp.py'),
+    ('vptorch/_checks.py', 'return math.isfinite(values.sum().item()) or bool((values * 0).sum() == 0)', 'return math.isfinite(values.sum().item()) or bool((values * 0).sum() != 0)', 'tests/test_objectives_functional.py tests/test_dmp.py'),
     ('vptorch/_checks.py', 'if context.dim() == 1 and context.tolist()[-1] == 1:', 'if context.dim() == 1 and context.tolist()[0] == 1:', 'tests/test_viapoints.py'),
     ('vptorch/viapoints.py', '.max()) <= math.sqrt(bound):', '.max()) <= bound:', 'tests/test_viapoints.py'),
     ('vptorch/viapoints.py', '(*batch_strides, W * (s0 + s1), s0, s1)', '(*batch_strides, W * s0, s0, s1)', 'tests/test_viapoints.py'),

@@ -311,6 +311,8 @@ def test_weighted_fit_regularisers_keep_positive_definite():
     (dict(weights=torch.ones(4)), "weights"),
     (dict(shrinkage=2.0), "shrinkage"),
     (dict(ridge=-1.0), "ridge"),
+    (dict(min_variance=-1e-3), "min_variance"),
+    (dict(shrinkage=math.nan), "shrinkage"),
     (dict(context=torch.ones(4, 2)), "context"),
     (dict(context=torch.ones(5, 0)), r"context must have shape \(5, F\) with F >= 1"),
 ])
@@ -318,6 +320,47 @@ def test_weighted_fit_bad_input(bad, match):
     kwargs = dict(weights=torch.ones(5)) | bad
     with pytest.raises(ValueError, match=match):
         weighted_fit(torch.zeros(5, 3), **kwargs)
+
+
+def _fit_problem(dtype, contextual):
+    """θ (6, 3), uniform weights and, if ``contextual``, context features (6, 2)."""
+    g = torch.Generator().manual_seed(0)
+    theta = torch.randn(6, 3, generator=g, dtype=torch.float64).to(dtype)
+    context = torch.cat([torch.rand(6, 1, generator=g, dtype=torch.float64),
+                         torch.ones(6, 1, dtype=torch.float64)], 1).to(dtype)
+    return theta, torch.ones(6, dtype=dtype), context if contextual else None
+
+
+@pytest.mark.parametrize("contextual", [False, True])
+@pytest.mark.parametrize("weight", [1.0, 0.0])
+@pytest.mark.parametrize("value", [math.nan, math.inf, -math.inf])
+def test_weighted_fit_names_a_non_finite_episode_even_of_weight_0(value, weight, contextual):
+    """Without context θ's finiteness is read off the scatter: 0 · inf is NaN, so an episode
+    of weight 0 is caught too (with context, LAPACK's least squares would refuse it first,
+    with an internal-assert error)."""
+    theta, w, context = _fit_problem(torch.float64, contextual)
+    theta[2, 1], w[2] = value, weight
+    with pytest.raises(ValueError, match="theta must be finite, got NaN or Inf entries"):
+        weighted_fit(theta, w, context)
+
+
+@pytest.mark.parametrize("contextual", [False, True])
+@pytest.mark.parametrize("dtype, big", [(torch.float64, 1e200), (torch.float32, 1e30)])
+def test_weighted_fit_names_a_scatter_that_overflows(dtype, big, contextual):
+    """Finite θ whose squares overflow its dtype gave an inf and NaN covariance without a
+    word. With weight 0 the same episode does not enter the fit: the answer is finite and
+    that of the fit without it."""
+    theta, w, context = _fit_problem(dtype, contextual)
+    theta[2, 1] = big
+    with pytest.raises(ValueError, match=r"the weighted scatter of theta overflows torch\."
+                                         rf"{str(dtype)[6:]} \(\|theta\| up to .*\): rescale"):
+        weighted_fit(theta, w, context)
+    w[2] = 0.0
+    kept = torch.arange(6) != 2
+    rest = weighted_fit(theta[kept], w[kept], None if context is None else context[kept])
+    for ours, expected in zip(weighted_fit(theta, w, context), rest, strict=True):
+        assert torch.isfinite(ours).all()
+        torch.testing.assert_close(ours, expected, rtol=1e-5, atol=1e-6)
 
 
 def test_weighted_fit_names_an_empty_batch():

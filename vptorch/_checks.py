@@ -24,6 +24,7 @@ __all__ = [
     "check_positive",
     "check_shape",
     "check_times",
+    "is_finite",
 ]
 
 
@@ -95,15 +96,20 @@ def as_size(value, name: str) -> torch.Size:
     return size
 
 
-def check_finite(tensor: torch.Tensor, name: str) -> torch.Tensor:
-    """Raise ``ValueError`` if ``tensor`` holds NaN or infinite entries."""
+def is_finite(tensor: torch.Tensor) -> bool:
+    """Whether every entry of ``tensor`` is finite (``True`` for an empty tensor)."""
     if not tensor.numel():
-        return tensor
+        return True
     # A sum with a NaN or ±Inf term is not finite: one reduction, no temporary, about 2x
     # cheaper than isfinite().all() on the hot paths. Only an overflowing sum of finite
     # entries needs the exact test: x · 0 is 0 for finite x and NaN otherwise.
     values = tensor.detach() if tensor.requires_grad else tensor  # a view less, where it can
-    if not math.isfinite(values.sum().item()) and not bool((values * 0).sum() == 0):
+    return math.isfinite(values.sum().item()) or bool((values * 0).sum() == 0)
+
+
+def check_finite(tensor: torch.Tensor, name: str) -> torch.Tensor:
+    """Raise ``ValueError`` if ``tensor`` holds NaN or infinite entries."""
+    if not is_finite(tensor):
         raise ValueError(f"{name} must be finite, got NaN or Inf entries")
     return tensor
 

@@ -280,7 +280,7 @@ class DMP:
             self._recent = (_mark(times), (derivative, device), grid)
 
     def _grid(self, times: torch.Tensor, derivative: int) -> _Grid:
-        if times.dtype == torch.float64 and times.device.type == "cpu":
+        if times.dtype == torch.float64 and times.is_cpu:
             data = times.detach().numpy()  # no copy on the common path
         else:
             data = times.detach().to("cpu", torch.float64).numpy()

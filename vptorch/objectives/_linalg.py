@@ -13,5 +13,5 @@ def lstsq(A: torch.Tensor, B: torch.Tensor) -> torch.Tensor:
     matrix), which breaks "same seed, same numbers"; the SVD driver gelsd does not. CUDA
     has only gels.
     """
-    driver = "gelsd" if A.device.type == "cpu" else None
+    driver = "gelsd" if A.is_cpu else None
     return torch.linalg.lstsq(A, B, driver=driver).solution

@@ -152,10 +152,10 @@ def reps_weights(rewards, epsilon: float, *, tol: float = 1e-10, max_iter: int =
     # The solve runs in float64 whatever the rewards' dtype (a float32 softmax would limit
     # the KL's accuracy), on their device: on the CPU through a NumPy view of the same
     # memory, since torch's per-call overhead is most of the cost on 150 numbers.
-    on_cpu = rewards.device.type == "cpu"
+    on_cpu = rewards.is_cpu
     xp = np if on_cpu else torch
     total_of = np.add.reduce if on_cpu else torch.sum  # ndarray.sum's own reduction, unwrapped
-    r = rewards.detach()
+    r = rewards.detach() if rewards.requires_grad else rewards
     if r.dtype != torch.float64:
         r = r.to(torch.float64)
     r = r.numpy() if on_cpu else r
@@ -182,31 +182,33 @@ def reps_weights(rewards, epsilon: float, *, tol: float = 1e-10, max_iter: int =
     values = shifted / spread
     log_n = math.log(n)
 
-    # Each evaluation writes into the same two buffers (w's is returned as the weights).
-    a_buffer, w_buffer, multiply, exp = xp.empty_like(values), xp.empty_like(values), \
-        xp.multiply, xp.exp
-
-    def kl_at(x: float):
-        a = multiply(values, math.exp(-x), out=a_buffer)  # R / η with η = spread · e^x
-        w = exp(a, out=w_buffer)
-        total = float(total_of(w))  # >= 1: the best episode has a = 0
-        w /= total
-        mean = float(w @ a)
-        return mean - math.log(total) + log_n, w, a, mean
-
-    def slope(w, a, mean: float) -> float:  # dKL/dx = -Var_d(a)
-        a -= mean
-        a *= a
-        return float(w @ a)
-
+    # Each evaluation writes into the same two buffers (w's is returned as the weights). The
+    # loop is written out, not split into helpers: at 150 episodes a Python call is a tenth
+    # of a Newton step.
+    a, w = xp.empty_like(values), xp.empty_like(values)
+    multiply, exp, log, exp_of = xp.multiply, xp.exp, math.log, math.exp
     lo, hi = -math.inf, math.inf  # KL(lo) > ε > KL(hi); KL falls as x grows
     x = 0.0
-    for _ in range(max_iter):
-        kl, w, a, mean = kl_at(x)
-        gap = kl - epsilon
+    for iteration in range(max_iter + 1):  # max_iter steps, each after an evaluation
+        multiply(values, exp_of(-x), out=a)  # R / η with η = spread · e^x
+        exp(a, out=w)
+        total = float(total_of(w))  # >= 1: the best episode has a = 0
+        w /= total
+        # ndarray.dot: the same BLAS ddot as w @ a, without matmul's gufunc set-up (1 µs
+        # less of about 2, twice per Newton step)
+        mean = float(w.dot(a))
+        gap = mean - log(total) + log_n - epsilon  # KL(d ‖ uniform) - ε
         if abs(gap) <= tol:
             break
-        var = slope(w, a, mean)  # only when a step follows
+        if iteration == max_iter:
+            warnings.warn(
+                f"reps_weights did not converge in max_iter={max_iter} Newton steps: "
+                f"|KL(d || uniform) - epsilon| = {abs(gap):.3g} > tol = {tol:g}",
+                RuntimeWarning, stacklevel=2)
+            break
+        a -= mean  # dKL/dx = -Var_d(a)
+        a *= a
+        var = float(w.dot(a))
         if gap > 0:
             lo = x
         else:
@@ -218,13 +220,6 @@ def reps_weights(rewards, epsilon: float, *, tol: float = 1e-10, max_iter: int =
             x_new = 0.5 * (lo + hi) if math.isfinite(lo) and math.isfinite(hi) else x + 2 * (
                 1.0 if gap > 0 else -1.0)
         x = x_new
-    else:
-        kl, w, _, _ = kl_at(x)
-        if abs(kl - epsilon) > tol:
-            warnings.warn(
-                f"reps_weights did not converge in max_iter={max_iter} Newton steps: "
-                f"|KL(d || uniform) - epsilon| = {abs(kl - epsilon):.3g} > tol = {tol:g}",
-                RuntimeWarning, stacklevel=2)
     eta = spread * math.exp(x) * unit  # η of the rewards as given (may round to inf)
     weights = torch.from_numpy(w) if on_cpu else w  # float64, on the rewards' device
     if weights.dtype != rewards.dtype:

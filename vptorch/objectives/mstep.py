@@ -16,7 +16,7 @@ import math
 
 import torch
 
-from .._checks import as_finite_tensor, as_tensor, check_positive
+from .._checks import as_finite_tensor, as_tensor, check_finite, check_positive, is_finite
 from ._linalg import lstsq
 
 __all__ = ["check_fit_options", "weighted_fit"]
@@ -29,7 +29,7 @@ def _check_weights(weights, n: int) -> torch.Tensor:
     total = weights.sum()
     # A NaN or ±Inf entry makes the sum non-finite. One sync for all three checks on an
     # accelerator; on the CPU two reads are cheaper than stacking (3 µs against 4.5).
-    if weights.device.type == "cpu":
+    if weights.is_cpu:
         smallest, total_value = weights.min().item(), total.item()
     else:
         smallest, total_value = torch.stack([weights.min(), total]).tolist()
@@ -37,7 +37,8 @@ def _check_weights(weights, n: int) -> torch.Tensor:
         raise ValueError("weights must be finite, got NaN or Inf entries")
     if smallest < 0 or not total_value > 0:
         raise ValueError("weights must be non-negative with a positive sum")
-    return weights / total
+    # A solver's weights often sum to exactly 1 (6 in 10 of REPS's): x / 1 is x, bit for bit.
+    return weights if total_value == 1.0 else weights / total
 
 
 
@@ -115,7 +116,9 @@ def weighted_fit(theta, weights, context=None, *, ridge: float = 0.0, shrinkage:
     Σ d_i (-log N(θ_i; A Φ_i, Σ)); with ``prior_episodes > 0`` the mean is the MAP estimate
     under the slope prior, and Σ the weighted scatter of its residuals.
     """
-    theta = as_finite_tensor(theta, "theta")
+    # Without context θ's finiteness is read off the result (below, one read for two checks);
+    # with it θ is checked here, since LAPACK's least squares refuses a NaN right-hand side.
+    theta = as_tensor(theta, "theta") if context is None else as_finite_tensor(theta, "theta")
     if theta.dim() != 2:
         raise ValueError(f"theta must have shape (N, P), got {tuple(theta.shape)}")
     n = theta.shape[0]
@@ -124,7 +127,10 @@ def weighted_fit(theta, weights, context=None, *, ridge: float = 0.0, shrinkage:
     w = _check_weights(weights, n)
     if w.dtype != theta.dtype or w.device != theta.device:
         w = w.to(theta)
-    _check_scalars(ridge, shrinkage, min_variance, prior_episodes)
+    if not (ridge.__class__ is shrinkage.__class__ is min_variance.__class__
+            is prior_episodes.__class__ is float and ridge == shrinkage == min_variance
+            == prior_episodes == 0.0):  # the defaults need no checks (1 µs of a 0.1 ms fit)
+        _check_scalars(ridge, shrinkage, min_variance, prior_episodes)
     if context is None:
         mean = w @ theta
         mean_matrix = mean.unsqueeze(-1)
@@ -166,6 +172,14 @@ def weighted_fit(theta, weights, context=None, *, ridge: float = 0.0, shrinkage:
         if unbiased:  # E[Σ d_i r_i r_iᵀ] = (1 - tr(G⁻¹ Φᵀ D² Φ)) Σ for r = (I - H) ε
             leverage = torch.trace(lstsq(gram, (context.T * w**2) @ context))
     covariance = (residual.T * w) @ residual
+    # One read checks θ and the result: a NaN or ±Inf entry θ_ij makes Σ_jj non-finite (it
+    # sums d_i r_ij² over every episode, d_i = 0 included: 0 · inf is NaN), and so does finite
+    # θ whose squares overflow (1e200), which gave inf and NaN without a word. Shrinkage,
+    # the floor and the unbiased correction below keep a finite Σ finite.
+    if not is_finite(covariance):
+        check_finite(theta, "theta")
+        raise ValueError(f"the weighted scatter of theta overflows {theta.dtype} (|theta| up "
+                         f"to {theta.abs().max().item():.3g}): rescale theta")
     if unbiased:
         covariance = covariance / (1.0 - leverage).clamp_min(1e-12)
     covariance = torch.add(covariance, covariance.T).mul_(0.5)  # = 0.5 (C + Cᵀ), one temporary
