@@ -352,7 +352,7 @@ def test_weighted_fit_names_a_scatter_that_overflows(dtype, big, contextual):
     that of the fit without it."""
     theta, w, context = _fit_problem(dtype, contextual)
     theta[2, 1] = big
-    with pytest.raises(ValueError, match=r"the weighted scatter of theta overflows torch\."
+    with pytest.raises(ValueError, match=r"the weighted fit's covariance overflows torch\."
                                          rf"{str(dtype)[6:]} \(\|theta\| up to .*\): rescale"):
         weighted_fit(theta, w, context)
     w[2] = 0.0

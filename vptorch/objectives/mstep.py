@@ -172,14 +172,6 @@ def weighted_fit(theta, weights, context=None, *, ridge: float = 0.0, shrinkage:
         if unbiased:  # E[Σ d_i r_i r_iᵀ] = (1 - tr(G⁻¹ Φᵀ D² Φ)) Σ for r = (I - H) ε
             leverage = torch.trace(lstsq(gram, (context.T * w**2) @ context))
     covariance = (residual.T * w) @ residual
-    # One read checks θ and the result: a NaN or ±Inf entry θ_ij makes Σ_jj non-finite (it
-    # sums d_i r_ij² over every episode, d_i = 0 included: 0 · inf is NaN), and so does finite
-    # θ whose squares overflow (1e200), which gave inf and NaN without a word. Shrinkage,
-    # the floor and the unbiased correction below keep a finite Σ finite.
-    if not is_finite(covariance):
-        check_finite(theta, "theta")
-        raise ValueError(f"the weighted scatter of theta overflows {theta.dtype} (|theta| up "
-                         f"to {theta.abs().max().item():.3g}): rescale theta")
     if unbiased:
         covariance = covariance / (1.0 - leverage).clamp_min(1e-12)
     covariance = torch.add(covariance, covariance.T).mul_(0.5)  # = 0.5 (C + Cᵀ), one temporary
@@ -188,4 +180,12 @@ def weighted_fit(theta, weights, context=None, *, ridge: float = 0.0, shrinkage:
     if min_variance > 0:
         covariance = covariance + min_variance * torch.eye(
             covariance.shape[0], dtype=covariance.dtype, device=covariance.device)
+    # One read checks θ and the result: a NaN or ±Inf entry θ_ij makes Σ_jj non-finite (it
+    # sums d_i r_ij² over every episode, d_i = 0 included: 0 · inf is NaN, and each step
+    # above keeps a NaN), and so does finite θ whose squares overflow (1e200), which gave
+    # inf and NaN without a word.
+    if not is_finite(covariance):
+        check_finite(theta, "theta")
+        raise ValueError(f"the weighted fit's covariance overflows {theta.dtype} (|theta| up "
+                         f"to {theta.abs().max().item():.3g}): rescale theta")
     return mean_matrix, covariance
