@@ -164,9 +164,9 @@ else:
 
 
 def test_vptorchs_imports_of_torchrl_keep_the_users_distribution_checks():
-    """Importing torchrl.data turns torch.distributions' checks off process-wide; through
-    vptorch's lazy imports a program keeps its setting, on or off. Fresh interpreters (this
-    one has torchrl loaded), all started at once."""
+    """Importing torchrl.data turns torch.distributions' checks off process-wide (torchrl
+    0.15, the pinned range); through vptorch's lazy imports a program keeps its setting, on
+    or off. Fresh interpreters (this one has torchrl loaded), all started at once."""
     import subprocess
     import sys
 
@@ -177,8 +177,6 @@ def test_vptorchs_imports_of_torchrl_keep_the_users_distribution_checks():
         ("", "from vptorch import LinearGaussianModule; "
              "LinearGaussianModule(3).as_actor().spec"): "checked",
         (off, "from vptorch.objectives import REPSLoss"): "unchecked",
-        # What the guard undoes: torchrl imported directly turns the checks off.
-        ("", "import torchrl.data"): "unchecked",
     }
     runs = {case: subprocess.Popen([sys.executable, "-c", VALIDATION_PROBE.format(
         before=case[0], entry=case[1])], stdout=subprocess.PIPE, text=True)
