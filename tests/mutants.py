@@ -35,7 +35,7 @@ MUTANTS = [
     ('vptorch/objectives/mstep.py', '    if not is_finite(covariance):\n        check_finite(theta, "theta")\n        raise', '    if False:\n        raise', 'tests/test_objectives_functional.py'),
     ('vptorch/objectives/mstep.py', '    if not is_finite(covariance):\n        check_finite(theta, "theta")\n', '    if not is_finite(covariance):\n', 'tests/test_objectives_functional.py'),
     ('vptorch/objectives/mstep.py', 'theta = as_tensor(theta, "theta") if context is None else as_finite_tensor(theta, "theta")', 'theta = as_tensor(theta, "theta")', 'tests/test_objectives_functional.py'),
-    ('vptorch/objectives/mstep.py', 'ridge == shrinkage == min_variance\n            == prior_episodes == 0.0', 'ridge == 0.0', 'tests/test_objectives_functional.py'),
+    ('vptorch/objectives/mstep.py', 'and ridge == shrinkage == min_variance == prior_episodes == 0.0):', 'and ridge == 0.0):', 'tests/test_objectives_functional.py'),
     ('vptorch/objectives/mstep.py', 'return weights if total_value == 1.0 else weights / total', 'return weights if total_value > 0.5 else weights / total', 'tests/test_objectives_functional.py tests/test_objectives_reps.py'),
     ('vptorch/objectives/duals.py', '        if iteration == max_iter:\n', '        if False:\n', 'tests/test_objectives_functional.py'),
     ('vptorch/objectives/duals.py', 'gap = mean - log(total) + log_n - epsilon', 'gap = mean + log_n - epsilon', 'tests/test_objectives_functional.py'),

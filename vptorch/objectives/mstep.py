@@ -44,6 +44,10 @@ def _check_weights(weights, n: int) -> torch.Tensor:
 
 def _check_scalars(ridge, shrinkage, min_variance, prior_episodes, name="{}") -> None:
     """The scalar options of :func:`weighted_fit`; ``name`` formats each option's name."""
+    if (ridge.__class__ is shrinkage.__class__ is min_variance.__class__
+            is prior_episodes.__class__ is float
+            and ridge == shrinkage == min_variance == prior_episodes == 0.0):
+        return  # the defaults need no checks (1 µs of a 0.1 ms fit)
     check_positive(ridge, name.format("ridge"), allow_zero=True)
     check_positive(min_variance, name.format("min_variance"), allow_zero=True)
     try:
@@ -127,10 +131,7 @@ def weighted_fit(theta, weights, context=None, *, ridge: float = 0.0, shrinkage:
     w = _check_weights(weights, n)
     if w.dtype != theta.dtype or w.device != theta.device:
         w = w.to(theta)
-    if not (ridge.__class__ is shrinkage.__class__ is min_variance.__class__
-            is prior_episodes.__class__ is float and ridge == shrinkage == min_variance
-            == prior_episodes == 0.0):  # the defaults need no checks (1 µs of a 0.1 ms fit)
-        _check_scalars(ridge, shrinkage, min_variance, prior_episodes)
+    _check_scalars(ridge, shrinkage, min_variance, prior_episodes)
     if context is None:
         mean = w @ theta
         mean_matrix = mean.unsqueeze(-1)
