@@ -345,6 +345,49 @@ def test_a_checkpoint_path_that_is_a_directory_or_a_failed_write_leaves_no_file(
     assert sorted(p.name for p in tmp_path.iterdir()) == ["run.pt"]  # and no half file
 
 
+def test_a_checkpoint_path_that_cannot_be_written_is_named_before_the_first_iteration(tmp_path):
+    """The first write came after iteration 1 (a trial of minutes on the arm), and a path in
+    an unopenable place gave torch's "[enforce fail at inline_container.cc:747]", no path."""
+    calls = []
+
+    def counting(theta):
+        calls.append(len(theta) if theta.dim() == 2 else 1)
+        return quadratic(theta)
+
+    (tmp_path / "notes").write_text("a file, not a directory")
+    (tmp_path / "run.pt.tmp").mkdir()  # torch.save's own open fails on the temporary file
+    for path, reason in [(tmp_path / "notes" / "run.pt", "File exists|Not a directory"),
+                         (tmp_path / "run.pt", "Is a directory")]:
+        search = PolicySearch(prior7(), counting, samples=30, epsilon=0.5)
+        calls.clear()
+        with pytest.raises(OSError, match=rf"cannot write checkpoint {path} \(.*({reason})"
+                           ) as raised:
+            search.run(3, checkpoint=path, progress=False)
+        assert search.iteration == 0 and calls == [1]  # only the mean policy's reward
+        assert "enforce fail" not in str(raised.value)  # torch's wording is replaced
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["notes", "run.pt.tmp"]
+    # A writable path (its directory made) holds the initial state before the first
+    # episodes: an interruption there resumes to the uninterrupted numbers.
+    path = tmp_path / "new" / "run.pt"
+    small_search().run(0, checkpoint=path, progress=False)
+    assert not path.exists()  # nothing to run, nothing written
+
+    def interrupting(theta):
+        if theta.dim() == 2 and len(theta) > 1:  # the episodes, not the mean policy
+            raise KeyboardInterrupt
+        return quadratic(theta)
+
+    with pytest.raises(KeyboardInterrupt):
+        PolicySearch(prior7(), interrupting, samples=30, epsilon=0.5, seed=0,
+                     fit_options={"min_variance": 1e-6}).run(3, checkpoint=path,
+                                                              progress=False)
+    resumed = small_search()
+    resumed.load(path)
+    assert resumed.iteration == 0 and len(resumed.history) == 1
+    assert resumed.run(3, checkpoint=path, progress=False) == small_search().run(
+        3, progress=False)
+
+
 def small_search(**kwargs):
     options = {"samples": 30, "epsilon": 0.5, "seed": 0, "fit_options": {"min_variance": 1e-6}}
     options |= kwargs

@@ -10,6 +10,7 @@ fields named).
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import json
 import os
@@ -99,20 +100,37 @@ def read_checkpoint(path: str | os.PathLike) -> dict:
         elif isinstance(err, pickle.UnpicklingError):  # not torch's weights_only advice
             reason = "its contents are not a checkpoint's tensors and JSON"
         else:
-            reason = f"{type(err).__name__}: {str(err).splitlines()[0][:120]}"
+            reason = _first_line(err)
         raise CheckpointError(f"checkpoint {path} is damaged ({reason}); {HINT}") from err
 
 
+def _first_line(err: BaseException) -> str:
+    """An exception as one short line: its type and its message's first line."""
+    lines = str(err).splitlines()
+    return f"{type(err).__name__}: {lines[0][:120] if lines else ''}"
+
+
 def write_checkpoint(state: dict, path: str | os.PathLike) -> None:
-    """Write ``state`` to ``path`` atomically (a crash mid-write leaves the previous file)."""
+    """Write ``state`` to ``path`` atomically (a crash mid-write leaves the previous file).
+
+    Missing directories are created. A path that cannot be written raises ``OSError``
+    naming it (torch's own error for an unopenable file names no path).
+    """
     path = _file_path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_suffix(path.suffix + ".tmp")
     try:
+        path.parent.mkdir(parents=True, exist_ok=True)
         torch.save(state, tmp)
         os.replace(tmp, path)
-    except BaseException:  # a failed or interrupted write leaves no half file behind
-        tmp.unlink(missing_ok=True)
+    except BaseException as err:  # a failed or interrupted write leaves no half file behind
+        with contextlib.suppress(OSError):  # nor a second error: the parent may be a file
+            tmp.unlink(missing_ok=True)
+        if isinstance(err, OSError | RuntimeError):
+            reason = _first_line(err)
+            if "strerror: " in reason:  # torch's "[enforce fail at …] open file failed …"
+                reason = reason.rsplit("strerror: ", 1)[1]
+            raise OSError(f"cannot write checkpoint {path} ({reason}); give the path of a "
+                          "file in a writable directory") from err
         raise
 
 

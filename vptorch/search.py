@@ -503,8 +503,9 @@ class PolicySearch:
             progress: bool = True, desc: str | None = None) -> list[dict]:
         """Run until ``iterations`` iterations in total; resume from ``checkpoint`` if it exists.
 
-        The checkpoint is rewritten after every iteration, so an interrupted run (Ctrl-C, a
-        killed job) continues where it stopped with the same numbers. ``progress`` shows a
+        The checkpoint is written before the first iteration (a path that cannot be written
+        raises ``OSError`` at once) and after every iteration, so an interrupted run (Ctrl-C,
+        a killed job) continues where it stopped with the same numbers. ``progress`` shows a
         bar labelled ``desc`` (default: the method's class name, e.g. ``CMAES``).
         """
         iterations = check_count(iterations, "iterations", minimum=0)
@@ -526,6 +527,9 @@ class PolicySearch:
         if not self.history:  # iteration 0: the initial (conditioned) policy
             self.history.append({"iteration": 0, "samples": 0, "reward": self.mean_reward(),
                                  "corrections": 0})
+        if checkpoint is not None and self.iteration < iterations and not Path(
+                checkpoint).exists():
+            self.save(checkpoint)  # a path that cannot be written fails now, not a trial later
         from tqdm.auto import tqdm  # only for runs: it costs a tenth of a second to import
 
         bar = tqdm(total=int(iterations), initial=self.iteration,
