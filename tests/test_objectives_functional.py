@@ -1,6 +1,7 @@
 """REPS duals against brute-force scipy minimisation; the M-step against numpy least squares."""
 
 import math
+import re
 import warnings
 
 import numpy as np
@@ -361,6 +362,27 @@ def test_weighted_fit_names_a_scatter_that_overflows(dtype, big, contextual):
     for ours, expected in zip(weighted_fit(theta, w, context), rest, strict=True):
         assert torch.isfinite(ours).all()
         torch.testing.assert_close(ours, expected, rtol=1e-5, atol=1e-6)
+
+
+@pytest.mark.parametrize("contextual", [False, True])
+def test_weighted_fit_names_a_min_variance_that_overflows(contextual):
+    """A min_variance beyond float32's range made the covariance inf on its diagonal and NaN
+    off it (0 · inf) and was reported as "rescale theta", for θ of order 1. The largest
+    that fits is taken as given."""
+    theta, w, context = _fit_problem(torch.float32, contextual)
+    for too_big in (1e39, 1e300):
+        with pytest.raises(ValueError, match=rf"min_variance = {re.escape(f'{too_big:g}')} overflows the "
+                                             r"covariance in torch\.float32 \(largest finite "
+                                             r"3\.4e\+38\): pass a smaller one"):
+            weighted_fit(theta, w, context, min_variance=too_big)
+    largest = float(torch.finfo(torch.float32).max)
+    _, covariance = weighted_fit(theta, w, context, min_variance=largest / 2)
+    assert torch.isfinite(covariance).all()
+    assert covariance.diagonal().tolist() == [largest / 2] * theta.shape[1]  # Σ_jj ≪ its ulp
+    # θ that overflows still says so, with or without min_variance.
+    theta[2, 1] = 1e30
+    with pytest.raises(ValueError, match="rescale theta"):
+        weighted_fit(theta, w, context, min_variance=1.0)
 
 
 def test_weighted_fit_names_an_empty_batch():

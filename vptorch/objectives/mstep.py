@@ -178,6 +178,7 @@ def weighted_fit(theta, weights, context=None, *, ridge: float = 0.0, shrinkage:
     covariance = torch.add(covariance, covariance.T).mul_(0.5)  # = 0.5 (C + Cᵀ), one temporary
     if shrinkage > 0:
         covariance = (1 - shrinkage) * covariance + shrinkage * torch.diag(covariance.diagonal())
+    scatter = covariance  # for the error below: did min_variance overflow it?
     if min_variance > 0:
         covariance = covariance + min_variance * torch.eye(
             covariance.shape[0], dtype=covariance.dtype, device=covariance.device)
@@ -187,6 +188,10 @@ def weighted_fit(theta, weights, context=None, *, ridge: float = 0.0, shrinkage:
     # inf and NaN without a word.
     if not is_finite(covariance):
         check_finite(theta, "theta")
+        if scatter is not covariance and is_finite(scatter):
+            raise ValueError(f"min_variance = {min_variance:g} overflows the covariance in "
+                             f"{theta.dtype} (largest finite "
+                             f"{torch.finfo(theta.dtype).max:.3g}): pass a smaller one")
         raise ValueError(f"the weighted fit's covariance overflows {theta.dtype} (|theta| up "
                          f"to {theta.abs().max().item():.3g}): rescale theta")
     return mean_matrix, covariance
