@@ -32,6 +32,13 @@ ROOT = Path(__file__).resolve().parent.parent
 
 #: (file, text, mutant text, tests that must fail with the mutant)
 MUTANTS = [
+    ('vptorch/search.py', '            self.save(checkpoint)  # a path that cannot be written fails now', '            pass  # a path that cannot be written fails now', 'tests/test_search.py'),
+    ('vptorch/search.py', 'if checkpoint is not None and self.iteration < iterations and not Path(', 'if checkpoint is not None and not Path(', 'tests/test_search.py'),
+    ('vptorch/checkpoint.py', '        if isinstance(err, OSError | RuntimeError):\n', '        if isinstance(err, OSError):\n', 'tests/test_search.py'),
+    ('vptorch/checkpoint.py', '            if "strerror: " in reason:', '            if False:', 'tests/test_search.py'),
+    ('vptorch/checkpoint.py', '        with contextlib.suppress(OSError):  # nor a second error', '        with contextlib.suppress(FileNotFoundError):  # nor a second error', 'tests/test_search.py'),
+    ('vptorch/objectives/mstep.py', '        if scatter is not covariance and is_finite(scatter):', '        if False:', 'tests/test_objectives_functional.py'),
+    ('vptorch/objectives/mstep.py', '        if scatter is not covariance and is_finite(scatter):', '        if scatter is not covariance:', 'tests/test_objectives_functional.py'),
     ('vptorch/objectives/mstep.py', '    if not is_finite(covariance):\n        check_finite(theta, "theta")\n        raise', '    if False:\n        raise', 'tests/test_objectives_functional.py'),
     ('vptorch/objectives/mstep.py', '    if not is_finite(covariance):\n        check_finite(theta, "theta")\n', '    if not is_finite(covariance):\n', 'tests/test_objectives_functional.py'),
     ('vptorch/objectives/mstep.py', 'theta = as_tensor(theta, "theta") if context is None else as_finite_tensor(theta, "theta")', 'theta = as_tensor(theta, "theta")', 'tests/test_objectives_functional.py'),
