@@ -32,6 +32,7 @@ ROOT = Path(__file__).resolve().parent.parent
 
 #: (file, text, mutant text, tests that must fail with the mutant)
 MUTANTS = [
+    ('pyproject.toml', '"vptorch.teach", ', '', 'tests/test_packaging.py'),
     ('vptorch/search.py', '            self.save(checkpoint)  # a path that cannot be written fails now', '            pass  # a path that cannot be written fails now', 'tests/test_search.py'),
     ('vptorch/search.py', 'if checkpoint is not None and self.iteration < iterations and not Path(', 'if checkpoint is not None and not Path(', 'tests/test_search.py'),
     ('vptorch/checkpoint.py', '        if isinstance(err, OSError | RuntimeError):\n', '        if isinstance(err, OSError):\n', 'tests/test_search.py'),

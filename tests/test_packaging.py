@@ -1,6 +1,7 @@
 """The wheel ships the arm's URDF: an insertion roll-out runs from a wheel install, away from
 the checkout (``models/`` was not in the wheel, and ``ArmKinematics`` looked for ``../models``)."""
 
+import shutil
 import subprocess
 import sys
 import zipfile
@@ -21,11 +22,28 @@ print(vptorch.__file__, rewards.tolist())
 
 @pytest.mark.slow
 def test_a_wheel_install_runs_the_insertion_task_outside_the_checkout(tmp_path):
+    # Built from a copy of the sources: setuptools builds in the project's build/, whose
+    # files outlive the sources (a module deleted from vptorch/ still went into the wheel),
+    # and a test must not write into the checkout.
+    source = tmp_path / "source"
+    source.mkdir()
+    for name in ("pyproject.toml", "README.md", "LICENSE"):
+        shutil.copy(ROOT / name, source)
+    for name in ("vptorch", "models"):
+        shutil.copytree(ROOT / name, source / name,
+                        ignore=shutil.ignore_patterns("__pycache__", "*.pyc"))
     wheels = tmp_path / "wheels"
     subprocess.run([sys.executable, "-m", "pip", "wheel", "--quiet", "--no-deps",
-                    "--no-build-isolation", "-w", str(wheels), str(ROOT)], check=True)
+                    "--no-build-isolation", "-w", str(wheels), str(source)], check=True)
     (wheel,) = wheels.glob("vptorch-*.whl")
     names = zipfile.ZipFile(wheel).namelist()
+    # Every module of the package, and no other: pyproject lists the subpackages by name,
+    # so a new one left out of that list would be missing from a wheel install.
+    modules = {p.relative_to(ROOT).as_posix() for p in (ROOT / "vptorch").rglob("*.py")}
+    modules |= {f"vptorch/models/{p.name}" for p in (ROOT / "models").glob("*.py")}
+    assert {n for n in names if n.endswith(".py")} == modules
+    assert any(n.endswith(".dist-info/licenses/LICENSE") or n.endswith(".dist-info/LICENSE")
+               for n in names)  # the MIT text the README names
     assert "vptorch/models/arm7.urdf" in names
     assert "vptorch/py.typed" in names  # PEP 561: type checkers read the hints
     assert any(n.startswith("vptorch/teach/static/") for n in names)
