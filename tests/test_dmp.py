@@ -312,3 +312,39 @@ def test_the_time_grid_spans_the_whole_movement():
     grid = dmp.time_grid(6)
     np.testing.assert_array_equal(grid.numpy(), np.linspace(0.0, 2.5, 6))
     assert grid[0] == 0.0 and grid[-1] == 2.5
+
+
+@pytest.mark.parametrize("change", [
+    {}, {"alpha_z": 4.6051702 + 7e-7}, {"tau": 1.0 + 1e-12}, {"alpha": 25.0 + 1e-9},
+    {"duration": 1.2}, {"centers": "nudged"}, {"widths": "nudged"}])
+def test_dmps_differ_exactly_where_their_maps_do(change):
+    """``differences`` names what makes two DMPs compute other maps; the repr, which mixtures
+    compared, rounds α_z to 6 digits and shows no centres or widths, so a component with
+    another DMP (maps 3e-10 apart at α_z + 7e-7) was mixed in without a word."""
+    base = DMP(2, 5, alpha_z=4.6051702)
+    options = {"alpha_z": 4.6051702} | change
+    for name in ("centers", "widths"):
+        if options.get(name) == "nudged":
+            values = getattr(base, name)
+            values[2] = values[2] * (1 + 1e-9)
+            options[name] = values
+    other = DMP(2, 5, **options)
+    times = torch.linspace(0.0, 1.0, 31, dtype=torch.float64)
+    y0 = torch.tensor([0.3, -0.2], dtype=torch.float64)
+    same_maps = all(torch.equal(a, b) for k in (0, 1, 2) for a, b in zip(
+        base.linear_map(times, y0, derivative=k), other.linear_map(times, y0, derivative=k),
+        strict=True))
+    found = base.differences(other)
+    assert (found == []) == same_maps  # the second derivation: the maps themselves
+    names = [f.split(":")[0] for f in found]
+    # β defaults to α / 4, and the default centres and widths follow α_z and τ.
+    assert set(change) <= set(names) <= set(options) | {"beta", "centers", "widths"}
+    assert repr(base) == repr(other) or names  # what the repr could not tell
+
+
+def test_dmp_differences_name_shapes_and_refuse_a_non_dmp():
+    assert DMP(1, 4).differences(DMP(2, 5)) == [
+        "num_dofs: 1 vs 2", "num_basis: 4 vs 5", "centers: 4 vs 5 entries",
+        "widths: 4 vs 5 entries"]
+    with pytest.raises(TypeError, match="other must be a DMP, got int"):
+        DMP(1, 4).differences(3)

@@ -329,6 +329,17 @@ def test_bad_mixtures_are_named():
     other = DMPPolicy(a.dmp, a.mean_matrix, a.covariance_matrix, y0=torch.zeros(2))
     with pytest.raises(ValueError, match="start state"):
         MixturePolicy(torch.zeros(2), [a, other])
+    # A DMP whose repr is the same (α_z shown to 6 digits) but whose maps are not: it was
+    # mixed in, and sampled paths drew its θ through the first component's DMP.
+    close = DMP(a.dmp.num_dofs, a.dmp.num_basis, alpha_z=a.dmp.alpha_z + 1e-7)
+    assert repr(close) == repr(a.dmp)
+    shifted = DMPPolicy(close, a.mean_matrix, a.covariance_matrix, y0=a.y0, yd0=a.yd0)
+    with pytest.raises(ValueError, match=r"components\[1\] has another DMP than "
+                                         r"components\[0\] \(alpha_z: .* vs .*; centers: "):
+        MixturePolicy(torch.zeros(2), [a, shifted])
+    equal = DMP.from_state_dict(a.dmp.state_dict())  # another object, the same maps
+    MixturePolicy(torch.zeros(2), [a, DMPPolicy(equal, a.mean_matrix, a.covariance_matrix,
+                                                y0=a.y0, yd0=a.yd0)])
     for bad in (0, 2.5, True, -1):
         with pytest.raises(ValueError, match="max_components must be an integer >= 1"):
             mixture.condition([ViaPoint(0.5, [0.0, 0.0], 0.1)], max_components=bad)

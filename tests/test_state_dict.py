@@ -129,8 +129,11 @@ def test_bad_states_are_named():
         DMPPolicy.from_state_dict(MixturePolicy(torch.zeros(1), [prior]).state_dict())
     with pytest.raises(ValueError, match=r"state is not a DMP.state_dict\(\): it lacks \['tau'\]"):
         DMP.from_state_dict({k: v for k, v in state["dmp"].items() if k != "tau"})
-    with pytest.raises(ValueError, match="dmp must be the stored one"):
+    with pytest.raises(ValueError, match=r"dmp must have the stored hyper-parameters "
+                                         r"\(stored vs given: alpha_z: .*; tau: 1\.0 vs 2\.0\)"):
         DMPPolicy.from_state_dict(state, dmp=DMP(2, 8, tau=2.0))
+    with pytest.raises(TypeError, match="dmp must be a vptorch.DMP, got str"):
+        DMPPolicy.from_state_dict(state, dmp="DMP(2, 8)")
     with pytest.raises(ValueError, match="scale_tril must have a strictly positive diagonal"):
         DMPPolicy.from_state_dict({**state, "scale_tril": -state["scale_tril"]})
     with pytest.raises(ValueError, match=r"scale_tril must have shape \(..., 17, 17\)"):

@@ -216,6 +216,29 @@ class DMP:
         state = check_state(state, "DMP", cls._STATE_KEYS)
         return cls(**{k: state[k] for k in cls._STATE_KEYS})
 
+    def differences(self, other: DMP) -> list[str]:
+        """The hyper-parameters in which ``other`` differs from this DMP, each as
+        ``"name: ours vs theirs"`` (empty: the same maps to the last digit).
+
+        Policies that share θ must share these: a mixture's components, a loaded policy and
+        the DMP it is given. The repr rounds α_z and omits the centres and widths, so it cannot
+        tell.
+        """
+        if not isinstance(other, DMP):
+            raise TypeError(f"other must be a DMP, got {type(other).__name__}")
+        found = [f"{k}: {getattr(self, k)!r} vs {getattr(other, k)!r}"
+                 for k in self._STATE_KEYS[:7] if getattr(self, k) != getattr(other, k)]
+        for name, ours, theirs in (("centers", self._centers, other._centers),
+                                   ("widths", self._widths, other._widths)):
+            if ours.shape != theirs.shape:
+                found.append(f"{name}: {ours.numel()} vs {theirs.numel()} entries")
+            elif not torch.equal(ours, theirs):
+                unequal = (ours != theirs).nonzero().flatten().tolist()
+                i = unequal[0]
+                found.append(f"{name}: {len(unequal)} of {ours.numel()} differ, the first "
+                             f"[{i}]: {ours[i].item()!r} vs {theirs[i].item()!r}")
+        return found
+
     @property
     def num_params(self) -> int:
         """P = D (K + 1): per DoF the goal and K weights."""

@@ -126,9 +126,9 @@ class MixturePolicy(EmptyBatchValidation, Distribution):
             if c.batch_shape != torch.Size():
                 raise ValueError(f"components[{i}] has batch shape {tuple(c.batch_shape)}; "
                                  "each component must be a single policy (batch shape ())")
-            if c.dmp is not first.dmp and repr(c.dmp) != repr(first.dmp):
-                raise ValueError(f"components[{i}] has another DMP ({c.dmp!r}, not "
-                                 f"{first.dmp!r})")
+            if c.dmp is not first.dmp and (differing := first.dmp.differences(c.dmp)):
+                raise ValueError(f"components[{i}] has another DMP than components[0] "
+                                 f"({'; '.join(differing)})")
             if c.mean_matrix.shape != first.mean_matrix.shape:
                 raise ValueError(f"components[{i}] has mean_matrix of shape "
                                  f"{tuple(c.mean_matrix.shape)}, not "

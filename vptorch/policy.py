@@ -139,9 +139,9 @@ class DMPPolicy(LinearGaussian):
         stored = DMP.from_state_dict(state["dmp"])
         if dmp is None:
             dmp = stored
-        elif repr(dmp) != repr(stored) or not (torch.equal(dmp.centers, stored.centers)
-                                               and torch.equal(dmp.widths, stored.widths)):
-            raise ValueError(f"dmp must be the stored one ({stored!r}), got {dmp!r}")
+        elif _check_dmp(dmp) or (differing := stored.differences(dmp)):
+            raise ValueError(f"dmp must have the stored hyper-parameters (stored vs given: "
+                             f"{'; '.join(differing)})")
         return cls(dmp, state["mean_matrix"], scale_tril=state["scale_tril"],
                    context=state["context"], y0=state["y0"], yd0=state["yd0"])
 
