@@ -35,7 +35,7 @@ MUTANTS = [
     ('vptorch/dmp.py', 'for k in self._STATE_KEYS[:7] if getattr(self, k) != getattr(other, k)]', 'for k in self._STATE_KEYS[:6] if getattr(self, k) != getattr(other, k)]', 'tests/test_dmp.py'),
     ('vptorch/dmp.py', '            elif not torch.equal(ours, theirs):', '            elif not torch.equal(ours[:1], theirs[:1]):', 'tests/test_dmp.py'),
     ('vptorch/mixture.py', 'if c.dmp is not first.dmp and (differing := first.dmp.differences(c.dmp)):', 'if c.dmp is not first.dmp and repr(c.dmp) != repr(first.dmp) and (differing := first.dmp.differences(c.dmp)):', 'tests/test_mixture.py'),
-    ('vptorch/policy.py', 'elif _check_dmp(dmp) or (differing := stored.differences(dmp)):', 'elif (differing := stored.differences(dmp)):', 'tests/test_state_dict.py'),
+    ('vptorch/policy.py', '            _check_dmp(dmp)\n            if differing', '            if differing', 'tests/test_state_dict.py'),
     ('pyproject.toml', '"vptorch.teach", ', '', 'tests/test_packaging.py'),
     ('vptorch/search.py', '            self.save(checkpoint)  # a path that cannot be written fails now', '            pass  # a path that cannot be written fails now', 'tests/test_search.py'),
     ('vptorch/search.py', 'if checkpoint is not None and self.iteration < iterations and not Path(', 'if checkpoint is not None and not Path(', 'tests/test_search.py'),

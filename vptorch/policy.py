@@ -139,9 +139,11 @@ class DMPPolicy(LinearGaussian):
         stored = DMP.from_state_dict(state["dmp"])
         if dmp is None:
             dmp = stored
-        elif _check_dmp(dmp) or (differing := stored.differences(dmp)):
-            raise ValueError(f"dmp must have the stored hyper-parameters (stored vs given: "
-                             f"{'; '.join(differing)})")
+        else:
+            _check_dmp(dmp)
+            if differing := stored.differences(dmp):
+                raise ValueError(f"dmp must have the stored hyper-parameters (stored vs "
+                                 f"given: {'; '.join(differing)})")
         return cls(dmp, state["mean_matrix"], scale_tril=state["scale_tril"],
                    context=state["context"], y0=state["y0"], yd0=state["yd0"])
 
