@@ -32,6 +32,8 @@ ROOT = Path(__file__).resolve().parent.parent
 
 #: (file, text, mutant text, tests that must fail with the mutant)
 MUTANTS = [
+    ('vptorch/search.py', '        fingerprint["dmp"] = json_options(first.dmp.state_dict())\n', '', 'tests/test_search.py'),
+    ('vptorch/search.py', 'fingerprint["start"] = digest(first.y0, first.yd0, first.context)', 'fingerprint["start"] = digest(first.y0, first.context)', 'tests/test_search.py'),
     ('vptorch/dmp.py', 'for k in self._STATE_KEYS[:7] if getattr(self, k) != getattr(other, k)]', 'for k in self._STATE_KEYS[:6] if getattr(self, k) != getattr(other, k)]', 'tests/test_dmp.py'),
     ('vptorch/dmp.py', '            elif not torch.equal(ours, theirs):', '            elif not torch.equal(ours[:1], theirs[:1]):', 'tests/test_dmp.py'),
     ('vptorch/mixture.py', 'if c.dmp is not first.dmp and (differing := first.dmp.differences(c.dmp)):', 'if c.dmp is not first.dmp and repr(c.dmp) != repr(first.dmp) and (differing := first.dmp.differences(c.dmp)):', 'tests/test_mixture.py'),

@@ -455,6 +455,35 @@ def test_a_checkpoint_of_another_run_is_refused_naming_the_fields(tmp_path):
     small_search().run(3, checkpoint=path, progress=False)  # the same run resumes
 
 
+def test_a_run_from_another_start_state_or_dmp_is_another_run(tmp_path):
+    """The fingerprint held the prior's A and L only: a run from another start position, or
+    of a DMP with another τ (the same A and L), resumed this run's checkpoint without a word,
+    though its θ trace other paths. A mixture's components share both, so it is refused too."""
+    path = tmp_path / "run.pt"
+    small_search().run(2, checkpoint=path, progress=False)
+    prior = prior7()
+
+    def search_from(policy):
+        return PolicySearch(policy, quadratic, samples=30, epsilon=0.5, seed=0,
+                            fit_options={"min_variance": 1e-6})
+
+    moved = DMPPolicy(DMP7, prior.mean_matrix, scale_tril=prior.unbroadcasted_scale_tril,
+                      y0=torch.full((7,), 0.1), yd0=prior.yd0)
+    at_speed = DMPPolicy(DMP7, prior.mean_matrix, scale_tril=prior.unbroadcasted_scale_tril,
+                         y0=prior.y0, yd0=torch.full((7,), 0.1))
+    slower = DMP(DMP7.num_dofs, DMP7.num_basis, tau=0.5)
+    retimed = DMPPolicy(slower, prior.mean_matrix, scale_tril=prior.unbroadcasted_scale_tril,
+                        y0=prior.y0, yd0=prior.yd0)
+    for policy, field in [(moved, "start"), (at_speed, "start"), (retimed, "dmp")]:
+        with pytest.raises(CheckpointMismatchError, match=rf"another run \({field}: "):
+            search_from(policy).run(3, checkpoint=path, progress=False)
+    # The same DMP rebuilt (another object, the same hyper-parameters) is the same run.
+    rebuilt = DMPPolicy(DMP.from_state_dict(DMP7.state_dict()), prior.mean_matrix,
+                        scale_tril=prior.unbroadcasted_scale_tril, y0=prior.y0, yd0=prior.yd0)
+    assert search_from(rebuilt).run(3, checkpoint=path, progress=False) == \
+        small_search().run(3, progress=False)
+
+
 def test_a_prior_one_rounding_step_away_is_another_run(tmp_path):
     """The fingerprint's digest is of every float64 bit: a prior whose mean differs in the
     last bit of one entry (a float32 digest would round it away) is refused."""

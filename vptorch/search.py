@@ -324,6 +324,12 @@ class PolicySearch:
             "initial_policy": digest(*_parameters(self.policy)),
             "run_config": run_config,
         }
+        # What θ means: the DMP that maps it and the start state (and the context) it starts
+        # from. A and L alone let a run with another start or τ resume this one's checkpoint.
+        first = self.policy.components[0] if isinstance(self.policy, MixturePolicy) \
+            else self.policy
+        fingerprint["dmp"] = json_options(first.dmp.state_dict())
+        fingerprint["start"] = digest(first.y0, first.yd0, first.context)
         if self.correction_deformation:  # only when set: older fingerprints stay valid
             fingerprint["correction_deformation"] = True
         if self.correction_exploration != "kept":  # as above
