@@ -32,6 +32,7 @@ ROOT = Path(__file__).resolve().parent.parent
 
 #: (file, text, mutant text, tests that must fail with the mutant)
 MUTANTS = [
+    ('vptorch/search.py', '        fingerprint["task"] = name_of(self.task)', '        pass', 'tests/test_search.py'),
     ('vptorch/search.py', '        fingerprint["dmp"] = json_options(first.dmp.state_dict())\n', '', 'tests/test_search.py'),
     ('vptorch/search.py', 'fingerprint["start"] = digest(first.y0, first.yd0, first.context)', 'fingerprint["start"] = digest(first.y0, first.context)', 'tests/test_search.py'),
     ('vptorch/dmp.py', 'for k in self._STATE_KEYS[:7] if getattr(self, k) != getattr(other, k)]', 'for k in self._STATE_KEYS[:6] if getattr(self, k) != getattr(other, k)]', 'tests/test_dmp.py'),

@@ -372,20 +372,24 @@ def test_a_checkpoint_path_that_cannot_be_written_is_named_before_the_first_iter
     small_search().run(0, checkpoint=path, progress=False)
     assert not path.exists()  # nothing to run, nothing written
 
-    def interrupting(theta):
-        if theta.dim() == 2 and len(theta) > 1:  # the episodes, not the mean policy
+    interrupt = [True]
+
+    def task(theta):  # one task (a checkpoint names it), interrupted at its first episodes
+        if interrupt[0] and theta.dim() == 2 and len(theta) > 1:
             raise KeyboardInterrupt
         return quadratic(theta)
 
+    def search():
+        return PolicySearch(prior7(), task, samples=30, epsilon=0.5, seed=0,
+                            fit_options={"min_variance": 1e-6})
+
     with pytest.raises(KeyboardInterrupt):
-        PolicySearch(prior7(), interrupting, samples=30, epsilon=0.5, seed=0,
-                     fit_options={"min_variance": 1e-6}).run(3, checkpoint=path,
-                                                              progress=False)
-    resumed = small_search()
+        search().run(3, checkpoint=path, progress=False)
+    interrupt[0] = False
+    resumed = search()
     resumed.load(path)
     assert resumed.iteration == 0 and len(resumed.history) == 1
-    assert resumed.run(3, checkpoint=path, progress=False) == small_search().run(
-        3, progress=False)
+    assert resumed.run(3, checkpoint=path, progress=False) == search().run(3, progress=False)
 
 
 def small_search(**kwargs):
@@ -458,7 +462,8 @@ def test_a_checkpoint_of_another_run_is_refused_naming_the_fields(tmp_path):
 def test_a_run_from_another_start_state_or_dmp_is_another_run(tmp_path):
     """The fingerprint held the prior's A and L only: a run from another start position, or
     of a DMP with another τ (the same A and L), resumed this run's checkpoint without a word,
-    though its θ trace other paths. A mixture's components share both, so it is refused too."""
+    though its θ trace other paths; so did a run of another task (named by its function's
+    or its type's name; a task's settings are the caller's ``run_config``)."""
     path = tmp_path / "run.pt"
     small_search().run(2, checkpoint=path, progress=False)
     prior = prior7()
@@ -477,6 +482,16 @@ def test_a_run_from_another_start_state_or_dmp_is_another_run(tmp_path):
     for policy, field in [(moved, "start"), (at_speed, "start"), (retimed, "dmp")]:
         with pytest.raises(CheckpointMismatchError, match=rf"another run \({field}: "):
             search_from(policy).run(3, checkpoint=path, progress=False)
+
+    def distance(theta):  # another task, by another name
+        return -(theta - TARGET).abs().sum(-1)
+
+    with pytest.raises(CheckpointMismatchError, match=r"another run \(task: checkpoint "
+                                                      r"'quadratic', this run 'test_a_run.*"
+                                                      r"distance'"):
+        PolicySearch(prior, distance, samples=30, epsilon=0.5, seed=0,
+                     fit_options={"min_variance": 1e-6}).run(3, checkpoint=path,
+                                                              progress=False)
     # The same DMP rebuilt (another object, the same hyper-parameters) is the same run.
     rebuilt = DMPPolicy(DMP.from_state_dict(DMP7.state_dict()), prior.mean_matrix,
                         scale_tril=prior.unbroadcasted_scale_tril, y0=prior.y0, yd0=prior.yd0)

@@ -330,6 +330,7 @@ class PolicySearch:
             else self.policy
         fingerprint["dmp"] = json_options(first.dmp.state_dict())
         fingerprint["start"] = digest(first.y0, first.yd0, first.context)
+        fingerprint["task"] = name_of(self.task)  # its settings are run_config's to say
         if self.correction_deformation:  # only when set: older fingerprints stay valid
             fingerprint["correction_deformation"] = True
         if self.correction_exploration != "kept":  # as above
