@@ -552,6 +552,27 @@ def test_replaying_a_damaged_log_is_an_error_message_not_a_traceback(tmp_path, c
         load("teach").main(["letters", "--replay", str(tmp_path / "missing.jsonl")])
 
 
+def test_a_replay_refuses_settings_that_its_log_decides(tmp_path, capsys):
+    """``--replay LOG --word hello`` replayed the log's "robot" without a word; every setting
+    of the session is the log's. What a replay may choose (its output, figures, threads)
+    is still taken."""
+    log = tmp_path / "session.jsonl"
+    log.write_text("{not a log\n")  # never read: the options are refused first
+    for options, named in [(["--word", "hello"], "--word"),
+                           (["--seed", "3", "--samples", "20"], "--seed, --samples"),
+                           (["--contextual"], "--contextual"),
+                           (["--log", str(tmp_path / "other.jsonl")], "--log")]:
+        with pytest.raises(SystemExit) as exit_:
+            load("teach").main(["letters", "--replay", str(log), *options])
+        assert exit_.value.code == 2
+        assert f"error: {named}: a replay takes the session's settings from its " \
+               "log" in capsys.readouterr().err
+    with pytest.raises(SystemExit) as exit_:  # these reach the log, which is damaged here
+        load("teach").main(["letters", "--replay", str(log), "--no-plot", "--no-browser",
+                            "--threads", "1", "--out", str(tmp_path / "out.json")])
+    assert "line 1 is not JSON" in str(exit_.value.code)
+
+
 REFERENCE = Path(__file__).resolve().parents[1] / "results" / "reference"
 
 

@@ -301,9 +301,22 @@ def serve(args) -> None:
         server.stop()
 
 
+#: The session's settings: a replay takes them from its log, so giving one is an error (it
+#: was ignored without a word: ``--replay LOG --word hello`` replayed the log's "robot").
+FROM_THE_LOG = ("seed", "word", "font", "reward", "contextual", "samples", "components",
+                "fallback_weight", "epsilon", "correction_radius", "correction_deformation",
+                "correction_exploration", "log")
+
+
 def main(argv=None):
     p = build_parser()
     args = p.parse_args(argv)
+    if args.replay:
+        given = [f"--{k.replace('_', '-')}" for k in FROM_THE_LOG
+                 if getattr(args, k) != p.get_default(k)]
+        if given:
+            p.error(f"{', '.join(given)}: a replay takes the session's settings from its "
+                    "log; drop them (or teach a new session with them)")
     common.check_out(p, args.out)
     common.check_out(p, args.log, "--log", "session.jsonl")
     if args.task == "letters":
