@@ -32,6 +32,9 @@ ROOT = Path(__file__).resolve().parent.parent
 
 #: (file, text, mutant text, tests that must fail with the mutant)
 MUTANTS = [
+    ('vptorch/teach/session.py', 'open(Path(log_path), "x")', 'open(Path(log_path), "w")', 'tests/test_teach.py'),
+    ('train/teach.py', '    if not args.replay and args.log is not None and Path(args.log).exists():', '    if False:', 'tests/test_train_scripts.py'),
+    ('train/teach.py', '                 if getattr(args, k) != p.get_default(k)]', '                 if False]', 'tests/test_train_scripts.py'),
     ('vptorch/search.py', '        fingerprint["task"] = name_of(self.task)', '        pass', 'tests/test_search.py'),
     ('vptorch/search.py', '        fingerprint["dmp"] = json_options(first.dmp.state_dict())\n', '', 'tests/test_search.py'),
     ('vptorch/search.py', 'fingerprint["start"] = digest(first.y0, first.yd0, first.context)', 'fingerprint["start"] = digest(first.y0, first.context)', 'tests/test_search.py'),

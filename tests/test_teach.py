@@ -410,6 +410,12 @@ def test_the_log_file_is_written_as_it_grows(task, tmp_path):
     session.close()
     with pytest.raises(TeachingError, match="task config"):
         TeachingSession.replay(LetterTeaching("ab"), TeachingSession.read_log(path))
+    # A second session on the same path wrote "w": the first session's log was lost.
+    before = path.read_bytes()
+    with pytest.raises(FileExistsError, match=rf"log {re.escape(str(path))} already exists "
+                                              r"\(another session's\): give another path"):
+        TeachingSession(task, seed=2, samples=20, log_path=path)
+    assert path.read_bytes() == before
 
 
 @pytest.mark.parametrize("options, error, match", [

@@ -616,6 +616,19 @@ def test_teach_on_a_busy_port_says_so_and_leaves_no_log(tmp_path):
     assert not log.exists()
 
 
+def test_teach_never_overwrites_a_log(tmp_path, capsys):
+    """``--log`` of an existing file truncated it at the start: a second session on the same
+    path lost the first session's teaching. It is a usage error, before any task is built."""
+    log = tmp_path / "session.jsonl"
+    log.write_text('{"action": "start"}\n')
+    with pytest.raises(SystemExit) as exit_:
+        load("teach").main(["letters", "--no-browser", "--log", str(log)])
+    assert exit_.value.code == 2
+    assert f"error: --log {log} already exists (another session's log is never overwritten)" \
+        in capsys.readouterr().err
+    assert log.read_text() == '{"action": "start"}\n'
+
+
 def replay_reference(tmp_path, task, *extra):
     """Replay ``results/reference/teach_TASK.jsonl`` (in ``tmp_path``): the results, the
     stored ones, and whether the replay departed from the log (another machine's arithmetic:

@@ -264,7 +264,7 @@ def serve(args) -> None:
                                   correction_radius=args.correction_radius,
                                   correction_deformation=args.correction_deformation,
                                   correction_exploration=args.correction_exploration)
-    except ValueError as err:
+    except (ValueError, FileExistsError) as err:  # the log may appear after the check
         sys.exit(f"error: {err}")
     try:
         server = serve(session, host=args.host, port=args.port)
@@ -319,6 +319,9 @@ def main(argv=None):
                     "log; drop them (or teach a new session with them)")
     common.check_out(p, args.out)
     common.check_out(p, args.log, "--log", "session.jsonl")
+    if not args.replay and args.log is not None and Path(args.log).exists():
+        p.error(f"--log {args.log} already exists (another session's log is never "
+                "overwritten): give another path, or delete it")
     if args.task == "letters":
         common.check_word(p, args)
     import torch

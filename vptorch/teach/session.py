@@ -155,7 +155,11 @@ class TeachingSession:
         self.rewards: list[float] = [self._search.mean_reward()]
         self.reward_samples: list[int] = [0]
         if log_path is not None:
-            self._log_file = open(Path(log_path), "w")  # noqa: SIM115 (kept open, closed below)
+            try:  # "x": a log is a teacher's work; another session's is never overwritten
+                self._log_file = open(Path(log_path), "x")  # noqa: SIM115 (closed below)
+            except FileExistsError:
+                raise FileExistsError(f"log {log_path} already exists (another session's): "
+                                      "give another path, or delete it") from None
         self._record({"action": "start", "vptorch": __version__, "task": task.name,
                       "seed": self.seed,
                       "samples": self.samples, "epsilon": self.epsilon,
