@@ -371,8 +371,10 @@ def test_checkpoints_of_other_settings_are_refused_and_fresh_removes_them(tmp_pa
 
 
 def test_only_the_trial_count_extends_a_results_file(tmp_path):
-    """Another trial count (or --quick) keeps the trials done; any other option, such as
-    the iterations, starts over."""
+    """Another trial count (or --quick) keeps the trials done. Any other option, such as
+    the iterations, or another experiment, is refused naming what differs: it started over
+    and replaced the file, so a rerun with one option changed lost the results. --fresh
+    starts over."""
     common = load("common")
     path = tmp_path / "run.json"
     done = {"m": {"samples": [0, 10], "rewards": [[-2.0, -1.0]]}}
@@ -380,8 +382,18 @@ def test_only_the_trial_count_extends_a_results_file(tmp_path):
                        "methods": done})
     kept = common.load_or_start(path, "x", {"iterations": 1, "trials": 4}, fresh=False)
     assert kept["methods"] == done and kept["config"]["trials"] == 4
+    before = path.read_text()
+    for experiment, config, differing in [
+            ("x", {"iterations": 2, "trials": 1}, "iterations: 1 there, 2 here"),
+            ("x", {"iterations": 1, "epsilon": 2.0}, "epsilon: None there, 2.0 here"),
+            ("y", {"iterations": 1, "trials": 1}, "experiment 'x', not 'y'")]:
+        with pytest.raises(SystemExit) as exit_:
+            common.load_or_start(path, experiment, config, fresh=False)
+        assert str(exit_.value.code) == (f"{path} holds another run ({differing}): pass --out "
+                                         "for a new file, or --fresh to replace it")
+        assert path.read_text() == before
     assert common.load_or_start(path, "x", {"iterations": 2, "trials": 1},
-                                fresh=False)["methods"] == {}
+                                fresh=True)["methods"] == {}
 
 
 def test_a_trial_checkpoint_belongs_to_its_scripts_settings(tmp_path):

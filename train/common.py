@@ -299,8 +299,11 @@ def checkpoint_paths(path: Path) -> list[Path]:
 def load_or_start(path: Path, experiment: str, config: dict, fresh: bool) -> dict:
     """The results so far if ``path`` holds this experiment with this config, else empty.
 
-    Only the trial count may differ (a rerun with more trials extends the file). ``fresh``
-    also removes the trials' checkpoints, so nothing of the old run is picked up.
+    Only the trial count may differ (a rerun with more trials extends the file). A file of
+    another experiment or config is refused, naming what differs: it was replaced, so a
+    rerun with one option changed (or ``--quick`` after a full run) lost the results.
+    ``fresh`` starts over, and also removes the trials' checkpoints, so nothing of the old
+    run is picked up.
     """
     if fresh:
         for checkpoint in checkpoint_paths(path):
@@ -308,14 +311,19 @@ def load_or_start(path: Path, experiment: str, config: dict, fresh: bool) -> dic
     if path.exists() and not fresh:
         with open(path) as f:
             old = json.load(f)
+        stored = {k: v for k, v in old.get("config", {}).items() if k not in EXTENDABLE}
         same = {k: v for k, v in config.items() if k not in EXTENDABLE}
-        if old.get("experiment") == experiment and {
-                k: v for k, v in old.get("config", {}).items() if k not in EXTENDABLE} == same:
+        if old.get("experiment") == experiment and stored == same:
             old["config"] = config
             return old
-        print(f"{path}: another experiment or config; starting over (old file replaced)")
-        for checkpoint in checkpoint_paths(path):
-            checkpoint.unlink()
+        if old.get("experiment") != experiment:
+            differing = f"experiment {old.get('experiment')!r}, not {experiment!r}"
+        else:
+            differing = ", ".join(f"{k}: {stored.get(k)!r} there, {same.get(k)!r} here"
+                                  for k in sorted(set(stored) | set(same))
+                                  if stored.get(k) != same.get(k))
+        sys.exit(f"{path} holds another run ({differing}): pass --out for a new file, or "
+                 "--fresh to replace it")
     return {"experiment": experiment, "config": config, "methods": {}}
 
 
