@@ -32,6 +32,7 @@ ROOT = Path(__file__).resolve().parent.parent
 
 #: (file, text, mutant text, tests that must fail with the mutant)
 MUTANTS = [
+    ('vptorch/envs/raster.py', '        if self.thickness > largest:', '        if self.thickness > 2 * largest:', 'tests/test_letters.py'),
     ('train/common.py', '        sys.exit(f"{path} holds another run ({differing}): pass --out for a new file, or "\n                 "--fresh to replace it")\n', '', 'tests/test_train_scripts.py'),
     ('vptorch/teach/session.py', 'open(Path(log_path), "x")', 'open(Path(log_path), "w")', 'tests/test_teach.py'),
     ('train/teach.py', '    if not args.replay and args.log is not None and Path(args.log).exists():', '    if False:', 'tests/test_train_scripts.py'),

@@ -1,6 +1,7 @@
 """The letter task: rasteriser against exact distances, rewards, via-point models, the teacher, errors."""
 
 import math
+import re
 
 import numpy as np
 import pytest
@@ -71,6 +72,25 @@ def test_rasteriser_is_batched_and_clips():
     with pytest.raises(ValueError, match="shape"):
         r(torch.zeros(4, 3))
 
+
+
+def test_rasteriser_names_bad_sizes_and_a_pen_wider_than_needed():
+    """``int()`` made a 2.7-pixel image 2 pixels and passed -5 on to torch; a pen of 1e9
+    pixels hung the process building its disc. The widest pen allowed inks the whole image
+    from one pixel in a corner, as any wider one would."""
+    for height in (2.7, -5, 0, "a", True):
+        with pytest.raises(ValueError, match=f"height must be an integer >= 1, got {height!r}"):
+            Rasterizer(height, 30, 1.0)
+    with pytest.raises(ValueError, match="width must be an integer >= 1, got 0"):
+        Rasterizer(20, 0, 1.0)
+    for thickness in (1e9, 100.5):
+        with pytest.raises(ValueError, match=r"thickness must be at most 2 \(height \+ width\) "
+                                             r"= 100 pixels \(a wider pen inks the whole "
+                                             rf"image\), got {re.escape(f'{thickness:g}')}"):
+            Rasterizer(20, 30, thickness)
+    widest = Rasterizer(20, 30, 100.0)
+    assert widest(torch.tensor([[0.0, 0.0]])).all()
+    assert not Rasterizer(20, 30, 2.0)(torch.tensor([[0.0, 0.0]]))[10:].any()  # a narrow one
 
 @pytest.mark.parametrize("thickness", [1.0, 2.0, 3.0, 4.5, 7.3])
 def test_rasteriser_dilates_by_exactly_the_disc(thickness):

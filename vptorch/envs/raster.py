@@ -11,7 +11,7 @@ import math
 
 import torch
 
-from .._checks import as_tensor, check_finite, check_positive
+from .._checks import as_tensor, check_count, check_finite, check_positive
 
 __all__ = ["Rasterizer"]
 
@@ -35,8 +35,15 @@ class Rasterizer:
     """
 
     def __init__(self, height: int, width: int, thickness: float) -> None:
-        self.height, self.width = int(height), int(width)
+        # int() truncated 2.7 to 2 and let -5 through to torch's "Dimension size".
+        self.height, self.width = check_count(height, "height"), check_count(width, "width")
         self.thickness = check_positive(thickness, "thickness")
+        # The pen's disc is built pixel by pixel: 1e9 hung the process building it. One
+        # twice the image's height plus width already inks the whole image from any pixel.
+        largest = 2 * (self.height + self.width)
+        if self.thickness > largest:
+            raise ValueError(f"thickness must be at most 2 (height + width) = {largest} pixels "
+                             f"(a wider pen inks the whole image), got {self.thickness:g}")
         r = self.thickness / 2
         span = math.floor(r + 1e-9)  # the disc's reach in whole pixels
         self._span = span
