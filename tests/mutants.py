@@ -32,6 +32,8 @@ ROOT = Path(__file__).resolve().parent.parent
 
 #: (file, text, mutant text, tests that must fail with the mutant)
 MUTANTS = [
+    ('vptorch/timing.py', '    if nodes > MAX_NODES:', '    if nodes > 10 * MAX_NODES:', 'tests/test_timing.py'),
+    ('vptorch/mixture.py', '        nodes = check_nodes(nodes)', '        pass', 'tests/test_timing.py'),
     ('vptorch/envs/raster.py', '        if self.thickness > largest:', '        if self.thickness > 2 * largest:', 'tests/test_letters.py'),
     ('train/common.py', '        sys.exit(f"{path} holds another run ({differing}): pass --out for a new file, or "\n                 "--fresh to replace it")\n', '', 'tests/test_train_scripts.py'),
     ('vptorch/teach/session.py', 'open(Path(log_path), "x")', 'open(Path(log_path), "w")', 'tests/test_teach.py'),

@@ -148,6 +148,19 @@ def test_bad_timings_are_named():
         with pytest.raises(ValueError, match="nodes must be an integer >= 1"):
             policy.via_point_time_posterior(ViaPoint(0.5, [1.0, 1.0], 0.1, time_std=0.1),
                                             nodes=nodes)
+    # 10⁵ nodes asked NumPy's rule for 75 GiB, 10⁹ hung the process; the most is taken.
+    uncertain = ViaPoint(0.5, [1.0, 1.0], 0.1, time_std=0.1)
+    for nodes in (1001, 10**9):
+        for call in (lambda n: policy.via_point_time_posterior(uncertain, nodes=n),
+                     lambda n: MixturePolicy(torch.zeros(1), [policy]).condition(
+                         [uncertain], nodes=n, max_components=1)):
+            with pytest.raises(ValueError, match=rf"nodes must be at most 1000 \(the "
+                                                 rf"quadrature's .*\), got {nodes}"):
+                call(nodes)
+    with pytest.raises(ValueError, match="nodes must be at most 1000"):  # checked up front
+        MixturePolicy(torch.zeros(1), [policy]).condition([ViaPoint(0.5, [1.0, 1.0], 0.1)],
+                                                          nodes=10**9)
+    assert policy.via_point_time_posterior(uncertain, nodes=1000).times.shape == (1000,)
     assert math.isfinite(policy.condition([ViaPoint(0.5, [1e4, 1e4], 0.1, time_std=0.1)])
                          .mean.abs().max().item())  # a far via-point: no underflow to NaN
 

@@ -71,7 +71,7 @@ from ._checks import (
 )
 from .distributions import EmptyBatchValidation
 from .policy import DMPPolicy
-from .timing import DEFAULT_NODES, TimePosterior, uncertain_time_mixture
+from .timing import DEFAULT_NODES, TimePosterior, check_nodes, uncertain_time_mixture
 from .viapoints import (
     ViaPoint,
     idle_at_start,
@@ -366,7 +366,7 @@ class MixturePolicy(EmptyBatchValidation, Distribution):
         """
         via_points = ([via_points] if isinstance(via_points, ViaPoint)
                       else as_list(via_points, "via_points", "ViaPoint"))
-        nodes = check_count(nodes, "nodes")
+        nodes = check_nodes(nodes)
         if max_components is not None:
             max_components = check_count(max_components, "max_components")
         if fallback is not None:

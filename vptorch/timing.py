@@ -37,10 +37,13 @@ import torch
 from ._checks import check_constant_feature, check_count, check_positive
 from .viapoints import ViaPoint
 
-__all__ = ["TimeMixture", "TimePosterior", "require_evidence", "time_grid",
-           "uncertain_time_mixture"]
+__all__ = ["MAX_NODES", "TimeMixture", "TimePosterior", "check_nodes", "require_evidence",
+           "time_grid", "uncertain_time_mixture"]
 
 DEFAULT_NODES = 33
+#: NumPy's Gauss–Legendre rule solves an n × n eigenproblem: 10⁵ nodes asked for 75 GiB and
+#: 10⁹ hung the process. The 33 of the default are exact to 1e-9 here (docs/numerics.md).
+MAX_NODES = 1000
 _TRUNCATION = 5.0  # the truncated normal's grid spans ±5 σ_t (mass outside: 6e-7)
 
 
@@ -206,6 +209,15 @@ class TimePosterior(NamedTuple):
     log_evidence: torch.Tensor
 
 
+def check_nodes(nodes) -> int:
+    """``nodes`` as an ``int`` in [1, :data:`MAX_NODES`], else a ``ValueError`` naming it."""
+    nodes = check_count(nodes, "nodes")
+    if nodes > MAX_NODES:
+        raise ValueError(f"nodes must be at most {MAX_NODES} (the quadrature's nodes come "
+                         f"from an n x n eigenproblem), got {nodes}")
+    return nodes
+
+
 def time_grid(via, duration: float, nodes: int = DEFAULT_NODES, *, dtype=torch.float64,
               device=None):
     """Gauss–Legendre nodes, quadrature weights and log prior density of a via-point's time.
@@ -231,7 +243,7 @@ def time_grid(via, duration: float, nodes: int = DEFAULT_NODES, *, dtype=torch.f
         if lo >= hi:
             raise ValueError(f"the via-point's time {via.time} ± {via.time_std} lies outside "
                              f"the movement [0, {duration}]")
-    x, w = np.polynomial.legendre.leggauss(check_count(nodes, "nodes"))
+    x, w = np.polynomial.legendre.leggauss(check_nodes(nodes))
     times = torch.as_tensor(lo + (hi - lo) * (x + 1) / 2, dtype=dtype, device=device)
     log_quadrature = torch.as_tensor(np.log(w * (hi - lo) / 2), dtype=dtype, device=device)
     if via.time_std is None:  # uniform on the window
