@@ -715,6 +715,26 @@ def test_replaying_the_obstacle_reference_log_reproduces_it_and_draws_it(tmp_pat
     assert [p.name for p in pngs] == ["teach_obstacle_session.png"]
 
 
+def test_a_ray_address_where_nothing_listens_is_named_at_once(tmp_path):
+    """Ray retried a closed HOST:PORT for minutes (over 200 s here) without a word of
+    progress; the script now says so within seconds, without a traceback."""
+    import socket
+    import subprocess
+
+    pytest.importorskip("ray")
+    with socket.socket() as s:  # a port that was free a moment ago: nothing listens there
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    address = f"127.0.0.1:{port}"
+    result = subprocess.run([sys.executable, str(TRAIN / "letters.py"), "--quick", "--ray",
+                             address, "--out", str(tmp_path / "run.json")],
+                            capture_output=True, text=True, timeout=120)
+    assert result.returncode == 1
+    assert f"--ray {address}: nothing answers there (Connection refused); start one with " \
+           "`ray start --head`" in result.stderr
+    assert "Traceback" not in result.stderr and not (tmp_path / "run.json").exists()
+
+
 def test_a_script_on_ray_writes_the_serial_json(tmp_path, ray_cluster):
     """Two trials of two methods of a short insertion run as Ray tasks, against in-process."""
     import torch

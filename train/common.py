@@ -16,6 +16,7 @@ import contextlib
 import json
 import math
 import os
+import socket
 import sys
 import tempfile
 import time
@@ -447,9 +448,27 @@ def start_ray(address: str, *paths: Path):
         here = Path(__file__).resolve().parent
         python_path = os.pathsep.join([str(p) for p in (here, *paths)]
                                       + [os.environ.get("PYTHONPATH", "")])
-        ray.init(address=None if address == "local" else address, include_dashboard=False,
-                 log_to_driver=False, runtime_env={"env_vars": {"PYTHONPATH": python_path}})
+        hint = ("start one with `ray start --head` and pass --ray auto, or pass --ray alone "
+                "for a local one")
+        _check_reachable(address, hint)
+        try:
+            ray.init(address=None if address == "local" else address, include_dashboard=False,
+                     log_to_driver=False, runtime_env={"env_vars": {"PYTHONPATH": python_path}})
+        except ConnectionError as err:  # --ray auto without a cluster: Ray's traceback
+            sys.exit(f"--ray {address}: {str(err).splitlines()[0]} ({hint})")
     return ray
+
+
+def _check_reachable(address: str, hint: str) -> None:
+    """Exit naming ``address`` if it is HOST:PORT and nothing listens there: Ray itself
+    retried for minutes without a word of progress (a closed port: over 200 s)."""
+    host, _, port = address.removeprefix("ray://").rpartition(":")
+    if not host or not port.isdigit():
+        return  # "local", "auto" or a form Ray resolves itself
+    try:
+        socket.create_connection((host, int(port)), timeout=5).close()
+    except OSError as err:
+        sys.exit(f"--ray {address}: nothing answers there ({err.strerror or err}); {hint}")
 
 
 def _worker_argv(argv: list[str]) -> list[str]:
