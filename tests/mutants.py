@@ -32,6 +32,7 @@ ROOT = Path(__file__).resolve().parent.parent
 
 #: (file, text, mutant text, tests that must fail with the mutant)
 MUTANTS = [
+    ('vptorch/search.py', '            "ViaPoint (an empty one for no correction)")', '            "ViaPoint")', 'tests/test_search.py'),
     ('train/common.py', '        _check_reachable(address, hint)\n', '', 'tests/test_train_scripts.py'),
     ('vptorch/timing.py', '    if nodes > MAX_NODES:', '    if nodes > 10 * MAX_NODES:', 'tests/test_timing.py'),
     ('vptorch/mixture.py', '        nodes = check_nodes(nodes)', '        pass', 'tests/test_timing.py'),

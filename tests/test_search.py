@@ -785,3 +785,26 @@ def test_a_scheduled_via_point_that_cannot_condition_the_policy_is_refused_at_on
                           teacher=ScheduledTeacher({1: [good]}))
     search.run(1, progress=False)  # a good schedule still runs
     assert search.history[-1]["corrections"] == 1
+
+
+def test_a_teacher_that_returns_no_list_is_named():
+    """A teacher of one's own that forgot its ``return`` gave "'NoneType' object is not
+    iterable" from inside the search, naming neither the teacher nor what it should give."""
+    from vptorch import Teacher
+
+    class Forgetful(Teacher):
+        def __init__(self, answer):
+            self.answer = answer
+
+        def correct(self, policy, iteration):
+            return self.answer
+
+    via = ViaPoint(0.5, [0.3] * 7, 1e-4)
+    for answer, got in [(None, "NoneType"), (via, "ViaPoint"), (3, "int")]:
+        with pytest.raises(TypeError, match=r"the result of Forgetful\.correct\(policy, 1\) must "
+                                            r"be a sequence of ViaPoint \(an empty one for no "
+                                            rf"correction\), got {got}"):
+            small_search(teacher=Forgetful(answer)).run(1, progress=False)
+    # Any sequence is taken: a tuple of one via-point corrects as the list does.
+    assert small_search(teacher=Forgetful((via,))).run(1, progress=False)[-1]["corrections"] == 1
+    assert small_search(teacher=Forgetful(())).run(1, progress=False)[-1]["corrections"] == 0

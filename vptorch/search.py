@@ -30,6 +30,7 @@ from typing import cast
 import torch
 
 from ._checks import (
+    as_list,
     as_options,
     as_task_rewards,
     call_unmodifying,
@@ -447,8 +448,10 @@ class PolicySearch:
         """The updated policy ``new`` after the teacher's corrections (``condition(new,
         corrections)``), made the search's policy: ``(policy, corrections, reward before
         them or None)``."""
-        corrections = [] if self.teacher is None else list(
-            self.teacher.correct(new, self.iteration))
+        corrections = [] if self.teacher is None else as_list(  # None: "not iterable"
+            self.teacher.correct(new, self.iteration),
+            f"the result of {type(self.teacher).__name__}.correct(policy, {self.iteration})",
+            "ViaPoint (an empty one for no correction)")
         before_corrections = None
         if corrections:
             self.policy = new
