@@ -1,6 +1,8 @@
 """The correction prior (vptorch.corrections) against its derivation, computed independently
 in NumPy: the radius it meets, where it widens, what it leaves alone."""
 
+import math
+
 import numpy as np
 import pytest
 import torch
@@ -111,6 +113,26 @@ def test_the_factor_matches_a_brute_force_scan():
     assert coarse[max(first - 1, 0)] <= lam <= coarse[first]
     assert float(r @ torch.linalg.solve((1 + lam) * V + torch.diag(noise), r)) == \
         pytest.approx(target, rel=1e-9)
+
+
+def test_widen_is_named_and_a_radius_beyond_float_range_widens_nothing():
+    """``widen=0`` said "radius must be …" (widen_for's name for it), and ``widen=1e300``
+    raised Python's bare OverflowError (34, 'Numerical result out of range') from ρ²: such
+    a radius holds every correction already, so the policy is conditioned as it is."""
+    prior = DMPPolicy.from_prior(DMP(2, 5), goal_variance=1.0, weight_variance=10.0,
+                                 y0=torch.zeros(2, dtype=torch.float64))
+    far = [ViaPoint(0.5, [30.0, 20.0], 1e-4)]  # far outside the prior: ρ = 1 widens it
+    for bad, error in [(0.0, ValueError), (-1.0, ValueError), (math.nan, ValueError),
+                       ("2", TypeError)]:
+        with pytest.raises(error, match="widen must be"):
+            prior.condition(far, widen=bad)
+    plain = prior.condition(far)
+    assert not torch.equal(prior.condition(far, widen=1.0).covariance_matrix,
+                           plain.covariance_matrix)
+    for radius in (1e300, 1e154):  # ρ² overflows; ρ² just fits
+        wide = prior.condition(far, widen=radius)
+        assert torch.equal(wide.mean, plain.mean)
+        assert torch.equal(wide.covariance_matrix, plain.covariance_matrix)
 
 
 def test_widening_cannot_reach_an_output_the_parameters_do_not_move():

@@ -70,6 +70,8 @@ the linearised model, and the conditioning that follows is the iterated one of
 
 from __future__ import annotations
 
+import math
+
 import torch
 
 from ._checks import check_finite, check_positive
@@ -122,7 +124,10 @@ def widening_factor(residual: torch.Tensor, V: torch.Tensor, noise: torch.Tensor
         return float(residual @ torch.linalg.solve((1 + lam) * V + torch.diag(noise),
                                                    residual))
 
-    target = radius**2 * residual.shape[0]
+    try:
+        target = radius**2 * residual.shape[0]
+    except OverflowError:  # ρ = 1e300: every distance is within it (no widening)
+        target = math.inf
     if distance2(0.0) <= target:
         return 0.0
     hi = 1.0

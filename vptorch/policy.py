@@ -233,8 +233,8 @@ class DMPPolicy(LinearGaussian):
             raise ValueError("give one correction prior: widen= or deform=, not both")
         check_exploration(deform_exploration, "deform_exploration",
                           requires=None if deform is not None else "deform=")
-        if widen is not None:
-            return widen_for(self, via_points, widen)
+        if widen is not None:  # named as the caller wrote it, not as widen_for's radius
+            return widen_for(self, via_points, check_positive(widen, "widen"))
         if deform is not None:
             return deform_for(self, via_points, deform, exploration=deform_exploration)
         return self
