@@ -226,11 +226,13 @@ class DMP:
         """
         if not isinstance(other, DMP):
             raise TypeError(f"other must be a DMP, got {type(other).__name__}")
-        found = [f"{k}: {getattr(self, k)!r} vs {getattr(other, k)!r}"
-                 for k in self._STATE_KEYS[:7] if getattr(self, k) != getattr(other, k)]
-        for name, ours, theirs in (("centers", self._centers, other._centers),
-                                   ("widths", self._widths, other._widths)):
-            if ours.shape != theirs.shape:
+        found = []
+        for name in self._STATE_KEYS:  # what state_dict stores is what defines the maps
+            ours, theirs = getattr(self, name), getattr(other, name)
+            if not isinstance(ours, torch.Tensor):
+                if ours != theirs:
+                    found.append(f"{name}: {ours!r} vs {theirs!r}")
+            elif ours.shape != theirs.shape:
                 found.append(f"{name}: {ours.numel()} vs {theirs.numel()} entries")
             elif not torch.equal(ours, theirs):
                 unequal = (ours != theirs).nonzero().flatten().tolist()

@@ -528,7 +528,8 @@ class PolicySearch:
                             f"{type(desc).__name__}")
         if iterations > 2**53:  # beyond a float's integers: a unit mistake, not a budget
             raise ValueError(f"iterations must be at most 2**53, got {iterations}")
-        if checkpoint is not None and Path(checkpoint).exists():
+        resuming = checkpoint is not None and Path(checkpoint).exists()
+        if resuming and checkpoint is not None:  # (the second test for the type checker)
             self.load(checkpoint)
             if self.iteration > iterations:
                 warnings.warn(f"checkpoint {checkpoint} already holds {self.iteration} "
@@ -537,8 +538,7 @@ class PolicySearch:
         if not self.history:  # iteration 0: the initial (conditioned) policy
             self.history.append({"iteration": 0, "samples": 0, "reward": self.mean_reward(),
                                  "corrections": 0})
-        if checkpoint is not None and self.iteration < iterations and not Path(
-                checkpoint).exists():
+        if checkpoint is not None and not resuming and self.iteration < iterations:
             self.save(checkpoint)  # a path that cannot be written fails now, not a trial later
         from tqdm.auto import tqdm  # only for runs: it costs a tenth of a second to import
 
