@@ -32,6 +32,8 @@ ROOT = Path(__file__).resolve().parent.parent
 
 #: (file, text, mutant text, tests that must fail with the mutant)
 MUTANTS = [
+    ('train/plot.py', '        fig.suptitle(f"{title}: {prior}" if prior else title)', '        fig.suptitle(f"{title}{prior}")', 'tests/test_train_scripts.py'),
+    ('train/plot.py', 'f"{prior + \'; \' if prior else \'\'}reward', 'f"{prior}reward', 'tests/test_train_scripts.py'),
     ('vptorch/corrections.py', '    except OverflowError:  # ρ = 1e300', '    except ZeroDivisionError:  # ρ = 1e300', 'tests/test_corrections.py'),
     ('vptorch/policy.py', 'return widen_for(self, via_points, check_positive(widen, "widen"))', 'return widen_for(self, via_points, widen)', 'tests/test_corrections.py'),
     ('vptorch/search.py', '            "ViaPoint (an empty one for no correction)")', '            "ViaPoint")', 'tests/test_search.py'),

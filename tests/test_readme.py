@@ -36,3 +36,48 @@ def test_snippet_runs_alone(source, snippet, tmp_path):
                           text=True, timeout=300)
     assert done.returncode == 0, done.stderr[-2000:]
     assert not list(tmp_path.glob("results")), "a snippet must not write into results/"
+
+
+def _final_cost(entry) -> float:
+    """The cost of the mean at the end, averaged over trials (the tables' figure)."""
+    return -sum(curve[-1] for curve in entry["rewards"]) / len(entry["rewards"])
+
+
+def test_the_matched_budget_table_names_the_best_methods_of_the_stored_runs():
+    """The README's table of every method at matched budgets, recomputed from
+    ``results/reference/policy_search*.json``: its CMA-ES costs, and which method is best
+    without and with the teacher's via-points (it named PI^BB best without them on the
+    letters, 4.41, where REPS's cost is 2.67)."""
+    import json
+
+    reference = README.parent / "results" / "reference"
+    tasks = {}
+    for name in ("policy_search.json", "policy_search_envs.json"):
+        tasks |= json.loads((reference / name).read_text())["tasks"]
+    names = {"reps": "REPS", "reps_kl": "REPS-KL", "cmaes": "CMA-ES", "pibb": "PI^BB",
+             "creps": "C-REPS", "creps_kl": "C-REPS-KL"}
+    table = README.read_text().split("Every method at matched budgets")[1]
+    rows = {"dmpbbo via-point": ["viapoint_1d", "viapoint_2d"], "letters": ["letters"],
+            "insertion": ["insertion"], "contextual sphere": ["contextual_sphere"]}
+    for label, keys in rows.items():
+        line = next(row for row in table.splitlines() if row.startswith(f"| {label}"))
+        _, cmaes, without, with_ = (cell.strip() for cell in line.strip("|").split("|"))
+        numbers = [float(x) for x in re.findall(r"\d+\.\d+", cmaes.split("(")[0])]
+        assert numbers == [float(f"{_final_cost(tasks[k]['methods']['cmaes']):.3g}")
+                           for k in keys], label
+        for cell, teacher in ((without, False), (with_, True)):
+            best = {}  # per task of the row: its best method's name and cost
+            for k in keys:
+                costs = {m: _final_cost(e) for m, e in tasks[k]["methods"].items()
+                         if m.endswith("+via_points") == teacher}
+                if costs:
+                    best[k] = min(costs, key=costs.get), min(costs.values())
+            if not best:
+                assert cell.startswith("no teacher"), label
+                continue
+            for k, (method, _) in best.items():
+                shown = names[method.removesuffix("+via_points")] + ("+vp" if teacher else "")
+                assert cell.split()[0] == shown, (label, k, cell, method)
+            values = [float(x) for x in re.findall(r"\d+\.\d+", cell.split("(")[0])]
+            if values:  # the best's cost, one per task of the row
+                assert values == [float(f"{cost:.3g}") for _, cost in best.values()], label

@@ -861,3 +861,39 @@ def test_the_multimodal_demonstrations_pass_both_sides_and_their_imitation_avera
     imitation = mean_matrix[:, 0]
     assert abs(task.offset(imitation).item()) < 0.05  # their average: through the disc
     assert task(imitation[None]).item() < task(demos).median().item() - 10.0
+
+
+def test_late_figures_titles_read_as_sentences(tmp_path, monkeypatch):
+    """Each late-via-point figure's titles, for every correction prior of the stored runs: the
+    prior joined to the rest with its punctuation (the words figure's title read "(trial
+    0)deformed first, the posterior's exploration;")."""
+    plot = load("plot")
+    titles = {}
+    save = plot._save
+
+    def recording(fig, stem, suffix, **kwargs):
+        texts = [fig._suptitle.get_text()] if fig._suptitle else []
+        titles[stem.name + suffix] = texts + [ax.get_title() for ax in fig.axes]
+        return save(fig, stem, suffix, **kwargs)
+
+    monkeypatch.setattr(plot, "_save", recording)
+    priors = {}
+    for name in ("letters_late_distance", "letters_late_distance_widened",
+                 "letters_late_distance_deformed", "letters_late_distance_deformed_posterior"):
+        results = json.loads((REFERENCE / f"{name}.json").read_text())
+        priors[name] = results["config"].get("late_prior")
+        plot.plot_late(results, tmp_path / name)
+    assert priors["letters_late_distance_deformed_posterior"] == "deformed-posterior"
+    words = {k: v[0] for k, v in titles.items() if k.endswith("_words.png")}
+    assert words["letters_late_distance_words.png"] == (
+        "The final mean policy of every method (trial 0)")
+    assert words["letters_late_distance_deformed_posterior_words.png"] == (
+        "The final mean policy of every method (trial 0): deformed first, the posterior's "
+        "exploration")
+    assert titles["letters_late_distance_widened_fig6.png"][0].endswith(
+        "widened first (ρ = 0.5); reward 'distance'")
+    assert titles["letters_late_distance_fig6.png"][0].endswith(
+        "after k iterations\nreward 'distance'")
+    for name, texts in titles.items():
+        for text in texts:
+            assert not text.rstrip().endswith((";", ",")), (name, text)

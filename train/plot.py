@@ -135,12 +135,12 @@ def plot_late(results: dict, stem: Path) -> list[Path]:
     labels |= {"all_at_start": "all at start", "half_only": "half only, never the rest"}
     _curves(ax, results, names, labels)
     config = results.get("config", {})
-    prior = {"widened": f"widened first (ρ = {config.get('late_radius')}); ",
-             "deformed": "deformed first; ",
-             "deformed-posterior": "deformed first, the posterior's exploration; ",
+    prior = {"widened": f"widened first (ρ = {config.get('late_radius')})",
+             "deformed": "deformed first",
+             "deformed-posterior": "deformed first, the posterior's exploration",
              }.get(config.get("late_prior"), "")
     ax.set_title("Fig 6: the rest of the via-points added after k iterations\n"
-                 f"{prior}reward '{config.get('reward', 'paper')}'")
+                 f"{prior + '; ' if prior else ''}reward '{config.get('reward', 'paper')}'")
     # Below the axes, in two columns: inside, it covers the late curves' jumps.
     ax.legend(loc="upper left", bbox_to_anchor=(0.0, -0.12), fontsize=8, frameon=False,
               ncol=2)
@@ -160,7 +160,8 @@ def plot_late(results: dict, stem: Path) -> list[Path]:
             ax.plot(path[:, 0], path[:, 1], color=COLORS[0], lw=1.2)
         for ax in axes.flat[len(finals):]:
             ax.axis("off")
-        fig.suptitle(f"The final mean policy of every method (trial 0){prior}")
+        title = "The final mean policy of every method (trial 0)"
+        fig.suptitle(f"{title}: {prior}" if prior else title)
         written.append(_save(fig, stem, "_words.png"))
     return written
 
