@@ -109,3 +109,17 @@ def test_ray_run_equals_the_serial_run(tmp_path, ray_cluster):
     assert timeless(on_ray) == timeless(serial)
     assert timeless(json.loads((tmp_path / "ray.json").read_text())) == \
         timeless(json.loads((tmp_path / "serial.json").read_text()))
+
+
+def test_the_stored_tables_are_those_of_the_stored_runs():
+    """``results/reference/policy_search*.md`` is the suite's table of the JSON beside it,
+    and benchmarks/README.md quotes each of its rows as it is."""
+    suite = load_suite()
+    quoted = (ROOT / "benchmarks" / "README.md").read_text().splitlines()
+    for name in ("policy_search", "policy_search_envs"):
+        stored = ROOT / "results" / "reference" / name
+        results = json.loads(stored.with_suffix(".json").read_text())
+        table = suite.table(results)
+        assert stored.with_suffix(".md").read_text().startswith(table + "\n"), name
+        rows = table.splitlines()[2:]
+        assert rows and all(row in quoted for row in rows), name

@@ -81,3 +81,56 @@ def test_the_matched_budget_table_names_the_best_methods_of_the_stored_runs():
             values = [float(x) for x in re.findall(r"\d+\.\d+", cell.split("(")[0])]
             if values:  # the best's cost, one per task of the row
                 assert values == [float(f"{cost:.3g}") for _, cost in best.values()], label
+
+
+def _stored(name: str) -> dict:
+    import json
+
+    return json.loads((README.parent / "results" / "reference" / f"{name}.json").read_text())
+
+
+def _num(x: float, digits: int) -> str:
+    """As the README writes it: a real minus sign."""
+    return f"{x:.{digits}f}".replace("-", "−")
+
+
+def _mean(values) -> float:
+    return sum(values) / len(values)
+
+
+def test_the_results_table_gives_the_stored_runs_figures():
+    """The README's results table, phrase by phrase, rebuilt from the reference JSONs it
+    names: a rerun of one of them that moves a figure fails here until the README says so."""
+    phrases = []
+    for name, prefix, unit in (("letters", "via-points ", ""), ("letters_distance", "", " px")):
+        methods = _stored(name)["methods"]
+        ours = methods["via_points"]["rewards"]
+        theirs = [curve[-1] for curve in methods["demonstration"]["rewards"]]
+        wins = _mean([a[-1] > b for a, b in zip(ours, theirs, strict=True)])
+        iou = _mean(methods["via_points"]["final_iou"])
+        phrases.append(f"{prefix}{_num(_mean([c[0] for c in ours]), 2)} → "
+                       f"{_num(_mean([c[-1] for c in ours]), 2)}{unit}, win {100 * wins:.0f} %, "
+                       f"IoU {iou:.2f}")
+    iou = _mean(_stored("letters_distance_pibb_30it_seeds300")["methods"]["via_points"]
+                ["final_iou"])
+    phrases.append(f"(PI^BB for 30 iterations: {iou:.3f})")
+    for name, label in (("letters_late", "final gain"), ("letters_late_distance", "|")):
+        gains = _stored(name)["gains"]
+        phrases.append(f"{label} " + ", ".join(
+            f"{gains[f'late_{k}']['final_gain']:+.1f}".replace("-", "−") for k in (1, 3, 6, 9)))
+    for name, method, label in (("insertion_cartesian_seeds300", "via_points", "peg down)"),
+                                ("insertion_cartesian_seeds300", "via_points_position",
+                                 "tip position only"),
+                                ("insertion_joint_seeds300", "via_points", "joint via-point")):
+        distance = sorted(_stored(name)["methods"][method]["final_distance"])
+        within = sum(d < 0.02 for d in distance)
+        median = 100 * (distance[len(distance) // 2 - 1] + distance[len(distance) // 2]) / 2
+        phrases.append(f"{label} {within} / {len(distance)}" + (" within 2 cm, median" if
+                                                                "peg" in label else ",")
+                       + f" {median:.2f} cm")
+    goals = _stored("multimodal")["goals"]
+    phrases.append(f"both kept in {100 * goals['mixture_keeps_both_solutions']:.0f} % of 20 "
+                   "trials")
+    text = README.read_text()
+    for phrase in phrases:
+        assert phrase in text, phrase
