@@ -134,3 +134,119 @@ def test_the_results_table_gives_the_stored_runs_figures():
     text = README.read_text()
     for phrase in phrases:
         assert phrase in text, phrase
+
+
+def test_the_late_via_point_table_gives_the_stored_runs_gains():
+    """docs/results.md's table of late via-points: each row's final gains at k = 1, 3, 6, 9
+    (and with the distance reward the final IoU), from the JSON the row names (it gave
+    +2.19 and +1.73 for the exact posterior, whose runs give +2.18 and +1.72)."""
+    text = RESULTS.read_text()
+    table = text[text.index("| late via-points after k = | 1 | 3 | 6 | 9 |"):]
+    rows = [row for row in table.split("\n\n")[0].splitlines()[2:]]
+    assert len(rows) == 9
+    for row in rows:
+        stem = re.search(r"`(?:…_|)(letters_late\w*?|\w+?)\.json`", row).group(1)
+        name = stem if stem.startswith("letters_late") else f"letters_late_{stem}"
+        results = _stored(name)
+        cells = []
+        for k in (1, 3, 6, 9):
+            cell = f"{results['gains'][f'late_{k}']['final_gain']:+.2f}".replace("-", "−")
+            if "distance" in name:
+                iou = _mean(results["methods"][f"late_{k}"]["final_iou"])
+                cell += f" ({'IoU ' if k == 1 and name.endswith('distance') else ''}{iou:.2f})"
+            cells.append(cell)
+        shown = [cell.strip().strip("*") for cell in row.strip("|").split("|")[1:]]
+        assert shown == cells, (name, shown, cells)
+
+
+def test_the_timing_table_gives_the_stored_runs_rewards():
+    """docs/results.md's table of via-points whose time the teacher does not know: each S's
+    rewards and IoUs, and the uncertain variant's wins, from ``letters_distance_timing_*``
+    (it gave −3.47 for S = 0.02's start, −3.465 in the run)."""
+    text = RESULTS.read_text()
+    table = text[text.index("| S | via-points, time stated uncertain |"):].split("\n\n")[0]
+    rows = table.splitlines()[2:]
+    assert [row.split("|")[1].strip() for row in rows] == ["0", "0.005", "0.01", "0.02", "0.05"]
+
+    def moves(entry):
+        curves = entry["rewards"]
+        return (f"{_num(_mean([c[0] for c in curves]), 2)} → "
+                f"{_num(_mean([c[-1] for c in curves]), 2)}")
+
+    for row in rows:
+        s = row.split("|")[1].strip()
+        methods = _stored(f"letters_distance_timing_{s.replace('.', '')}")["methods"]
+        cells = [cell.strip().replace("*", "") for cell in row.strip("|").split("|")[1:]]
+        uncertain = methods["via_points"]
+        assert cells[0].startswith(moves(uncertain)), (s, cells[0])
+        assert cells[0].endswith(f"{_mean(uncertain['final_iou']):.2f})"), (s, cells[0])
+        if "via_points_fixed_time" in methods:
+            exact = methods["via_points_fixed_time"]
+            assert cells[1] == f"{moves(exact)} ({_mean(exact['final_iou']):.2f})", (s, cells[1])
+        demonstration = [c[-1] for c in methods["demonstration"]["rewards"]]
+        wins = _mean([a[-1] > b for a, b in zip(uncertain["rewards"], demonstration,
+                                                 strict=True)])
+        assert cells[3] == f"{100 * wins:.0f} %", (s, cells[3])
+
+
+def _signed(x: float) -> str:
+    return f"{x:+.2f}".replace("-", "−")
+
+
+def test_the_paper_reward_rows_give_the_stored_runs_figures():
+    """docs/results.md's rows for the paper's reward (letters, late via-points), rebuilt from
+    the JSONs they name: rewards with their spread, wins, and the late jumps with their
+    margins over ``half_only`` (they gave −5.39, +10.44 and +8.80 where the runs give −5.40,
+    +10.43 and +8.79)."""
+    text = RESULTS.read_text()
+    for name in ("letters", "letters_ink", "letters_klbound"):
+        methods = _stored(name)["methods"]
+        parts = []
+        for method, label in (("via_points", "via-points"), ("demonstration", "demonstration")):
+            curves = methods[method]["rewards"]
+            finals = [c[-1] for c in curves]
+            spread = (_mean([(f - _mean(finals)) ** 2 for f in finals])) ** 0.5
+            parts.append(f"{label} {_num(_mean([c[0] for c in curves]), 2)} → "
+                         f"{_num(_mean(finals), 2)} ± {spread:.2f}")
+        row = next(line for line in text.splitlines() if f"(`{name}.json`" in line)
+        assert ", ".join(parts) in row, (name, parts)
+        demonstration = [c[-1] for c in methods["demonstration"]["rewards"]]
+        wins = _mean([a[-1] > b for a, b in zip(methods["via_points"]["rewards"],
+                                                 demonstration, strict=True)])
+        assert f"via-points win {100 * wins:.0f} %" in row, name
+    for name, lead in (("letters_late", "iterations: "), ("letters_late_klbound", "jumps "),
+                       ("letters_late_ink_klbound", "jumps ")):
+        gains = _stored(name)["gains"]
+        row = next(line for line in text.splitlines() if f"(`{name}.json`" in line)
+        jumps = ", ".join(_signed(gains[f"late_{k}"]["jump"]) for k in (1, 3, 6, 9))
+        assert lead + jumps in row, (name, jumps)
+        if "half_only" in row:
+            margins = ", ".join(_signed(gains[f"late_{k}"]["over_half_only"])
+                                for k in (1, 3, 6, 9))
+            assert margins in row, (name, margins)
+
+
+def test_the_insertion_rows_give_the_stored_runs_distances():
+    """docs/results.md's insertion rows: trials within 2 cm, the median and farthest final
+    distance and the final reward's mean ± std, from the JSONs they name."""
+    text = RESULTS.read_text()
+    rows = {"insertion": ["via_points", "no_via_points"], "insertion_seeds200": ["via_points"],
+            "insertion_cartesian_seeds300": ["via_points", "via_points_position",
+                                             "no_via_points"],
+            "insertion_joint_seeds300": ["via_points"]}
+    for name, methods in rows.items():
+        row = next(line for line in text.splitlines() if f"(`{name}.json`" in line)
+        for method in methods:
+            entry = _stored(name)["methods"][method]
+            cm = sorted(100 * d for d in entry["final_distance"])
+            median = (cm[len(cm) // 2 - 1] + cm[len(cm) // 2]) / 2
+            finals = [c[-1] for c in entry["rewards"]]
+            spread = (_mean([(f - _mean(finals)) ** 2 for f in finals])) ** 0.5
+            within = sum(d < 2 for d in cm)
+            assert f"{within} / {len(cm)}" in row, (name, method, within)
+            assert f"median {median:.2f} cm" in row, (name, method, median)
+            assert f"{_num(_mean(finals), 2)} ± {spread:.2f}" in row, (name, method)
+            if method == "via_points" and within < len(cm):
+                assert f"at {cm[-1]:.2f} cm" in row or f"farthest {cm[-1]:.2f} cm" in row
+            elif method != "no_via_points":
+                assert f"farthest {cm[-1]:.2f} cm" in row, (name, method, cm[-1])
