@@ -32,6 +32,8 @@ ROOT = Path(__file__).resolve().parent.parent
 
 #: (file, text, mutant text, tests that must fail with the mutant)
 MUTANTS = [
+    ('train/letters_contextual.py', '{worse if change > 0 else better}', '{better if change > 0 else worse}', 'tests/test_train_scripts.py'),
+    ('train/letters.py', 'if reach[0] == 0', 'if reach[0] == -1', 'tests/test_train_scripts.py'),
     ('train/plot.py', '        fig.suptitle(f"{title}: {prior}" if prior else title)', '        fig.suptitle(f"{title}{prior}")', 'tests/test_train_scripts.py'),
     ('train/plot.py', 'f"{prior + \'; \' if prior else \'\'}reward', 'f"{prior}reward', 'tests/test_train_scripts.py'),
     ('vptorch/corrections.py', '    except OverflowError:  # ρ = 1e300', '    except ZeroDivisionError:  # ρ = 1e300', 'tests/test_corrections.py'),

@@ -64,11 +64,19 @@ def check_results(path, experiment, methods, samples=30):
     return results
 
 
-def test_letters_script_runs_plots_and_resumes(tmp_path):
+def test_letters_script_runs_plots_and_resumes(tmp_path, capsys):
     out = tmp_path / "letters.json"
     module = load("letters")
     module.main(["--out", str(out), *TINY])
     results = check_results(out, "letters", ["via_points", "demonstration"])
+    # When the via-points' mean curve first reaches the demonstration's final mean reward,
+    # said in words ("after 0 samples" where it starts above it).
+    via = np.mean(results["methods"]["via_points"]["rewards"], 0)
+    goal = np.mean([c[-1] for c in results["methods"]["demonstration"]["rewards"]])
+    first = next((i for i, r in enumerate(via) if r >= goal), None)
+    when = ("never" if first is None else "from the start (0 samples)" if first == 0 else
+            f"after {results['methods']['via_points']['samples'][first]} samples")
+    assert f"reach the demonstration's final mean reward {when}\n" in capsys.readouterr().out
     assert (tmp_path / "letters_fig3.png").exists() and (tmp_path / "letters_fig4.png").exists()
     seconds = results["seconds"]
     again = module.main(["--out", str(out), *TINY, "--no-plot"])  # nothing left to run
@@ -190,7 +198,7 @@ def test_the_insertion_corrections_miss_is_measured_at_its_time_by_mujoco():
     assert 0.05 < expected < 0.07  # at the via-point 3 cm over the lid: 6 cm above it
 
 
-def test_letters_contextual_script(tmp_path):
+def test_letters_contextual_script(tmp_path, capsys):
     out = tmp_path / "ctx.json"
     load("letters_contextual").main(["--out", str(out), *TINY, "--evaluation-contexts", "4",
                                      "--contextual-samples", "60", "--kl-bound", "4",
@@ -210,6 +218,13 @@ def test_letters_contextual_script(tmp_path):
     assert methods["contextual_reps"]["final_iou"] == pytest.approx(iou.mean(1), rel=1e-12)
     assert goals["final_iou"] == pytest.approx(iou.mean(), rel=1e-12)
     assert goals["share_of_contexts_iou_0.6"] == np.mean(iou >= 0.6)
+    # What it prints says which way each figure goes (it said "+30% of the single-context
+    # curve's" for a final reward 30 % below it).
+    gap, change = ctx[-1] / single[-1] - 1, ctx[-1] / ctx[0] - 1
+    printed = capsys.readouterr().out
+    assert (f"{abs(change):.0%} {'worse' if change > 0 else 'better'} than its initial mean; "
+            f"{abs(gap):.0%} {'below' if gap > 0 else 'above'} the single-context curve's "
+            f"{single[-1]:.4g}") in printed
 
 
 def test_a_results_images_rows_read_back_as_the_image():

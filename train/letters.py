@@ -137,8 +137,9 @@ def report(results: dict) -> None:
     print(f"via-points beat the demonstration at {samples[-1]} samples in {wins:.0%} of "
           f"{n} trials (paired by seed)")
     reach = np.nonzero(via.mean(0) >= demo[:, -1].mean())[0]
-    when = f"{samples[reach[0]]} samples" if len(reach) else "never"
-    print(f"via-points reach the demonstration's final mean reward after {when}")
+    when = ("never" if not len(reach) else "from the start (0 samples)" if reach[0] == 0
+            else f"after {samples[reach[0]]} samples")
+    print(f"via-points reach the demonstration's final mean reward {when}")
     for name in methods:
         print(f"{name:>16}: final IoU with the word {np.mean(methods[name]['final_iou']):.3f}")
 

@@ -77,6 +77,13 @@ def iou_at_contexts(task: LetterTask, policy, contexts: torch.Tensor) -> list[fl
     return task.iou(contexts @ policy.mean_matrix.mT, contexts).tolist()
 
 
+def _relative(change: float, worse: str, better: str) -> str:
+    """``change``, a relative change of a cost (the negated reward: > 0 is worse), in words:
+    "30% below" rather than "+30% of" (the letters' rewards are negative, so their ratio
+    minus one has the cost's sign)."""
+    return f"{abs(change):.0%} {worse if change > 0 else better}"
+
+
 def main(argv=None) -> dict:
     args = common.parse(build_parser(), argv)
     config = {k: v for k, v in vars(args).items() if k not in ("out", "fresh", "no_plot")}
@@ -153,9 +160,11 @@ def main(argv=None) -> dict:
                         "episodes": episodes, "final_iou": float(iou.mean()),
                         "share_of_contexts_iou_0.6": float((iou >= 0.6).mean())}
     common.save(out, results)
-    print(f"contextual REPS improves its initial mean reward by {improvement:.0%}; its final "
-          f"reward is {gap:+.0%} of the single-context curve's (episodes: "
-          f"{episodes['contextual_reps']} contextual, {episodes['single_context']} single)")
+    print(f"contextual REPS: {ctx[0]:.4g} -> {ctx[-1]:.4g}, "
+          f"{_relative(-improvement, 'worse', 'better')} than its initial mean; "
+          f"{_relative(gap, 'below', 'above')} the single-context curve's {single[-1]:.4g} "
+          f"(episodes: {episodes['contextual_reps']} contextual, "
+          f"{episodes['single_context']} single)")
     for name, entry in results["methods"].items():
         print(f"{name:>16}: IoU with the word {np.mean(entry['initial_iou']):.3f} -> "
               f"{np.mean(entry['final_iou']):.3f}")
