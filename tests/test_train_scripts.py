@@ -857,6 +857,13 @@ def test_the_multimodal_goals_count_what_they_say():
     assert out["via_point_upper_weight_min"] == 0.98
     assert out["via_point_upper_weight_0.99_share"] == 2 / 3
     assert out["lower_components_updated_after_via_point"] == 1 / 3
+    # What the script prints of them, each share beside what it counts.
+    shown = {**out, "single_ends_in_the_obstacle": 0.75}  # unlike the 0.5 between the modes
+    lines = [line.strip() for line in load("multimodal").report(shown, 4).splitlines()]
+    assert lines[0] == "over 4 trials:"
+    assert lines[2].split() == ["REPS:", "50%", "(75%)"]  # between the modes (in the disc)
+    assert lines[3] == "the mixture keeps both solutions: 25%"
+    assert lines[-1].split() == ["at", "t", "=", "0.5:", "67%", "(0.980;", "33%)"]
 
 
 def test_the_multimodal_demonstrations_pass_both_sides_and_their_imitation_averages_them():
@@ -912,3 +919,14 @@ def test_late_figures_titles_read_as_sentences(tmp_path, monkeypatch):
     for name, texts in titles.items():
         for text in texts:
             assert not text.rstrip().endswith((";", ",")), (name, text)
+
+
+def test_the_summary_lines_up_under_long_method_names():
+    """Each method's line has its rewards in the same columns, whatever its name's length
+    (``mixture_window_via_point_fallback`` pushed its line 17 characters right)."""
+    entry = {"rewards": [[-2.0, -1.0], [-3.0, -1.5]]}
+    text = load("common").summary({"methods": {"single": entry,
+                                               "mixture_window_via_point_fallback": entry}})
+    first, second = text.splitlines()
+    assert first.index(": initial") == second.index(": initial") == 33
+    assert first.split(": ")[1] == second.split(": ")[1]

@@ -529,9 +529,10 @@ def summary(results: dict, *, at_samples: int | None = None) -> str:
     import numpy as np
 
     lines = []
+    width = max([16, *map(len, results["methods"])])  # the columns line up under any name
     for name, entry in results["methods"].items():
         R = np.asarray(entry["rewards"])
-        line = (f"{name:>16}: initial {R[:, 0].mean():10.4g}   final {R[:, -1].mean():10.4g} "
+        line = (f"{name:>{width}}: initial {R[:, 0].mean():10.4g}   final {R[:, -1].mean():10.4g} "
                 f"± {R[:, -1].std():.3g}   ({len(R)} trials)")
         if at_samples is not None:
             samples = np.asarray(entry["samples"])

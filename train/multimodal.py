@@ -165,8 +165,7 @@ def main(argv=None) -> dict:
                          "duration": task.dmp.duration}
     common.save(out, results)
     print(common.summary(results))
-    for key, value in results["goals"].items():
-        print(f"{key}: {value}")
+    print(report(results["goals"], args.trials))
     common.write_figures(out, args)
     return results
 
@@ -226,6 +225,37 @@ def goals(results: dict, prior_reward: float, radius: float) -> dict:
         out[f"lower_components_updated_after_via_point{suffix}"] = float(np.mean(
             m[name]["lower_updated_after_via_point"]))
     return out
+
+
+SINGLE = {"single": "REPS", "single_pibb": "PI^BB", "single_cmaes": "pycma's CMA-ES",
+          "single_demonstrations": "REPS from both demonstrations"}
+TAUGHT = {"": "at t = 0.5", "_fallback": "at t = 0.5, the prior as fallback",
+          "_window": "t in [0.2, 0.8]",
+          "_window_fallback": "t in [0.2, 0.8], the prior as fallback"}
+
+
+def report(goals: dict, trials: int) -> str:
+    """The measures of :func:`goals` as a person reads them: what each share counts."""
+    singles = [(label, f"{goals[f'{name}_ends_between_the_modes']:.0%} "
+                       f"({goals[f'{name}_ends_in_the_obstacle']:.0%})")
+               for name, label in SINGLE.items() if f"{name}_ends_between_the_modes" in goals]
+    taught = [(label, f"{goals[f'via_point_upper_weight_0.99_share{suffix}']:.0%} "
+                      f"({goals[f'via_point_upper_weight_min{suffix}']:.3f}; "
+                      f"{goals[f'lower_components_updated_after_via_point{suffix}']:.0%})")
+              for suffix, label in TAUGHT.items()
+              if f"via_point_upper_weight_min{suffix}" in goals]
+    width = max(len(label) for label, _ in singles + taught)
+    lines = [f"over {trials} trials:",
+             "  a single Gaussian ends between the modes (in brackets: in the disc or "
+             "grazing it):"]
+    lines += [f"    {label + ':':<{width + 1}} {value}" for label, value in singles]
+    lines.append(f"  the mixture keeps both solutions: {goals['mixture_keeps_both_solutions']:.0%}")
+    if taught:
+        lines.append("  the via-point moves >= 0.99 of the weight to the upper solution (in "
+                     "brackets: the least\n  upper weight; the trials where learning then "
+                     "moved a lower component):")
+        lines += [f"    {label + ':':<{width + 1}} {value}" for label, value in taught]
+    return "\n".join(lines)
 
 
 if __name__ == "__main__":
