@@ -33,7 +33,7 @@ ROOT = Path(__file__).resolve().parent.parent
 #: (file, text, mutant text, tests that must fail with the mutant)
 MUTANTS = [
     ('train/common.py', '    width = max([16, *map(len, results["methods"])])', '    width = 16', 'tests/test_train_scripts.py'),
-    ('train/multimodal.py', "f\"{goals[f'{name}_ends_in_the_obstacle']:.0%})\")", "f\"{goals[f'{name}_ends_between_the_modes']:.0%})\")", 'tests/test_train_scripts.py'),
+    ('train/multimodal.py', "f\"({goals[f'{name}_ends_in_the_obstacle']:.0%})\")", "f\"({goals[f'{name}_ends_between_the_modes']:.0%})\")", 'tests/test_train_scripts.py'),
     ('train/letters_contextual.py', '{worse if change > 0 else better}', '{better if change > 0 else worse}', 'tests/test_train_scripts.py'),
     ('train/letters.py', 'if reach[0] == 0', 'if reach[0] == -1', 'tests/test_train_scripts.py'),
     ('train/plot.py', '        fig.suptitle(f"{title}: {prior}" if prior else title)', '        fig.suptitle(f"{title}{prior}")', 'tests/test_train_scripts.py'),
