@@ -32,6 +32,13 @@ ROOT = Path(__file__).resolve().parent.parent
 
 #: (file, text, mutant text, tests that must fail with the mutant)
 MUTANTS = [
+    ('vptorch/envs/gaps.py', '        outside = ((self._offset(paths).abs() - self.gap_offset).abs()', '        outside = ((self._offset(paths) - self.gap_offset).abs()', 'tests/test_mixture.py'),
+    ('vptorch/envs/gaps.py', '                 + self.wall_weight * (outside / self.half_width).pow(2))', '                 + self.wall_weight * (outside / self.gap_offset).pow(2))', 'tests/test_mixture.py'),
+    ('vptorch/envs/gaps.py', '        if not self.half_width < self.gap_offset:', '        if not self.half_width < 2 * self.gap_offset:', 'tests/test_mixture.py'),
+    ('vptorch/methods.py', '        if self.learning_rate:', '        if True:', 'tests/test_methods.py'),
+    ('vptorch/methods.py', 'check_positive(learning_rate, "learning_rate", allow_zero=True)', 'check_positive(learning_rate, "learning_rate")', 'tests/test_methods.py'),
+    ('train/multimodal.py', '            np.abs(m[name]["offset_at_obstacle"]) < between))', '            np.abs(m[name]["offset_at_obstacle"]) < 2 * between))', 'tests/test_train_scripts.py'),
+    ('train/multimodal.py', '"between": 0.5 * task.gap_offset}', '"between": task.gap_offset}', 'tests/test_train_scripts.py'),
     ('train/common.py', '    width = max([16, *map(len, results["methods"])])', '    width = 16', 'tests/test_train_scripts.py'),
     ('train/multimodal.py', "f\"({goals[f'{name}_ends_in_the_obstacle']:.0%})\")", "f\"({goals[f'{name}_ends_between_the_modes']:.0%})\")", 'tests/test_train_scripts.py'),
     ('train/letters_contextual.py', '{worse if change > 0 else better}', '{better if change > 0 else worse}', 'tests/test_train_scripts.py'),

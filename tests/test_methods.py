@@ -119,6 +119,23 @@ def test_pibb_update_matches_its_formulas_in_numpy():
     assert (np.diag(cov) < floor).any() and (np.diag(cov) > floor).any()
 
 
+def test_pibb_with_a_zero_learning_rate_moves_the_mean_and_holds_the_exploration():
+    """λ = 0: the mean is PI^BB's weighted average (its formula in NumPy), the covariance the
+    policy's own, to its symmetrisation and Cholesky factor's rounding."""
+    prior, task, _ = small_problem()
+    theta = prior.sample((25,), generator=torch.Generator().manual_seed(1))
+    rewards = task(theta)
+    new = PIBB(eliteness=10.0, learning_rate=0.0, min_variance=0.0).update(prior, theta,
+                                                                           rewards)
+    cost = -rewards.numpy()
+    s = np.exp(-10.0 * (cost - cost.min()) / (cost.max() - cost.min()))
+    np.testing.assert_allclose(new.loc.numpy(), s @ theta.numpy() / s.sum(), rtol=1e-12,
+                               atol=1e-12)
+    np.testing.assert_allclose(new.covariance_matrix.numpy(), prior.covariance_matrix.numpy(),
+                               rtol=1e-12, atol=1e-12)
+    assert not np.allclose(new.loc.numpy(), prior.loc.numpy())
+
+
 def test_pibb_on_equal_rewards_weighs_every_episode_alike():
     """No spread to normalise by: 0 / 0 gave NaN weights. Every episode is as good, so the
     weights are uniform (its formulas in NumPy, as above)."""
@@ -232,8 +249,10 @@ def test_bad_combinations_are_refused():
     with pytest.raises(ValueError, match="not contextual"):
         PolicySearch(contextual, lambda th, c: -th.pow(2).sum(-1), samples=10,
                      contexts=lambda n, g: torch.ones(n, 2), method=CMAES())
-    with pytest.raises(ValueError, match="learning_rate"):
+    with pytest.raises(ValueError, match=r"learning_rate must be in \[0, 1\], got 1.5"):
         PIBB(learning_rate=1.5)
+    with pytest.raises(ValueError, match="learning_rate must be finite and >= 0"):
+        PIBB(learning_rate=-0.1)
     with pytest.raises(ValueError, match="eliteness"):
         PIBB(eliteness=0.0)
     # Python integers beyond float range are out of range, not an OverflowError.

@@ -352,13 +352,17 @@ def test_bad_mixtures_are_named():
         _ = mixture.mode
 
 
+def point_prior(task, weight_variance: float):
+    """A task of the point and the prior its experiment uses (train/multimodal.py)."""
+    return task, DMPPolicy.from_prior(task.dmp, goal_variance=0.01,
+                                      weight_variance=weight_variance, y0=task.y0,
+                                      goal_mean=[1.0, 0.0])
+
+
 def obstacle_prior():
     from vptorch.envs import ObstacleTask
 
-    task = ObstacleTask()
-    prior = DMPPolicy.from_prior(task.dmp, goal_variance=0.01, weight_variance=400.0,
-                                 y0=task.y0, goal_mean=[1.0, 0.0])
-    return task, prior
+    return point_prior(ObstacleTask(), 400.0)
 
 
 def test_the_obstacle_task_has_two_solutions_and_punishes_their_average():
@@ -398,6 +402,75 @@ def test_the_obstacle_reward_is_its_definition_on_the_ode_solution():
     sides = task.side(torch.stack(thetas[:5])).tolist()
     assert sides == [1.0, 1.0, 1.0, -1.0, -1.0]
     assert abs(task.offset(thetas[2]).item() - 0.01) < 0.005
+
+
+def gaps_prior():
+    from vptorch.envs import GapsTask
+
+    return point_prior(GapsTask(), 6400.0)
+
+
+def test_the_gaps_reward_is_its_definition_on_the_ode_solution():
+    """R = −(w_g ‖y(T) − g‖² + w_w (d / h)²), d the distance of the path's y at x = 0.5 (its
+    grid point nearest it) outside the nearer gap, counted case by case on paths integrated
+    from Eq. (1) (DOP853): in each gap, between them, beyond them, and a prior sample."""
+    task, prior = gaps_prior()
+    a, h = task.gap_offset, task.half_width
+    wanted = (0.1, 0.115, -0.09, 0.0, 0.05, -0.2, 0.3)
+    thetas = [prior.condition([ViaPoint(0.13, [0.5, y], 1e-8)]).mean for y in wanted]
+    thetas.append(prior.sample(generator=torch.Generator().manual_seed(0)))
+    rewards = task(torch.stack(thetas))
+    cases = []
+    for theta, reward in zip(thetas, rewards, strict=True):
+        y, _, _ = ode_solve(task.dmp, theta.numpy(), task.times.numpy(), task.y0.numpy(),
+                            np.zeros(2))
+        at = y[np.argmin(np.abs(y[:, 0] - 0.5)), 1]
+        if a - h <= at <= a + h or -a - h <= at <= -a + h:
+            d, case = 0.0, "in a gap"
+        elif -a + h < at < a - h:
+            d, case = (a - h) - abs(at), "between"
+        else:
+            d, case = abs(at) - (a + h), "beyond"
+        cases.append(case)
+        miss = np.sum((y[-1] - [1.0, 0.0]) ** 2)
+        expected = -(100.0 * miss + 10.0 * (d / h) ** 2)
+        assert float(reward) == pytest.approx(expected, rel=1e-8, abs=1e-10), (at, case)
+    assert cases[:7] == ["in a gap"] * 3 + ["between"] * 2 + ["beyond"] * 2
+    assert task.side(torch.stack(thetas[:3])).tolist() == [1.0, 1.0, -1.0]
+    assert task.gaps == [(a - h, a + h), (-a - h, -a + h)]
+
+
+def test_the_gaps_task_names_its_bad_settings():
+    from vptorch.envs import GapsTask
+
+    with pytest.raises(ValueError, match="half_width must be < gap_offset = 0.1"):
+        GapsTask(half_width=0.1)
+    with pytest.raises(ValueError, match="gap_offset must be finite and > 0"):
+        GapsTask(gap_offset=-0.1)
+    with pytest.raises(ValueError, match="the gaps task has no contexts"):
+        GapsTask()(torch.zeros(1, GapsTask().num_params), torch.ones(1, 2))
+
+
+def test_held_exploration_wider_than_the_gaps_stays_between_them_and_adapted_commits():
+    """The fixed point docs/results.md derives: PI^BB with its exploration held (the paths'
+    spread at the wall 0.15, above the gaps' spacing 0.1) keeps its mean between the gaps,
+    |y| < a / 2 at the wall; REPS, whose covariance shrinks, ends in a gap (seeds 7–9)."""
+    from vptorch import PolicySearch
+    from vptorch.methods import PIBB
+
+    task, prior = gaps_prior()
+    spread = task.offset(prior.sample((4000,), generator=torch.Generator().manual_seed(0)))
+    assert float(spread.std()) > task.gap_offset  # wider than the gaps' half-spacing
+    for seed in (7, 8, 9):
+        held = PolicySearch(prior, task, samples=100, method=PIBB(learning_rate=0.0),
+                            seed=seed)
+        held.run(15, progress=False)
+        assert abs(float(task.offset(held.policy.mean))) < task.gap_offset / 2
+        adapted = PolicySearch(prior, task, samples=100, epsilon=1.0, seed=seed,
+                               fit_options={"min_variance": 1e-6})
+        adapted.run(15, progress=False)
+        y = abs(float(task.offset(adapted.policy.mean)))
+        assert abs(y - task.gap_offset) <= task.half_width  # in one of the gaps
 
 
 def test_a_mixture_is_judged_and_watched_by_its_heaviest_component():

@@ -250,3 +250,41 @@ def test_the_insertion_rows_give_the_stored_runs_distances():
                 assert f"at {cm[-1]:.2f} cm" in row or f"farthest {cm[-1]:.2f} cm" in row
             elif method != "no_via_points":
                 assert f"farthest {cm[-1]:.2f} cm" in row, (name, method, cm[-1])
+
+
+def test_the_two_solution_tables_give_the_stored_runs_goals():
+    """docs/results.md's tables of the disc and the gaps, and the README's row: each single
+    Gaussian's share between the modes (and in the obstacle), the mixture's share keeping
+    both, and the via-point's shares, from the four multimodal JSONs."""
+    text = RESULTS.read_text()
+    readme = README.read_text()
+
+    def share(x: float) -> str:
+        return f"{100 * x:.0f} %"
+
+    for first, second, heading in (("multimodal", "multimodal_seeds300", "## Two solutions"),
+                                   ("multimodal_gaps", "multimodal_gaps_seeds500",
+                                    "## Two narrow solutions")):
+        section = text[text.index(heading):]
+        section = section[:section.index("\n## ", 1)]
+        g1, g2 = _stored(first)["goals"], _stored(second)["goals"]
+        row = next(line for line in section.splitlines()
+                   if line.startswith("| the mixture keeps both solutions"))
+        assert f"| {share(g1['mixture_keeps_both_solutions'])} | " \
+               f"{share(g2['mixture_keeps_both_solutions'])} |" in row, (first, row)
+        held = (f"held {share(g1['single_pibb_held_ends_between_the_modes'])} "
+                f"({share(g1['single_pibb_held_ends_in_the_obstacle'])})")
+        single = next(line for line in section.splitlines()
+                      if line.startswith("| a single Gaussian ends between the modes"))
+        assert held in single.replace("exploration held", "held"), (first, held)
+        for goals in (g1, g2):
+            assert (f"REPS {share(goals['single_ends_between_the_modes'])} "
+                    f"({share(goals['single_ends_in_the_obstacle'])})") in single or \
+                (f"| {share(goals['single_ends_between_the_modes'])} "
+                 f"({share(goals['single_ends_in_the_obstacle'])}), ") in single, first
+    gaps = _stored("multimodal_gaps")["goals"]
+    assert (f"exploration is held ends between them in "
+            f"{share(gaps['single_pibb_held_ends_between_the_modes'])}") in readme
+    assert f"the mixture keeps both in {share(gaps['mixture_keeps_both_solutions'])}" in readme
+    assert f"the fallback picks one in {share(gaps['via_point_upper_weight_0.99_share_fallback'])}" \
+        in readme

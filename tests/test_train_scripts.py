@@ -850,7 +850,7 @@ def test_the_multimodal_goals_count_what_they_say():
     taught = {"upper_weight_after_via_point": [0.995, 0.98, 0.999],
               "lower_updated_after_via_point": [False, True, False]}
     out = goals({"methods": {"single": single, "mixture": mixture,
-                             "mixture_via_point": taught}}, prior_reward=-30.0, radius=0.2)
+                             "mixture_via_point": taught}}, prior_reward=-30.0, between=0.1)
     assert out["single_ends_between_the_modes"] == 0.5  # 0.05 and −0.09 of 0.1
     assert out["single_ends_in_the_obstacle"] == 0.5  # −0.6 and −4.0
     assert out["mixture_keeps_both_solutions"] == 0.25  # only the first trial (−3 ≥ −1 − 3)
@@ -930,3 +930,24 @@ def test_the_summary_lines_up_under_long_method_names():
     first, second = text.splitlines()
     assert first.index(": initial") == second.index(": initial") == 33
     assert first.split(": ")[1] == second.split(": ")[1]
+
+
+def test_multimodal_on_the_gaps_stores_its_task_wall_and_measures(tmp_path):
+    """``--task gaps``: the config says so (the disc's stays as its stored runs have it, with
+    no task), the figure holds the wall and its gaps, and "between the modes" is |y| < a / 2
+    at the wall, recounted from the stored offsets."""
+    out = tmp_path / "gaps.json"
+    results = load("multimodal").main(["--out", str(out), "--trials", "2", "--iterations", "2",
+                                       "--samples", "30", "--via-after", "1", "--task", "gaps",
+                                       "--no-plot"])
+    assert results["config"]["task"] == "gaps"
+    assert results["figure"]["wall"] == 0.5
+    assert np.allclose(results["figure"]["gaps"], [[0.08, 0.12], [-0.12, -0.08]])
+    assert results["figure"]["via_point"] == [0.5, 0.1]
+    for name in ("single", "single_pibb_held"):
+        offsets = np.abs(results["methods"][name]["offset_at_obstacle"])
+        assert results["goals"][f"{name}_ends_between_the_modes"] == np.mean(offsets < 0.05)
+    disc = load("multimodal").main(["--out", str(tmp_path / "disc.json"), "--trials", "1",
+                                    "--iterations", "1", "--samples", "20", "--via-after", "1",
+                                    "--no-plot"])
+    assert "task" not in disc["config"] and disc["figure"]["radius"] == 0.2

@@ -2,11 +2,19 @@
 
     python train/multimodal.py --quick
     python train/multimodal.py --seed 200          # the reported run: 20 trials
+    python train/multimodal.py --task gaps --seed 400 --out results/multimodal_gaps.json
 
-Methods (``vptorch.envs.ObstacleTask``: pass a disc above or below):
+Tasks (``--task``): ``obstacle`` (``vptorch.envs.ObstacleTask``: pass a disc above or below)
+and ``gaps`` (``vptorch.envs.GapsTask``: pass a wall through the gap above or the one below;
+its prior explores wider, weight variance 6400 against 400, so that its paths' spread at the
+wall, 0.15, exceeds the gaps' spacing, 0.1).
+
+Methods:
 - ``single``: REPS on one Gaussian from the prior (mean: the straight line, into the disc);
-  ``single_pibb`` and ``single_cmaes`` the same Gaussian searched by PI^BB and pycma's CMA-ES
-  (does any single Gaussian end between the two solutions?). ``single_demonstrations``: REPS
+  ``single_pibb`` and ``single_cmaes`` the same Gaussian searched by PI^BB and pycma's CMA-ES,
+  ``single_pibb_held`` by PI^BB with its exploration held (learning rate 0: the mean moves, the
+  covariance stays the prior's) (does any single Gaussian end between the two solutions?).
+  ``single_demonstrations``: REPS
   on the Gaussian imitated from a teacher's 10 demonstrations, 5 above and 5 below (the
   paper's initial policy comes from demonstrations): its mean is their average, into the disc.
 - ``mixture``: a MixturePolicy of ``--components`` Gaussians started at prior samples, each
@@ -38,12 +46,31 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 import common  # noqa: E402
 
 from vptorch import DMPPolicy, MixturePolicy, PolicySearch, ScheduledTeacher, ViaPoint  # noqa: E402
-from vptorch.envs import ObstacleTask  # noqa: E402
+from vptorch.envs import GapsTask, ObstacleTask  # noqa: E402
 from vptorch.methods import CMAES, PIBB  # noqa: E402
 from vptorch.objectives import weighted_fit  # noqa: E402
 
 ABOVE = ViaPoint(0.5, [0.5, 0.35], 1e-3)  # the teacher: "go over it"
 ABOVE_SOMETIME = ViaPoint(0.5, [0.5, 0.35], 1e-3, time_window=(0.2, 0.8))  # ... not saying when
+# The gaps: "through the upper gap", when the prior's mean crosses the wall (t = 0.13 s), or
+# some time in its first half.
+THROUGH_UPPER = ViaPoint(0.13, [0.5, 0.1], 1e-3)
+THROUGH_UPPER_SOMETIME = ViaPoint(0.13, [0.5, 0.1], 1e-3, time_window=(0.05, 0.5))
+
+
+def task_setting(name: str) -> dict:
+    """The task, its prior's weight variance, the teacher's two via-points, the demonstrations'
+    height (mean, std) at x = 0.5, and the |y| at the wall below which a mean path is between
+    the modes (half the way to either)."""
+    if name == "obstacle":
+        task = ObstacleTask()
+        return {"task": task, "weight_variance": 400.0, "via_points": (ABOVE, ABOVE_SOMETIME),
+                "height": (0.3, 0.05), "between": 0.5 * task.radius}
+    task = GapsTask()
+    return {"task": task, "weight_variance": 6400.0,
+            "via_points": (THROUGH_UPPER, THROUGH_UPPER_SOMETIME),
+            "height": (task.gap_offset, 0.5 * task.half_width),
+            "between": 0.5 * task.gap_offset}
 
 
 def build_parser():
@@ -55,15 +82,21 @@ def build_parser():
                    help="mixture_via_point: the via-point arrives after this iteration")
     p.add_argument("--epsilon", type=common.positive_float, default=1.0,
                    help="REPS's KL bound on the weights")
+    p.add_argument("--task", choices=("obstacle", "gaps"), default="obstacle",
+                   help="what blocks the straight line: a disc, or a wall with two gaps")
     return p
 
 
 def main(argv=None) -> dict:
     args = common.parse(build_parser(), argv, within_iterations={"via_after": True})
     config = {k: v for k, v in vars(args).items() if k not in ("out", "fresh", "no_plot")}
-    task = ObstacleTask()
-    prior = DMPPolicy.from_prior(task.dmp, goal_variance=0.01, weight_variance=400.0,
-                                 y0=task.y0, goal_mean=[1.0, 0.0])
+    if args.task == "obstacle":  # the stored obstacle runs predate --task: their config has none
+        del config["task"]
+    setting = task_setting(args.task)
+    task, (above, above_sometime) = setting["task"], setting["via_points"]
+    prior = DMPPolicy.from_prior(task.dmp, goal_variance=0.01,
+                                 weight_variance=setting["weight_variance"], y0=task.y0,
+                                 goal_mean=[1.0, 0.0])
     fit = {"min_variance": 1e-6}
 
     def mixture(seed):
@@ -71,7 +104,7 @@ def main(argv=None) -> dict:
                                             generator=torch.Generator().manual_seed(50_000 + seed))
 
     def imitation(seed):
-        demos = demonstrations(prior, seed)
+        demos = demonstrations(prior, seed, *setting["height"])
         mean_matrix, covariance = weighted_fit(demos, torch.ones(len(demos)), **fit)
         return DMPPolicy(task.dmp, mean_matrix, covariance, y0=task.y0)
 
@@ -83,6 +116,9 @@ def main(argv=None) -> dict:
                                                  method=PIBB(), seed=seed),
         "single_cmaes": lambda seed: PolicySearch(prior, task, samples=args.samples,
                                                   method=CMAES(seed=seed), seed=seed),
+        "single_pibb_held": lambda seed: PolicySearch(prior, task, samples=args.samples,
+                                                      method=PIBB(learning_rate=0.0),
+                                                      seed=seed),
         "single_demonstrations": lambda seed: PolicySearch(
             imitation(seed), task, samples=args.samples, epsilon=args.epsilon,
             fit_options=fit, seed=seed),
@@ -90,17 +126,17 @@ def main(argv=None) -> dict:
                                              epsilon=args.epsilon, fit_options=fit, seed=seed),
         "mixture_via_point": lambda seed: PolicySearch(
             mixture(seed), task, samples=args.samples, epsilon=args.epsilon, fit_options=fit,
-            teacher=ScheduledTeacher({via_k: [ABOVE]}), seed=seed),
+            teacher=ScheduledTeacher({via_k: [above]}), seed=seed),
         "mixture_via_point_fallback": lambda seed: PolicySearch(
             mixture(seed), task, samples=args.samples, epsilon=args.epsilon, fit_options=fit,
-            teacher=ScheduledTeacher({via_k: [ABOVE]}), seed=seed,
+            teacher=ScheduledTeacher({via_k: [above]}), seed=seed,
             correction_fallback=prior, correction_fallback_weight=0.01),
         "mixture_window_via_point": lambda seed: PolicySearch(
             mixture(seed), task, samples=args.samples, epsilon=args.epsilon, fit_options=fit,
-            teacher=ScheduledTeacher({via_k: [ABOVE_SOMETIME]}), seed=seed, max_components=4),
+            teacher=ScheduledTeacher({via_k: [above_sometime]}), seed=seed, max_components=4),
         "mixture_window_via_point_fallback": lambda seed: PolicySearch(
             mixture(seed), task, samples=args.samples, epsilon=args.epsilon, fit_options=fit,
-            teacher=ScheduledTeacher({via_k: [ABOVE_SOMETIME]}), seed=seed, max_components=4,
+            teacher=ScheduledTeacher({via_k: [above_sometime]}), seed=seed, max_components=4,
             correction_fallback=prior, correction_fallback_weight=0.01),
     }
 
@@ -116,8 +152,8 @@ def main(argv=None) -> dict:
                 entry.setdefault("start_offset", []).append(float(task.offset(start)))
                 if trial == 0:
                     entry["start_path"] = task.paths(start)[::2].tolist()
-                    entry["demonstration_paths"] = task.paths(
-                        demonstrations(prior, search.seed))[:, ::2].tolist()  # the trial's
+                    entry["demonstration_paths"] = task.paths(demonstrations(
+                        prior, search.seed, *setting["height"]))[:, ::2].tolist()  # the trial's
             return
         sides = [float(task.side(c.mean[None])) for c in policy.components]
         entry.setdefault("sides", []).append(sides)
@@ -159,23 +195,30 @@ def main(argv=None) -> dict:
     results = common.load_or_start(out, "multimodal", config, args.fresh)
     common.run_trials(results, out, methods, trials=args.trials, iterations=args.iterations,
                       seed=args.seed, on_trial=on_trial, checkpoints=True)
-    results["goals"] = goals(results, float(task(prior.mean[None])[0]), task.radius)
-    results["figure"] = {"center": task.center.tolist(), "radius": task.radius,
-                         "via_point": ABOVE.position.tolist(), "via_time": ABOVE.time,
+    results["goals"] = goals(results, float(task(prior.mean[None])[0]), setting["between"])
+    results["figure"] = {"via_point": above.position.tolist(), "via_time": above.time,
                          "duration": task.dmp.duration}
+    if args.task == "obstacle":
+        results["figure"] |= {"center": task.center.tolist(), "radius": task.radius}
+    else:
+        results["figure"] |= {"wall": float(task.center[0]), "gaps": task.gaps,
+                              "via_window": list(above_sometime.time_window)}
     common.save(out, results)
     print(common.summary(results))
-    print(report(results["goals"], args.trials))
+    print(report(results["goals"], args.trials, setting["via_points"],
+                 "in the disc or grazing it" if args.task == "obstacle" else "on the wall"))
     common.write_figures(out, args)
     return results
 
 
-def demonstrations(prior: DMPPolicy, seed: int) -> torch.Tensor:
-    """A teacher's 10 demonstrations θ (10, P): 5 arcs over the disc, 5 under it.
+def demonstrations(prior: DMPPolicy, seed: int, height: float = 0.3,
+                   spread: float = 0.05) -> torch.Tensor:
+    """A teacher's 10 demonstrations θ (10, P): 5 arcs over the obstacle, 5 under it.
 
     Each traces y = ±h sin(π x) at the pace of the prior's mean (its x(t)), with
-    h ~ N(0.3, 0.05²) (a person draws the detour each time a little differently): the
-    prior's mean through its points at t = 0.1, …, 1.
+    h ~ N(height, spread²) (a person draws the detour each time a little differently; the
+    disc's 0.3 and 0.05, the gaps' a and h / 2): the prior's mean through its points at
+    t = 0.1, …, 1.
     """
     g = torch.Generator().manual_seed(60_000 + seed)
     times = torch.linspace(0.1, 1.0, 10, dtype=torch.float64)
@@ -183,7 +226,7 @@ def demonstrations(prior: DMPPolicy, seed: int) -> torch.Tensor:
     demos = []
     for side in (1.0, -1.0):
         for _ in range(5):
-            h = side * (0.3 + 0.05 * torch.randn((), generator=g, dtype=torch.float64))
+            h = side * (height + spread * torch.randn((), generator=g, dtype=torch.float64))
             arc = torch.stack([x, h * torch.sin(torch.pi * x)], -1)
             demos.append(prior.condition([ViaPoint(float(t), y, 1e-4)
                                           for t, y in zip(times, arc, strict=True)]).mean)
@@ -195,9 +238,10 @@ def is_taught(method: str) -> bool:
     return "via_point" in method
 
 
-def goals(results: dict, prior_reward: float, radius: float) -> dict:
-    """The issue's measures: how often each single Gaussian ends in the disc (its mean's
-    reward below −0.5) and between the modes (within r/2 of the straight line at the disc),
+def goals(results: dict, prior_reward: float, between: float) -> dict:
+    """The issue's measures: how often each single Gaussian ends in the obstacle (its mean's
+    reward below −0.5: in the disc or grazing it, or on the wall) and between the modes (its
+    |y| at x = 0.5 below ``between``: half the disc's radius, or half the gaps' offset),
     how often the mixture keeps both solutions (a component on each side, each with weight
     ≥ 0.1 and reward within 0.1 |prior mean's reward| of the best), and where the via-point
     puts the weight."""
@@ -207,9 +251,9 @@ def goals(results: dict, prior_reward: float, radius: float) -> dict:
         # In the disc or grazing it: the final mean's reward below −0.5.
         final = np.asarray([rewards[-1] for rewards in m[name]["rewards"]])
         out[f"{name}_ends_in_the_obstacle"] = float(np.mean(final < -0.5))
-        # Between the modes: its mean path within half the radius of the straight line.
+        # Between the modes: its mean path near the straight line at the obstacle.
         out[f"{name}_ends_between_the_modes"] = float(np.mean(
-            np.abs(m[name]["offset_at_obstacle"]) < 0.5 * radius))
+            np.abs(m[name]["offset_at_obstacle"]) < between))
     kept = []
     for sides, rewards, weights in zip(m["mixture"]["sides"], m["mixture"]["component_rewards"],
                                        m["mixture"]["weights"], strict=True):
@@ -228,26 +272,31 @@ def goals(results: dict, prior_reward: float, radius: float) -> dict:
 
 
 SINGLE = {"single": "REPS", "single_pibb": "PI^BB", "single_cmaes": "pycma's CMA-ES",
+          "single_pibb_held": "PI^BB, exploration held",
           "single_demonstrations": "REPS from both demonstrations"}
-TAUGHT = {"": "at t = 0.5", "_fallback": "at t = 0.5, the prior as fallback",
-          "_window": "t in [0.2, 0.8]",
-          "_window_fallback": "t in [0.2, 0.8], the prior as fallback"}
 
 
-def report(goals: dict, trials: int) -> str:
-    """The measures of :func:`goals` as a person reads them: what each share counts."""
+def report(goals: dict, trials: int, via_points=(ABOVE, ABOVE_SOMETIME),
+           blocked: str = "in the disc or grazing it") -> str:
+    """The measures of :func:`goals` as a person reads them: what each share counts.
+    ``via_points`` are the teacher's (a fixed time, a window) and ``blocked`` says what a
+    reward below −0.5 means on the task."""
+    fixed, window = via_points
+    at = f"at t = {fixed.time:g}"
+    within = "t in [{:g}, {:g}]".format(*window.time_window)
+    labels = {"": at, "_fallback": f"{at}, the prior as fallback", "_window": within,
+              "_window_fallback": f"{within}, the prior as fallback"}
     singles = [(label, f"{goals[f'{name}_ends_between_the_modes']:.0%} "
                        f"({goals[f'{name}_ends_in_the_obstacle']:.0%})")
                for name, label in SINGLE.items() if f"{name}_ends_between_the_modes" in goals]
     taught = [(label, f"{goals[f'via_point_upper_weight_0.99_share{suffix}']:.0%} "
                       f"({goals[f'via_point_upper_weight_min{suffix}']:.3f}; "
                       f"{goals[f'lower_components_updated_after_via_point{suffix}']:.0%})")
-              for suffix, label in TAUGHT.items()
+              for suffix, label in labels.items()
               if f"via_point_upper_weight_min{suffix}" in goals]
     width = max(len(label) for label, _ in singles + taught)
     lines = [f"over {trials} trials:",
-             "  a single Gaussian ends between the modes (in brackets: in the disc or "
-             "grazing it):"]
+             f"  a single Gaussian ends between the modes (in brackets: {blocked}):"]
     lines += [f"    {label + ':':<{width + 1}} {value}" for label, value in singles]
     lines.append(f"  the mixture keeps both solutions: {goals['mixture_keeps_both_solutions']:.0%}")
     if taught:

@@ -409,16 +409,29 @@ def plot_teaching(results: dict, stem: Path) -> list[Path]:
     return [*written, session_png]
 
 
+def _obstacle(ax, fig: dict) -> None:
+    """The disc, or the wall with its two gaps, of a multimodal run's figure data."""
+    if "wall" not in fig:
+        ax.add_patch(plt.Circle(fig["center"], fig["radius"], color="0.5", alpha=0.6))
+        return
+    (upper_low, upper_high), (lower_low, lower_high) = fig["gaps"]
+    for low, high in ((-0.6, lower_low), (lower_high, upper_low), (upper_high, 0.6)):
+        ax.add_patch(plt.Rectangle((fig["wall"] - 0.012, low), 0.024, high - low,
+                                   color="0.35", alpha=0.8))
+
+
 def plot_multimodal(results: dict, stem: Path) -> list[Path]:
     """Both solutions with ±2σ (mixture, trial 0), the via-point's choice, the curves."""
     fig = results["figure"]
     methods = results["methods"]
+    window = "t ∈ [{:g}, {:g}]".format(*fig.get("via_window", (0.2, 0.8)))
+    ylim = (-0.4, 0.4) if "wall" in fig else (-0.6, 0.6)  # the gaps are narrow: closer in
     rescue = methods.get("mixture_window_via_point_fallback", {}).get("rescue")
     panels = [("mixture", "mixture: the components after learning"),
               ("mixture_via_point", "the via-point picks the upper one")]
     if rescue is not None:
         panels.append(("rescue", f"none above (trial {rescue['trial']}): the fallback, "
-                                 "via-point at t ∈ [0.2, 0.8]"))
+                                 f"via-point at {window}"))
     figure, axes = plt.subplots(1, len(panels) + 1, figsize=(5 * len(panels) + 5, 4),
                                 constrained_layout=True)
     for ax, (name, title) in zip(axes, panels, strict=False):
@@ -432,7 +445,7 @@ def plot_multimodal(results: dict, stem: Path) -> list[Path]:
                             color=color, alpha=0.15)
             ax.plot(path[:, 0], path[:, 1], color=color, lw=1.5 + 2.5 * weights[k],
                     label=f"component {k}, weight {weights[k]:.2f}")
-        ax.add_patch(plt.Circle(fig["center"], fig["radius"], color="0.5", alpha=0.6))
+        _obstacle(ax, fig)
         if name == "mixture_via_point":
             # The via-point is a place at a time: a dot marks where each mean is at that time
             # (a path can pass near the star in space, but at another time).
@@ -447,7 +460,7 @@ def plot_multimodal(results: dict, stem: Path) -> list[Path]:
         if name != "mixture":
             ax.plot(*fig["via_point"], "k*", ms=12, label="via-point")
         ax.set(title=title, xlabel="x", ylabel="y", aspect="equal", xlim=(-0.1, 1.1),
-               ylim=(-0.6, 0.6))
+               ylim=ylim)
         ax.legend(fontsize=7, loc="lower right")
     weights = np.asarray(methods["mixture_via_point"]["weights_over_iterations"])
     for k in range(weights.shape[1]):  # equal weights overlap: wider first, dashed after
@@ -465,9 +478,9 @@ def plot_multimodal(results: dict, stem: Path) -> list[Path]:
             ("mixture", "best_component_rewards", "mixture: its best component's mean"),
             ("mixture_via_point", "rewards", "mixture + via-point: its heaviest component"),
             ("mixture_via_point_fallback", "rewards", "the same, the prior as fallback"),
-            ("mixture_window_via_point", "rewards", "via-point at t ∈ [0.2, 0.8]"),
+            ("mixture_window_via_point", "rewards", f"via-point at {window}"),
             ("mixture_window_via_point_fallback", "rewards",
-             "via-point at t ∈ [0.2, 0.8], the prior as fallback"))):
+             f"via-point at {window}, the prior as fallback"))):
         if name not in methods:  # results written before the fallback existed
             continue
         entry = methods[name]
@@ -481,21 +494,26 @@ def plot_multimodal(results: dict, stem: Path) -> list[Path]:
     out_curve = _save(curve, stem, "_rewards.png")
     singles = [(n, label) for n, label in (("single", "REPS"), ("single_pibb", "PI^BB"),
                                            ("single_cmaes", "pycma's CMA-ES"),
+                                           ("single_pibb_held", "PI^BB, exploration held"),
                                            ("single_demonstrations",
                                             "REPS from both demonstrations"))
                if "final_paths" in methods.get(n, {})]
     if not singles:  # results written before the paths were kept
         return [out, out_curve]
-    figure, axes = plt.subplots(1, len(singles), figsize=(4.6 * len(singles), 3.4),
+    columns = 3 if len(singles) > 4 else len(singles)  # five in a row are too small to read
+    rows = -(-len(singles) // columns)
+    figure, axes = plt.subplots(rows, columns, figsize=(4.6 * columns, 3.1 * rows + 0.3),
                                 constrained_layout=True, squeeze=False)
+    for ax in axes.flat[len(singles):]:
+        ax.axis("off")
     goals = results.get("goals", {})
-    for ax, (name, label) in zip(axes[0], singles, strict=True):
+    for ax, (name, label) in zip(axes.flat, singles, strict=False):
         for path, side in zip(methods[name]["final_paths"], methods[name]["sides"],
                               strict=True):
             path = np.asarray(path)
             ax.plot(path[:, 0], path[:, 1], color=COLORS[0] if side[0] > 0 else COLORS[1],
                     lw=0.8, alpha=0.7)
-        ax.add_patch(plt.Circle(fig["center"], fig["radius"], color="0.5", alpha=0.6))
+        _obstacle(ax, fig)
         if "start_path" in methods[name]:  # imitated from demonstrations of both sides
             for k, demo in enumerate(methods[name]["demonstration_paths"]):
                 demo = np.asarray(demo)
@@ -506,7 +524,7 @@ def plot_multimodal(results: dict, stem: Path) -> list[Path]:
             ax.legend(fontsize=7, loc="lower right")
         between = goals.get(f"{name}_ends_between_the_modes")
         note = "" if between is None else f": {100 * between:.0f} % end between the modes"
-        ax.set(xlabel="x", ylabel="y", aspect="equal", xlim=(-0.1, 1.1), ylim=(-0.6, 0.6))
+        ax.set(xlabel="x", ylabel="y", aspect="equal", xlim=(-0.1, 1.1), ylim=ylim)
         ax.set_title(f"{label}{note}", fontsize=10)
     figure.suptitle(f"One Gaussian: the final mean path of each of "
                     f"{len(methods['single']['sides'])} trials (blue: above, orange: below)")

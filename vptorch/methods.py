@@ -192,7 +192,9 @@ class PIBB(SearchMethod):
     eliteness : float
         h: larger means greedier weights (dmpbbo's default 10).
     learning_rate : float
-        λ ∈ (0, 1]: the share of the new covariance (dmpbbo blends 50/50).
+        λ ∈ [0, 1]: the share of the new covariance (dmpbbo blends 50/50). λ = 0 holds the
+        exploration: only the mean is updated (PI^BB without covariance adaptation, Stulp &
+        Sigaud 2012).
     min_variance : float
         Floor on the covariance's diagonal.
     """
@@ -203,9 +205,9 @@ class PIBB(SearchMethod):
                  min_variance: float = 1e-10) -> None:
         super().__init__()
         self.eliteness = check_positive(eliteness, "eliteness")
-        self.learning_rate = check_positive(learning_rate, "learning_rate")
+        self.learning_rate = check_positive(learning_rate, "learning_rate", allow_zero=True)
         if self.learning_rate > 1:
-            raise ValueError(f"learning_rate must be in (0, 1], got {learning_rate}")
+            raise ValueError(f"learning_rate must be in [0, 1], got {learning_rate}")
         self.min_variance = check_positive(min_variance, "min_variance", allow_zero=True)
 
     def options(self) -> dict:
@@ -227,8 +229,11 @@ class PIBB(SearchMethod):
         mean = weights @ theta
         centred = theta - old_mean  # the covariance around the *old* mean (PI^BB)
         sample_cov = (centred * weights[:, None]).mT @ centred
-        covariance = (1 - self.learning_rate) * policy.covariance_matrix + \
-            self.learning_rate * sample_cov
+        if self.learning_rate:
+            covariance = (1 - self.learning_rate) * policy.covariance_matrix + \
+                self.learning_rate * sample_cov
+        else:  # held: Σ itself (0 · S would still add a NaN of an overflowing scatter)
+            covariance = policy.covariance_matrix
         covariance = 0.5 * (covariance + covariance.mT)
         diagonal = covariance.diagonal()
         covariance = covariance + torch.diag((self.min_variance - diagonal).clamp_min(0))

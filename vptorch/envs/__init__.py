@@ -1,5 +1,6 @@
-"""Tasks: letter writing (:mod:`.letters`), peg insertion in MuJoCo (:mod:`.insertion`), and a
-torchrl adapter for either (:mod:`.episodic`), and offscreen pictures (:mod:`.render`).
+"""Tasks: letter writing (:mod:`.letters`), peg insertion in MuJoCo (:mod:`.insertion`), two
+with two solutions (:mod:`.obstacle`, :mod:`.gaps`), a torchrl adapter (:mod:`.episodic`), and
+offscreen pictures (:mod:`.render`).
 
 Each is imported on first use: MuJoCo and torchrl take seconds to load, and a user of the
 letters task needs neither.
@@ -10,6 +11,7 @@ from importlib import import_module
 _LAZY = {
     "BoxGeometry": ".insertion",
     "EpisodicEnv": ".episodic",
+    "GapsTask": ".gaps",
     "InsertionTask": ".insertion",
     "LetterTask": ".letters",
     "ObstacleTask": ".obstacle",

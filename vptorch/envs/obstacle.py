@@ -21,13 +21,13 @@ from __future__ import annotations
 
 import torch
 
-from .._checks import check_count, check_positive
-from ..dmp import DMP
+from .._checks import check_positive
+from .point import PointTask
 
 __all__ = ["ObstacleTask"]
 
 
-class ObstacleTask:
+class ObstacleTask(PointTask):
     """Rewards of DMP parameters θ (N, P) for passing a disc obstacle.
 
     Parameters
@@ -42,44 +42,19 @@ class ObstacleTask:
         Points of the path the reward looks at.
     """
 
+    name = "obstacle"
+
     def __init__(self, *, num_basis: int = 8, radius: float = 0.2, goal_weight: float = 100.0,
                  collision_weight: float = 1000.0, num_steps: int = 100) -> None:
         self.radius = check_positive(radius, "radius")
         self.goal_weight = check_positive(goal_weight, "goal_weight")
         self.collision_weight = check_positive(collision_weight, "collision_weight")
-        self.dmp = DMP(2, num_basis)
-        self.times = self.dmp.time_grid(check_count(num_steps, "num_steps", minimum=2))
-        self.y0 = torch.zeros(2, dtype=torch.float64)
-        self.goal = torch.tensor([1.0, 0.0], dtype=torch.float64)
-        self.center = torch.tensor([0.5, 0.0], dtype=torch.float64)
-
-    @property
-    def num_params(self) -> int:
-        """P = 2 × (K + 1): the length of θ."""
-        return self.dmp.num_params
-
-    def paths(self, theta) -> torch.Tensor:
-        """The point's path (…, T, 2) for θ (…, P)."""
-        return self.dmp.positions(theta, self.times, self.y0)
-
-    def offset(self, theta) -> torch.Tensor:
-        """y (…,) of the path at the obstacle's x (its point nearest x = 0.5): how far, and
-        to which side, it passes the centre."""
-        paths = self.paths(theta)
-        at = (paths[..., 0] - self.center[0]).abs().argmin(-1, keepdim=True)
-        return paths[..., 1].gather(-1, at).squeeze(-1)
-
-    def side(self, theta) -> torch.Tensor:
-        """+1 where the path passes above the obstacle (its y at x = 0.5 > 0), −1 below."""
-        y = self.offset(theta)
-        return torch.where(y >= 0, 1.0, -1.0).to(y.dtype)
+        super().__init__(num_basis=num_basis, num_steps=num_steps)
 
     def __call__(self, theta, context=None) -> torch.Tensor:
         """Rewards (N,) of θ (N, P)."""
-        if context is not None:
-            raise ValueError("the obstacle task has no contexts: call it with theta alone")
+        self._no_context(context)
         paths = self.paths(theta)
-        miss = (paths[..., -1, :] - self.goal.to(paths)).pow(2).sum(-1)
         depth = (self.radius - (paths - self.center.to(paths)).norm(dim=-1)).clamp_min(0)
         collision = (depth / self.radius).pow(2).mean(-1)
-        return -(self.goal_weight * miss + self.collision_weight * collision)
+        return -(self.goal_weight * self._miss(paths) + self.collision_weight * collision)
