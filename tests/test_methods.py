@@ -134,6 +134,13 @@ def test_pibb_with_a_zero_learning_rate_moves_the_mean_and_holds_the_exploration
     np.testing.assert_allclose(new.covariance_matrix.numpy(), prior.covariance_matrix.numpy(),
                                rtol=1e-12, atol=1e-12)
     assert not np.allclose(new.loc.numpy(), prior.loc.numpy())
+    # Held means Σ itself, not (1 − 0) Σ + 0 · S: a scatter that overflows (θ of order 1e160)
+    # would make that NaN. The mean still moves, to the episodes' weighted average.
+    far = theta * 1e160
+    held = PIBB(learning_rate=0.0, min_variance=0.0).update(prior, far, rewards)
+    np.testing.assert_allclose(held.covariance_matrix.numpy(), prior.covariance_matrix.numpy(),
+                               rtol=1e-12, atol=1e-12)
+    assert torch.isfinite(held.loc).all() and held.loc.abs().max() > 1e150
 
 
 def test_pibb_on_equal_rewards_weighs_every_episode_alike():
