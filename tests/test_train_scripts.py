@@ -930,6 +930,10 @@ def test_the_summary_lines_up_under_long_method_names():
     first, second = text.splitlines()
     assert first.index(": initial") == second.index(": initial") == 33
     assert first.split(": ")[1] == second.split(": ")[1]
+    # The scripts' other lines about their methods take the same width.
+    common = load("common")
+    assert common.name_width(["via_points", "via_points_position"]) == 19
+    assert common.name_width(["single"]) == 16
 
 
 def test_multimodal_on_the_gaps_stores_its_task_wall_and_measures(tmp_path):

@@ -524,12 +524,18 @@ def write_figures(out: Path, args) -> None:
         print(f"figure: {path}")
 
 
+def name_width(names) -> int:
+    """The width that right-aligns every method name, at least 16: the scripts' lines about
+    their methods keep their columns under any name (``via_points_position``)."""
+    return max([16, *map(len, names)])
+
+
 def summary(results: dict, *, at_samples: int | None = None) -> str:
     """One line per method: the mean ± std over trials of the final (and a budget's) reward."""
     import numpy as np
 
     lines = []
-    width = max([16, *map(len, results["methods"])])  # the columns line up under any name
+    width = name_width(results["methods"])
     for name, entry in results["methods"].items():
         R = np.asarray(entry["rewards"])
         line = (f"{name:>{width}}: initial {R[:, 0].mean():10.4g}   final {R[:, -1].mean():10.4g} "

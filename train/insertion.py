@@ -124,9 +124,10 @@ def main(argv=None) -> dict:
                         "via_height": args.via_height}
     common.save(out, results)
     print(common.summary(results))
+    width = common.name_width(results["methods"])
     for name, entry in results["methods"].items():
         d = np.asarray(entry["final_distance"])
-        print(f"{name:>16}: {int((d <= 0.02).sum())} / {len(d)} trials end within 2 cm of the "
+        print(f"{name:>{width}}: {int((d <= 0.02).sum())} / {len(d)} trials end within 2 cm of the "
               f"goal (median {100 * np.median(d):.2f} cm)")
     print(f"time: {results['seconds']:.0f} s for {len(results['methods'])} methods")
     common.write_figures(out, args)

@@ -140,8 +140,9 @@ def report(results: dict) -> None:
     when = ("never" if not len(reach) else "from the start (0 samples)" if reach[0] == 0
             else f"after {samples[reach[0]]} samples")
     print(f"via-points reach the demonstration's final mean reward {when}")
+    width = common.name_width(methods)
     for name in methods:
-        print(f"{name:>16}: final IoU with the word {np.mean(methods[name]['final_iou']):.3f}")
+        print(f"{name:>{width}}: final IoU with the word {np.mean(methods[name]['final_iou']):.3f}")
 
 
 if __name__ == "__main__":

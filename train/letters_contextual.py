@@ -165,8 +165,9 @@ def main(argv=None) -> dict:
           f"{_relative(gap, 'below', 'above')} the single-context curve's {single[-1]:.4g} "
           f"(episodes: {episodes['contextual_reps']} contextual, "
           f"{episodes['single_context']} single)")
+    width = common.name_width(results["methods"])
     for name, entry in results["methods"].items():
-        print(f"{name:>16}: IoU with the word {np.mean(entry['initial_iou']):.3f} -> "
+        print(f"{name:>{width}}: IoU with the word {np.mean(entry['initial_iou']):.3f} -> "
               f"{np.mean(entry['final_iou']):.3f}")
     print(f"contextual REPS: IoU >= 0.6 in {results['goals']['share_of_contexts_iou_0.6']:.0%} "
           f"of {iou.shape[1]} fresh contexts x {iou.shape[0]} trials")

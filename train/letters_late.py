@@ -98,13 +98,14 @@ def main(argv=None) -> dict:
     results["gains"] = gains(results)
     common.save(out, results)
     print(common.summary(results))
+    width = common.name_width(results["methods"])
     for name, gain in results["gains"].items():
-        print(f"{name:>16}: jump when the rest arrives {gain['jump']:+.3f} (vs half_only at "
+        print(f"{name:>{width}}: jump when the rest arrives {gain['jump']:+.3f} (vs half_only at "
               f"that iteration {gain['over_half_only']:+.3f}); final reward minus the reward "
               f"just before them {gain['final_gain']:+.3f}")
     for name, entry in results["methods"].items():
         if "final_iou" in entry:
-            print(f"{name:>16}: final IoU with the word {np.mean(entry['final_iou']):.3f}")
+            print(f"{name:>{width}}: final IoU with the word {np.mean(entry['final_iou']):.3f}")
     common.write_figures(out, args)
     return results
 
