@@ -955,3 +955,13 @@ def test_multimodal_on_the_gaps_stores_its_task_wall_and_measures(tmp_path):
                                     "--iterations", "1", "--samples", "20", "--via-after", "1",
                                     "--no-plot"])
     assert "task" not in disc["config"] and disc["figure"]["radius"] == 0.2
+
+
+def test_the_gaps_write_their_own_file_by_default(tmp_path, monkeypatch):
+    """``--task gaps`` without ``--out`` writes results/multimodal_gaps.json: in the disc's
+    default file it would make the next run of the disc a refused "other run"."""
+    monkeypatch.chdir(tmp_path)
+    load("multimodal").main(["--trials", "1", "--iterations", "1", "--samples", "20",
+                             "--via-after", "1", "--task", "gaps", "--no-plot"])
+    assert (tmp_path / "results" / "multimodal_gaps.json").exists()
+    assert not (tmp_path / "results" / "multimodal.json").exists()

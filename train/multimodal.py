@@ -2,7 +2,7 @@
 
     python train/multimodal.py --quick
     python train/multimodal.py --seed 200          # the reported run: 20 trials
-    python train/multimodal.py --task gaps --seed 400 --out results/multimodal_gaps.json
+    python train/multimodal.py --task gaps --seed 400  # writes results/multimodal_gaps.json
 
 Tasks (``--task``): ``obstacle`` (``vptorch.envs.ObstacleTask``: pass a disc above or below)
 and ``gaps`` (``vptorch.envs.GapsTask``: pass a wall through the gap above or the one below;
@@ -73,8 +73,11 @@ def task_setting(name: str) -> dict:
             "between": 0.5 * task.gap_offset}
 
 
+OUT = {"obstacle": "results/multimodal.json", "gaps": "results/multimodal_gaps.json"}
+
+
 def build_parser():
-    p = common.parser(__doc__, out="results/multimodal.json", trials=20, iterations=30,
+    p = common.parser(__doc__, out=OUT["obstacle"], trials=20, iterations=30,
                       samples=100, quick={"trials": 3})
     p.add_argument("--components", type=common.at_least(2), default=4,
                    help="mixture components, started at prior samples")
@@ -83,12 +86,15 @@ def build_parser():
     p.add_argument("--epsilon", type=common.positive_float, default=1.0,
                    help="REPS's KL bound on the weights")
     p.add_argument("--task", choices=("obstacle", "gaps"), default="obstacle",
-                   help="what blocks the straight line: a disc, or a wall with two gaps")
+                   help="what blocks the straight line: a disc, or a wall with two gaps "
+                        f"(whose results go to {OUT['gaps']}, never to the disc's file)")
     return p
 
 
 def main(argv=None) -> dict:
     args = common.parse(build_parser(), argv, within_iterations={"via_after": True})
+    if args.out == OUT["obstacle"]:
+        args.out = OUT[args.task]
     config = {k: v for k, v in vars(args).items() if k not in ("out", "fresh", "no_plot")}
     if args.task == "obstacle":  # the stored obstacle runs predate --task: their config has none
         del config["task"]
