@@ -32,6 +32,8 @@ ROOT = Path(__file__).resolve().parent.parent
 
 #: (file, text, mutant text, tests that must fail with the mutant)
 MUTANTS = [
+    ('train/multimodal.py', '        args.out = OUT[args.task]\n', '', 'tests/test_train_scripts.py'),
+    ('train/common.py', '    return max([16, *map(len, names)])', '    return 16', 'tests/test_train_scripts.py'),
     ('vptorch/envs/gaps.py', '        outside = ((self._offset(paths).abs() - self.gap_offset).abs()', '        outside = ((self._offset(paths) - self.gap_offset).abs()', 'tests/test_mixture.py'),
     ('vptorch/envs/gaps.py', '                 + self.wall_weight * (outside / self.half_width).pow(2))', '                 + self.wall_weight * (outside / self.gap_offset).pow(2))', 'tests/test_mixture.py'),
     ('vptorch/envs/gaps.py', '        if not self.half_width < self.gap_offset:', '        if not self.half_width < 2 * self.gap_offset:', 'tests/test_mixture.py'),
