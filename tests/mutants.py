@@ -32,6 +32,10 @@ ROOT = Path(__file__).resolve().parent.parent
 
 #: (file, text, mutant text, tests that must fail with the mutant)
 MUTANTS = [
+    ('vptorch/teach/obstacle.py', '            config |= {"obstacle": "gaps", "gaps": [list(g) for g in self.task.gaps]}', '            config |= {"gaps": [list(g) for g in self.task.gaps]}', 'tests/test_teach_obstacle.py'),
+    ('vptorch/teach/obstacle.py', '((bottom, lower_low), (lower_high, upper_low), (upper_high, top))', '((bottom, lower_high), (lower_low, upper_high), (upper_low, top))', 'tests/test_teach_obstacle.py'),
+    ('vptorch/teach/obstacle.py', 'weight_variance=6400.0 if gaps else 400.0', 'weight_variance=400.0', 'tests/test_teach_obstacle.py'),
+    ('train/teach.py', '    args.gaps = config.get("obstacle") == "gaps"\n', '', 'tests/test_teach_obstacle.py'),
     ('train/multimodal.py', '        args.out = OUT[args.task]\n', '', 'tests/test_train_scripts.py'),
     ('train/common.py', '    return max([16, *map(len, names)])', '    return 16', 'tests/test_train_scripts.py'),
     ('vptorch/envs/gaps.py', '        outside = ((self._offset(paths).abs() - self.gap_offset).abs()', '        outside = ((self._offset(paths) - self.gap_offset).abs()', 'tests/test_mixture.py'),

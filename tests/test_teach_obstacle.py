@@ -181,6 +181,8 @@ def test_a_bad_via_point_is_a_400_naming_it_and_the_mixture_is_kept(body, field)
 def test_the_obstacle_task_names_bad_settings_and_has_no_contexts():
     with pytest.raises(ValueError, match="components must be an integer >= 1"):
         ObstacleTeaching(components=0)
+    with pytest.raises(TypeError, match="gaps must be True or False, got 'yes'"):
+        ObstacleTeaching(gaps="yes")
     with pytest.raises(TeachingError, match="no contexts"):
         ObstacleTeaching().sample_contexts(3, torch.Generator())
     with pytest.raises(ValueError, match="num_steps must be an integer >= 2, got 0"):
@@ -188,6 +190,57 @@ def test_the_obstacle_task_names_bad_settings_and_has_no_contexts():
     with pytest.raises(ValueError, match=r"take the correction priors \['policy'\], not "
                                          "'widened'"):
         TeachingSession(ObstacleTeaching(), correction_radius=1.0)
+
+
+def test_the_gaps_studio_draws_the_wall_and_a_point_in_the_upper_gap_gives_it_the_weight(
+        tmp_path):
+    """``gaps=True``: the page's first strokes are the wall's three pieces at x = 0.5 (its gaps
+    left open), in pixels; a via-point in the upper gap, when the components cross the wall,
+    moves the weight to the components above, exactly as the mixture's conditioning; and the
+    session's log replays through ``train/teach.py`` to the same weights."""
+    import importlib.util
+    import sys
+
+    task = ObstacleTeaching(gaps=True)
+    assert task.config()["obstacle"] == "gaps" and "radius" not in task.config()
+    log = tmp_path / "gaps.jsonl"
+    session = TeachingSession(task, seed=0, samples=60, log_path=log)
+    state = session.state()
+    x = (0.5 - ORIGIN[0]) * PIXELS
+
+    def px(y):
+        return (ORIGIN[1] - y) * PIXELS
+
+    pieces = [((x, px(-0.6)), (x, px(-0.12))), ((x, px(-0.08)), (x, px(0.08))),
+              ((x, px(0.12)), (x, px(0.6)))]
+    for stroke, (start, end) in zip(state["strokes"][:3], pieces, strict=True):
+        torch.testing.assert_close(torch.tensor(stroke), torch.tensor([start, end],
+                                                                      dtype=torch.float64),
+                                   rtol=0, atol=1e-4)
+    assert state["target_label"] == "the wall and the goal"
+    session.learn(6)
+    session.wait()
+    sides = [float(task.task.side(c.mean[None])) for c in session.policy.components]
+    assert 1.0 in sides and -1.0 in sides  # both solutions before the teacher speaks
+    base = session.policy
+    request = {"time": 0.13, "position": [x, px(0.1)], "variance": 25.0}
+    session.add_via_point(request)
+    expected = base.condition(task.models([request]))
+    torch.testing.assert_close(session.policy.logits, expected.logits, rtol=0, atol=0)
+    upper = sum(w for w, side in zip(session.policy.weights.tolist(), sides, strict=True)
+                if side > 0)
+    assert upper > 0.99
+    session.close()
+    spec = importlib.util.spec_from_file_location(
+        "teach_script", Path(__file__).resolve().parents[1] / "train" / "teach.py")
+    script = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = script
+    spec.loader.exec_module(script)
+    results = script.main(["obstacle", "--replay", str(log), "--no-plot"])
+    # To BLAS's rounding: the log may have been written with another thread count.
+    torch.testing.assert_close(torch.tensor(results["methods"]["teacher"]["final_weights"][0]),
+                               session.policy.weights, rtol=1e-6, atol=1e-9)
+    assert results["figure"]["gaps"] == task.task.gaps and "radius" not in results["figure"]
 
 
 playwright = pytest.importorskip("playwright.sync_api")

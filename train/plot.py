@@ -544,7 +544,7 @@ def plot_teach_obstacle(results: dict, stem: Path) -> list[Path]:
     figure, axes = plt.subplots(1, len(stages) + 1, figsize=(3.3 * (len(stages) + 1), 3.4),
                                 constrained_layout=True)
     for ax, (title, parts, via) in zip(axes, stages, strict=False):
-        ax.add_patch(plt.Circle(fig_data["center"], fig_data["radius"], color="0.5", alpha=0.6))
+        _obstacle(ax, fig_data)
         for k, (path, w) in enumerate(zip(parts["paths"], parts["weights"], strict=True)):
             path = np.asarray(path)
             ax.plot(path[:, 0], path[:, 1], color=COLORS[k % len(COLORS)], lw=2,

@@ -55,6 +55,9 @@ def build_parser():
                         "150 for insertion)")
     p.add_argument("--components", type=common.at_least(1), default=4,
                    help="obstacle: the mixture's components")
+    p.add_argument("--gaps", action="store_true",
+                   help="obstacle: a wall with two gaps (vptorch.envs.GapsTask) instead of the "
+                        "disc, with train/multimodal.py --task gaps's wider prior")
     p.add_argument("--fallback-weight", type=common.fraction, default=None,
                    help="obstacle: a via-point may ask for a solution no component has: the "
                         "prior joins as a component of this weight (e.g. 0.01)")
@@ -94,7 +97,7 @@ def make_task(args):
         from vptorch.teach import ObstacleTeaching
 
         return ObstacleTeaching(components=args.components, seed=args.seed,
-                                fallback_weight=args.fallback_weight)
+                                fallback_weight=args.fallback_weight, gaps=args.gaps)
     from vptorch.teach import LetterTeaching
 
     return LetterTeaching(args.word, font=args.font, reward=args.reward,
@@ -212,6 +215,7 @@ def replay_obstacle(args, log: Path, entries: list) -> dict:
     args.components = config.get("components", args.components)
     args.seed = config.get("seed", args.seed)
     args.fallback_weight = config.get("fallback_weight")
+    args.gaps = config.get("obstacle") == "gaps"
     task = make_task(args)
     obstacle = task.task
     corrections = []
@@ -233,8 +237,11 @@ def replay_obstacle(args, log: Path, entries: list) -> dict:
     results = _replay_results("teach_obstacle", log, entries, session,
                               final_weights=[session.policy.weights.tolist()])
     results["figure"] = {"initial": components(task.prior), "final": components(session.policy),
-                         "corrections": corrections, "center": obstacle.center.tolist(),
-                         "radius": obstacle.radius}
+                         "corrections": corrections}
+    if args.gaps:
+        results["figure"] |= {"wall": float(obstacle.center[0]), "gaps": obstacle.gaps}
+    else:
+        results["figure"] |= {"center": obstacle.center.tolist(), "radius": obstacle.radius}
     return _save(args, log, results, entries, session, len(corrections),
                  f"; weights {[round(w, 3) for w in session.policy.weights.tolist()]}")
 
@@ -304,7 +311,7 @@ def serve(args) -> None:
 #: The session's settings: a replay takes them from its log, so giving one is an error (it
 #: was ignored without a word: ``--replay LOG --word hello`` replayed the log's "robot").
 FROM_THE_LOG = ("seed", "word", "font", "reward", "contextual", "samples", "components",
-                "fallback_weight", "epsilon", "correction_radius", "correction_deformation",
+                "fallback_weight", "gaps", "epsilon", "correction_radius", "correction_deformation",
                 "correction_exploration", "log")
 
 

@@ -1,7 +1,8 @@
 r"""Two solutions around an obstacle as the teaching studio sees it: a mixture a teacher steers.
 
-The task is :class:`~vptorch.envs.ObstacleTask` (a 2-D point passes a disc above or below)
-and the policy a :class:`~vptorch.MixturePolicy`, learnt by
+The task is :class:`~vptorch.envs.ObstacleTask` (a 2-D point passes a disc above or below),
+or with ``gaps=True`` :class:`~vptorch.envs.GapsTask` (it passes a wall through one of two
+gaps), and the policy a :class:`~vptorch.MixturePolicy`, learnt by
 :class:`~vptorch.methods.MixtureREPS` (each component a REPS of its own), as in
 ``train/multimodal.py``. A via-point conditions every component and re-weighs it by how well
 it explains the point (its marginal likelihood), so dragging a point of one solution's path
@@ -19,6 +20,7 @@ import math
 import torch
 
 from .._checks import check_count, check_fraction
+from ..envs.gaps import GapsTask
 from ..envs.obstacle import ObstacleTask
 from ..mixture import MixturePolicy
 from ..policy import DMPPolicy
@@ -49,6 +51,9 @@ class ObstacleTeaching(SingleContext):
         conditions the mixture with the prior the components started from as one more
         component of weight λ, which takes the weight only when no component explains the
         point (``correction_fallback``; as ``train/multimodal.py``'s ``*_fallback``).
+    gaps : bool
+        The wall with two gaps instead of the disc, with ``train/multimodal.py --task gaps``'s
+        wider prior (weight variance 6400, against the disc's 400).
     display_steps, display_samples : int
         Times at which the page draws the paths; sampled paths drawn.
     """
@@ -61,17 +66,21 @@ class ObstacleTeaching(SingleContext):
     via_point_fields = ("time_std", "time_window")
 
     def __init__(self, *, components: int = 4, seed: int = 0,
-                 fallback_weight: float | None = None, display_steps: int = 100,
-                 display_samples: int = 12) -> None:
+                 fallback_weight: float | None = None, gaps: bool = False,
+                 display_steps: int = 100, display_samples: int = 12) -> None:
         components = check_count(components, "components")
         self.fallback_weight = None if fallback_weight is None else check_fraction(
             fallback_weight, "fallback_weight")
-        self.task = ObstacleTask()
+        if not isinstance(gaps, bool):
+            raise TypeError(f"gaps must be True or False, got {gaps!r}")
+        self.gaps = gaps
+        self.task = GapsTask() if gaps else ObstacleTask()
         self.num_components, self.seed = components, check_count(seed, "seed", minimum=0)
         dmp = self.task.dmp
         self.duration = dmp.duration
         # train/multimodal.py's prior and starts.
-        self.start = DMPPolicy.from_prior(dmp, goal_variance=0.01, weight_variance=400.0,
+        self.start = DMPPolicy.from_prior(dmp, goal_variance=0.01,
+                                          weight_variance=6400.0 if gaps else 400.0,
                                           y0=self.task.y0, goal_mean=[1.0, 0.0])
         self.prior = MixturePolicy.around_samples(
             self.start, components, generator=torch.Generator().manual_seed(50_000 + self.seed))
@@ -83,9 +92,13 @@ class ObstacleTeaching(SingleContext):
 
     # ------------------------------------------------------------------ the session's hooks
     def config(self) -> dict:
-        """The components, their seed and the task's disc (logged, compared on replay)."""
-        config = {"components": self.num_components, "seed": self.seed,
-                  "radius": self.task.radius, "center": self.task.center.tolist()}
+        """The components, their seed and the task's disc or gaps (logged, compared on
+        replay)."""
+        config = {"components": self.num_components, "seed": self.seed}
+        if self.gaps:
+            config |= {"obstacle": "gaps", "gaps": [list(g) for g in self.task.gaps]}
+        else:  # as the logs before the gaps have it
+            config |= {"radius": self.task.radius, "center": self.task.center.tolist()}
         if self.fallback_weight is not None:  # only when set: older logs replay as before
             config["fallback_weight"] = self.fallback_weight
         return config
@@ -128,11 +141,8 @@ class ObstacleTeaching(SingleContext):
         samples = self.task.dmp.positions(
             policy.sample((self.display_samples,), generator=generator), self.times,
             self.task.y0)
-        angles = torch.linspace(0.0, 2 * math.pi, 65, dtype=torch.float64)
-        disc = self.task.center + self.task.radius * torch.stack(
-            [angles.cos(), angles.sin()], -1)
         goal = self.task.goal
-        return {
+        picture = {
             "times": self.times.tolist(),
             "mean": rounded(means[heaviest], 4),
             "std": rounded(stds[heaviest], 4),
@@ -140,14 +150,29 @@ class ObstacleTeaching(SingleContext):
                             "weight": round(float(w), 6)}
                            for m, s, w in zip(means, stds, weights, strict=True)],
             "samples": rounded(self.to_pixels(samples), 4),
-            # The disc's outline and a cross at the goal, drawn as the letters' strokes.
-            "strokes": [rounded(self.to_pixels(disc), 4),
-                        rounded(self.to_pixels(goal + torch.tensor(
-                            [[-0.03, 0.0], [0.03, 0.0]], dtype=torch.float64)), 4),
-                        rounded(self.to_pixels(goal + torch.tensor(
-                            [[0.0, -0.03], [0.0, 0.03]], dtype=torch.float64)), 4)],
+            # The obstacle and a cross at the goal, drawn as the letters' strokes.
+            "strokes": [rounded(self.to_pixels(line), 4) for line in self._obstacle()] + [
+                rounded(self.to_pixels(goal + torch.tensor(
+                    [[-0.03, 0.0], [0.03, 0.0]], dtype=torch.float64)), 4),
+                rounded(self.to_pixels(goal + torch.tensor(
+                    [[0.0, -0.03], [0.0, 0.03]], dtype=torch.float64)), 4)],
             "canvas": dict(CANVAS),
         }
+        if self.gaps:  # the page says "the disc and the goal" unless told
+            picture["target_label"] = "the wall and the goal"
+        return picture
+
+    def _obstacle(self) -> list[torch.Tensor]:
+        """The disc's outline, or the wall's three pieces (its gaps left open), in task units."""
+        if not self.gaps:
+            angles = torch.linspace(0.0, 2 * math.pi, 65, dtype=torch.float64)
+            return [self.task.center + self.task.radius * torch.stack(
+                [angles.cos(), angles.sin()], -1)]
+        (upper_low, upper_high), (lower_low, lower_high) = self.task.gaps
+        x, bottom, top = float(self.task.center[0]), ORIGIN[1] - CANVAS["height"] / PIXELS, \
+            ORIGIN[1]
+        return [torch.tensor([[x, low], [x, high]], dtype=torch.float64) for low, high in
+                ((bottom, lower_low), (lower_high, upper_low), (upper_high, top))]
 
     @staticmethod
     def to_pixels(points: torch.Tensor) -> torch.Tensor:

@@ -184,8 +184,11 @@ function drawRewards() {
   const Y = (v) => H - m.b - (H - m.t - m.b) * (f(v) - f(lo)) / span;
   if (logAxis) { pctx.fillText("log", 4, H / 2); }
   pctx.textAlign = "right";
-  pctx.fillText(hi.toPrecision(3), m.l - 4, m.t + 9);
-  pctx.fillText(lo.toPrecision(3), m.l - 4, H - m.b);
+  // In the 44 px left of the axis: -0.000277 was cut to ".000277"; small or huge as -2.8e-4.
+  const label = (v) => (Math.abs(v) >= 1e-2 && Math.abs(v) < 1e4) || v === 0
+    ? v.toPrecision(3) : v.toExponential(1);
+  pctx.fillText(label(hi), m.l - 4, m.t + 9);
+  pctx.fillText(label(lo), m.l - 4, H - m.b);
   pctx.textAlign = "left";
   pctx.fillText("0", m.l, H - m.b + 12);
   pctx.textAlign = "right"; pctx.fillText(String(xmax), W - m.r, H - m.b + 12); pctx.textAlign = "left";
@@ -327,7 +330,7 @@ function mixturePage() {
     "as opaque as its weight. Drag a point of one to where the point should pass at that " +
     "moment (or click): the via-point re-weighs the components by how well each explains it. " +
     "Unsure when? Set a timing uncertainty first. Then learn, pause, correct, learn.";
-  $("target-label").textContent = "the disc and the goal";
+  $("target-label").textContent = state.target_label || "the disc and the goal";
   $("mean-label").textContent = "component means";  // in the colours listed on the canvas
 }
 
