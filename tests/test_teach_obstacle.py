@@ -11,7 +11,7 @@ import pytest
 import torch
 from conftest import drag
 
-from vptorch import ViaPoint
+from vptorch import DMPPolicy, ViaPoint
 from vptorch.envs import ObstacleTask
 from vptorch.teach import ObstacleTeaching, TeachingError, TeachingSession, serve
 from vptorch.teach.obstacle import ORIGIN, PIXELS
@@ -203,6 +203,16 @@ def test_the_gaps_studio_draws_the_wall_and_a_point_in_the_upper_gap_gives_it_th
 
     task = ObstacleTeaching(gaps=True)
     assert task.config()["obstacle"] == "gaps" and "radius" not in task.config()
+    # Its start is train/multimodal.py --task gaps's prior (the wider exploration).
+    spec = importlib.util.spec_from_file_location(
+        "multimodal_script", Path(__file__).resolve().parents[1] / "train" / "multimodal.py")
+    multimodal = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(multimodal)
+    setting = multimodal.task_setting("gaps")
+    experiment = DMPPolicy.from_prior(setting["task"].dmp, goal_variance=0.01,
+                                      weight_variance=setting["weight_variance"],
+                                      y0=setting["task"].y0, goal_mean=[1.0, 0.0])
+    torch.testing.assert_close(task.start.scale_tril, experiment.scale_tril, rtol=0, atol=0)
     log = tmp_path / "gaps.jsonl"
     session = TeachingSession(task, seed=0, samples=60, log_path=log)
     state = session.state()
