@@ -74,7 +74,7 @@ class ObstacleTeaching(SingleContext):
         if not isinstance(gaps, bool):
             raise TypeError(f"gaps must be True or False, got {gaps!r}")
         self.gaps = gaps
-        self.task = GapsTask() if gaps else ObstacleTask()
+        self.task: GapsTask | ObstacleTask = GapsTask() if gaps else ObstacleTask()
         self.num_components, self.seed = components, check_count(seed, "seed", minimum=0)
         dmp = self.task.dmp
         self.duration = dmp.duration
@@ -94,11 +94,12 @@ class ObstacleTeaching(SingleContext):
     def config(self) -> dict:
         """The components, their seed and the task's disc or gaps (logged, compared on
         replay)."""
-        config = {"components": self.num_components, "seed": self.seed}
-        if self.gaps:
-            config |= {"obstacle": "gaps", "gaps": [list(g) for g in self.task.gaps]}
+        config: dict = {"components": self.num_components, "seed": self.seed}
+        task = self.task
+        if isinstance(task, GapsTask):
+            config |= {"obstacle": "gaps", "gaps": [list(g) for g in task.gaps]}
         else:  # as the logs before the gaps have it
-            config |= {"radius": self.task.radius, "center": self.task.center.tolist()}
+            config |= {"radius": task.radius, "center": task.center.tolist()}
         if self.fallback_weight is not None:  # only when set: older logs replay as before
             config["fallback_weight"] = self.fallback_weight
         return config
@@ -164,13 +165,12 @@ class ObstacleTeaching(SingleContext):
 
     def _obstacle(self) -> list[torch.Tensor]:
         """The disc's outline, or the wall's three pieces (its gaps left open), in task units."""
-        if not self.gaps:
+        task = self.task
+        if not isinstance(task, GapsTask):
             angles = torch.linspace(0.0, 2 * math.pi, 65, dtype=torch.float64)
-            return [self.task.center + self.task.radius * torch.stack(
-                [angles.cos(), angles.sin()], -1)]
-        (upper_low, upper_high), (lower_low, lower_high) = self.task.gaps
-        x, bottom, top = float(self.task.center[0]), ORIGIN[1] - CANVAS["height"] / PIXELS, \
-            ORIGIN[1]
+            return [task.center + task.radius * torch.stack([angles.cos(), angles.sin()], -1)]
+        (upper_low, upper_high), (lower_low, lower_high) = task.gaps
+        x, bottom, top = float(task.center[0]), ORIGIN[1] - CANVAS["height"] / PIXELS, ORIGIN[1]
         return [torch.tensor([[x, low], [x, high]], dtype=torch.float64) for low, high in
                 ((bottom, lower_low), (lower_high, upper_low), (upper_high, top))]
 
