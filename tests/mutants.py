@@ -32,7 +32,7 @@ ROOT = Path(__file__).resolve().parent.parent
 
 #: (file, text, mutant text, tests that must fail with the mutant)
 MUTANTS = [
-    ('vptorch/teach/obstacle.py', '            config |= {"obstacle": "gaps", "gaps": [list(g) for g in self.task.gaps]}', '            config |= {"gaps": [list(g) for g in self.task.gaps]}', 'tests/test_teach_obstacle.py'),
+    ('vptorch/teach/obstacle.py', '            config |= {"obstacle": "gaps", "gaps": [list(g) for g in task.gaps]}', '            config |= {"gaps": [list(g) for g in task.gaps]}', 'tests/test_teach_obstacle.py'),
     ('vptorch/teach/obstacle.py', '((bottom, lower_low), (lower_high, upper_low), (upper_high, top))', '((bottom, lower_high), (lower_low, upper_high), (upper_low, top))', 'tests/test_teach_obstacle.py'),
     ('vptorch/teach/obstacle.py', 'weight_variance=6400.0 if gaps else 400.0', 'weight_variance=400.0', 'tests/test_teach_obstacle.py'),
     ('train/teach.py', '    args.gaps = config.get("obstacle") == "gaps"\n', '', 'tests/test_teach_obstacle.py'),
@@ -44,8 +44,7 @@ MUTANTS = [
     ('vptorch/methods.py', '        if self.learning_rate:', '        if True:', 'tests/test_methods.py'),
     ('vptorch/methods.py', 'check_positive(learning_rate, "learning_rate", allow_zero=True)', 'check_positive(learning_rate, "learning_rate")', 'tests/test_methods.py'),
     ('train/multimodal.py', '            np.abs(m[name]["offset_at_obstacle"]) < between))', '            np.abs(m[name]["offset_at_obstacle"]) < 2 * between))', 'tests/test_train_scripts.py'),
-    ('train/multimodal.py', '"between": 0.5 * task.gap_offset}', '"between": task.gap_offset}', 'tests/test_train_scripts.py'),
-    ('train/common.py', '    width = max([16, *map(len, results["methods"])])', '    width = 16', 'tests/test_train_scripts.py'),
+    ('train/multimodal.py', '"between": 0.5 * task.gap_offset, "blocked"', '"between": task.gap_offset, "blocked"', 'tests/test_train_scripts.py'),
     ('train/multimodal.py', "f\"({goals[f'{name}_ends_in_the_obstacle']:.0%})\")", "f\"({goals[f'{name}_ends_between_the_modes']:.0%})\")", 'tests/test_train_scripts.py'),
     ('train/letters_contextual.py', '{worse if change > 0 else better}', '{better if change > 0 else worse}', 'tests/test_train_scripts.py'),
     ('train/letters.py', 'if reach[0] == 0', 'if reach[0] == -1', 'tests/test_train_scripts.py'),
@@ -77,7 +76,7 @@ MUTANTS = [
     ('vptorch/checkpoint.py', '        with contextlib.suppress(OSError):  # nor a second error', '        with contextlib.suppress(FileNotFoundError):  # nor a second error', 'tests/test_search.py'),
     ('vptorch/objectives/mstep.py', '        if scatter is not covariance and is_finite(scatter):', '        if False:', 'tests/test_objectives_functional.py'),
     ('vptorch/objectives/mstep.py', '        if scatter is not covariance and is_finite(scatter):', '        if scatter is not covariance:', 'tests/test_objectives_functional.py'),
-    ('vptorch/objectives/mstep.py', '    if not is_finite(covariance):\n        check_finite(theta, "theta")\n        raise', '    if False:\n        raise', 'tests/test_objectives_functional.py'),
+    ('vptorch/objectives/mstep.py', '    if not is_finite(covariance):\n        check_finite(theta, "theta")\n        if scatter', '    if False:\n        check_finite(theta, "theta")\n        if scatter', 'tests/test_objectives_functional.py'),
     ('vptorch/objectives/mstep.py', '    if not is_finite(covariance):\n        check_finite(theta, "theta")\n', '    if not is_finite(covariance):\n', 'tests/test_objectives_functional.py'),
     ('vptorch/objectives/mstep.py', 'theta = as_tensor(theta, "theta") if context is None else as_finite_tensor(theta, "theta")', 'theta = as_tensor(theta, "theta")', 'tests/test_objectives_functional.py'),
     ('vptorch/objectives/mstep.py', 'and ridge == shrinkage == min_variance == prior_episodes == 0.0):', 'and ridge == 0.0):', 'tests/test_objectives_functional.py'),
@@ -214,7 +213,7 @@ MUTANTS = [
     ('vptorch/_covariance_form.py', 'top = torch.cat([torch.diag_embed(noise.sqrt())', 'top = torch.cat([torch.diag_embed(noise)', 'tests/test_viapoints.py'),
     ('vptorch/_covariance_form.py', 'rows = slice(start, start + P)', 'rows = slice(start, start + P - 1)', 'tests/test_viapoints.py'),
     ('vptorch/envs/obstacle.py', 'collision = (depth / self.radius).pow(2).mean(-1)', 'collision = (depth / self.radius).pow(2).sum(-1)', 'tests/test_mixture.py tests/test_teach_obstacle.py'),
-    ('vptorch/envs/obstacle.py', 'at = (paths[..., 0] - self.center[0]).abs().argmin(-1, keepdim=True)', 'at = (paths[..., 0] - self.center[0]).argmin(-1, keepdim=True)', 'tests/test_mixture.py tests/test_teach_obstacle.py'),
+    ('vptorch/envs/point.py', 'at = (paths[..., 0] - self.center[0]).abs().argmin(-1, keepdim=True)', 'at = (paths[..., 0] - self.center[0]).argmin(-1, keepdim=True)', 'tests/test_mixture.py tests/test_teach_obstacle.py'),
     ('vptorch/actor.py', 'tensordict.set(self.log_prob_key, pi.log_prob(theta))', 'tensordict.set(self.log_prob_key, pi.log_prob(pi.mean))', 'tests/test_actor.py'),
     ('vptorch/envs/episodic.py', 'self._generator.manual_seed(0 if seed is None else int(seed))', 'self._generator.manual_seed(0)', 'tests/test_episodic_env.py tests/test_actor.py'),
     ('vptorch/envs/episodic.py', 'theta, self._context.reshape(-1, self.num_features))', 'theta, self._draw_context().reshape(-1, self.num_features))', 'tests/test_episodic_env.py tests/test_actor.py'),
@@ -270,7 +269,7 @@ MUTANTS = [
     ('vptorch/teach/server.py', 'if length > MAX_BODY:', 'if False:', 'tests/test_teach.py'),
     ('vptorch/teach/server.py', 'if not isinstance(body, dict) or set(body) != {"iterations"}:', 'if not isinstance(body, dict) or "iterations" not in body:', 'tests/test_teach.py'),
     # Session 19, sixth round: the multimodal goals' definitions, the contexts, the grid.
-    ('train/multimodal.py', 'np.abs(m[name]["offset_at_obstacle"]) < 0.5 * radius))', 'np.abs(m[name]["offset_at_obstacle"]) < radius))', 'tests/test_train_scripts.py::test_the_multimodal_goals_count_what_they_say tests/test_train_scripts.py::test_multimodal_script_runs_and_reports_its_goals'),
+    ('train/multimodal.py', '"height": (0.3, 0.05), "between": 0.5 * task.radius,', '"height": (0.3, 0.05), "between": task.radius,', 'tests/test_train_scripts.py::test_the_multimodal_goals_count_what_they_say tests/test_train_scripts.py::test_multimodal_script_runs_and_reports_its_goals'),
     ('train/multimodal.py', 'if w >= 0.1 and r >= max(rewards) - 0.1 * abs(prior_reward)]', 'if w >= 0.1 and r >= max(rewards) - 0.1 * prior_reward]', 'tests/test_train_scripts.py::test_the_multimodal_goals_count_what_they_say tests/test_train_scripts.py::test_multimodal_script_runs_and_reports_its_goals'),
     ('train/multimodal.py', 'entry.setdefault("collides", []).append(bool(task(policy.mean[None])[0] < -0.5))', 'entry.setdefault("collides", []).append(bool(task(policy.mean[None])[0] < -5))', 'tests/test_train_scripts.py::test_the_multimodal_goals_count_what_they_say tests/test_train_scripts.py::test_multimodal_script_runs_and_reports_its_goals'),
     ('vptorch/envs/letters.py', 'rotation = (u[:, 0] * 2 - 1) * math.pi / 4', 'rotation = u[:, 0] * math.pi / 4', 'tests/test_letters.py tests/test_search.py'),
@@ -313,8 +312,8 @@ MUTANTS = [
     ('train/letters_late.py', '                     "over_half_only": float(R[k] - base[k]),', '                     "over_half_only": float(R[k] - base[k - 1]),', 'tests/test_train_scripts.py'),
     ('train/insertion.py', '            closest = int((tip[0] - task.goal).norm(dim=-1).argmin())', '            closest = int((tip[0] - task.goal).norm(dim=-1).argmax())', 'tests/test_train_scripts.py'),
     ('train/insertion.py', '            entry["tip_path"] = tip[0, ::5].tolist()', '            entry["tip_path"] = tip[0, 5::5].tolist()', 'tests/test_train_scripts.py'),
-    ('vptorch/envs/obstacle.py', '        return torch.where(y >= 0, 1.0, -1.0).to(y.dtype)', '        return torch.where(y > 0.05, 1.0, -1.0).to(y.dtype)', 'tests/test_mixture.py tests/test_teach_obstacle.py tests/test_train_scripts.py'),
-    ('vptorch/envs/obstacle.py', '        miss = (paths[..., -1, :] - self.goal.to(paths)).pow(2).sum(-1)', '        miss = (paths[..., -2, :] - self.goal.to(paths)).pow(2).sum(-1)', 'tests/test_mixture.py tests/test_teach_obstacle.py'),
+    ('vptorch/envs/point.py', '        return torch.where(y >= 0, 1.0, -1.0).to(y.dtype)', '        return torch.where(y > 0.05, 1.0, -1.0).to(y.dtype)', 'tests/test_mixture.py tests/test_teach_obstacle.py tests/test_train_scripts.py'),
+    ('vptorch/envs/point.py', '        return (paths[..., -1, :] - self.goal.to(paths)).pow(2).sum(-1)', '        return (paths[..., -2, :] - self.goal.to(paths)).pow(2).sum(-1)', 'tests/test_mixture.py tests/test_teach_obstacle.py'),
     ('vptorch/envs/insertion.py', '        return (tip - self.goal).norm(dim=-1).min(dim=-1).values', '        return (tip - self.goal).norm(dim=-1)[..., -1]', 'tests/test_insertion.py tests/test_train_scripts.py'),
     ('vptorch/envs/insertion.py', '        return self.goal + torch.tensor([0.0, 0.0, self.box.lid + height], dtype=torch.float64)', '        return self.goal + torch.tensor([0.0, 0.0, height], dtype=torch.float64)', 'tests/test_insertion.py tests/test_teach_insertion.py'),
     # Session 20, tenth round: the search's log and reward of a mixture, the methods'

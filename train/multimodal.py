@@ -52,25 +52,30 @@ from vptorch.objectives import weighted_fit  # noqa: E402
 
 ABOVE = ViaPoint(0.5, [0.5, 0.35], 1e-3)  # the teacher: "go over it"
 ABOVE_SOMETIME = ViaPoint(0.5, [0.5, 0.35], 1e-3, time_window=(0.2, 0.8))  # ... not saying when
-# The gaps: "through the upper gap", when the prior's mean crosses the wall (t = 0.13 s), or
-# some time in its first half.
-THROUGH_UPPER = ViaPoint(0.13, [0.5, 0.1], 1e-3)
-THROUGH_UPPER_SOMETIME = ViaPoint(0.13, [0.5, 0.1], 1e-3, time_window=(0.05, 0.5))
 
 
 def task_setting(name: str) -> dict:
     """The task, its prior's weight variance, the teacher's two via-points, the demonstrations'
-    height (mean, std) at x = 0.5, and the |y| at the wall below which a mean path is between
-    the modes (half the way to either)."""
+    height (mean, std) at x = 0.5, the |y| at the wall below which a mean path is between the
+    modes (half the way to either), what a reward below −0.5 means there, and the obstacle's
+    fields of the results' figure."""
     if name == "obstacle":
         task = ObstacleTask()
         return {"task": task, "weight_variance": 400.0, "via_points": (ABOVE, ABOVE_SOMETIME),
-                "height": (0.3, 0.05), "between": 0.5 * task.radius}
+                "height": (0.3, 0.05), "between": 0.5 * task.radius,
+                "blocked": "in the disc or grazing it",
+                "figure": {"center": task.center.tolist(), "radius": task.radius}}
     task = GapsTask()
-    return {"task": task, "weight_variance": 6400.0,
-            "via_points": (THROUGH_UPPER, THROUGH_UPPER_SOMETIME),
+    # The teacher: "through the upper gap", when the prior's mean crosses the wall (t = 0.13
+    # s), or some time in its first half.
+    wall = float(task.center[0])
+    through = ViaPoint(0.13, [wall, task.gap_offset], 1e-3)
+    sometime = ViaPoint(0.13, [wall, task.gap_offset], 1e-3, time_window=(0.05, 0.5))
+    return {"task": task, "weight_variance": 6400.0, "via_points": (through, sometime),
             "height": (task.gap_offset, 0.5 * task.half_width),
-            "between": 0.5 * task.gap_offset}
+            "between": 0.5 * task.gap_offset, "blocked": "on the wall",
+            "figure": {"wall": wall, "gaps": task.gaps,
+                       "via_window": list(sometime.time_window)}}
 
 
 OUT = {"obstacle": "results/multimodal.json", "gaps": "results/multimodal_gaps.json"}
@@ -203,16 +208,10 @@ def main(argv=None) -> dict:
                       seed=args.seed, on_trial=on_trial, checkpoints=True)
     results["goals"] = goals(results, float(task(prior.mean[None])[0]), setting["between"])
     results["figure"] = {"via_point": above.position.tolist(), "via_time": above.time,
-                         "duration": task.dmp.duration}
-    if args.task == "obstacle":
-        results["figure"] |= {"center": task.center.tolist(), "radius": task.radius}
-    else:
-        results["figure"] |= {"wall": float(task.center[0]), "gaps": task.gaps,
-                              "via_window": list(above_sometime.time_window)}
+                         "duration": task.dmp.duration} | setting["figure"]
     common.save(out, results)
     print(common.summary(results))
-    print(report(results["goals"], args.trials, setting["via_points"],
-                 "in the disc or grazing it" if args.task == "obstacle" else "on the wall"))
+    print(report(results["goals"], args.trials, setting["via_points"], setting["blocked"]))
     common.write_figures(out, args)
     return results
 

@@ -73,7 +73,6 @@ class ObstacleTeaching(SingleContext):
             fallback_weight, "fallback_weight")
         if not isinstance(gaps, bool):
             raise TypeError(f"gaps must be True or False, got {gaps!r}")
-        self.gaps = gaps
         self.task: GapsTask | ObstacleTask = GapsTask() if gaps else ObstacleTask()
         self.num_components, self.seed = components, check_count(seed, "seed", minimum=0)
         dmp = self.task.dmp
@@ -159,7 +158,7 @@ class ObstacleTeaching(SingleContext):
                     [[0.0, -0.03], [0.0, 0.03]], dtype=torch.float64)), 4)],
             "canvas": dict(CANVAS),
         }
-        if self.gaps:  # the page says "the disc and the goal" unless told
+        if isinstance(self.task, GapsTask):  # the page says "the disc and the goal" unless told
             picture["target_label"] = "the wall and the goal"
         return picture
 
