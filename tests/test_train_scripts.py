@@ -965,3 +965,20 @@ def test_the_gaps_write_their_own_file_by_default(tmp_path, monkeypatch):
                              "--via-after", "1", "--task", "gaps", "--no-plot"])
     assert (tmp_path / "results" / "multimodal_gaps.json").exists()
     assert not (tmp_path / "results" / "multimodal.json").exists()
+
+
+def test_the_stored_multimodal_goals_are_the_scripts_measures_of_their_trials():
+    """Each reference run's goals, recounted by ``goals`` with its task's setting (between the
+    modes: half the disc's radius, half the gaps' offset) from the trials it stores."""
+    module = load("multimodal")
+    from vptorch import DMPPolicy
+
+    for name, task in (("multimodal", "obstacle"), ("multimodal_seeds300", "obstacle"),
+                       ("multimodal_gaps", "gaps"), ("multimodal_gaps_seeds500", "gaps")):
+        results = json.loads((REFERENCE / f"{name}.json").read_text())
+        setting = module.task_setting(task)
+        prior = DMPPolicy.from_prior(setting["task"].dmp, goal_variance=0.01,
+                                     weight_variance=setting["weight_variance"],
+                                     y0=setting["task"].y0, goal_mean=[1.0, 0.0])
+        prior_reward = float(setting["task"](prior.mean[None])[0])
+        assert module.goals(results, prior_reward, setting["between"]) == results["goals"], name
