@@ -269,7 +269,7 @@ MUTANTS = [
     ('vptorch/teach/server.py', 'if length > MAX_BODY:', 'if False:', 'tests/test_teach.py'),
     ('vptorch/teach/server.py', 'if not isinstance(body, dict) or set(body) != {"iterations"}:', 'if not isinstance(body, dict) or "iterations" not in body:', 'tests/test_teach.py'),
     # Session 19, sixth round: the multimodal goals' definitions, the contexts, the grid.
-    ('train/multimodal.py', '"height": (0.3, 0.05), "between": 0.5 * task.radius,', '"height": (0.3, 0.05), "between": task.radius,', 'tests/test_train_scripts.py::test_the_multimodal_goals_count_what_they_say tests/test_train_scripts.py::test_multimodal_script_runs_and_reports_its_goals'),
+    ('train/multimodal.py', '"height": (0.3, 0.05), "between": 0.5 * task.radius,', '"height": (0.3, 0.05), "between": task.radius,', 'tests/test_train_scripts.py::test_the_stored_multimodal_goals_are_the_scripts_measures_of_their_trials'),
     ('train/multimodal.py', 'if w >= 0.1 and r >= max(rewards) - 0.1 * abs(prior_reward)]', 'if w >= 0.1 and r >= max(rewards) - 0.1 * prior_reward]', 'tests/test_train_scripts.py::test_the_multimodal_goals_count_what_they_say tests/test_train_scripts.py::test_multimodal_script_runs_and_reports_its_goals'),
     ('train/multimodal.py', 'entry.setdefault("collides", []).append(bool(task(policy.mean[None])[0] < -0.5))', 'entry.setdefault("collides", []).append(bool(task(policy.mean[None])[0] < -5))', 'tests/test_train_scripts.py::test_the_multimodal_goals_count_what_they_say tests/test_train_scripts.py::test_multimodal_script_runs_and_reports_its_goals'),
     ('vptorch/envs/letters.py', 'rotation = (u[:, 0] * 2 - 1) * math.pi / 4', 'rotation = u[:, 0] * math.pi / 4', 'tests/test_letters.py tests/test_search.py'),
