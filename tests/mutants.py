@@ -32,6 +32,15 @@ ROOT = Path(__file__).resolve().parent.parent
 
 #: (file, text, mutant text, tests that must fail with the mutant)
 MUTANTS = [
+    ('vptorch/objectives/duals.py', 'a = subtract(scaled, mean, out=a)', 'a = subtract(scaled, mean, out=scaled)', 'tests/test_objectives_functional.py'),
+    ('vptorch/objectives/duals.py', 'scaled = multiply(values, exp_of(-x), out=a) if iteration else values', 'scaled = multiply(values, exp_of(-x), out=a) if iteration > 1 else values', 'tests/test_objectives_functional.py'),
+    ('vptorch/objectives/duals.py', 'weights, eta = weights.to(rewards.dtype), eta.to(rewards.dtype)', 'weights = weights.to(rewards.dtype)', 'tests/test_objectives_functional.py tests/test_objectives_reps.py'),
+    ('vptorch/objectives/duals.py', 'if not (epsilon.__class__ is float and 0.0 < epsilon < math.inf):', 'if not (epsilon.__class__ is float):', 'tests/test_objectives_functional.py'),
+    ('vptorch/objectives/duals.py', 'if not (epsilon.__class__ is float and 0.0 < epsilon < math.inf):', 'if not (epsilon.__class__ is float and 0.0 < epsilon):', 'tests/test_objectives_functional.py'),
+    ('vptorch/objectives/duals.py', '    if not (tol.__class__ is float and max_iter.__class__ is int and 0.0 <= tol < math.inf\n            and max_iter >= 1):', '    if not (tol.__class__ is float and max_iter.__class__ is int and 0.0 <= tol < math.inf):', 'tests/test_objectives_functional.py'),
+    ('vptorch/objectives/duals.py', '    if not (tol.__class__ is float and max_iter.__class__ is int and 0.0 <= tol < math.inf\n', '    if not (tol.__class__ is float and max_iter.__class__ is int and tol < math.inf\n', 'tests/test_objectives_functional.py'),
+    ('vptorch/objectives/duals.py', '    if not (tol.__class__ is float and max_iter.__class__ is int and 0.0 <= tol < math.inf\n', '    if not (tol.__class__ is float and max_iter.__class__ is int and 0.0 <= tol\n', 'tests/test_objectives_functional.py'),
+    ('vptorch/objectives/mstep.py', 'if not math.isfinite(covariance.sum().item()) and not is_finite(covariance):', 'if not math.isfinite(covariance.sum().item()):', 'tests/test_objectives_functional.py'),
     ('vptorch/teach/obstacle.py', '            config |= {"obstacle": "gaps", "gaps": [list(g) for g in task.gaps]}', '            config |= {"gaps": [list(g) for g in task.gaps]}', 'tests/test_teach_obstacle.py'),
     ('vptorch/teach/obstacle.py', '((bottom, lower_low), (lower_high, upper_low), (upper_high, top))', '((bottom, lower_high), (lower_low, upper_high), (upper_low, top))', 'tests/test_teach_obstacle.py'),
     ('vptorch/teach/obstacle.py', 'weight_variance=6400.0 if gaps else 400.0', 'weight_variance=400.0', 'tests/test_teach_obstacle.py'),
@@ -76,8 +85,8 @@ MUTANTS = [
     ('vptorch/checkpoint.py', '        with contextlib.suppress(OSError):  # nor a second error', '        with contextlib.suppress(FileNotFoundError):  # nor a second error', 'tests/test_search.py'),
     ('vptorch/objectives/mstep.py', '        if scatter is not covariance and is_finite(scatter):', '        if False:', 'tests/test_objectives_functional.py'),
     ('vptorch/objectives/mstep.py', '        if scatter is not covariance and is_finite(scatter):', '        if scatter is not covariance:', 'tests/test_objectives_functional.py'),
-    ('vptorch/objectives/mstep.py', '    if not is_finite(covariance):\n        check_finite(theta, "theta")\n        if scatter', '    if False:\n        check_finite(theta, "theta")\n        if scatter', 'tests/test_objectives_functional.py'),
-    ('vptorch/objectives/mstep.py', '    if not is_finite(covariance):\n        check_finite(theta, "theta")\n', '    if not is_finite(covariance):\n', 'tests/test_objectives_functional.py'),
+    ('vptorch/objectives/mstep.py', '    if not math.isfinite(covariance.sum().item()) and not is_finite(covariance):\n        check_finite(theta, "theta")\n        if scatter', '    if False:\n        check_finite(theta, "theta")\n        if scatter', 'tests/test_objectives_functional.py'),
+    ('vptorch/objectives/mstep.py', '    if not math.isfinite(covariance.sum().item()) and not is_finite(covariance):\n        check_finite(theta, "theta")\n', '    if not math.isfinite(covariance.sum().item()) and not is_finite(covariance):\n', 'tests/test_objectives_functional.py'),
     ('vptorch/objectives/mstep.py', 'theta = as_tensor(theta, "theta") if context is None else as_finite_tensor(theta, "theta")', 'theta = as_tensor(theta, "theta")', 'tests/test_objectives_functional.py'),
     ('vptorch/objectives/mstep.py', 'and ridge == shrinkage == min_variance == prior_episodes == 0.0):', 'and ridge == 0.0):', 'tests/test_objectives_functional.py'),
     ('vptorch/objectives/mstep.py', 'return weights if total_value == 1.0 else weights / total', 'return weights if total_value > 0.5 else weights / total', 'tests/test_objectives_functional.py tests/test_objectives_reps.py'),
@@ -341,7 +350,7 @@ MUTANTS = [
     ('vptorch/teach/session.py', '"can_undo": bool(self._undo) and not self.running,', '"can_undo": bool(self._undo),', 'tests/test_teach.py tests/test_teach_obstacle.py tests/test_teach_insertion.py'),
     # Session 20: finite rewards whose span overflows float64 (REPS's and PI^BB's scale).
     ('vptorch/objectives/duals.py', '        r = r / unit\n', '', 'tests/test_objectives_functional.py'),
-    ('vptorch/objectives/duals.py', '    eta = spread * math.exp(x) * unit', '    eta = spread * math.exp(x)', 'tests/test_objectives_functional.py'),
+    ('vptorch/objectives/duals.py', '    value = spread * math.exp(x) * unit', '    value = spread * math.exp(x)', 'tests/test_objectives_functional.py'),
     ('vptorch/methods.py', '            costs = costs / costs.abs().max()', '            pass', 'tests/test_methods.py'),
     # Session 20, twelfth round (all killed at once): the per-DoF fast path's test of
     # independence and of gradients, the covariance form's choice, the start-state cache.

@@ -29,6 +29,7 @@ from __future__ import annotations
 
 import math
 import warnings
+from typing import Any
 
 import numpy as np
 import torch
@@ -154,12 +155,15 @@ def reps_weights(rewards, epsilon: float, *, tol: float = 1e-10, max_iter: int =
     # memory, since torch's per-call overhead is most of the cost on 150 numbers.
     on_cpu = rewards.is_cpu
     xp = np if on_cpu else torch
-    total_of = np.add.reduce if on_cpu else torch.sum  # ndarray.sum's own reduction, unwrapped
+    # ndarray.sum's, .max's and .min's own reductions, without their Python wrappers
+    total_of = np.add.reduce if on_cpu else torch.sum
+    largest, smallest = (np.maximum.reduce, np.minimum.reduce) if on_cpu else (torch.amax,
+                                                                              torch.amin)
     r = rewards.detach() if rewards.requires_grad else rewards
     if r.dtype != torch.float64:
         r = r.to(torch.float64)
     r = r.numpy() if on_cpu else r
-    top, low = r.max(), r.min()
+    top, low = largest(r), smallest(r)
     spread = float(top) - float(low)  # = -min(r - max r): rounding is monotonic
     unit = 1.0  # the rewards' scale, where it must be divided out first
     if not math.isfinite(spread):  # max and min carry a NaN or ±Inf reward here ...
@@ -168,10 +172,15 @@ def reps_weights(rewards, epsilon: float, *, tol: float = 1e-10, max_iter: int =
         # The weights are scale-free: (R, η) and (R / c, η / c) give the same.
         unit = float(xp.abs(r).max())
         r = r / unit
-        top, low = r.max(), r.min()
+        top, low = largest(r), smallest(r)
         spread = float(top) - float(low)
-    epsilon = check_positive(epsilon, "epsilon")
-    tol, max_iter = _check_solver(tol, max_iter)
+    # A float ε and the solver's defaults pass without the checks' calls: after the caller's
+    # torch work each call costs several times its own time here (cold code), 2-3 µs in all.
+    if not (epsilon.__class__ is float and 0.0 < epsilon < math.inf):
+        epsilon = check_positive(epsilon, "epsilon")
+    if not (tol.__class__ is float and max_iter.__class__ is int and 0.0 <= tol < math.inf
+            and max_iter >= 1):
+        tol, max_iter = _check_solver(tol, max_iter)
     shifted = r - top
     best = shifted == 0
     count = int(xp.count_nonzero(best))
@@ -182,20 +191,24 @@ def reps_weights(rewards, epsilon: float, *, tol: float = 1e-10, max_iter: int =
     values = shifted / spread
     log_n = math.log(n)
 
-    # Each evaluation writes into the same two buffers (w's is returned as the weights). The
-    # loop is written out, not split into helpers: their calls took 3 µs of the loop's ~50.
-    a, w = xp.empty_like(values), xp.empty_like(values)
-    multiply, exp, log, exp_of = xp.multiply, xp.exp, math.log, math.exp
+    # Each evaluation writes into the same two buffers (w's is returned as the weights), which
+    # the first allocates (out=None); it reads ``values`` itself, since x = 0 scales them by
+    # exactly 1. The loop is written out, not split into helpers: their calls took 3 µs of
+    # the loop's ~50.
+    a: Any = None  # an ndarray, or a tensor off the CPU
+    w: Any = None
+    multiply, subtract, exp, log, exp_of = xp.multiply, xp.subtract, xp.exp, math.log, math.exp
     lo, hi = -math.inf, math.inf  # KL(lo) > ε > KL(hi); KL falls as x grows
     x = 0.0
     for iteration in range(max_iter + 1):  # max_iter steps, each after an evaluation
-        multiply(values, exp_of(-x), out=a)  # R / η with η = spread · e^x
-        exp(a, out=w)
+        # R / η with η = spread · e^x
+        scaled = multiply(values, exp_of(-x), out=a) if iteration else values
+        w = exp(scaled, out=w)
         total = float(total_of(w))  # >= 1: the best episode has a = 0
         w /= total
         # ndarray.dot: the same BLAS ddot as w @ a, without matmul's gufunc set-up (1 µs
         # less of about 2, twice per Newton step)
-        mean = float(w.dot(a))
+        mean = float(w.dot(scaled))
         gap = mean - log(total) + log_n - epsilon  # KL(d ‖ uniform) - ε
         if abs(gap) <= tol:
             break
@@ -205,7 +218,7 @@ def reps_weights(rewards, epsilon: float, *, tol: float = 1e-10, max_iter: int =
                 f"|KL(d || uniform) - epsilon| = {abs(gap):.3g} > tol = {tol:g}",
                 RuntimeWarning, stacklevel=2)
             break
-        a -= mean  # dKL/dx = -Var_d(a)
+        a = subtract(scaled, mean, out=a)  # dKL/dx = -Var_d(a)
         a *= a
         var = float(w.dot(a))
         if gap > 0:
@@ -219,11 +232,15 @@ def reps_weights(rewards, epsilon: float, *, tol: float = 1e-10, max_iter: int =
             x_new = 0.5 * (lo + hi) if math.isfinite(lo) and math.isfinite(hi) else x + 2 * (
                 1.0 if gap > 0 else -1.0)
         x = x_new
-    eta = spread * math.exp(x) * unit  # η of the rewards as given (may round to inf)
-    weights = torch.from_numpy(w) if on_cpu else w  # float64, on the rewards' device
+    value = spread * math.exp(x) * unit  # η of the rewards as given (may round to inf)
+    if on_cpu:  # float64; η through NumPy too: torch.scalar_tensor cost 6 µs after the loop
+        weights, eta = torch.from_numpy(w), torch.from_numpy(np.array(value))
+    else:
+        weights = w
+        eta = torch.scalar_tensor(value, dtype=weights.dtype, device=weights.device)
     if weights.dtype != rewards.dtype:
-        weights = weights.to(rewards.dtype)
-    return weights, torch.scalar_tensor(eta, dtype=rewards.dtype, device=rewards.device)
+        weights, eta = weights.to(rewards.dtype), eta.to(rewards.dtype)
+    return weights, eta
 
 
 def _check_features(features, rewards: torch.Tensor) -> torch.Tensor:

@@ -186,7 +186,8 @@ def weighted_fit(theta, weights, context=None, *, ridge: float = 0.0, shrinkage:
     # sums d_i r_ij² over every episode, d_i = 0 included: 0 · inf is NaN, and each step
     # above keeps a NaN), and so does finite θ whose squares overflow (1e200), which gave
     # inf and NaN without a word.
-    if not is_finite(covariance):
+    # The read written out (is_finite's first step): the call cost 2 µs after a dual's loop.
+    if not math.isfinite(covariance.sum().item()) and not is_finite(covariance):
         check_finite(theta, "theta")
         if scatter is not covariance and is_finite(scatter):
             raise ValueError(f"min_variance = {min_variance:g} overflows the covariance in "
