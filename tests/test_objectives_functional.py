@@ -111,9 +111,15 @@ def test_reps_bad_rewards(bad, match):
 
 
 def test_bad_epsilon():
-    for eps in (0.0, -1.0, float("nan")):
-        with pytest.raises(ValueError, match="epsilon"):
-            reps_weights(torch.ones(3), eps)
+    """Constant and spread rewards alike (a float ε skips the check's call when it is in
+    range: inf, which would make every bound inactive, is not)."""
+    for rewards in (torch.ones(3), torch.tensor([0.0, 1.0, 3.0])):
+        for eps in (0.0, -1.0, float("nan"), float("inf")):
+            with pytest.raises(ValueError, match="epsilon must be finite and > 0"):
+                reps_weights(rewards, eps)
+        for eps in ("0.5", True):
+            with pytest.raises(TypeError, match="epsilon must be a real number"):
+                reps_weights(rewards, eps)
 
 
 def test_inputs_outside_their_domain_are_named():
