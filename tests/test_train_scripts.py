@@ -967,6 +967,20 @@ def test_the_gaps_write_their_own_file_by_default(tmp_path, monkeypatch):
     assert not (tmp_path / "results" / "multimodal.json").exists()
 
 
+def test_an_explicit_out_is_honoured_whatever_the_task(tmp_path, monkeypatch):
+    """``--out results/multimodal.json --task gaps`` wrote results/multimodal_gaps.json: the
+    disc's default path given by hand was taken for no ``--out`` at all."""
+    monkeypatch.chdir(tmp_path)
+    run = ["--trials", "1", "--iterations", "1", "--samples", "20", "--via-after", "1",
+           "--no-plot"]
+    load("multimodal").main(["--out", "results/multimodal.json", "--task", "gaps", *run])
+    assert json.loads((tmp_path / "results" / "multimodal.json").read_text())["config"][
+        "task"] == "gaps"
+    assert not (tmp_path / "results" / "multimodal_gaps.json").exists()
+    with pytest.raises(SystemExit, match="holds another run"):  # the disc's run is refused
+        load("multimodal").main(["--out", "results/multimodal.json", *run])
+
+
 def test_the_stored_multimodal_goals_are_the_scripts_measures_of_their_trials():
     """Each reference run's goals, recounted by ``goals`` with its task's setting (between the
     modes: half the disc's radius, half the gaps' offset) from the trials it stores."""

@@ -164,11 +164,16 @@ def check_word(p: argparse.ArgumentParser, args: argparse.Namespace) -> None:
         p.error(str(err))
 
 
-def parser(description: str, *, out: str, trials: int, iterations: int, samples: int,
-           quick: dict) -> argparse.ArgumentParser:
-    """The options of DESIGN.md; ``quick`` holds the ``--quick`` preset's overrides."""
+def parser(description: str, *, out: str | None, trials: int, iterations: int, samples: int,
+           quick: dict, out_help: str = "") -> argparse.ArgumentParser:
+    """The options of DESIGN.md; ``quick`` holds the ``--quick`` preset's overrides.
+
+    ``out=None`` leaves the default to the script (one that depends on other options), which
+    ``out_help`` then names.
+    """
     p = argparse.ArgumentParser(description=description, formatter_class=HelpFormatter)
-    p.add_argument("--out", default=out, help="results JSON (figures are written beside it)")
+    p.add_argument("--out", default=out, help="results JSON (figures are written beside it)"
+                   + (f"; {out_help}" if out_help else ""))
     p.add_argument("--seed", type=seed, default=0, help="seed of the first trial")
     p.add_argument("--trials", type=at_least(1), default=trials,
                    help="trials per method (rerun with more to extend a finished run)")

@@ -82,8 +82,9 @@ OUT = {"obstacle": "results/multimodal.json", "gaps": "results/multimodal_gaps.j
 
 
 def build_parser():
-    p = common.parser(__doc__, out=OUT["obstacle"], trials=20, iterations=30,
-                      samples=100, quick={"trials": 3})
+    p = common.parser(__doc__, out=None, trials=20, iterations=30, samples=100,
+                      quick={"trials": 3},
+                      out_help=f"without it {OUT['obstacle']}, or {OUT['gaps']} for --task gaps")
     p.add_argument("--components", type=common.at_least(2), default=4,
                    help="mixture components, started at prior samples")
     p.add_argument("--via-after", type=common.at_least(1), default=15,
@@ -91,15 +92,16 @@ def build_parser():
     p.add_argument("--epsilon", type=common.positive_float, default=1.0,
                    help="REPS's KL bound on the weights")
     p.add_argument("--task", choices=("obstacle", "gaps"), default="obstacle",
-                   help="what blocks the straight line: a disc, or a wall with two gaps "
-                        f"(whose results go to {OUT['gaps']}, never to the disc's file)")
+                   help="what blocks the straight line: a disc, or a wall with two gaps")
     return p
 
 
 def main(argv=None) -> dict:
-    args = common.parse(build_parser(), argv, within_iterations={"via_after": True})
-    if args.out == OUT["obstacle"]:
+    p = build_parser()
+    args = common.parse(p, argv, within_iterations={"via_after": True})
+    if args.out is None:  # each task its own file: the gaps in the disc's would be refused
         args.out = OUT[args.task]
+        common.check_out(p, args.out)
     config = {k: v for k, v in vars(args).items() if k not in ("out", "fresh", "no_plot")}
     if args.task == "obstacle":  # the stored obstacle runs predate --task: their config has none
         del config["task"]
