@@ -32,6 +32,8 @@ ROOT = Path(__file__).resolve().parent.parent
 
 #: (file, text, mutant text, tests that must fail with the mutant)
 MUTANTS = [
+    ('vptorch/envs/letters.py', '        return rewards.to(theta.dtype)\n', '        return rewards\n', 'tests/test_letters.py'),
+    ('train/multimodal.py', '    if args.out is None:  # each task', '    if args.out in (None, OUT["obstacle"]):  # each task', 'tests/test_train_scripts.py'),
     ('vptorch/objectives/duals.py', 'a = subtract(scaled, mean, out=a)', 'a = subtract(scaled, mean, out=scaled)', 'tests/test_objectives_functional.py'),
     ('vptorch/objectives/duals.py', 'scaled = multiply(values, exp_of(-x), out=a) if iteration else values', 'scaled = multiply(values, exp_of(-x), out=a) if iteration > 1 else values', 'tests/test_objectives_functional.py'),
     ('vptorch/objectives/duals.py', 'weights, eta = weights.to(rewards.dtype), eta.to(rewards.dtype)', 'weights = weights.to(rewards.dtype)', 'tests/test_objectives_functional.py tests/test_objectives_reps.py'),

@@ -400,6 +400,26 @@ def test_an_empty_batch_gets_empty_rewards_with_every_reward():
     assert to_word.shape == to_pen.shape == (0,)
 
 
+def test_rewards_follow_thetas_dtype_with_every_reward():
+    """float32 θ got float64 rewards (the other tasks follow θ's dtype). The float32 path's
+    rewards are the float64 path's to float32's accuracy on a 300-step roll-out."""
+    from vptorch import DMPPolicy
+
+    for reward in ("paper", "ink", "distance"):
+        task = LetterTask(reward=reward)
+        prior = DMPPolicy.from_prior(task.dmp, goal_variance=500.0, weight_variance=1e5,
+                                     y0=task.y0)
+        theta = prior.condition(task.via_points(32, 1.0)).sample(
+            (6,), generator=torch.Generator().manual_seed(1))
+        exact, single = task(theta), task(theta.float())
+        assert exact.dtype == torch.float64 and single.dtype == torch.float32, reward
+        assert len(set(exact.tolist())) >= 4 and exact.min() > -1e4, reward  # none clamped
+        # These six paths ink the same pixels in float32 (the counts' rewards differ by
+        # float32's rounding, 5e-8); the distances move by 4e-5 relative.
+        tolerance = 2e-4 if reward == "distance" else 1e-7
+        torch.testing.assert_close(single.double(), exact, rtol=tolerance, atol=0)
+
+
 def test_the_distance_reward_ranks_a_clean_tracing_above_every_scribble():
     task = LetterTask(reward="distance")
     times = task.times

@@ -479,9 +479,11 @@ class LetterTask:
         context = self.check_context(context, _batch_size(theta))
         if self.reward == "distance":
             to_word, to_pen = self.distances(theta, context)
-            return -(to_word + to_pen)
-        on, off = self.overlap(theta, context)
-        return self.rewards_from_overlap(on, off)
+            rewards = -(to_word + to_pen)
+        else:
+            rewards = self.rewards_from_overlap(*self.overlap(theta, context))
+        # In θ's dtype, as the other tasks' (the pixels and distances are float64 inside).
+        return rewards.to(theta.dtype)
 
     def iou(self, theta, context=None) -> torch.Tensor:
         """Intersection over union of pen and target ink, (…,): a reward-free quality score."""
