@@ -44,7 +44,7 @@ MUTANTS = [
     ('vptorch/objectives/duals.py', '    if not (tol.__class__ is float and max_iter.__class__ is int and 0.0 <= tol < math.inf\n', '    if not (tol.__class__ is float and max_iter.__class__ is int and 0.0 <= tol\n', 'tests/test_objectives_functional.py'),
     ('vptorch/objectives/mstep.py', 'if not math.isfinite(covariance.sum().item()) and not is_finite(covariance):', 'if not math.isfinite(covariance.sum().item()):', 'tests/test_objectives_functional.py'),
     ('vptorch/teach/obstacle.py', '            config |= {"obstacle": "gaps", "gaps": [list(g) for g in task.gaps]}', '            config |= {"gaps": [list(g) for g in task.gaps]}', 'tests/test_teach_obstacle.py'),
-    ('vptorch/teach/obstacle.py', '((bottom, lower_low), (lower_high, upper_low), (upper_high, top))', '((bottom, lower_high), (lower_low, upper_high), (upper_low, top))', 'tests/test_teach_obstacle.py'),
+    ('vptorch/envs/gaps.py', 'return [(bottom, lower_low), (lower_high, upper_low), (upper_high, top)]', 'return [(bottom, lower_high), (lower_low, upper_high), (upper_low, top)]', 'tests/test_teach_obstacle.py'),
     ('vptorch/teach/obstacle.py', 'weight_variance=6400.0 if gaps else 400.0', 'weight_variance=400.0', 'tests/test_teach_obstacle.py'),
     ('train/teach.py', '    args.gaps = config.get("obstacle") == "gaps"\n', '', 'tests/test_teach_obstacle.py'),
     ('train/multimodal.py', '        args.out = OUT[args.task]\n', '', 'tests/test_train_scripts.py'),

@@ -414,8 +414,9 @@ def _obstacle(ax, fig: dict) -> None:
     if "wall" not in fig:
         ax.add_patch(plt.Circle(fig["center"], fig["radius"], color="0.5", alpha=0.6))
         return
-    (upper_low, upper_high), (lower_low, lower_high) = fig["gaps"]
-    for low, high in ((-0.6, lower_low), (lower_high, upper_low), (upper_high, 0.6)):
+    from vptorch.envs import GapsTask
+
+    for low, high in GapsTask.wall_pieces(fig["gaps"], -0.6, 0.6):
         ax.add_patch(plt.Rectangle((fig["wall"] - 0.012, low), 0.024, high - low,
                                    color="0.35", alpha=0.8))
 

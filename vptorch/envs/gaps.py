@@ -67,6 +67,14 @@ class GapsTask(PointTask):
         a, h = self.gap_offset, self.half_width
         return [(a - h, a + h), (-a - h, -a + h)]
 
+    @staticmethod
+    def wall_pieces(gaps, bottom: float, top: float) -> list[tuple[float, float]]:
+        """The wall's solid pieces [low, high] in y from ``bottom`` to ``top``, bottom first,
+        around ``gaps`` as :attr:`gaps` gives them (upper first): what a figure draws. Static,
+        so that a stored run's gaps draw without the task."""
+        (upper_low, upper_high), (lower_low, lower_high) = gaps
+        return [(bottom, lower_low), (lower_high, upper_low), (upper_high, top)]
+
     def __call__(self, theta, context=None) -> torch.Tensor:
         """Rewards (N,) of θ (N, P)."""
         self._no_context(context)

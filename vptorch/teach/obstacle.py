@@ -168,10 +168,9 @@ class ObstacleTeaching(SingleContext):
         if not isinstance(task, GapsTask):
             angles = torch.linspace(0.0, 2 * math.pi, 65, dtype=torch.float64)
             return [task.center + task.radius * torch.stack([angles.cos(), angles.sin()], -1)]
-        (upper_low, upper_high), (lower_low, lower_high) = task.gaps
         x, bottom, top = float(task.center[0]), ORIGIN[1] - CANVAS["height"] / PIXELS, ORIGIN[1]
-        return [torch.tensor([[x, low], [x, high]], dtype=torch.float64) for low, high in
-                ((bottom, lower_low), (lower_high, upper_low), (upper_high, top))]
+        return [torch.tensor([[x, low], [x, high]], dtype=torch.float64)
+                for low, high in task.wall_pieces(task.gaps, bottom, top)]
 
     @staticmethod
     def to_pixels(points: torch.Tensor) -> torch.Tensor:
