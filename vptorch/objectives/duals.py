@@ -174,8 +174,9 @@ def reps_weights(rewards, epsilon: float, *, tol: float = 1e-10, max_iter: int =
         r = r / unit
         top, low = largest(r), smallest(r)
         spread = float(top) - float(low)
-    # A float ε and the solver's defaults pass without the checks' calls: after the caller's
-    # torch work each call costs several times its own time here (cold code), 2-3 µs in all.
+    # A float ε, a float tol and an int max_iter in range pass without the checks' calls:
+    # after the caller's torch work each call costs several times its own time here (its
+    # code has gone cold), 2-3 µs in all.
     if not (epsilon.__class__ is float and 0.0 < epsilon < math.inf):
         epsilon = check_positive(epsilon, "epsilon")
     if not (tol.__class__ is float and max_iter.__class__ is int and 0.0 <= tol < math.inf
