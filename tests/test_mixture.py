@@ -440,6 +440,30 @@ def test_the_gaps_reward_is_its_definition_on_the_ode_solution():
     assert task.gaps == [(a - h, a + h), (-a - h, -a + h)]
 
 
+def test_the_tasks_geometry_is_the_stored_runs_and_the_wall_is_where_the_reward_says():
+    """``geometry()`` gives the fields the stored runs' figures were drawn from, and the
+    drawn wall's pieces cover exactly the heights where the reward's wall term is positive
+    (d > 0 in the definition's cases, as in the test above), the gaps left open."""
+    import json
+    from pathlib import Path
+
+    from vptorch.envs import GapsTask, ObstacleTask
+
+    stored = Path(__file__).resolve().parents[1] / "results" / "reference"
+    disc = json.loads((stored / "multimodal.json").read_text())["figure"]
+    gaps = json.loads((stored / "multimodal_gaps.json").read_text())["figure"]
+    assert ObstacleTask().geometry() == {k: disc[k] for k in ("center", "radius")}
+    task = GapsTask()
+    geometry = json.loads(json.dumps(task.geometry()))  # as a results file holds it
+    assert geometry == {k: gaps[k] for k in ("wall", "gaps")}
+    a, h = task.gap_offset, task.half_width
+    pieces = task.wall_pieces(task.gaps, -0.4, 0.4)
+    for y in np.linspace(-0.39, 0.39, 157):
+        d = max(0.0, abs(abs(y) - a) - h)
+        on_wall = any(low < y < high for low, high in pieces)
+        assert on_wall == (d > 1e-12), y
+
+
 def test_the_gaps_task_names_its_bad_settings():
     from vptorch.envs import GapsTask
 

@@ -64,7 +64,7 @@ def task_setting(name: str) -> dict:
         return {"task": task, "weight_variance": 400.0, "via_points": (ABOVE, ABOVE_SOMETIME),
                 "height": (0.3, 0.05), "between": 0.5 * task.radius,
                 "blocked": "in the disc or grazing it",
-                "figure": {"center": task.center.tolist(), "radius": task.radius}}
+                "figure": task.geometry()}
     task = GapsTask()
     # The teacher: "through the upper gap", when the prior's mean crosses the wall (t = 0.13
     # s), or some time in its first half.
@@ -74,8 +74,7 @@ def task_setting(name: str) -> dict:
     return {"task": task, "weight_variance": 6400.0, "via_points": (through, sometime),
             "height": (task.gap_offset, 0.5 * task.half_width),
             "between": 0.5 * task.gap_offset, "blocked": "on the wall",
-            "figure": {"wall": wall, "gaps": task.gaps,
-                       "via_window": list(sometime.time_window)}}
+            "figure": task.geometry() | {"via_window": list(sometime.time_window)}}
 
 
 OUT = {"obstacle": "results/multimodal.json", "gaps": "results/multimodal_gaps.json"}
@@ -213,7 +212,7 @@ def main(argv=None) -> dict:
                          "duration": task.dmp.duration} | setting["figure"]
     common.save(out, results)
     print(common.summary(results))
-    print(report(results["goals"], args.trials, setting["via_points"], setting["blocked"]))
+    print(report(results["goals"], args.trials, setting))
     common.write_figures(out, args)
     return results
 
@@ -283,12 +282,12 @@ SINGLE = {"single": "REPS", "single_pibb": "PI^BB", "single_cmaes": "pycma's CMA
           "single_demonstrations": "REPS from both demonstrations"}
 
 
-def report(goals: dict, trials: int, via_points=(ABOVE, ABOVE_SOMETIME),
-           blocked: str = "in the disc or grazing it") -> str:
+def report(goals: dict, trials: int, setting: dict | None = None) -> str:
     """The measures of :func:`goals` as a person reads them: what each share counts.
-    ``via_points`` are the teacher's (a fixed time, a window) and ``blocked`` says what a
-    reward below −0.5 means on the task."""
-    fixed, window = via_points
+    ``setting`` is the task's (:func:`task_setting`, the disc's by default): its teacher's
+    via-points (a fixed time, a window) and what a reward below −0.5 means there."""
+    setting = task_setting("obstacle") if setting is None else setting
+    (fixed, window), blocked = setting["via_points"], setting["blocked"]
     at = f"at t = {fixed.time:g}"
     within = "t in [{:g}, {:g}]".format(*window.time_window)
     labels = {"": at, "_fallback": f"{at}, the prior as fallback", "_window": within,

@@ -493,12 +493,9 @@ def plot_multimodal(results: dict, stem: Path) -> list[Path]:
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8)
     out_curve = _save(curve, stem, "_rewards.png")
-    singles = [(n, label) for n, label in (("single", "REPS"), ("single_pibb", "PI^BB"),
-                                           ("single_cmaes", "pycma's CMA-ES"),
-                                           ("single_pibb_held", "PI^BB, exploration held"),
-                                           ("single_demonstrations",
-                                            "REPS from both demonstrations"))
-               if "final_paths" in methods.get(n, {})]
+    from multimodal import SINGLE  # the script's labels of its single-Gaussian methods
+
+    singles = [(n, label) for n, label in SINGLE.items() if "final_paths" in methods.get(n, {})]
     if not singles:  # results written before the paths were kept
         return [out, out_curve]
     columns = 3 if len(singles) > 4 else len(singles)  # five in a row are too small to read

@@ -237,11 +237,7 @@ def replay_obstacle(args, log: Path, entries: list) -> dict:
     results = _replay_results("teach_obstacle", log, entries, session,
                               final_weights=[session.policy.weights.tolist()])
     results["figure"] = {"initial": components(task.prior), "final": components(session.policy),
-                         "corrections": corrections}
-    if args.gaps:
-        results["figure"] |= {"wall": float(obstacle.center[0]), "gaps": obstacle.gaps}
-    else:
-        results["figure"] |= {"center": obstacle.center.tolist(), "radius": obstacle.radius}
+                         "corrections": corrections, **obstacle.geometry()}
     return _save(args, log, results, entries, session, len(corrections),
                  f"; weights {[round(w, 3) for w in session.policy.weights.tolist()]}")
 

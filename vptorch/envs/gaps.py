@@ -67,6 +67,10 @@ class GapsTask(PointTask):
         a, h = self.gap_offset, self.half_width
         return [(a - h, a + h), (-a - h, -a + h)]
 
+    def geometry(self) -> dict:
+        """The wall's x and its gaps, as JSON numbers: what a stored run's figure draws."""
+        return {"wall": float(self.center[0]), "gaps": self.gaps}
+
     @staticmethod
     def wall_pieces(gaps, bottom: float, top: float) -> list[tuple[float, float]]:
         """The wall's solid pieces [low, high] in y from ``bottom`` to ``top``, bottom first,

@@ -51,6 +51,10 @@ class ObstacleTask(PointTask):
         self.collision_weight = check_positive(collision_weight, "collision_weight")
         super().__init__(num_basis=num_basis, num_steps=num_steps)
 
+    def geometry(self) -> dict:
+        """The disc's centre and radius, as JSON numbers: what a stored run's figure draws."""
+        return {"center": self.center.tolist(), "radius": self.radius}
+
     def __call__(self, theta, context=None) -> torch.Tensor:
         """Rewards (N,) of θ (N, P)."""
         self._no_context(context)
